@@ -1,0 +1,1 @@
+"""Scene data: COLMAP reading, sparse-view splits, downscaling, ground-truth depth."""

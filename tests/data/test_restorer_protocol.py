@@ -1,0 +1,63 @@
+"""The restorer protocol's clip container: shape checks and camera unpacking."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from v2g.errors import ShapeError
+from v2g.reference_pipelines.data.cameras import PinholeCameras, camera_tensors, make_cameras
+from v2g.reference_pipelines.restorers.protocol import ClipToRestore
+
+
+def _cams(T: int):
+    return make_cameras(torch.eye(3).repeat(T, 1, 1), torch.eye(4).repeat(T, 1, 1), 4, 5)
+
+
+def _clip(**kw):
+    T = 3
+    args = dict(
+        frames=torch.zeros(T, 3, 4, 5), depths=torch.ones(T, 1, 4, 5), alphas=torch.ones(T, 1, 4, 5), cameras=_cams(T)
+    )
+    args.update(kw)
+    return ClipToRestore(**args)
+
+
+def test_clip_properties():
+    c = _clip(references={0: torch.zeros(3, 4, 5)}, clip_id="r0c1")
+    assert (c.num_frames, c.height, c.width) == (3, 4, 5)
+    assert c.K.shape == (3, 3, 3) and c.w2c.shape == (3, 4, 4)
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        (dict(frames=torch.zeros(3, 4, 4, 5)), "frames of shape"),
+        (dict(depths=torch.zeros(3, 4, 5)), "depths of shape"),
+        (dict(alphas=torch.zeros(2, 1, 4, 5)), "alphas of shape"),
+        (dict(cameras=(torch.eye(3).repeat(2, 1, 1), torch.eye(4).repeat(2, 1, 1))), "3 cameras"),
+        (dict(references={5: torch.zeros(3, 4, 5)}), "outside the clip"),
+        (dict(references={0: torch.zeros(3, 5, 4)}), r"references\[0\]"),
+        (dict(reference_depths={0: torch.zeros(3, 4, 5)}), r"reference_depths\[0\]"),
+    ],
+)
+def test_clip_errors(kw, match):
+    with pytest.raises(ShapeError, match=match):
+        _clip(**kw)
+
+
+def test_camera_helpers():
+    K, w2c = torch.eye(3)[None], torch.eye(4)[None]
+    cams = PinholeCameras(K, w2c, 4, 5)
+    assert camera_tensors(cams)[0] is K and camera_tensors((K, w2c))[1] is w2c
+    assert len(cams[0]) == 1 and torch.equal(cams.c2w, w2c)
+    with pytest.raises(ShapeError, match="expected a v2g.Cameras"):
+        camera_tensors(object())
+    with pytest.raises(ShapeError, match="expected tensors"):
+        camera_tensors((1, 2))
+    with pytest.raises(ShapeError, match=r"K \(B, 3, 3\) and w2c"):
+        camera_tensors((torch.eye(3), torch.eye(4)))
+    with pytest.raises(ShapeError, match="K of shape"):
+        make_cameras(torch.eye(3), w2c, 4, 5)
+    with pytest.raises(ShapeError, match="w2c of shape"):
+        make_cameras(K, torch.eye(4).repeat(2, 1, 1), 4, 5)
