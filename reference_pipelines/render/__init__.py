@@ -1,0 +1,11 @@
+"""Gaussian-splat renderer backends of the reference pipeline (see ``docs/renderer.md``).
+
+``make_renderer("cpu" | "cuda" | "auto")`` returns a callable implementing :class:`Renderer`; both backends use
+gsplat's constants and return a :class:`RenderOutput` in the same channels-first layout.
+"""
+
+from __future__ import annotations
+
+from .protocol import Renderer, RenderOutput, cuda_available, make_renderer
+
+__all__ = ["RenderOutput", "Renderer", "cuda_available", "make_renderer"]
