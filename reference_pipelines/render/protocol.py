@@ -73,6 +73,21 @@ class RenderOutput:
         """(C, N) bool: Gaussian i contributes a footprint to camera c (``radii > 0``)."""
         return self.radii > 0
 
+    def strategy_info(self) -> dict[str, object]:
+        """The ``info`` dict gsplat's densification strategies read (``DefaultStrategy`` with ``packed=False``).
+
+        ``radii`` is repeated to gsplat 1.5's per-axis layout (C, N, 2); strategies only use its max and its
+        ``> 0`` test, which the repetition preserves. Call ``out.means2d.retain_grad()`` before ``backward()``.
+        """
+        return {
+            "width": self.width,
+            "height": self.height,
+            "n_cameras": self.n_cameras,
+            "radii": self.radii[..., None].expand(*self.radii.shape, 2),
+            "means2d": self.means2d,
+            "gaussian_ids": None,
+        }
+
 
 @runtime_checkable
 class Renderer(Protocol):

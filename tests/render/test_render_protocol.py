@@ -27,3 +27,7 @@ def test_render_output_properties() -> None:
     )
     assert out.n_cameras == 2
     assert out.visible.tolist() == [[False, True, True], [True, False, False]]
+    info = out.strategy_info()
+    assert info["radii"].shape == (2, 3, 2)
+    assert torch.equal(info["radii"].max(dim=-1).values, radii)
+    assert (info["width"], info["height"], info["n_cameras"]) == (5, 4, 2)
