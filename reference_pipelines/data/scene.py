@@ -1,0 +1,250 @@
+"""The in-memory scene: images, pinhole cameras, SfM points with tracks, optional ground-truth depth.
+
+Convention:
+    - ``w2c`` (N, 4, 4) world-to-camera, OpenCV axes, in the dataset's own frame (the frame of its ``sparse/0``)
+      unless a :class:`SceneNormalization` was applied, which records how to map back.
+    - ``K`` (N, 3, 3) in pixels for ``height`` x ``width``; pixel index j has its centre at j + 0.5.
+    - ``images`` (N, 3, H, W) float32 in [0, 1]; ``depth_gt`` (N, H, W) float32 camera z-depth, 0 = no value.
+    - Tracks are stored flat: observation m says that point ``track_point[m]`` was seen in image ``track_image[m]``
+      at keypoint ``track_xy[m]`` (pixels, j + 0.5 convention, at the loaded resolution).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from v2g.errors import ConfigError, ShapeError
+
+from .cameras import make_cameras
+
+__all__ = ["SceneData", "SceneNormalization", "normalize_scene", "resize_depth"]
+
+
+def resize_depth(depth: np.ndarray, out_hw: tuple[int, int]) -> np.ndarray:
+    """Resize a z-depth map (H, W) (0 = no value) to ``out_hw`` without inventing depths.
+
+    Depth is never averaged (an average of a foreground and a background depth lies on no surface). When the
+    factors are integers, each output pixel takes the **minimum valid** depth of its block (the nearest surface,
+    which is what a renderer's front-most opaque surface is; 0 when the block has no valid value). Otherwise each
+    output pixel takes the **nearest** input sample at its centre: input coordinate ``(j + 0.5) / s`` in the
+    j + 0.5 convention.
+
+    Args:
+        depth: (H, W) float z-depth, values ``<= 0`` or non-finite mean none.
+        out_hw: (H', W') target size.
+
+    Returns:
+        (H', W') float32 depth, 0 where none.
+    """
+    d = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
+    H, W = d.shape
+    h, w = out_hw
+    if (h, w) == (H, W):
+        return d
+    if H % h == 0 and W % w == 0:
+        fy, fx = H // h, W // w
+        blocks = np.where(d > 0, d, np.inf).reshape(h, fy, w, fx)
+        out = blocks.min(axis=(1, 3))
+        return np.where(np.isfinite(out), out, 0.0).astype(np.float32)
+    ys = np.minimum(((np.arange(h) + 0.5) * H / h).astype(np.int64), H - 1)
+    xs = np.minimum(((np.arange(w) + 0.5) * W / w).astype(np.int64), W - 1)
+    return d[ys[:, None], xs[None, :]]
+
+
+@dataclass
+class SceneData:
+    """A loaded scene (see the module docstring for conventions).
+
+    Attributes:
+        root: the scene folder.
+        names: N image names (sorted); the index of a name is its image index.
+        image_paths: N paths of the image files.
+        height: loaded image height H in pixels.
+        width: loaded image width W in pixels.
+        K: (N, 3, 3) float32 intrinsics at H x W.
+        w2c: (N, 4, 4) float32 world-to-camera.
+        points: (P, 3) float32 SfM points.
+        point_colors: (P, 3) float32 colours in [0, 1].
+        track_point: (M,) long point index of each observation.
+        track_image: (M,) long image index of each observation.
+        track_xy: (M, 2) float32 keypoint of each observation in pixels.
+        depth_gt: (N, H, W) float32 ground-truth z-depth (0 = none) or None when the scene has no ``depth_gt/``.
+        images: (N, 3, H, W) float32 in [0, 1], or None when loaded lazily (use :meth:`image`).
+        normalization: the transform applied to the dataset's frame, or None (the dataset's own frame).
+        source_hw: (H, W) of the image files on disk; every file must have it (checked when an image is read).
+    """
+
+    root: Path
+    names: list[str]
+    image_paths: list[Path]
+    height: int
+    width: int
+    K: Tensor
+    w2c: Tensor
+    points: Tensor
+    point_colors: Tensor
+    track_point: Tensor
+    track_image: Tensor
+    track_xy: Tensor
+    depth_gt: Tensor | None = None
+    images: Tensor | None = None
+    normalization: SceneNormalization | None = None
+    source_hw: tuple[int, int] | None = None
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        """The image index of ``name``.
+
+        Raises:
+            ConfigError: ``name`` is not an image of the scene.
+        """
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise ConfigError(
+                f"SceneData.index: {name!r} is not an image of {self.root} (e.g. {self.names[:3]}).", actual=name
+            ) from None
+
+    def image(self, i: int) -> Tensor:
+        """Image ``i`` as (3, H, W) float32 in [0, 1] (from memory when loaded, else read and resized now).
+
+        Raises:
+            ConfigError: the file cannot be read.
+            ShapeError: the file's size differs from ``source_hw`` (the other images' size).
+        """
+        if self.images is not None:
+            return self.images[i]
+        from .colmap import _read_image  # the reader lives with the COLMAP layout
+
+        img = _read_image(self.image_paths[i])
+        if self.source_hw is not None and img.shape[:2] != tuple(self.source_hw):
+            raise ShapeError(
+                f"SceneData.image: {self.image_paths[i]} is {img.shape[1]}x{img.shape[0]}, but the scene's images are "
+                f"{self.source_hw[1]}x{self.source_hw[0]}; all images of a scene must share one size.",
+                expected=tuple(self.source_hw),
+                actual=img.shape[:2],
+            )
+        if img.shape[:2] != (self.height, self.width):
+            img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
+        return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
+
+    def cameras(self, indices: Any = None) -> Any:
+        """The cameras of ``indices`` (all when None) as ``v2g.Cameras`` (or the stand-in, see :mod:`.cameras`)."""
+        idx = slice(None) if indices is None else torch.as_tensor(indices, dtype=torch.long)
+        return make_cameras(self.K[idx], self.w2c[idx], self.height, self.width)
+
+    def tracks(self, p: int) -> list[tuple[int, Tensor]]:
+        """Point ``p``'s track: a list of (image index, keypoint xy (2,) in pixels)."""
+        sel = torch.nonzero(self.track_point == p).flatten()
+        return [(int(self.track_image[m]), self.track_xy[m]) for m in sel]
+
+    def num_views_per_point(self, image_indices: Any = None) -> Tensor:
+        """(P,) long: for each point, the number of distinct images among ``image_indices`` (all when None) that
+        observe it."""
+        P, N = self.points.shape[0], len(self.names)
+        seen = torch.zeros(P, N, dtype=torch.bool)
+        seen[self.track_point, self.track_image] = True
+        if image_indices is not None:
+            seen = seen[:, torch.as_tensor(image_indices, dtype=torch.long)]
+        return seen.sum(1)
+
+    def camera_centers(self) -> Tensor:
+        """(N, 3) camera centres in world coordinates, ``-R^T t``."""
+        R, t = self.w2c[:, :3, :3], self.w2c[:, :3, 3]
+        return -(R.transpose(1, 2) @ t[:, :, None])[..., 0]
+
+
+@dataclass(frozen=True)
+class SceneNormalization:
+    """A similarity ``X_norm = scale * (X_dataset - center)`` applied to a scene, with its inverse.
+
+    Poses map as ``w2c_norm = w2c_dataset @ S^-1`` followed by scaling the translation, i.e. camera z-depths scale
+    by ``scale``; intrinsics do not change.
+
+    Attributes:
+        center: (3,) the dataset-frame point that becomes the origin.
+        scale: the factor applied to lengths (normalised length = scale * dataset length).
+    """
+
+    center: tuple[float, float, float]
+    scale: float
+
+    def points_to_dataset(self, x: Tensor) -> Tensor:
+        """(..., 3) normalised points -> dataset frame."""
+        return x / self.scale + torch.tensor(self.center, dtype=x.dtype, device=x.device)
+
+    def points_from_dataset(self, x: Tensor) -> Tensor:
+        """(..., 3) dataset-frame points -> normalised frame."""
+        return (x - torch.tensor(self.center, dtype=x.dtype, device=x.device)) * self.scale
+
+    def w2c_to_dataset(self, w2c: Tensor) -> Tensor:
+        """(..., 4, 4) normalised-frame world-to-camera -> dataset frame (rotation kept, camera centre mapped)."""
+        out = w2c.clone()
+        c = torch.tensor(self.center, dtype=w2c.dtype, device=w2c.device)
+        out[..., :3, 3] = w2c[..., :3, 3] / self.scale - (w2c[..., :3, :3] @ c)
+        return out
+
+    def w2c_from_dataset(self, w2c: Tensor) -> Tensor:
+        """(..., 4, 4) dataset-frame world-to-camera -> normalised frame."""
+        out = w2c.clone()
+        c = torch.tensor(self.center, dtype=w2c.dtype, device=w2c.device)
+        out[..., :3, 3] = (w2c[..., :3, 3] + w2c[..., :3, :3] @ c) * self.scale
+        return out
+
+    def depth_to_dataset(self, depth: Tensor) -> Tensor:
+        """Normalised-frame z-depth -> dataset units (0 stays 0)."""
+        return depth / self.scale
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"center": list(self.center), "scale": self.scale}
+
+    @classmethod
+    def from_state_dict(cls, sd: dict[str, Any]) -> SceneNormalization:
+        return cls(tuple(float(v) for v in sd["center"]), float(sd["scale"]))  # type: ignore[arg-type]
+
+
+def normalize_scene(scene: SceneData, *, radius: float = 1.0, indices: Any = None) -> SceneData:
+    """Return a copy of ``scene`` moved and scaled so the cameras of ``indices`` (all when None; pass the training
+    views for sparse-view honesty) are centred at the origin with their farthest centre at ``radius``.
+
+    The returned scene's ``normalization`` records the transform (composed with any earlier one), so outputs and
+    oracles can be mapped back to the dataset's own frame with :class:`SceneNormalization`'s ``*_to_dataset``.
+
+    Raises:
+        ConfigError: ``radius <= 0``.
+    """
+    if not radius > 0:
+        raise ConfigError(f"normalize_scene: expected radius > 0, got {radius}.", actual=radius)
+    centres = scene.camera_centers().double()
+    if indices is not None:
+        centres = centres[torch.as_tensor(indices, dtype=torch.long)]
+    c = centres.mean(0)
+    spread = float((centres - c).norm(dim=1).max())
+    s = radius / spread if spread > 0 else 1.0
+    step = SceneNormalization(tuple(float(v) for v in c), s)  # type: ignore[arg-type]
+    prev = scene.normalization
+    if prev is None:
+        total = step
+    else:  # X_n2 = s2 (s1 (X - c1) - c2) = s1 s2 (X - (c1 + c2 / s1))
+        total = SceneNormalization(
+            tuple(prev.center[k] + step.center[k] / prev.scale for k in range(3)),  # type: ignore[arg-type]
+            prev.scale * s,
+        )
+    depth_gt = None if scene.depth_gt is None else scene.depth_gt * s
+    return replace(
+        scene,
+        w2c=step.w2c_from_dataset(scene.w2c.double()).float(),
+        points=step.points_from_dataset(scene.points.double()).float(),
+        depth_gt=depth_gt,
+        normalization=total,
+    )
+
