@@ -1,0 +1,59 @@
+"""Compact CPU storage of teacher flows: fp16 flow plus a quantised confidence that also encodes the mask.
+
+At 480 x 720 one directed pair costs 2 x 2 bytes (flow) + 1 byte (confidence code) per pixel = 1.73 MB, below the
+2 MB budget; a clip's frames never have to stay on the accelerator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+__all__ = ["TeacherRecord", "decode_confidence", "encode_confidence"]
+
+_LEVELS = 254  # code 0 = invalid, codes 1..255 = confidence 0..1
+
+
+def encode_confidence(valid: torch.Tensor, confidence: torch.Tensor) -> torch.Tensor:
+    """(…) bool mask and float confidence in [0, 1] -> uint8 codes (0 = invalid, else 1 + round(254 C))."""
+    code = 1 + torch.round(confidence.clamp(0, 1) * _LEVELS)
+    return torch.where(valid, code, torch.zeros_like(code)).to(torch.uint8)
+
+
+def decode_confidence(code: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Inverse of :func:`encode_confidence`: (valid bool, confidence float32, 0 where invalid)."""
+    valid = code > 0
+    conf = (code.float() - 1.0).clamp_min(0.0) / _LEVELS
+    return valid, torch.where(valid, conf, torch.zeros_like(conf))
+
+
+@dataclass
+class TeacherRecord:
+    """Teacher of one directed frame pair (i -> j) of one clip, on the CPU.
+
+    Attributes:
+        flow: (2, H, W) float16 flow in pixels of the clip's frames (0 where invalid).
+        code: (1, H, W) uint8 confidence codes (:func:`encode_confidence`).
+    """
+
+    flow: torch.Tensor
+    code: torch.Tensor
+
+    @classmethod
+    def pack(cls, flow: torch.Tensor, valid: torch.Tensor, confidence: torch.Tensor) -> TeacherRecord:
+        """From (2, H, W) flow, (1, H, W) valid and confidence; invalid flow values are zeroed before fp16."""
+        flow = torch.where(valid, flow, torch.zeros_like(flow))
+        return cls(flow.detach().to("cpu", torch.float16).contiguous(),
+                   encode_confidence(valid.cpu(), confidence.detach().cpu()).contiguous())
+
+    def unpack(self, device: torch.device | str, dtype: torch.dtype = torch.float32
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(1, 2, H, W) flow, (1, 1, H, W) valid, (1, 1, H, W) confidence on ``device``."""
+        valid, conf = decode_confidence(self.code.to(device, non_blocking=True))
+        flow = self.flow.to(device, non_blocking=True).to(dtype)
+        return flow.unsqueeze(0), valid.unsqueeze(0), conf.unsqueeze(0)
+
+    @property
+    def nbytes(self) -> int:
+        return self.flow.numel() * self.flow.element_size() + self.code.numel()

@@ -1,0 +1,107 @@
+"""``V2GConfig``: every number of the V2G regularizer, with the paper's values as defaults (appendix B)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from v2g.errors import ConfigError
+from v2g.flow import DEFAULT_OCCLUSION_RTOL
+
+__all__ = ["V2GConfig"]
+
+
+@dataclass(frozen=True)
+class V2GConfig:
+    """Configuration of :class:`v2g.V2GRegularizer`.
+
+    Attributes:
+        lambda_v2g: weight of the V2G term after warm-up (paper: 0.014).
+        warmup_updates: linear warm-up length in *valid* updates (paper: 100).
+        cap_ratio: the weighted term is capped at ``cap_ratio`` x the current base loss (paper: 0.9).
+        gamma: confidence exponent in ``W = M^T M^G C^gamma`` (paper: 1.5).
+        beta: Smooth-L1 transition in (reference) pixels (paper: 1).
+        eps: lower clamp of the loss normaliser (paper: 1e-6).
+        max_flow_px: teacher flows longer than this are invalid, in reference pixels (paper: 96).
+        cycle_ratio: cycle-error limit as a fraction of min(H, W) (paper: 0.08).
+        min_confidence: confidences below this are invalid (paper: 0.4).
+        cycle_sigma_ratio: scale of the confidence's cycle term, fraction of min(H, W) (ours; see
+            :func:`v2g.teacher_reliability`).
+        magnitude_sigma_px: scale of the confidence's magnitude term in reference pixels (ours: 2 x 96).
+        strides: temporal strides of the drawn pairs (paper: 1 or 2).
+        reference_width: flows and the 96 px limit are rescaled to this image width before the loss, so lambda means
+            the same at any resolution (default: the paper's 720 px clips; at 720 px wide frames nothing changes).
+            ``None`` keeps raw pixels of the frames as given.
+        occlusion_rtol: relative depth tolerance of the occlusion test of M^G (ours).
+        min_alpha: source pixels whose rendered alpha is below this have no defined depth (ours; mirrors the
+            evaluation's opacity rule 0.05). Only used when the depth source returns alpha.
+        min_baseline: pairs whose camera centres are closer than this (world units) and whose rotations differ by
+            less than ``1e-6`` rad are zero-baseline and skipped.
+        bidirectional: also draw the reversed direction j -> i of a pair (teacher flow of both directions is
+            computed anyway for the cycle check).
+        seed: seed of the pair sampler.
+    """
+
+    lambda_v2g: float = 0.014
+    warmup_updates: int = 100
+    cap_ratio: float = 0.9
+    gamma: float = 1.5
+    beta: float = 1.0
+    eps: float = 1e-6
+    max_flow_px: float = 96.0
+    cycle_ratio: float = 0.08
+    min_confidence: float = 0.4
+    cycle_sigma_ratio: float = 0.02
+    magnitude_sigma_px: float = 192.0
+    strides: tuple[int, ...] = (1, 2)
+    reference_width: float | None = 720.0
+    occlusion_rtol: float = DEFAULT_OCCLUSION_RTOL
+    min_alpha: float = 0.05
+    min_baseline: float = 1e-6
+    bidirectional: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        positive = ("cap_ratio", "beta", "eps", "max_flow_px", "cycle_ratio", "cycle_sigma_ratio",
+                    "magnitude_sigma_px")
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"V2GConfig: expected {name} > 0, got {value!r}.", expected="> 0", actual=value)
+        for name in ("lambda_v2g", "gamma", "occlusion_rtol", "min_alpha", "min_baseline"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"V2GConfig: expected {name} >= 0, got {value!r}.", expected=">= 0", actual=value)
+        if not (isinstance(self.warmup_updates, int) and self.warmup_updates >= 0):
+            raise ConfigError(f"V2GConfig: expected warmup_updates to be an int >= 0, got {self.warmup_updates!r}.")
+        if not 0.0 <= self.min_confidence <= 1.0:
+            raise ConfigError(f"V2GConfig: expected min_confidence in [0, 1], got {self.min_confidence!r}.")
+        strides = tuple(self.strides)
+        if not strides or any((not isinstance(s, int)) or s < 1 for s in strides):
+            raise ConfigError(f"V2GConfig: expected strides to be positive ints, got {self.strides!r}.")
+        object.__setattr__(self, "strides", strides)
+        if self.reference_width is not None and not (self.reference_width > 0):
+            raise ConfigError(f"V2GConfig: expected reference_width > 0 or None, got {self.reference_width!r}.")
+
+    def flow_scale(self, width: int) -> float:
+        """Factor from pixels of a ``width``-wide frame to reference pixels (1 without a reference width)."""
+        return 1.0 if self.reference_width is None else float(self.reference_width) / float(width)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (JSON-friendly)."""
+        out = asdict(self)
+        out["strides"] = list(self.strides)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> V2GConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"V2GConfig.from_dict: unknown keys {unknown}; known keys are {sorted(known)}.")
+        data = dict(data)
+        if "strides" in data:
+            data["strides"] = tuple(data["strides"])
+        return cls(**data)

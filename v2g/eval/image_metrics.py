@@ -1,0 +1,128 @@
+"""Rendering metrics: PSNR, SSIM (kornia) and LPIPS (only from local weights, otherwise reported as unavailable).
+
+Convention:
+    images ``(B, 3, H, W)`` float in [0, 1] (``max_val = 1``). Every metric is computed per image and then averaged
+    over images (the usual 3DGS reporting), not on the concatenated batch.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import kornia
+import torch
+
+from v2g.errors import ShapeError
+from v2g.eval.lpips import LPIPS
+
+__all__ = ["SSIM_WINDOW", "psnr", "rendering_metrics", "ssim"]
+
+#: The standard SSIM window (Wang et al. 2004): 11 x 11 Gaussian, sigma 1.5 (kornia's kernel).
+SSIM_WINDOW = 11
+
+
+def _check_pair(pred: torch.Tensor, target: torch.Tensor) -> None:
+    if pred.ndim != 4 or pred.shape[1] != 3 or pred.shape != target.shape:
+        raise ShapeError(
+            f"pred and target must both be (B, 3, H, W), got {tuple(pred.shape)} and {tuple(target.shape)}",
+            expected="(B, 3, H, W)",
+            actual=(pred.shape, target.shape),
+        )
+
+
+def psnr(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """PSNR per image, ``10 log10(1 / MSE)`` over the 3 channels and all pixels (``kornia.metrics.psnr``).
+
+    Args:
+        pred: ``(B, 3, H, W)`` in [0, 1].
+        target: ``(B, 3, H, W)`` in [0, 1].
+
+    Returns:
+        ``(B,)`` float64 PSNR in dB (``+inf`` for an identical image).
+
+    Raises:
+        ShapeError: shapes differ or are not ``(B, 3, H, W)``.
+    """
+    _check_pair(pred, target)
+    p, t = pred.detach().to(torch.float64), target.detach().to(torch.float64)
+    return torch.stack([kornia.metrics.psnr(p[i], t[i], max_val=1.0) for i in range(p.shape[0])])
+
+
+def ssim(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    *,
+    window_size: int = SSIM_WINDOW,
+    padding: Literal["valid", "same"] = "valid",
+) -> torch.Tensor:
+    """Mean SSIM per image (``kornia.metrics.ssim``: Gaussian window, sigma 1.5, C1 = 0.01^2, C2 = 0.03^2).
+
+    Args:
+        pred: ``(B, 3, H, W)`` in [0, 1].
+        target: ``(B, 3, H, W)`` in [0, 1].
+        window_size: Gaussian window side (11 = the standard).
+        padding: ``"valid"`` averages the SSIM map only where the window fits in the image (Wang et al.; equals
+            ``skimage.metrics.structural_similarity(gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
+            data_range=1)``). ``"same"`` averages over every pixel with kornia's reflect padding (close to, not equal
+            to, the zero-padded SSIM of the graphdeco 3DGS scripts).
+
+    Returns:
+        ``(B,)`` float64 mean SSIM over channels and pixels.
+
+    Raises:
+        ShapeError: shapes differ, are not ``(B, 3, H, W)``, or the image is smaller than the window.
+    """
+    _check_pair(pred, target)
+    if min(pred.shape[-2:]) < window_size:
+        raise ShapeError(
+            f"SSIM needs images of at least {window_size}x{window_size} px, got {tuple(pred.shape[-2:])}",
+            expected=window_size,
+            actual=tuple(pred.shape[-2:]),
+        )
+    p, t = pred.detach().to(torch.float64), target.detach().to(torch.float64)
+    return kornia.metrics.ssim(p, t, window_size, max_val=1.0, padding=padding).mean(dim=(1, 2, 3))
+
+
+def rendering_metrics(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    *,
+    lpips_model: LPIPS | None = None,
+    lpips_unavailable_reason: str | None = None,
+) -> dict[str, float | str | None]:
+    """PSNR, SSIM and (when a model is given) LPIPS, each averaged over the images.
+
+    LPIPS is never estimated or faked: without ``lpips_model`` the result holds ``"lpips": None`` and
+    ``"lpips_unavailable"`` with the reason (a caller's reason, e.g. the message of the
+    :class:`~v2g.errors.MissingWeightsError` raised by :func:`~v2g.eval.load_lpips`, or a default one).
+
+    Args:
+        pred: ``(B, 3, H, W)`` renders in [0, 1].
+        target: ``(B, 3, H, W)`` ground-truth images in [0, 1].
+        lpips_model: a model from :func:`~v2g.eval.load_lpips`, or ``None``.
+        lpips_unavailable_reason: why there is no model (stored when ``lpips_model`` is ``None``).
+
+    Returns:
+        ``{"psnr": dB, "ssim": value, "lpips": value or None, "lpips_unavailable": None or reason,
+        "num_images": B}``. The mean PSNR is ``+inf`` if any image is identical to its target.
+
+    Raises:
+        ShapeError: shapes differ or are not ``(B, 3, H, W)``.
+    """
+    _check_pair(pred, target)
+    out: dict[str, float | str | None] = {
+        "psnr": psnr(pred, target).mean().item(),
+        "ssim": ssim(pred, target).mean().item(),
+        "lpips": None,
+        "lpips_unavailable": None,
+        "num_images": pred.shape[0],
+    }
+    if lpips_model is None:
+        out["lpips_unavailable"] = lpips_unavailable_reason or (
+            "no LPIPS weights given (v2g never downloads them): pass local backbone and linear-head files"
+        )
+    else:
+        dev = next(lpips_model.parameters()).device
+        with torch.no_grad():
+            out["lpips"] = lpips_model(pred.to(dev), target.to(dev)).mean().item()
+    return out
