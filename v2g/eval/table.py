@@ -132,20 +132,26 @@ def metrics_table(
 
 
 def write_metrics_table(
-    path: str | os.PathLike[str], results: Mapping[str, Mapping[str, Any]], *, title: str | None = None, **kwargs: Any
+    path: str | os.PathLike[str],
+    results: Mapping[str, Mapping[str, Any]],
+    columns: Sequence[str] | None = None,
+    *,
+    title: str | None = None,
+    bold_best: bool = True,
 ) -> str:
     """Write :func:`metrics_table` to a Markdown file (parent folders created) and return the text.
 
     Args:
         path: output ``.md`` file.
         results: ``{method: {metric: value}}``.
+        columns: as :func:`metrics_table`.
         title: optional ``# title`` line above the table.
-        **kwargs: passed to :func:`metrics_table`.
+        bold_best: as :func:`metrics_table`.
 
     Returns:
         The written text.
     """
-    text = metrics_table(results, **kwargs)
+    text = metrics_table(results, columns, bold_best=bold_best)
     if title:
         text = f"# {title}\n\n{text}"
     path = os.fspath(path)
