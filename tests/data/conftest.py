@@ -15,7 +15,7 @@ def look_at_w2c(eye: np.ndarray, target: np.ndarray, up=(0.0, -1.0, 0.0)) -> np.
     """A world-to-camera (OpenCV axes) at ``eye`` looking at ``target``, image y along -``up``."""
     z = target - eye
     z = z / np.linalg.norm(z)
-    x = np.cross(z, -np.asarray(up, float))
+    x = np.cross(z, np.asarray(up, float))
     x = x / np.linalg.norm(x)
     y = np.cross(z, x)
     R = np.stack([x, y, z])
