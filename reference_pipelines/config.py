@@ -1,0 +1,301 @@
+"""The one configuration of the reference Bi-FlowGS pipeline (sparse-view 3DGS + restorer + V2G co-refinement).
+
+Every default is the paper's setting (which is the standard 3DGS recipe of Kerbl et al. 2023 for the Gaussians, and
+the V2G numbers of appendix B) scaled to what a CPU run can afford; they are the same on every scene and were never
+tuned to the embedded demo scene. ``docs/pipeline.md`` has the table that maps each default to its GPU original.
+
+The configuration nests one dataclass per concern (initialisation, optimiser, density control, co-refinement loop)
+under :class:`PipelineConfig`; ``to_dict``/``from_dict`` round-trip it through JSON for the run folder's
+``config.json``. The V2G regularizer's own settings stay in :class:`v2g.V2GConfig` (paper defaults); the pipeline only
+decides whether V2G is on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from v2g.errors import ConfigError
+
+__all__ = ["DensifyConfig", "InitConfig", "LoopConfig", "OptimConfig", "PipelineConfig", "lambda_pseudo"]
+
+
+@dataclass
+class InitConfig:
+    """How the Gaussians start.
+
+    Attributes:
+        method: ``"sfm-train"`` (default): SfM points whose track contains at least ``min_views`` of the training
+            views, the sparse-view-honest choice; ``"sfm-all"``: the full SfM cloud (leaks geometry triangulated from
+            the held-out test views: reported results must say so); ``"random"``: uniform points in a cube of
+            half-size ``random_extent`` x the scene extent around the camera centroid (gsplat's random init).
+        min_views: training views a point's track needs for ``"sfm-train"``.
+        min_points: below this many usable SfM points, ``"sfm-train"``/``"sfm-all"`` fall back to ``"random"``.
+        max_points: points kept at most (a seeded random subset): bounds the CPU cost of the first steps.
+        random_points: the number of random points (gsplat uses 100k on GPU).
+        random_extent: the half-size of the random cube in scene extents (gsplat: 3.0).
+        opacity: initial opacity (3DGS: 0.1).
+        knn: neighbours for the initial scale (3DGS: 3; the scale is the RMS distance to them).
+        scale_min: lower clamp of the initial scale, a fraction of the scene extent.
+        scale_max: upper clamp of the initial scale, a fraction of the scene extent (= the 3D pruning threshold, so no
+            Gaussian starts "too big"; unclamped kNN scales over sparse points make the CPU rasterizer ~10x slower).
+    """
+
+    method: str = "sfm-train"
+    min_views: int = 2
+    min_points: int = 100
+    max_points: int = 20_000
+    random_points: int = 10_000
+    random_extent: float = 3.0
+    opacity: float = 0.1
+    knn: int = 3
+    scale_min: float = 1e-4
+    scale_max: float = 0.1
+
+
+@dataclass
+class OptimConfig:
+    """Adam per parameter group, the 3DGS learning rates (gsplat ``simple_trainer`` / graphdeco defaults).
+
+    Attributes:
+        means_lr_init: position lr at step 0, multiplied by the scene extent (3DGS: 1.6e-4).
+        means_lr_final: position lr at the last step, multiplied by the scene extent (3DGS: 1.6e-6); the lr decays
+            exponentially (log-linearly) between the two over the whole run.
+        scales_lr: lr of the log scales (3DGS: 5e-3).
+        quats_lr: lr of the quaternions (3DGS: 1e-3).
+        opacities_lr: lr of the opacity logits (3DGS: 5e-2).
+        sh0_lr: lr of the DC SH coefficients (3DGS: 2.5e-3).
+        shN_lr: lr of the higher SH coefficients (3DGS: 2.5e-3 / 20).
+        eps: Adam epsilon (3DGS: 1e-15).
+        sh_degree: the largest SH degree (3DGS: 3).
+        sh_degree_every: the active SH degree grows by one every this many steps (3DGS: 1000 of 30k; here 1/20 of
+            that, like the whole schedule).
+    """
+
+    means_lr_init: float = 1.6e-4
+    means_lr_final: float = 1.6e-6
+    scales_lr: float = 5e-3
+    quats_lr: float = 1e-3
+    opacities_lr: float = 5e-2
+    sh0_lr: float = 2.5e-3
+    shN_lr: float = 2.5e-3 / 20
+    eps: float = 1e-15
+    sh_degree: int = 3
+    sh_degree_every: int = 50
+
+
+@dataclass
+class DensifyConfig:
+    """Adaptive density control: the rules of 3DGS (gsplat ``DefaultStrategy``), thresholds scaled to the scene.
+
+    Attributes:
+        grad_threshold: grow Gaussians whose mean screen-space gradient (in NDC units) exceeds this (3DGS: 2e-4).
+        clone_scale: grown Gaussians whose largest scale is <= this x scene extent are cloned, larger ones split
+            (3DGS: 0.01).
+        prune_opacity: prune Gaussians whose opacity falls below this (3DGS: 0.005).
+        prune_scale: after the first opacity reset, prune Gaussians larger than this x scene extent (3DGS: 0.1).
+        split_factor: a split Gaussian's two children have scales divided by this (3DGS: 1.6).
+        start: first step at which density control runs (3DGS: 500 of 30k).
+        stop: no density control from this step on (3DGS: 15k of 30k, half the run; here the first round's pseudo
+            views can still grow Gaussians into the regions they reveal).
+        every: run density control every this many steps (3DGS: 100; kept close to it rather than scaled 1/20, so
+            the gradient statistics average over enough views).
+        reset_every: reset opacities every this many steps while ``step < stop`` (3DGS: 3000); 0 disables.
+        max_gaussians: growth stops at this many Gaussians (the highest gradients win); a CPU-budget bound, not in
+            3DGS.
+    """
+
+    grad_threshold: float = 2e-4
+    clone_scale: float = 0.01
+    prune_opacity: float = 0.005
+    prune_scale: float = 0.1
+    split_factor: float = 1.6
+    start: int = 100
+    stop: int = 1000
+    every: int = 50
+    reset_every: int = 500
+    max_gaussians: int = 30_000
+
+
+@dataclass
+class LoopConfig:
+    """The co-refinement loop (paper section 3.3; clip settings of appendix A.3).
+
+    Attributes:
+        iterations_initial: steps on the K real views before the first round (the paper trains 7k steps first).
+        rounds: restoration rounds.
+        iterations_per_round: steps after each round's restoration.
+        clips_per_round: clips rendered and restored per round (the paper renders two).
+        clip_frames: frames per clip (paper: 49 at 480x720; CPU: 13).
+        lambda_pseudo_start: weight of the pseudo-view loss at the first co-refinement step.
+        lambda_pseudo_end: its weight at the last step; ``lambda_pseudo(t)`` follows a cosine from start to end over
+            all co-refinement steps (the paper anneals it without giving the schedule: early rounds need the
+            pseudo-views for coverage, later the real views should dominate so restoration artefacts are not baked
+            in).
+        lambda_ssim: the SSIM weight of L_photo = (1 - l) L1 + l (1 - SSIM) (paper, 3DGS: 0.2).
+        use_v2g: add the V2G term (``--no-v2g`` sets False: the same pipeline, seeds, trajectories and pseudo-view
+            draws without it).
+        checkpoint_every: also write a checkpoint every this many steps (0: only at phase and round ends).
+        background: the background colour of renders (3 floats in [0, 1]).
+    """
+
+    iterations_initial: int = 600
+    rounds: int = 2
+    iterations_per_round: int = 450
+    clips_per_round: int = 2
+    clip_frames: int = 13
+    lambda_pseudo_start: float = 0.5
+    lambda_pseudo_end: float = 0.1
+    lambda_ssim: float = 0.2
+    use_v2g: bool = True
+    checkpoint_every: int = 200
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class PipelineConfig:
+    """Everything a run needs besides the data: see the nested configs.
+
+    Attributes:
+        seed: seeds every random draw of the pipeline (initialisation, view sampling, splits of Gaussians); CPU runs
+            with the same seed and config are bitwise reproducible.
+        init: :class:`InitConfig`.
+        optim: :class:`OptimConfig`.
+        densify: :class:`DensifyConfig`.
+        loop: :class:`LoopConfig`.
+    """
+
+    seed: int = 0
+    init: InitConfig = field(default_factory=InitConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    densify: DensifyConfig = field(default_factory=DensifyConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def total_iterations(self) -> int:
+        """All training steps: the initial phase plus every round."""
+        return self.loop.iterations_initial + self.loop.rounds * self.loop.iterations_per_round
+
+    def set_total_iterations(self, n: int) -> None:
+        """Rescale the initial phase and the rounds so that they add up to ``n`` steps, keeping their proportions.
+
+        Density control and the SH schedule scale by the same factor, so ``--iterations`` stretches the schedule
+        instead of cutting it off.
+
+        Raises:
+            ConfigError: ``n`` is too small to give every phase at least one step.
+        """
+        phases = 1 + self.loop.rounds
+        if n < phases:
+            raise ConfigError(
+                f"PipelineConfig.set_total_iterations: expected at least {phases} iterations (one per phase: the "
+                f"initial training and {self.loop.rounds} rounds), got {n}.",
+                expected=f">= {phases}",
+                actual=n,
+            )
+        factor = n / self.total_iterations
+        per_round = max(1, int(round(self.loop.iterations_per_round * factor)))
+        self.loop.iterations_per_round = per_round
+        self.loop.iterations_initial = max(1, n - self.loop.rounds * per_round)
+        d = self.densify
+        d.start = int(round(d.start * factor))
+        d.stop = int(round(d.stop * factor))
+        d.every = max(1, int(round(d.every * factor)))
+        d.reset_every = int(round(d.reset_every * factor))
+        self.optim.sh_degree_every = max(1, int(round(self.optim.sh_degree_every * factor)))
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`~v2g.errors.ConfigError` naming the first value out of its range."""
+        checks: list[tuple[str, Any, bool, str]] = [
+            ("init.method", self.init.method, self.init.method in ("sfm-train", "sfm-all", "random"),
+             "'sfm-train', 'sfm-all' or 'random'"),
+            ("init.min_views", self.init.min_views, self.init.min_views >= 1, ">= 1"),
+            ("init.max_points", self.init.max_points, self.init.max_points >= 1, ">= 1"),
+            ("init.random_points", self.init.random_points, self.init.random_points >= 1, ">= 1"),
+            ("init.opacity", self.init.opacity, 0.0 < self.init.opacity < 1.0, "in (0, 1)"),
+            ("init.knn", self.init.knn, self.init.knn >= 1, ">= 1"),
+            ("init.scale_max", self.init.scale_max, 0.0 < self.init.scale_min <= self.init.scale_max,
+             "> init.scale_min > 0"),
+            ("optim.sh_degree", self.optim.sh_degree, self.optim.sh_degree in (0, 1, 2, 3), "0, 1, 2 or 3"),
+            ("optim.means_lr_final", self.optim.means_lr_final,
+             0.0 < self.optim.means_lr_final <= self.optim.means_lr_init, "in (0, optim.means_lr_init]"),
+            ("optim.sh_degree_every", self.optim.sh_degree_every, self.optim.sh_degree_every >= 1, ">= 1"),
+            ("densify.every", self.densify.every, self.densify.every >= 1, ">= 1"),
+            ("densify.reset_every", self.densify.reset_every, self.densify.reset_every >= 0, ">= 0"),
+            ("densify.split_factor", self.densify.split_factor, self.densify.split_factor > 1.0, "> 1"),
+            ("densify.max_gaussians", self.densify.max_gaussians, self.densify.max_gaussians >= 1, ">= 1"),
+            ("loop.iterations_initial", self.loop.iterations_initial, self.loop.iterations_initial >= 1, ">= 1"),
+            ("loop.rounds", self.loop.rounds, self.loop.rounds >= 0, ">= 0"),
+            ("loop.iterations_per_round", self.loop.iterations_per_round, self.loop.iterations_per_round >= 1,
+             ">= 1"),
+            ("loop.clips_per_round", self.loop.clips_per_round, self.loop.clips_per_round >= 1, ">= 1"),
+            ("loop.clip_frames", self.loop.clip_frames, self.loop.clip_frames >= 3, ">= 3 (V2G pairs use stride 2)"),
+            ("loop.lambda_ssim", self.loop.lambda_ssim, 0.0 <= self.loop.lambda_ssim <= 1.0, "in [0, 1]"),
+            ("loop.lambda_pseudo_start", self.loop.lambda_pseudo_start, self.loop.lambda_pseudo_start >= 0.0,
+             ">= 0"),
+            ("loop.lambda_pseudo_end", self.loop.lambda_pseudo_end, self.loop.lambda_pseudo_end >= 0.0, ">= 0"),
+            ("loop.checkpoint_every", self.loop.checkpoint_every, self.loop.checkpoint_every >= 0, ">= 0"),
+            ("loop.background", self.loop.background,
+             len(self.loop.background) == 3 and all(0.0 <= float(c) <= 1.0 for c in self.loop.background),
+             "three floats in [0, 1]"),
+        ]
+        for name, value, ok, expected in checks:
+            if not ok:
+                raise ConfigError(
+                    f"PipelineConfig: expected {name} {expected}, got {value!r}.", expected=expected, actual=value
+                )
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable nested dict (tuples become lists)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PipelineConfig:
+        """Rebuild a config from :meth:`to_dict` output.
+
+        Raises:
+            ConfigError: an unknown key (for example a config written by another version), naming it.
+        """
+        sections = {"init": InitConfig, "optim": OptimConfig, "densify": DensifyConfig, "loop": LoopConfig}
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key in sections:
+                sub = sections[key]
+                known = {f.name for f in dataclasses.fields(sub)}
+                unknown = sorted(set(value) - known)
+                if unknown:
+                    raise ConfigError(
+                        f"PipelineConfig.from_dict: unknown key(s) {unknown} in section {key!r}; known: "
+                        f"{sorted(known)}.",
+                        expected=sorted(known),
+                        actual=unknown,
+                    )
+                if "background" in value:
+                    value = {**value, "background": tuple(value["background"])}
+                kwargs[key] = sub(**value)
+            elif key == "seed":
+                kwargs[key] = int(value)
+            else:
+                raise ConfigError(
+                    f"PipelineConfig.from_dict: unknown key {key!r}; known: ['seed', {', '.join(map(repr, sections))}].",
+                    expected=["seed", *sections],
+                    actual=key,
+                )
+        return cls(**kwargs)
+
+
+def lambda_pseudo(step: int, cfg: LoopConfig) -> float:
+    """The pseudo-view weight at co-refinement step ``step`` (0 = the first step after the first restoration).
+
+    A cosine from ``cfg.lambda_pseudo_start`` to ``cfg.lambda_pseudo_end`` over the ``rounds * iterations_per_round``
+    co-refinement steps; constant at the end value afterwards.
+    """
+    total = max(1, cfg.rounds * cfg.iterations_per_round - 1)
+    t = min(max(step, 0), total) / total
+    return cfg.lambda_pseudo_end + 0.5 * (cfg.lambda_pseudo_start - cfg.lambda_pseudo_end) * (1.0 + math.cos(math.pi * t))

@@ -1,0 +1,69 @@
+"""PipelineConfig: JSON round trip, validation, schedule rescaling, the lambda_pseudo annealing."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from v2g.errors import ConfigError
+from v2g.reference_pipelines.config import LoopConfig, PipelineConfig, lambda_pseudo
+
+
+def test_json_round_trip_keeps_every_value() -> None:
+    cfg = PipelineConfig(seed=7)
+    cfg.loop.background = (1.0, 0.5, 0.0)
+    cfg.densify.grad_threshold = 3e-4
+    back = PipelineConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert back == cfg
+    assert isinstance(back.loop.background, tuple)
+
+
+def test_from_dict_rejects_unknown_keys() -> None:
+    with pytest.raises(ConfigError, match="unknown key 'sed'"):
+        PipelineConfig.from_dict({"sed": 1})
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['lr'\] in section 'optim'"):
+        PipelineConfig.from_dict({"optim": {"lr": 1.0}})
+
+
+@pytest.mark.parametrize(
+    ("section", "name", "value", "match"),
+    [
+        ("init", "method", "sfm", "init.method 'sfm-train', 'sfm-all' or 'random', got 'sfm'"),
+        ("init", "opacity", 1.0, r"init.opacity in \(0, 1\)"),
+        ("optim", "sh_degree", 4, "optim.sh_degree 0, 1, 2 or 3"),
+        ("loop", "clip_frames", 2, "loop.clip_frames >= 3"),
+        ("loop", "background", (0.0, 2.0, 0.0), "loop.background three floats"),
+        ("densify", "split_factor", 1.0, "densify.split_factor > 1"),
+    ],
+)
+def test_validate_names_the_bad_value(section: str, name: str, value: object, match: str) -> None:
+    cfg = PipelineConfig()
+    setattr(getattr(cfg, section), name, value)
+    with pytest.raises(ConfigError, match=match):
+        cfg.validate()
+
+
+def test_set_total_iterations_keeps_proportions() -> None:
+    cfg = PipelineConfig()
+    base = PipelineConfig()
+    cfg.set_total_iterations(base.total_iterations // 2)
+    assert cfg.total_iterations == base.total_iterations // 2
+    assert cfg.loop.iterations_per_round == round(base.loop.iterations_per_round / 2)
+    assert cfg.densify.stop == round(base.densify.stop / 2)
+    assert cfg.densify.every == round(base.densify.every / 2)
+    with pytest.raises(ConfigError, match="expected at least 3 iterations"):
+        cfg.set_total_iterations(2)
+
+
+def test_lambda_pseudo_cosine_from_start_to_end() -> None:
+    loop = LoopConfig(rounds=1, iterations_per_round=101, lambda_pseudo_start=0.5, lambda_pseudo_end=0.1)
+    last = 100
+    assert lambda_pseudo(0, loop) == pytest.approx(0.5)
+    assert lambda_pseudo(last, loop) == pytest.approx(0.1)
+    assert lambda_pseudo(last // 2, loop) == pytest.approx(0.3)
+    assert lambda_pseudo(10 * last, loop) == pytest.approx(0.1)
+    values = [lambda_pseudo(t, loop) for t in range(last + 1)]
+    assert all(a >= b for a, b in zip(values, values[1:]))
+    assert math.isclose(values[25], 0.1 + 0.2 * (1 + math.cos(math.pi * 25 / last)))
