@@ -28,6 +28,7 @@ from .conditions import (
     endpoint_correspondences,
     latent_frame_indices,
 )
+from .config import G2VConfig
 from .model import G2VModel
 from .ref_attention import DinoReferenceEncoder
 
@@ -61,7 +62,7 @@ class G2VPipeline:
     """All G2V inference components.
 
     Attributes:
-        model: the :class:`G2VModel`.
+        model: the :class:`G2VModel` (None in a pipeline that only builds training data).
         vae: ``AutoencoderKLCogVideoX``.
         scheduler: ``CogVideoXDDIMScheduler`` (v-prediction).
         dino: the frozen :class:`DinoReferenceEncoder`.
@@ -75,7 +76,7 @@ class G2VPipeline:
         offload: keep components on the CPU except while they run.
     """
 
-    model: G2VModel
+    model: G2VModel | None
     vae: nn.Module
     scheduler: Any
     dino: DinoReferenceEncoder
@@ -99,6 +100,8 @@ class G2VPipeline:
     def place(self) -> G2VPipeline:
         """Move the components to ``device``/``dtype`` (only the model's trunk when ``offload``)."""
         for m in (self.model, self.vae, self.dino):
+            if m is None:
+                continue
             m.to(dtype=self.dtype)
             m.to("cpu" if self.offload else self.device)
         return self
@@ -144,7 +147,7 @@ class G2VPipeline:
         else:
             mono, is_disp = depths, False
         flows = adjacent_flows(frames, self.teacher)
-        c = self.model.config
+        c = self.model.config if self.model is not None else G2VConfig()
         cond = build_flow_geometry(depths, mono, flows, alphas, mono_is_disparity=is_disp,
                                    rel_scale=c.depth_rel_scale, alpha_min=c.depth_alpha_min, flow_norm_px=c.flow_norm_px)
         with self._on_device(self.dino) as dino:
@@ -157,7 +160,8 @@ class G2VPipeline:
         return out
 
     def grid_hw(self, image_hw: tuple[int, int]) -> tuple[int, int]:
-        s = 8 * self.model.patch_size
+        """The DiT token grid of an image size (VAE x8, then the transformer's patch; 2 without a model)."""
+        s = 8 * (self.model.patch_size if self.model is not None else 2)
         return image_hw[0] // s, image_hw[1] // s
 
     # --------------------------------------------------------------------------------------------- sampling
