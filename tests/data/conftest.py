@@ -66,3 +66,11 @@ def make_tiny_scene(root: Path, n: int = 10, width: int = 40, height: int = 30, 
 def tiny_scene(tmp_path):
     root = tmp_path / "scene"
     return root, make_tiny_scene(root, depth=True)
+
+
+@pytest.fixture(scope="session")
+def demo_root(tmp_path_factory):
+    """The demo scene, generated once per test session into a temporary cache."""
+    from v2g.reference_pipelines.demo_scene.generate import ensure_demo_scene
+
+    return ensure_demo_scene(tmp_path_factory.mktemp("v2g_cache"))
