@@ -277,3 +277,26 @@ class TestGeoAvg:
     def test_missing_metric(self):
         with pytest.raises(ConfigError, match="metric 'delta3' missing from metrics"):
             geo_avg({k: v for k, v in _BASE.items() if k != "delta3"}, _BASE)
+
+
+def test_end_to_end_two_methods_on_analytic_scene():
+    # Fronto-parallel plane z = 2 seen by two cameras (bilinear sampling of a constant map is exact): a perfect
+    # render and one 10 % too far. AbsRel 0 vs 0.1; Geo. Avg of perfect over scaled: 1 for the five error metrics
+    # (m = 0), 0 for the deltas (both 1) -> 5 / 8.
+    from v2g.eval import track_visibility
+
+    K = intrinsics(20.0, 20.0, 8.0, 6.0).expand(2, 3, 3)
+    w2c = torch.eye(4, dtype=D64).repeat(2, 1, 1)
+    w2c[1, 0, 3] = -0.1
+    depth = torch.full((2, 1, 12, 16), 2.0, dtype=D64)
+    alpha = torch.ones_like(depth)
+    g = torch.Generator().manual_seed(0)
+    pts = torch.cat([torch.rand(40, 2, generator=g, dtype=D64) * 1.2 - 0.6, torch.full((40, 1), 2.0, dtype=D64)], 1)
+    vis = track_visibility(torch.arange(40).repeat(2), torch.arange(2).repeat_interleave(40), 40, [0, 1])
+    perfect = sample_sparse_depth(pts, K, w2c, depth, alpha, visible=vis)
+    scaled = sample_sparse_depth(pts, K, w2c, depth * 1.1, alpha, visible=vis)
+    res = add_geo_avg(pooled_depth_metrics({"scaled": [scaled], "perfect": [perfect]}), baseline="scaled")
+    assert res["perfect"]["abs_rel"] == pytest.approx(0.0, abs=1e-12)
+    assert res["scaled"]["abs_rel"] == pytest.approx(0.1)
+    assert res["perfect"]["num_points"] == res["scaled"]["num_points"] > 40
+    assert res["perfect"]["geo_avg"] == pytest.approx(5 / 8)

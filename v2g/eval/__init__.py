@@ -11,6 +11,7 @@ extra) and imported lazily. ``import v2g`` does not import this subpackage.
   :func:`shared_error_scale`, :func:`reprojection_heatmap`, :func:`save_png`;
 - T&T F-score: :func:`tnt_fscore`, :func:`precision_recall_fscore`, :func:`voxel_downsample`,
   :func:`refine_alignment`, :func:`fuse_tsdf`, :func:`surface_fscore`;
+- SfM track tables: :func:`track_visibility`, :func:`shared_observations`;
 - tables: :func:`metrics_table`, :func:`write_metrics_table`.
 
 See ``docs/evaluation.md`` for every definition and the choices made where the paper is vague.
@@ -59,6 +60,7 @@ from v2g.eval.reprojection import (
 )
 from v2g.eval.surface import fuse_tsdf, open3d_intrinsic, surface_fscore
 from v2g.eval.table import format_cell, metrics_table, write_metrics_table
+from v2g.eval.tracks import shared_observations, track_visibility
 
 __all__ = sorted(
     [
@@ -103,10 +105,12 @@ __all__ = sorted(
         "sample_sparse_depth",
         "save_png",
         "shared_error_scale",
+        "shared_observations",
         "ssim",
         "surface_fscore",
         "tnt_fscore",
         "track_reprojection_error",
+        "track_visibility",
         "transform_points",
         "voxel_downsample",
         "write_metrics_table",
