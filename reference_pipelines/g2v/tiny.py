@@ -14,7 +14,7 @@ from torch import nn
 from ._deps import require
 from .config import G2VConfig
 
-__all__ = ["TinySpec", "tiny_depth_model", "tiny_dino", "tiny_scheduler", "tiny_transformer", "tiny_vae"]
+__all__ = ["TinySpec", "shift_teacher", "tiny_pipeline", "tiny_depth_model", "tiny_dino", "tiny_scheduler", "tiny_transformer", "tiny_vae"]
 
 
 @dataclass(frozen=True)
@@ -117,3 +117,35 @@ def tiny_depth_model(seed: int = 0) -> nn.Module:
         head_hidden_size=8, patch_size=14,
     )
     return transformers.DepthAnythingForDepthEstimation(cfg).eval()
+
+
+def shift_teacher(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """A stand-in FlowTeacher for tests: a constant one-pixel flow to the right."""
+    f = torch.zeros(a.shape[0], 2, *a.shape[-2:], dtype=a.dtype, device=a.device)
+    f[:, 0] = 1.0
+    return f
+
+
+def tiny_pipeline(spec: TinySpec = TinySpec(), *, with_depth: bool = True, open_gates: float = 0.2, teacher=None):
+    """A complete random-weight :class:`G2VPipeline` of the tiny sizes (the prompt encoder maps a prompt to fixed
+    random states; prompts with the quality suffix get the opposite sign of the negative prompt's)."""
+    from .mono_depth import TransformersDepthProvider
+    from .model import G2VModel
+    from .pipeline import PROMPT_SUFFIX, G2VPipeline
+    from .ref_attention import DinoReferenceEncoder
+
+    cfg = G2VConfig.tiny()
+    model = G2VModel(tiny_transformer(spec), cfg).eval()
+    with torch.no_grad():  # open the gates so the conditions take part
+        for blk in model.transformer.transformer_blocks:
+            for name in ("flow_gamma", "ref_gate", "alpha_local", "alpha_conf"):
+                getattr(blk, name).fill_(open_gates)
+    dino = DinoReferenceEncoder(tiny_dino(cfg), image_hw=cfg.dino_hw)
+    depth = TransformersDepthProvider(tiny_depth_model(), input_size=56) if with_depth else None
+    txt = torch.randn(1, spec.text_len, spec.text_dim, generator=torch.Generator().manual_seed(0))
+
+    def encode_prompt(prompts: list[str]) -> torch.Tensor:
+        sign = 1.0 if prompts[0].endswith(PROMPT_SUFFIX) else -1.0
+        return txt.expand(len(prompts), -1, -1) * sign
+
+    return G2VPipeline(model, tiny_vae(spec), tiny_scheduler(), dino, teacher or shift_teacher, encode_prompt, depth)

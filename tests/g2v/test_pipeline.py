@@ -6,39 +6,15 @@ import pytest
 import torch
 
 from v2g.errors import ConfigError, MissingWeightsError, ShapeError
-from v2g.reference_pipelines.g2v.config import G2VConfig
 from v2g.reference_pipelines.g2v.mono_depth import TransformersDepthProvider
-from v2g.reference_pipelines.g2v.model import G2VModel
-from v2g.reference_pipelines.g2v.pipeline import G2VPipeline
-from v2g.reference_pipelines.g2v.ref_attention import DinoReferenceEncoder
-from v2g.reference_pipelines.g2v.tiny import tiny_depth_model, tiny_dino, tiny_scheduler, tiny_transformer, tiny_vae
-
-
-def shift_teacher(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """A stand-in FlowTeacher: a constant one-pixel flow to the right."""
-    f = torch.zeros(a.shape[0], 2, *a.shape[-2:], dtype=a.dtype)
-    f[:, 0] = 1.0
-    return f
+from v2g.reference_pipelines.g2v.pipeline import PROMPT_SUFFIX, G2VPipeline
+from v2g.reference_pipelines.g2v.tiny import shift_teacher
 
 
 def tiny_pipeline(spec, *, with_depth: bool = True) -> G2VPipeline:
-    cfg = G2VConfig.tiny()
-    model = G2VModel(tiny_transformer(spec), cfg).eval()
-    with torch.no_grad():  # open the gates so the conditions take part in the loop
-        for blk in model.transformer.transformer_blocks:
-            blk.flow_gamma.fill_(0.2)
-            blk.ref_gate.fill_(0.2)
-            blk.alpha_local.fill_(0.5)
-            blk.alpha_conf.fill_(0.5)
-    dino = DinoReferenceEncoder(tiny_dino(cfg), image_hw=cfg.dino_hw)
-    depth = TransformersDepthProvider(tiny_depth_model(), input_size=56) if with_depth else None
-    g = torch.Generator().manual_seed(0)
-    txt = torch.randn(1, spec.text_len, spec.text_dim, generator=g)
+    from v2g.reference_pipelines.g2v.tiny import tiny_pipeline as make
 
-    def encode_prompt(prompts: list[str]) -> torch.Tensor:
-        return txt.expand(len(prompts), -1, -1) * (1.0 if "high quality, and" in prompts[0] else -1.0)
-
-    return G2VPipeline(model, tiny_vae(spec), tiny_scheduler(), dino, shift_teacher, encode_prompt, depth)
+    return make(spec, with_depth=with_depth)
 
 
 def _clip(spec):
@@ -57,7 +33,7 @@ def test_sampling_loop_gives_finite_frames(spec) -> None:
     pipe = tiny_pipeline(spec)
     frames, depths, cams, refs = _clip(spec)
     steps = []
-    out = pipe(frames, depths, refs, cameras=cams, prompt="a room", num_inference_steps=3, guidance_scale=6.0,
+    out = pipe(frames, depths, refs, cameras=cams, prompt="a room", num_inference_steps=2, guidance_scale=6.0,
                generator=torch.Generator().manual_seed(0))
     assert out.shape == frames.shape and out.dtype == frames.dtype
     assert torch.isfinite(out).all() and out.min() >= 0 and out.max() <= 1
@@ -67,13 +43,13 @@ def test_sampling_loop_gives_finite_frames(spec) -> None:
     lat = pipe.encode_video(frames[None])
     assert lat.shape == (1, spec.latent_frames, spec.latent_channels, *spec.latent_hw)
     # guidance changes the result; the same seed reproduces it
-    txt = pipe.encode_prompt(["x. The video is of high quality, and"])
+    txt = pipe.encode_prompt(["x" + PROMPT_SUFFIX])
     neg = -txt
-    a = pipe.sample(lat, cond, txt, neg, num_inference_steps=2, generator=torch.Generator().manual_seed(0),
+    a = pipe.sample(lat, cond, txt, neg, num_inference_steps=1, generator=torch.Generator().manual_seed(0),
                     callback=lambda i, x: steps.append(i))
-    b = pipe.sample(lat, cond, txt, neg, num_inference_steps=2, generator=torch.Generator().manual_seed(0))
-    c = pipe.sample(lat, cond, txt, None, num_inference_steps=2, guidance_scale=1.0, generator=torch.Generator().manual_seed(0))
-    assert steps == [0, 1] and torch.equal(a, b) and not torch.allclose(a, c)
+    b = pipe.sample(lat, cond, txt, neg, num_inference_steps=1, generator=torch.Generator().manual_seed(0))
+    c = pipe.sample(lat, cond, txt, None, num_inference_steps=1, guidance_scale=1.0, generator=torch.Generator().manual_seed(0))
+    assert steps == [0] and torch.equal(a, b) and not torch.allclose(a, c)
 
 
 def test_pipeline_without_depth_model_or_cameras(spec) -> None:

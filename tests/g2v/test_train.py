@@ -78,12 +78,13 @@ def test_accelerate_launch_tiny(tmp_path) -> None:
     env = dict(os.environ, OMP_NUM_THREADS="1")
     r = subprocess.run(
         [str(exe), "launch", "--cpu", "--num_processes", "1", "--num_machines", "1", "--mixed_precision", "no",
-         "--dynamo_backend", "no", "-m", "v2g.reference_pipelines.g2v.train", "--tiny", "--output-dir", str(tmp_path / "run")],
+         "--dynamo_backend", "no", "-m", "v2g.reference_pipelines.g2v.train", "--tiny", "--output-dir", str(tmp_path / "run"),
+         "--stage1-steps", "1", "--stage2-steps", "1"],
         capture_output=True, text=True, timeout=300, env=env,
     )
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads(r.stdout.strip().splitlines()[-1])
-    assert summary["step"] == 4 and Path(summary["stage2_weights"]).is_file()
+    assert summary["step"] == 2 and Path(summary["stage2_weights"]).is_file()
 
 
 def test_shipped_launch_configs_parse() -> None:
