@@ -203,6 +203,8 @@ def ellipse_trajectory(
     height_decay: float = 0.5,
     min_radius_ratio: float = 0.25,
     start_angle: float | None = None,
+    arc: str = "full",
+    full_circle_gap: float = math.radians(90.0),
     up: Any = None,
 ) -> Trajectory:
     """A closed data-adaptive ellipse through ``num_frames`` poses (see the module docstring).
@@ -216,7 +218,12 @@ def ellipse_trajectory(
         height_variation: amplitude of the height wave in round 0, as a fraction of the mean radius.
         height_decay: factor applied to the amplitude per round (in [0, 1]).
         min_radius_ratio: the minor radius is at least this fraction of the major one (collinear cameras).
-        start_angle: angle (radians, from e1 towards e2) of frame 0; default: the first input camera's angle.
+        start_angle: angle (radians, from e1 towards e2) of frame 0 for ``arc="full"``; default: the first input
+            camera's angle.
+        arc: ``"full"`` (the whole ellipse: 360-degree captures) or ``"covered"`` (only the angular range the input
+            cameras cover, swept back and forth with a per-round phase as in :func:`pca_circle_trajectory`; for
+            front-facing or partial captures, where the far side of the ellipse would leave the scene).
+        full_circle_gap: with ``arc="covered"``, a largest camera gap below this still gives the full loop.
         up: world up (3,), default :func:`camera_up`.
 
     Raises:
@@ -232,8 +239,13 @@ def ellipse_trajectory(
     fr = orbit_frame(w2c, up)
     a, b = fr["radii"].numpy()
     b = max(b, min_radius_ratio * a)
-    theta0 = _angles(w2c, fr)[0] if start_angle is None else start_angle
-    theta = theta0 + 2 * np.pi * np.arange(num_frames) / num_frames
+    if arc == "covered":
+        theta = _coverage_angles(_angles(w2c, fr), num_frames, round_index, full_circle_gap)
+    elif arc == "full":
+        theta0 = _angles(w2c, fr)[0] if start_angle is None else start_angle
+        theta = theta0 + 2 * np.pi * np.arange(num_frames) / num_frames
+    else:
+        raise ConfigError(f"ellipse_trajectory: expected arc 'full' or 'covered', got {arc!r}.", actual=arc)
     amp = (-1) ** round_index * height_variation * 0.5 * (a + b) * height_decay**round_index
     eye = _ellipse_points(fr, a, b, theta, amp)
     return Trajectory(_mean_K(K, num_frames), look_at(eye, fr["center"], fr["up"]), {}, "ellipse", round_index)
@@ -284,20 +296,27 @@ def pca_circle_trajectory(
     e2 = np.cross(n, e1)
     rel = o - m
     r = float(np.median(np.linalg.norm(rel - (rel @ n)[:, None] * n, axis=1)))
-    phi = np.sort(np.mod(np.arctan2(rel @ e2, rel @ e1), 2 * np.pi))
+    theta = _coverage_angles(np.arctan2(rel @ e2, rel @ e1), num_frames, round_index, full_circle_gap)
+    eye = m + r * (np.cos(theta)[:, None] * e1 + np.sin(theta)[:, None] * e2)
+    target = optical_axes_center(w2c).numpy()
+    return Trajectory(_mean_K(K, num_frames), look_at(eye, target, n), {}, "pca_circle", round_index)
+
+
+def _coverage_angles(phi: np.ndarray, num_frames: int, round_index: int, full_circle_gap: float) -> np.ndarray:
+    """Frame angles within the cameras' angular coverage (angles ``phi``), phase moved by golden steps per round.
+
+    Full loop when the largest gap between neighbouring camera angles is below ``full_circle_gap``; otherwise a
+    smooth back-and-forth sweep ``lo + span (1 - cos(2 pi (s + phase))) / 2`` over the covered arc.
+    """
+    phi = np.sort(np.mod(phi, 2 * np.pi))
     gaps = np.diff(np.concatenate([phi, phi[:1] + 2 * np.pi]))
     k = int(np.argmax(gaps))
     phase = np.mod(round_index * _GOLDEN, 1.0)
     s = np.arange(num_frames) / num_frames
     if gaps[k] < full_circle_gap:
-        theta = phi[0] + 2 * np.pi * (s + phase)
-    else:  # covered arc = the complement of the largest gap: from phi[k+1] counter-clockwise to phi[k]
-        lo = phi[(k + 1) % len(phi)]
-        span = 2 * np.pi - gaps[k]
-        theta = lo + span * (1 - np.cos(2 * np.pi * (s + phase))) / 2
-    eye = m + r * (np.cos(theta)[:, None] * e1 + np.sin(theta)[:, None] * e2)
-    target = optical_axes_center(w2c).numpy()
-    return Trajectory(_mean_K(K, num_frames), look_at(eye, target, n), {}, "pca_circle", round_index)
+        return phi[0] + 2 * np.pi * (s + phase)
+    lo = phi[(k + 1) % len(phi)]  # the covered arc runs counter-clockwise from phi[k + 1] to phi[k]
+    return lo + (2 * np.pi - gaps[k]) * (1 - np.cos(2 * np.pi * (s + phase))) / 2
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:

@@ -44,6 +44,8 @@ __all__ = ["DEMO_VERSION", "demo_cameras", "demo_scene_dir", "ensure_demo_scene"
 DEMO_VERSION = 1
 ORACLE_SPEC = "v2g.reference_pipelines.demo_scene.oracle:demo_oracle"
 _UP = np.array([0.0, 0.0, 1.0])
+FOCAL_PER_WIDTH = 0.86
+NATIVE_WIDTH = 256
 
 
 def demo_scene_dir(cache_dir: str | os.PathLike | None = None) -> Path:
@@ -59,7 +61,7 @@ def demo_cameras(num_views: int = 28, width: int = 256, height: int = 192) -> tu
     eye = np.stack([target[0] + 3.4 * np.cos(phi), target[1] + 3.4 * np.sin(phi), 1.25 + 0.25 * np.sin(3 * phi)], 1)
     jitter = np.random.default_rng(1234).uniform(-0.15, 0.15, (num_views, 3)) * [1.0, 1.0, 0.5]
     w2c = look_at(eye, target + jitter, _UP).numpy()
-    f = 0.86 * width  # ~60 degrees horizontal field of view
+    f = FOCAL_PER_WIDTH * width  # ~60 degrees horizontal field of view
     K = np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
     return np.repeat(K[None], num_views, 0), w2c
 
@@ -112,7 +114,7 @@ def generate_demo_scene(
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "depth_gt").mkdir(exist_ok=True)
     K, w2c = demo_cameras(num_views, width, height)
-    rgb, depth = render_views(K, w2c, height, width)
+    rgb, depth = render_views(K, w2c, height, width, supersample=1)
     names = [f"view_{i:03d}.png" for i in range(num_views)]
     for i, name in enumerate(names):
         img = np.round(rgb[i] * 255.0).astype(np.uint8)[..., ::-1]

@@ -138,3 +138,13 @@ def test_oracle_shape_errors():
     with pytest.raises(ShapeError, match=r"expected K \(T, 3, 3\) and w2c \(T, 4, 4\)"):
         demo_oracle(np.eye(3), np.eye(4)[None], 4, 4)
     assert math.isfinite(float(demo_geometry().look_at.sum()))
+
+
+def test_oracle_at_half_resolution_matches_area_downscaled_images(demo_root):
+    small = read_colmap(demo_root, downscale=2)
+    K, w2c = small.K[[5]].double().numpy(), small.w2c[[5]].double().numpy()
+    rgb, depth = demo_oracle(K, w2c, small.height, small.width)
+    np.testing.assert_allclose(rgb[0].transpose(2, 0, 1), small.images[5].numpy(), atol=0.5 / 255 + 1e-4)
+    # depth from the pixel-centre ray; the min-pooled depth_gt agrees wherever a 2x2 block lies on one surface
+    agree = np.isclose(depth[0], small.depth_gt[5].numpy(), rtol=0.05)
+    assert agree.mean() > 0.9

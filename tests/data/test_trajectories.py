@@ -118,6 +118,18 @@ def test_pca_circle_stays_within_partial_coverage():
         assert float(ang.max() - ang.min()) > math.radians(100)
 
 
+def test_ellipse_covered_arc_stays_within_the_cameras():
+    K, w2c = ring(n=5, a=3.0, b=3.0, h=1.0, arc=math.radians(120), offset=math.radians(-60))
+    cam = torch.atan2(centres(w2c)[:, 1], centres(w2c)[:, 0])
+    for r in range(3):
+        o = centres(ellipse_trajectory(K, w2c, 30, round_index=r, arc="covered", up=UP).w2c)
+        ang = torch.atan2(o[:, 1], o[:, 0])
+        assert float(ang.min()) >= float(cam.min()) - 1e-9 and float(ang.max()) <= float(cam.max()) + 1e-9
+        assert float(ang.max() - ang.min()) > math.radians(100)
+    with pytest.raises(ConfigError, match="arc 'full' or 'covered'"):
+        ellipse_trajectory(K, w2c, arc="half")
+
+
 def test_gsfixer_clips_endpoints_are_references():
     K, w2c = ring(n=3, a=3.0, b=2.0, h=1.0, arc=math.radians(150), offset=-1.0)
     K = K.clone()

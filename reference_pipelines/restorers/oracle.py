@@ -1,0 +1,118 @@
+"""The ``oracle`` restorer: ground-truth frames at the clip's cameras, a stand-in for a perfect video model.
+
+It calls a scene oracle ``fn(K, w2c, height, width) -> (rgb, depth)`` with K (T, 3, 3) and w2c (T, 4, 4) float64
+numpy arrays in our conventions (OpenCV world-to-camera, pixel centres at j + 0.5) **in the dataset's own world
+frame** (the frame of its ``sparse/0``), returning ``rgb`` (T, H, W, 3) float32 in [0, 1] and ``depth`` (T, H, W)
+float32 camera z-depth (0 where empty). When the pipeline normalised the scene, pass the
+:class:`~v2g.reference_pipelines.data.scene.SceneNormalization` and the restorer maps the clip's cameras back
+before calling and the depth forward afterwards.
+
+Its output is ground truth: every result built on it must be labelled "oracle" (``RestoredClip.metadata["oracle"]``
+is True), because no real restorer knows the scene this well.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from v2g.errors import ConfigError, ShapeError
+
+from .protocol import ClipToRestore
+
+__all__ = ["OracleFn", "OracleRestorer", "call_oracle", "load_callable", "load_oracle"]
+
+OracleFn = Callable[[np.ndarray, np.ndarray, int, int], tuple[np.ndarray, np.ndarray]]
+DEMO_ORACLE = "v2g.reference_pipelines.demo_scene.oracle:demo_oracle"
+
+
+def load_oracle(spec: str) -> OracleFn:
+    """Import ``"package.module:callable"`` (``--oracle MODULE:CALLABLE``) and return the callable.
+
+    ``"demo"`` is short for the demo scene's ray caster.
+
+    Raises:
+        ConfigError: ``spec`` is not ``MODULE:CALLABLE``, the module cannot be imported, it has no such attribute,
+            or the attribute is not callable.
+    """
+    return load_callable(DEMO_ORACLE if spec == "demo" else spec, caller="load_oracle")
+
+
+def load_callable(spec: str, *, caller: str = "load_callable") -> Callable[..., Any]:
+    """Import ``"package.module:attr.path"`` and return it; errors name ``caller`` (see :func:`load_oracle`)."""
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ConfigError(f"{caller}: expected 'MODULE:CALLABLE' (e.g. {DEMO_ORACLE!r}), got {spec!r}.", actual=spec)
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as e:
+        raise ConfigError(
+            f"{caller}: cannot import module {module_name!r} from {spec!r} ({e}); is it on PYTHONPATH?", actual=spec
+        ) from e
+    obj: Any = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ConfigError(f"{caller}: module {module_name!r} has no attribute {attr!r}.", actual=spec)
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ConfigError(f"{caller}: {spec!r} is a {type(obj).__name__}, not a callable.", actual=spec)
+    return obj
+
+
+def call_oracle(fn: OracleFn, K: Tensor, w2c: Tensor, height: int, width: int) -> tuple[Tensor, Tensor]:
+    """Call an oracle and check its outputs; returns rgb (T, 3, H, W) and depth (T, 1, H, W) float32 tensors.
+
+    Raises:
+        ShapeError: the oracle returned arrays of the wrong shape.
+    """
+    T = int(K.shape[0])
+    rgb, depth = fn(K.detach().cpu().double().numpy(), w2c.detach().cpu().double().numpy(), int(height), int(width))
+    rgb, depth = np.asarray(rgb, np.float32), np.asarray(depth, np.float32)
+    if rgb.shape != (T, height, width, 3) or depth.shape != (T, height, width):
+        raise ShapeError(
+            f"oracle: expected rgb {(T, height, width, 3)} and depth {(T, height, width)}, "
+            f"got {rgb.shape} and {depth.shape}.",
+            expected=((T, height, width, 3), (T, height, width)),
+            actual=(rgb.shape, depth.shape),
+        )
+    rgb_t = torch.from_numpy(np.clip(rgb, 0.0, 1.0)).permute(0, 3, 1, 2).contiguous()
+    depth_t = torch.from_numpy(np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32))
+    return rgb_t, depth_t[:, None]
+
+
+class OracleRestorer:
+    """Ground-truth frames at the clip's cameras (see the module docstring).
+
+    Args:
+        oracle: a callable, a ``"MODULE:CALLABLE"`` string, or ``"demo"`` (default).
+        normalization: the scene normalisation the pipeline applied (None: the clip's cameras are in the dataset
+            frame).
+    """
+
+    name = "oracle"
+    is_oracle = True
+
+    def __init__(self, oracle: OracleFn | str = "demo", normalization: Any = None) -> None:
+        self.oracle = load_oracle(oracle) if isinstance(oracle, str) else oracle
+        if not callable(self.oracle):
+            raise ConfigError(f"OracleRestorer: expected a callable or 'MODULE:CALLABLE', got {type(oracle).__name__}.")
+        self.normalization = normalization
+
+    def restore_with_depth(self, clip: ClipToRestore) -> tuple[Tensor, Tensor]:
+        """Ground-truth frames (T, 3, H, W) and their true z-depth (T, 1, H, W), in the clip's (pipeline) frame."""
+        w2c = clip.w2c.double()
+        if self.normalization is not None:
+            w2c = self.normalization.w2c_to_dataset(w2c)
+        rgb, depth = call_oracle(self.oracle, clip.K, w2c, clip.height, clip.width)
+        if self.normalization is not None:
+            depth = depth * float(self.normalization.scale)
+        dev, dt = clip.frames.device, clip.frames.dtype
+        return rgb.to(dev, dt), depth.to(dev, clip.depths.dtype)
+
+    def restore(self, clip: ClipToRestore) -> Tensor:
+        """Ground-truth frames (T, 3, H, W) in [0, 1]."""
+        return self.restore_with_depth(clip)[0]
