@@ -2,35 +2,38 @@
 
 Three families, each a :class:`Trajectory` (K (T, 3, 3), w2c (T, 4, 4), which frames are real input views):
 
-- :func:`ellipse_trajectory` (Mip-NeRF 360 / Tanks and Temples): a data-adaptive ellipse around the point nearest
-  to all optical axes (least squares), in the plane orthogonal to the cameras' mean up direction; the radii come from
-  the spread of the camera centres about that point (principal axes of their second moments, scaled so that
-  cameras on a circle of radius r give radii r); a small height variation ``A_r sin(theta)`` along the up direction
-  whose amplitude ``height_variation * mean_radius * decay**round`` shrinks over restoration rounds and alternates
-  in sign (rounds look from slightly above, then below, ...).
-- :func:`pca_circle_trajectory` (CO3D / DL3DV): a circle in the dominant plane of the camera centres (PCA), centred
-  at their mean, radius = median distance of the centres from it (so it stays within the observed coverage), looking
-  at the optical-axes centre. When the cameras cover the full circle (largest angular gap < ``full_circle_gap``) it is
-  a loop whose start angle moves by the golden angle every round; otherwise it sweeps the covered arc back and forth
-  smoothly, with a phase that moves by the golden fraction every round. Frames never leave the covered arc.
-- :func:`gsfixer_clips` (GSFixer-style): for consecutive input views (ordered by their angle on the ellipse), a
-  clip that starts **exactly** at the first reference view, blends onto the ellipse arc between them, and ends
-  **exactly** at the second reference view; frames 0 and T - 1 are real views.
+- :func:`ellipse_trajectory` (Mip-NeRF 360 / Tanks and Temples): a data-adaptive ellipse around the point
+  nearest to all optical axes (least squares), in the plane orthogonal to the cameras' mean up direction; the
+  radii come from the spread of the camera centres about that point (principal axes of their second moments,
+  scaled so that cameras on a circle of radius r give radii r); a small height variation ``A_r sin(theta)``
+  along the up direction whose amplitude ``height_variation * mean_radius * decay**round`` shrinks over
+  restoration rounds and alternates in sign (rounds look from slightly above, then below, ...).
+- :func:`pca_circle_trajectory` (CO3D / DL3DV): a circle in the dominant plane of the camera centres (PCA),
+  centred at their mean, radius = median distance of the centres from it (so it stays within the observed
+  coverage), looking at the optical-axes centre. When the cameras cover the full circle (largest angular gap <
+  ``full_circle_gap``) it is a loop whose start angle moves by the golden angle every round; otherwise it
+  sweeps the covered arc back and forth smoothly, with a phase that moves by the golden fraction every round.
+  Frames never leave the covered arc.
+- :func:`gsfixer_clips` (GSFixer-style): for consecutive input views (ordered by their angle on the ellipse),
+  a clip that starts **exactly** at the first reference view, blends onto the ellipse arc between them, and
+  ends **exactly** at the second reference view; frames 0 and T - 1 are real views.
 
 All orientations look at the orbit centre with one consistent up vector (the mean of the input cameras' up
-directions, ``-R[1]`` in OpenCV axes), except where a GSFixer clip blends from/to a real view's own rotation (slerp).
+directions, ``-R[1]`` in OpenCV axes), except where a GSFixer clip blends from/to a real view's own rotation
+(slerp).
 
 Convention:
-    - ``w2c`` (N, 4, 4) world-to-camera, OpenCV axes; ``K`` (N, 3, 3) pixels (j + 0.5 pixel centres). Input and
-      output tensors are float64 on the CPU (trajectories are a few dozen poses; callers cast).
+    - ``w2c`` (N, 4, 4) world-to-camera, OpenCV axes; ``K`` (N, 3, 3) pixels (j + 0.5 pixel centres). Input
+      and output tensors are float64 on the CPU (trajectories are a few dozen poses; callers cast).
     - Clip length ``num_frames`` is 49 by default (the paper's clips); CPU runs pass fewer.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -61,8 +64,8 @@ class Trajectory:
     Attributes:
         K: (T, 3, 3) float64 intrinsics in pixels (for the input cameras' resolution).
         w2c: (T, 4, 4) float64 world-to-camera.
-        references: frame index -> index of the input camera whose pose that frame equals exactly (GSFixer clips:
-            {0: i, T - 1: j}); empty for the ellipse and circle.
+        references: frame index -> index of the input camera whose pose that frame equals exactly (GSFixer
+            clips: {0: i, T - 1: j}); empty for the ellipse and circle.
         kind: ``"ellipse"``, ``"pca_circle"`` or ``"gsfixer"``.
         round_index: the restoration round the path was made for.
     """
@@ -97,7 +100,7 @@ def _check_frames(num_frames: int, fn: str) -> None:
 
 
 def look_at(eye: Any, target: Any, up: Any) -> Tensor:
-    """World-to-camera (OpenCV axes) of cameras at ``eye`` looking at ``target``; image up is ``up`` projected.
+    """World-to-camera (OpenCV axes) of cameras at ``eye`` looking at ``target``, image up along ``up``.
 
     Args:
         eye: (..., 3) camera centres.
@@ -116,7 +119,9 @@ def look_at(eye: Any, target: Any, up: Any) -> Tensor:
     x = np.cross(z, np.broadcast_to(up, z.shape))
     nx = np.linalg.norm(x, axis=-1, keepdims=True)
     if (nz < 1e-12).any() or (nx < 1e-9 * nz * np.linalg.norm(up)).any():
-        raise ConfigError("look_at: a camera looks along its up vector or at its own centre; pick another up/target.")
+        raise ConfigError(
+            "look_at: a camera looks along its up vector or at its own centre; pick another up/target."
+        )
     z, x = z / nz, x / nx
     y = np.cross(z, x)
     R = np.stack([x, y, z], axis=-2)
@@ -135,9 +140,10 @@ def _centres_axes(w2c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def optical_axes_center(w2c: Any, *, ridge: float = 1e-6) -> Tensor:
     """(3,) the point with the least summed squared distance to all optical axes (lines through the centres).
 
-    Solves ``sum_i (I - a_i a_i^T) c = sum_i (I - a_i a_i^T) o_i`` exactly when the system is well conditioned;
-    when the axes are (nearly) parallel (smallest eigenvalue below ``ridge`` x the largest) it is singular, and a
-    ridge term pulling towards the mean camera centre (weight ``ridge`` x the trace) picks the solution nearest to it.
+    Solves ``sum_i (I - a_i a_i^T) c = sum_i (I - a_i a_i^T) o_i`` exactly when the system is well
+    conditioned; when the axes are (nearly) parallel (smallest eigenvalue below ``ridge`` x the largest) it is
+    singular, and a ridge term pulling towards the mean camera centre (weight ``ridge`` x the trace) picks the
+    solution nearest to it.
     """
     w2c = torch.as_tensor(w2c).double().cpu().numpy()
     o, a = _centres_axes(w2c)
@@ -155,16 +161,19 @@ def camera_up(w2c: Any) -> Tensor:
     u = -R[:, 1].mean(0)
     n = np.linalg.norm(u)
     if n < 1e-9:
-        raise ConfigError("camera_up: the input cameras' up directions cancel out; pass an explicit up vector.")
+        raise ConfigError(
+            "camera_up: the input cameras' up directions cancel out; pass an explicit up vector."
+        )
     return torch.from_numpy(u / n)
 
 
 def orbit_frame(w2c: Any, up: Any = None) -> dict[str, Tensor]:
     """The ellipse's frame: centre, unit up, in-plane principal axes e1, e2 and radii (a >= b), mean height.
 
-    Camera centres relative to the centre are split into height ``h = (o - c) . up`` and planar coordinates; the
-    planar second-moment matrix ``M = mean(p p^T)`` has eigenvectors e1, e2 and eigenvalues l1 >= l2, and the radii
-    are ``sqrt(2 l1)``, ``sqrt(2 l2)`` (exact for cameras spread evenly over a circle or an ellipse).
+    Camera centres relative to the centre are split into height ``h = (o - c) . up`` and planar coordinates;
+    the planar second-moment matrix ``M = mean(p p^T)`` has eigenvectors e1, e2 and eigenvalues l1 >= l2, and
+    the radii are ``sqrt(2 l1)``, ``sqrt(2 l2)`` (exact for cameras spread evenly over a circle or an
+    ellipse).
     """
     w2c_np = torch.as_tensor(w2c).double().cpu().numpy()
     c = optical_axes_center(w2c_np).numpy()
@@ -179,8 +188,10 @@ def orbit_frame(w2c: Any, up: Any = None) -> dict[str, Tensor]:
     e1, e2 = evecs[:, 2], evecs[:, 1]
     e2 = np.cross(u, e1)  # right-handed (e1, e2, u): angles increase counter-clockwise seen from above
     radii = np.sqrt(2.0 * np.maximum(evals[[2, 1]], 0.0))
-    return {k: torch.from_numpy(np.asarray(v, np.float64)) for k, v in
-            dict(center=c, up=u, e1=e1, e2=e2, radii=radii, height=h.mean()).items()}
+    return {
+        k: torch.from_numpy(np.asarray(v, np.float64))
+        for k, v in {"center": c, "up": u, "e1": e1, "e2": e2, "radii": radii, "height": h.mean()}.items()
+    }
 
 
 def _angles(w2c: np.ndarray, fr: dict[str, Tensor]) -> np.ndarray:
@@ -213,16 +224,17 @@ def ellipse_trajectory(
         K: (N, 3, 3) input intrinsics (the output uses their element-wise median).
         w2c: (N, 4, 4) input world-to-camera.
         num_frames: T.
-        round_index: restoration round r; sets the height amplitude ``(-1)**r * height_variation * mean_radius *
-            height_decay**r``.
+        round_index: restoration round r; sets the height amplitude ``(-1)**r * height_variation * mean_radius
+            * height_decay**r``.
         height_variation: amplitude of the height wave in round 0, as a fraction of the mean radius.
         height_decay: factor applied to the amplitude per round (in [0, 1]).
         min_radius_ratio: the minor radius is at least this fraction of the major one (collinear cameras).
-        start_angle: angle (radians, from e1 towards e2) of frame 0 for ``arc="full"``; default: the first input
-            camera's angle.
-        arc: ``"full"`` (the whole ellipse: 360-degree captures) or ``"covered"`` (only the angular range the input
-            cameras cover, swept back and forth with a per-round phase as in :func:`pca_circle_trajectory`; for
-            front-facing or partial captures, where the far side of the ellipse would leave the scene).
+        start_angle: angle (radians, from e1 towards e2) of frame 0 for ``arc="full"``; default: the first
+            input camera's angle.
+        arc: ``"full"`` (the whole ellipse: 360-degree captures) or ``"covered"`` (only the angular range the
+            input cameras cover, swept back and forth with a per-round phase as in
+            :func:`pca_circle_trajectory`; for front-facing or partial captures, where the far side of the
+            ellipse would leave the scene).
         full_circle_gap: with ``arc="covered"``, a largest camera gap below this still gives the full loop.
         up: world up (3,), default :func:`camera_up`.
 
@@ -233,7 +245,8 @@ def ellipse_trajectory(
     _check_frames(num_frames, "ellipse_trajectory")
     if not (0.0 <= height_decay <= 1.0 and height_variation >= 0.0 and 0.0 < min_radius_ratio <= 1.0):
         raise ConfigError(
-            "ellipse_trajectory: expected 0 <= height_decay <= 1, height_variation >= 0, 0 < min_radius_ratio <= 1, "
+            "ellipse_trajectory: expected 0 <= height_decay <= 1, height_variation >= 0, "
+            "0 < min_radius_ratio <= 1, "
             f"got {height_decay}, {height_variation}, {min_radius_ratio}."
         )
     fr = orbit_frame(w2c, up)
@@ -248,7 +261,9 @@ def ellipse_trajectory(
         raise ConfigError(f"ellipse_trajectory: expected arc 'full' or 'covered', got {arc!r}.", actual=arc)
     amp = (-1) ** round_index * height_variation * 0.5 * (a + b) * height_decay**round_index
     eye = _ellipse_points(fr, a, b, theta, amp)
-    return Trajectory(_mean_K(K, num_frames), look_at(eye, fr["center"], fr["up"]), {}, "ellipse", round_index)
+    return Trajectory(
+        _mean_K(K, num_frames), look_at(eye, fr["center"], fr["up"]), {}, "ellipse", round_index
+    )
 
 
 def _ellipse_points(fr: dict[str, Tensor], a: float, b: float, theta: np.ndarray, amp: float) -> np.ndarray:
@@ -266,15 +281,15 @@ def pca_circle_trajectory(
     full_circle_gap: float = math.radians(90.0),
     up: Any = None,
 ) -> Trajectory:
-    """A circle in the PCA plane of the camera centres, within their angular coverage (see the module docstring).
+    """A circle in the PCA plane of the camera centres, within their angular coverage (module docstring).
 
     Args:
         K: (N, 3, 3) input intrinsics (the output uses their element-wise median).
         w2c: (N, 4, 4) input world-to-camera.
         num_frames: T.
         round_index: restoration round r; sets the phase (golden-ratio steps).
-        full_circle_gap: when the largest angular gap between neighbouring cameras is below this, the path is a full
-            loop; otherwise it sweeps the covered arc.
+        full_circle_gap: when the largest angular gap between neighbouring cameras is below this, the path is
+            a full loop; otherwise it sweeps the covered arc.
         up: the direction the plane normal is oriented along (default :func:`camera_up`).
 
     Raises:
@@ -302,11 +317,13 @@ def pca_circle_trajectory(
     return Trajectory(_mean_K(K, num_frames), look_at(eye, target, n), {}, "pca_circle", round_index)
 
 
-def _coverage_angles(phi: np.ndarray, num_frames: int, round_index: int, full_circle_gap: float) -> np.ndarray:
-    """Frame angles within the cameras' angular coverage (angles ``phi``), phase moved by golden steps per round.
+def _coverage_angles(
+    phi: np.ndarray, num_frames: int, round_index: int, full_circle_gap: float
+) -> np.ndarray:
+    """Frame angles within the cameras' angular coverage (angles ``phi``), phase moved by golden steps.
 
-    Full loop when the largest gap between neighbouring camera angles is below ``full_circle_gap``; otherwise a
-    smooth back-and-forth sweep ``lo + span (1 - cos(2 pi (s + phase))) / 2`` over the covered arc.
+    Full loop when the largest gap between neighbouring camera angles is below ``full_circle_gap``; otherwise
+    a smooth back-and-forth sweep ``lo + span (1 - cos(2 pi (s + phase))) / 2`` over the covered arc.
     """
     phi = np.sort(np.mod(phi, 2 * np.pi))
     gaps = np.diff(np.concatenate([phi, phi[:1] + 2 * np.pi]))
@@ -338,25 +355,29 @@ def gsfixer_clips(
 ) -> list[Trajectory]:
     """GSFixer-style clips: reference view i -> ellipse arc -> reference view j (frames 0 and T - 1 are real).
 
-    Each clip follows the ellipse of :func:`ellipse_trajectory` from view i's angle to view j's angle (the shorter
-    way round); during the first and last ``blend`` fraction of the clip the camera centre's offset from the
-    ellipse and its rotation's difference from the look-at rotation fade (smoothstep; rotation by slerp) from the
-    real view's and into the other real view's, so frame 0 equals view i's pose exactly and frame T - 1 view j's.
+    Each clip follows the ellipse of :func:`ellipse_trajectory` from view i's angle to view j's angle (the
+    shorter way round); during the first and last ``blend`` fraction of the clip the camera centre's offset
+    from the ellipse and its rotation's difference from the look-at rotation fade (smoothstep; rotation by
+    slerp) from the real view's and into the other real view's, so frame 0 equals view i's pose exactly and
+    frame T - 1 view j's.
 
     Args:
         K: (N, 3, 3) input intrinsics; frame 0 uses K[i], frame T - 1 K[j], others the median.
         w2c: (N, 4, 4) input world-to-camera.
         num_frames: T per clip.
-        pairs: (i, j) input-view pairs; default: consecutive views in counter-clockwise order of their angle on the
-            ellipse (seen from up), starting after the largest angular gap (N - 1 clips, none across that gap).
+        pairs: (i, j) input-view pairs; default: consecutive views in counter-clockwise order of their angle
+            on the ellipse (seen from up), starting after the largest angular gap (N - 1 clips, none across
+            that gap).
         round_index: restoration round (height wave as in :func:`ellipse_trajectory`).
-        blend: fraction of the clip at each end spent blending between the real view and the ellipse, in (0, 0.5].
+        blend: fraction of the clip at each end spent blending between the real view and the ellipse, in (0,
+            0.5].
         height_variation: see :func:`ellipse_trajectory`.
         height_decay: see :func:`ellipse_trajectory`.
         up: world up (3,), default :func:`camera_up`.
 
     Raises:
-        ConfigError: fewer than 2 cameras or frames, ``blend`` out of range, or a pair index out of range or i == j.
+        ConfigError: fewer than 2 cameras or frames, ``blend`` out of range, or a pair index out of range or i
+            == j.
     """
     from scipy.spatial.transform import Rotation, Slerp
 

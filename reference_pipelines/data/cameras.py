@@ -1,13 +1,14 @@
 """Camera batches for the reference pipeline's data, trajectories and restorers.
 
 The core's ``v2g.Cameras`` is the camera type of the whole project. This module is the one place the reference
-pipeline's data layer builds or unpacks one, so the rest of the data code does not care whether ``v2g.Cameras`` is
-importable yet: :func:`make_cameras` returns ``v2g.Cameras`` when the core provides it and a minimal
-:class:`PinholeCameras` stand-in (same attribute names) otherwise; :func:`camera_tensors` accepts either, or a plain
-``(K, w2c)`` pair.
+pipeline's data layer builds or unpacks one, so the rest of the data code does not care whether
+``v2g.Cameras`` is importable yet: :func:`make_cameras` returns ``v2g.Cameras`` when the core provides it and
+a minimal :class:`PinholeCameras` stand-in (same attribute names) otherwise; :func:`camera_tensors` accepts
+either, or a plain ``(K, w2c)`` pair.
 
 Convention:
-    - ``K`` (B, 3, 3) in pixels for an image of ``height`` x ``width``; pixel index j has its centre at j + 0.5.
+    - ``K`` (B, 3, 3) in pixels for an image of ``height`` x ``width``; pixel index j has its centre at j +
+      0.5.
     - ``w2c`` (B, 4, 4) world-to-camera, OpenCV axes (x right, y down, z forward): ``X_cam = R X_w + t``.
 """
 
@@ -28,8 +29,8 @@ __all__ = ["PinholeCameras", "camera_tensors", "make_cameras"]
 class PinholeCameras:
     """A minimal batch of pinhole cameras with the attribute names of ``v2g.Cameras``.
 
-    Used only where the core's ``v2g.Cameras`` is unavailable. Attributes: ``K`` (B, 3, 3) px, ``w2c`` (B, 4, 4),
-    ``height``, ``width`` (pixels).
+    Used only where the core's ``v2g.Cameras`` is unavailable. Attributes: ``K`` (B, 3, 3) px, ``w2c`` (B, 4,
+    4), ``height``, ``width`` (pixels).
     """
 
     K: Tensor
@@ -52,7 +53,9 @@ class PinholeCameras:
         return torch.linalg.inv(self.w2c)
 
     def to(self, *args: Any, **kwargs: Any) -> PinholeCameras:
-        return PinholeCameras(self.K.to(*args, **kwargs), self.w2c.to(*args, **kwargs), self.height, self.width)
+        return PinholeCameras(
+            self.K.to(*args, **kwargs), self.w2c.to(*args, **kwargs), self.height, self.width
+        )
 
 
 def make_cameras(K: Tensor, w2c: Tensor, height: int, width: int) -> Any:
@@ -81,7 +84,7 @@ def make_cameras(K: Tensor, w2c: Tensor, height: int, width: int) -> Any:
 
 
 def camera_tensors(cameras: Any) -> tuple[Tensor, Tensor]:
-    """Return ``(K (B, 3, 3), w2c (B, 4, 4))`` from a ``v2g.Cameras``, a :class:`PinholeCameras` or a ``(K, w2c)`` pair.
+    """``(K (B, 3, 3), w2c (B, 4, 4))`` of ``v2g.Cameras``, :class:`PinholeCameras` or a ``(K, w2c)`` pair.
 
     Raises:
         ShapeError: the object carries neither ``.K``/``.w2c`` nor is a pair of tensors of those shapes.
@@ -96,9 +99,12 @@ def camera_tensors(cameras: Any) -> tuple[Tensor, Tensor]:
             f"got {type(cameras).__name__}."
         )
     if not (isinstance(K, Tensor) and isinstance(w2c, Tensor)):
-        raise ShapeError(f"camera_tensors: expected tensors, got {type(K).__name__} and {type(w2c).__name__}.")
+        raise ShapeError(
+            f"camera_tensors: expected tensors, got {type(K).__name__} and {type(w2c).__name__}."
+        )
     if K.ndim != 3 or tuple(K.shape[1:]) != (3, 3) or w2c.ndim != 3 or tuple(w2c.shape[1:]) != (4, 4):
         raise ShapeError(
-            f"camera_tensors: expected K (B, 3, 3) and w2c (B, 4, 4), got {tuple(K.shape)} and {tuple(w2c.shape)}."
+            "camera_tensors: expected K (B, 3, 3) and w2c (B, 4, 4), "
+            f"got {tuple(K.shape)} and {tuple(w2c.shape)}."
         )
     return K, w2c

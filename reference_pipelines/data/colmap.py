@@ -2,27 +2,29 @@
 
 Layout read by :func:`read_colmap`::
 
-    ROOT/images/<name>          the photographs (any format OpenCV reads); ``images_dir`` picks another folder
-    ROOT/sparse/0/              cameras, images, points3D (binary ``.bin`` or text ``.txt``; pycolmap reads both)
-    ROOT/depth_gt/<stem>.npy    optional ground-truth camera z-depth, float32 (H, W) at the images' resolution,
-                                0 = no value; for evaluation only
-    ROOT/split.json             optional sparse-view split (see :mod:`.splits`)
+    ROOT/images/<name>        the photographs (any format OpenCV reads); ``images_dir`` picks another folder
+    ROOT/sparse/0/            cameras, images, points3D (``.bin`` or ``.txt``; pycolmap reads both)
+    ROOT/depth_gt/<stem>.npy  optional ground-truth camera z-depth, float32 (H, W) at the images'
+                              resolution, 0 = no value; for evaluation only
+    ROOT/split.json           optional sparse-view split (see :mod:`.splits`)
 
-Only pinhole models (``PINHOLE``, ``SIMPLE_PINHOLE``) are accepted: the renderer and V2G's reprojection assume an
-undistorted pinhole image. Other models raise an error that names COLMAP's undistorter.
+Only pinhole models (``PINHOLE``, ``SIMPLE_PINHOLE``) are accepted: the renderer and V2G's reprojection assume
+an undistorted pinhole image. Other models raise an error that names COLMAP's undistorter.
 
 Convention:
-    - ``w2c`` (N, 4, 4) world-to-camera, OpenCV axes (= COLMAP ``cam_from_world``), in the dataset's own frame.
-    - ``K`` (N, 3, 3) in pixels for the loaded (possibly downscaled) resolution; COLMAP pixel convention, the centre
-      of pixel index j is at j + 0.5. Downscaling to (W', H') multiplies row 0 of K by ``sx = W'/W`` and row 1 by
-      ``sy = H'/H`` exactly, and keypoints by the same factors, so a 3D point projects to the same image location.
+    - ``w2c`` (N, 4, 4) world-to-camera, OpenCV axes (= COLMAP ``cam_from_world``), in the dataset's own
+      frame.
+    - ``K`` (N, 3, 3) in pixels for the loaded (possibly downscaled) resolution; COLMAP pixel convention, the
+      centre of pixel index j is at j + 0.5. Downscaling to (W', H') multiplies row 0 of K by ``sx = W'/W``
+      and row 1 by ``sy = H'/H`` exactly, and keypoints by the same factors, so a 3D point projects to the
+      same image location.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import cv2
 import numpy as np
@@ -37,9 +39,9 @@ __all__ = ["PINHOLE_MODELS", "read_colmap", "write_colmap"]
 
 PINHOLE_MODELS = ("PINHOLE", "SIMPLE_PINHOLE")
 _UNDISTORT_HINT = (
-    "undistort the images first: `colmap image_undistorter --image_path ROOT/images --input_path ROOT/sparse/0 "
-    "--output_path ROOT_undistorted --output_type COLMAP` and use ROOT_undistorted (its sparse/ folder goes into "
-    "sparse/0)"
+    "undistort the images first: `colmap image_undistorter --image_path ROOT/images "
+    "--input_path ROOT/sparse/0 --output_path ROOT_undistorted --output_type COLMAP` and use "
+    "ROOT_undistorted (its sparse/ folder goes into sparse/0)"
 )
 
 
@@ -48,7 +50,9 @@ def _pycolmap():
         import pycolmap
     except ImportError as e:  # pragma: no cover - exercised only without the extra
         raise MissingDependencyError(
-            "reading COLMAP scenes needs pycolmap: pip install 'v2g[pipeline]'", expected="pycolmap", actual=None
+            "reading COLMAP scenes needs pycolmap: pip install 'v2g[pipeline]'",
+            expected="pycolmap",
+            actual=None,
         ) from e
     return pycolmap
 
@@ -58,7 +62,8 @@ def _sparse_dir(root: Path) -> Path:
         if any((cand / f"cameras.{ext}").is_file() for ext in ("bin", "txt")):
             return cand
     raise ConfigError(
-        f"read_colmap: no COLMAP model under {root / 'sparse' / '0'} (expected cameras/images/points3D .bin or .txt). "
+        f"read_colmap: no COLMAP model under {root / 'sparse' / '0'} "
+        "(expected cameras/images/points3D .bin or .txt). "
         "Run COLMAP's mapper (or `colmap model_converter`) so that ROOT/sparse/0 holds the model.",
         expected=str(root / "sparse" / "0"),
         actual=None,
@@ -78,8 +83,10 @@ def _read_image(path: Path) -> np.ndarray:
 
 def _target_size(width: int, height: int, downscale: float) -> tuple[int, int]:
     if not downscale >= 1.0:
-        raise ConfigError(f"read_colmap: expected downscale >= 1, got {downscale}.", expected=">= 1", actual=downscale)
-    return max(1, int(round(width / downscale))), max(1, int(round(height / downscale)))
+        raise ConfigError(
+            f"read_colmap: expected downscale >= 1, got {downscale}.", expected=">= 1", actual=downscale
+        )
+    return max(1, round(width / downscale)), max(1, round(height / downscale))
 
 
 def read_colmap(
@@ -98,8 +105,8 @@ def read_colmap(
         downscale: divide the resolution by this factor (>= 1); the new size is ``round(W / downscale)`` x
             ``round(H / downscale)`` and K, keypoints and depth_gt follow exactly (see the module docstring).
             Images are resized with ``cv2.INTER_AREA``; depth_gt as documented in :func:`.scene.resize_depth`.
-        images_dir: the image folder under ``root`` (e.g. ``"images_4"`` for pre-shrunk 3DGS datasets; the model's
-            camera size is then rescaled to the files' size, which must match up to rounding).
+        images_dir: the image folder under ``root`` (e.g. ``"images_4"`` for pre-shrunk 3DGS datasets; the
+            model's camera size is then rescaled to the files' size, which must match up to rounding).
         load_images: load all images now into ``SceneData.images``; False keeps them on disk
             (``SceneData.image(i)`` loads one).
 
@@ -107,10 +114,10 @@ def read_colmap(
         A :class:`SceneData` in the dataset's own world frame.
 
     Raises:
-        ConfigError: a folder or image file is missing or unreadable, a camera model is not pinhole, the model has
-            no images, or ``downscale < 1``.
-        ShapeError: the images do not share one size, or an image's size disagrees with its camera, or a depth_gt
-            map's shape disagrees with its image.
+        ConfigError: a folder or image file is missing or unreadable, a camera model is not pinhole, the model
+            has no images, or ``downscale < 1``.
+        ShapeError: the images do not share one size, or an image's size disagrees with its camera, or a
+            depth_gt map's shape disagrees with its image.
     """
     pycolmap = _pycolmap()
     root = Path(root)
@@ -125,13 +132,13 @@ def read_colmap(
 
     items = sorted(rec.images.items(), key=lambda kv: kv[1].name)
     names = [im.name for _, im in items]
-    id_to_index = {iid: i for i, (iid, _) in enumerate(items)}
     sizes, Ks, w2cs = set(), [], []
     for iid, im in items:
         cam = rec.cameras[im.camera_id]
         if cam.model.name not in PINHOLE_MODELS:
             raise ConfigError(
-                f"read_colmap: image {im.name!r} uses camera model {cam.model.name}; only {' / '.join(PINHOLE_MODELS)} "
+                f"read_colmap: image {im.name!r} uses camera model {cam.model.name}; "
+                f"only {' / '.join(PINHOLE_MODELS)} "
                 f"are supported: {_UNDISTORT_HINT}.",
                 expected=PINHOLE_MODELS,
                 actual=cam.model.name,
@@ -143,27 +150,29 @@ def read_colmap(
         w2cs.append(w2c)
     if len(sizes) != 1:
         raise ShapeError(
-            f"read_colmap: the cameras of {root} have different image sizes {sorted(sizes)}; v2g batches one size. "
+            f"read_colmap: the cameras of {root} have different image sizes {sorted(sizes)}; "
+            "v2g batches one size. "
             "Undistort/resize them to a common size first.",
             actual=sorted(sizes),
         )
-    (model_w, model_h), = sizes
+    ((model_w, model_h),) = sizes
     paths = [img_root / n for n in names]
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise ConfigError(
-            f"read_colmap: {len(missing)} image(s) named in the model are missing under {img_root}, e.g. {missing[:3]}.",
+            f"read_colmap: {len(missing)} image(s) named in the model are missing under {img_root}, "
+            f"e.g. {missing[:3]}.",
             actual=missing,
         )
     file_h, file_w = _read_image(paths[0]).shape[:2]
-    if (file_w, file_h) != (model_w, model_h):
-        if abs(model_w / file_w - model_h / file_h) > 0.02 * model_w / file_w:
-            raise ShapeError(
-                f"read_colmap: {paths[0]} is {file_w}x{file_h} but its camera is {model_w}x{model_h} (not a uniform "
-                f"resize); use the image folder that matches sparse/0.",
-                expected=(model_w, model_h),
-                actual=(file_w, file_h),
-            )
+    uniform = abs(model_w / file_w - model_h / file_h) <= 0.02 * model_w / file_w
+    if (file_w, file_h) != (model_w, model_h) and not uniform:
+        raise ShapeError(
+            f"read_colmap: {paths[0]} is {file_w}x{file_h} but its camera is {model_w}x{model_h} "
+            "(not a uniform resize); use the image folder that matches sparse/0.",
+            expected=(model_w, model_h),
+            actual=(file_w, file_h),
+        )
     # Model resolution -> file resolution -> requested resolution; K and keypoints scale once, exactly.
     out_w, out_h = _target_size(file_w, file_h, downscale)
     sx, sy = out_w / model_w, out_h / model_h
@@ -171,14 +180,22 @@ def read_colmap(
     K[:, 0] *= sx
     K[:, 1] *= sy
 
-    xyz, rgb, tr_point, tr_image, tr_xy = [], [], [], [], []
-    for p, (pid, pt) in enumerate(sorted(rec.points3D.items())):
-        xyz.append(pt.xyz)
-        rgb.append(pt.color)
-        for el in pt.track.elements:
-            tr_point.append(p)
-            tr_image.append(id_to_index[el.image_id])
-            tr_xy.append(rec.images[el.image_id].points2D[el.point2D_idx].xy)
+    pids = sorted(rec.points3D)
+    point_index = {pid: p for p, pid in enumerate(pids)}
+    xyz = [rec.points3D[pid].xyz for pid in pids]
+    rgb = [rec.points3D[pid].color for pid in pids]
+    # Observations from the images' keypoints (one pass over the 2D points, much faster than per-track
+    # lookups).
+    tr_point, tr_image, tr_xy = [], [], []
+    for i, (_, im) in enumerate(items):
+        for p2 in im.points2D:
+            if p2.has_point3D() and p2.point3D_id in point_index:
+                tr_point.append(point_index[p2.point3D_id])
+                tr_image.append(i)
+                tr_xy.append(p2.xy)
+    order = np.lexsort((np.asarray(tr_image, np.int64), np.asarray(tr_point, np.int64)))
+    tr_point, tr_image = np.asarray(tr_point, np.int64)[order], np.asarray(tr_image, np.int64)[order]
+    tr_xy = np.asarray(tr_xy, np.float64).reshape(-1, 2)[order]
     scene = SceneData(
         root=root,
         names=names,
@@ -191,7 +208,9 @@ def read_colmap(
         point_colors=torch.tensor(np.asarray(rgb, dtype=np.float32).reshape(-1, 3) / 255.0),
         track_point=torch.tensor(tr_point, dtype=torch.long),
         track_image=torch.tensor(tr_image, dtype=torch.long),
-        track_xy=torch.tensor(np.asarray(tr_xy, dtype=np.float64).reshape(-1, 2) * [sx, sy], dtype=torch.float32),
+        track_xy=torch.tensor(
+            np.asarray(tr_xy, dtype=np.float64).reshape(-1, 2) * [sx, sy], dtype=torch.float32
+        ),
         depth_gt=_read_depth_gt(root, names, (file_h, file_w), (out_h, out_w)),
         source_hw=(file_h, file_w),
     )
@@ -200,7 +219,9 @@ def read_colmap(
     return scene
 
 
-def _read_depth_gt(root: Path, names: Sequence[str], file_hw: tuple[int, int], out_hw: tuple[int, int]) -> Tensor | None:
+def _read_depth_gt(
+    root: Path, names: Sequence[str], file_hw: tuple[int, int], out_hw: tuple[int, int]
+) -> Tensor | None:
     folder = root / "depth_gt"
     if not folder.is_dir():
         return None
@@ -269,9 +290,13 @@ def write_colmap(
     for i, name in enumerate(names):
         fx, fy, cx, cy = K[i, 0, 0], K[i, 1, 1], K[i, 0, 2], K[i, 1, 2]
         if model == "PINHOLE":
-            cam = pycolmap.Camera(model=model, width=width, height=height, params=[fx, fy, cx, cy], camera_id=i + 1)
+            cam = pycolmap.Camera(
+                model=model, width=width, height=height, params=[fx, fy, cx, cy], camera_id=i + 1
+            )
         elif model == "SIMPLE_PINHOLE":
-            cam = pycolmap.Camera(model=model, width=width, height=height, params=[fx, cx, cy], camera_id=i + 1)
+            cam = pycolmap.Camera(
+                model=model, width=width, height=height, params=[fx, cx, cy], camera_id=i + 1
+            )
         else:
             model_id = getattr(pycolmap.CameraModelId, model)
             cam = pycolmap.Camera.create_from_model_id(i + 1, model_id, fx, width, height)

@@ -1,12 +1,12 @@
 """The in-memory scene: images, pinhole cameras, SfM points with tracks, optional ground-truth depth.
 
 Convention:
-    - ``w2c`` (N, 4, 4) world-to-camera, OpenCV axes, in the dataset's own frame (the frame of its ``sparse/0``)
-      unless a :class:`SceneNormalization` was applied, which records how to map back.
+    - ``w2c`` (N, 4, 4) world-to-camera, OpenCV axes, in the dataset's own frame (the frame of its
+      ``sparse/0``) unless a :class:`SceneNormalization` was applied, which records how to map back.
     - ``K`` (N, 3, 3) in pixels for ``height`` x ``width``; pixel index j has its centre at j + 0.5.
     - ``images`` (N, 3, H, W) float32 in [0, 1]; ``depth_gt`` (N, H, W) float32 camera z-depth, 0 = no value.
-    - Tracks are stored flat: observation m says that point ``track_point[m]`` was seen in image ``track_image[m]``
-      at keypoint ``track_xy[m]`` (pixels, j + 0.5 convention, at the loaded resolution).
+    - Tracks are stored flat: observation m says that point ``track_point[m]`` was seen in image
+      ``track_image[m]`` at keypoint ``track_xy[m]`` (pixels, j + 0.5 convention, at the loaded resolution).
 """
 
 from __future__ import annotations
@@ -31,10 +31,10 @@ def resize_depth(depth: np.ndarray, out_hw: tuple[int, int]) -> np.ndarray:
     """Resize a z-depth map (H, W) (0 = no value) to ``out_hw`` without inventing depths.
 
     Depth is never averaged (an average of a foreground and a background depth lies on no surface). When the
-    factors are integers, each output pixel takes the **minimum valid** depth of its block (the nearest surface,
-    which is what a renderer's front-most opaque surface is; 0 when the block has no valid value). Otherwise each
-    output pixel takes the **nearest** input sample at its centre: input coordinate ``(j + 0.5) / s`` in the
-    j + 0.5 convention.
+    factors are integers, each output pixel takes the **minimum valid** depth of its block (the nearest
+    surface, which is what a renderer's front-most opaque surface is; 0 when the block has no valid value).
+    Otherwise each output pixel takes the **nearest** input sample at its centre: input coordinate ``(j + 0.5)
+    / s`` in the j + 0.5 convention.
 
     Args:
         depth: (H, W) float z-depth, values ``<= 0`` or non-finite mean none.
@@ -75,7 +75,8 @@ class SceneData:
         track_point: (M,) long point index of each observation.
         track_image: (M,) long image index of each observation.
         track_xy: (M, 2) float32 keypoint of each observation in pixels.
-        depth_gt: (N, H, W) float32 ground-truth z-depth (0 = none) or None when the scene has no ``depth_gt/``.
+        depth_gt: (N, H, W) float32 ground-truth z-depth (0 = none) or None when the scene has no
+            ``depth_gt/``.
         images: (N, 3, H, W) float32 in [0, 1], or None when loaded lazily (use :meth:`image`).
         normalization: the transform applied to the dataset's frame, or None (the dataset's own frame).
         source_hw: (H, W) of the image files on disk; every file must have it (checked when an image is read).
@@ -111,7 +112,8 @@ class SceneData:
             return self.names.index(name)
         except ValueError:
             raise ConfigError(
-                f"SceneData.index: {name!r} is not an image of {self.root} (e.g. {self.names[:3]}).", actual=name
+                f"SceneData.index: {name!r} is not an image of {self.root} (e.g. {self.names[:3]}).",
+                actual=name,
             ) from None
 
     def image(self, i: int) -> Tensor:
@@ -128,7 +130,8 @@ class SceneData:
         img = _read_image(self.image_paths[i])
         if self.source_hw is not None and img.shape[:2] != tuple(self.source_hw):
             raise ShapeError(
-                f"SceneData.image: {self.image_paths[i]} is {img.shape[1]}x{img.shape[0]}, but the scene's images are "
+                f"SceneData.image: {self.image_paths[i]} is {img.shape[1]}x{img.shape[0]}, "
+                "but the scene's images are "
                 f"{self.source_hw[1]}x{self.source_hw[0]}; all images of a scene must share one size.",
                 expected=tuple(self.source_hw),
                 actual=img.shape[:2],
@@ -138,7 +141,7 @@ class SceneData:
         return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
 
     def cameras(self, indices: Any = None) -> Any:
-        """The cameras of ``indices`` (all when None) as ``v2g.Cameras`` (or the stand-in, see :mod:`.cameras`)."""
+        """The cameras of ``indices`` (all when None) as ``v2g.Cameras`` (or the :mod:`.cameras` stand-in)."""
         idx = slice(None) if indices is None else torch.as_tensor(indices, dtype=torch.long)
         return make_cameras(self.K[idx], self.w2c[idx], self.height, self.width)
 
@@ -148,7 +151,7 @@ class SceneData:
         return [(int(self.track_image[m]), self.track_xy[m]) for m in sel]
 
     def num_views_per_point(self, image_indices: Any = None) -> Tensor:
-        """(P,) long: for each point, the number of distinct images among ``image_indices`` (all when None) that
+        """(P,) long: per point, the number of distinct images among ``image_indices`` (all when None) that
         observe it."""
         P, N = self.points.shape[0], len(self.names)
         seen = torch.zeros(P, N, dtype=torch.bool)
@@ -167,8 +170,8 @@ class SceneData:
 class SceneNormalization:
     """A similarity ``X_norm = scale * (X_dataset - center)`` applied to a scene, with its inverse.
 
-    Poses map as ``w2c_norm = w2c_dataset @ S^-1`` followed by scaling the translation, i.e. camera z-depths scale
-    by ``scale``; intrinsics do not change.
+    Poses map as ``w2c_norm = w2c_dataset @ S^-1`` followed by scaling the translation, i.e. camera z-depths
+    scale by ``scale``; intrinsics do not change.
 
     Attributes:
         center: (3,) the dataset-frame point that becomes the origin.
@@ -187,7 +190,7 @@ class SceneNormalization:
         return (x - torch.tensor(self.center, dtype=x.dtype, device=x.device)) * self.scale
 
     def w2c_to_dataset(self, w2c: Tensor) -> Tensor:
-        """(..., 4, 4) normalised-frame world-to-camera -> dataset frame (rotation kept, camera centre mapped)."""
+        """(..., 4, 4) normalised-frame world-to-camera -> dataset frame (rotation kept, centre mapped)."""
         out = w2c.clone()
         c = torch.tensor(self.center, dtype=w2c.dtype, device=w2c.device)
         out[..., :3, 3] = w2c[..., :3, 3] / self.scale - (w2c[..., :3, :3] @ c)
@@ -213,11 +216,14 @@ class SceneNormalization:
 
 
 def normalize_scene(scene: SceneData, *, radius: float = 1.0, indices: Any = None) -> SceneData:
-    """Return a copy of ``scene`` moved and scaled so the cameras of ``indices`` (all when None; pass the training
-    views for sparse-view honesty) are centred at the origin with their farthest centre at ``radius``.
+    """A copy of ``scene`` moved and scaled so that the cameras of ``indices`` are centred at the origin.
 
-    The returned scene's ``normalization`` records the transform (composed with any earlier one), so outputs and
-    oracles can be mapped back to the dataset's own frame with :class:`SceneNormalization`'s ``*_to_dataset``.
+    ``indices`` defaults to all cameras (pass the training views for sparse-view honesty); after scaling their
+    farthest centre lies at ``radius``.
+
+    The returned scene's ``normalization`` records the transform (composed with any earlier one), so outputs
+    and oracles can be mapped back to the dataset's own frame with :class:`SceneNormalization`'s
+    ``*_to_dataset``.
 
     Raises:
         ConfigError: ``radius <= 0``.
@@ -247,4 +253,3 @@ def normalize_scene(scene: SceneData, *, radius: float = 1.0, indices: Any = Non
         depth_gt=depth_gt,
         normalization=total,
     )
-

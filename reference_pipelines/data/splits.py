@@ -4,18 +4,19 @@ Split file ``ROOT/split.json``::
 
     {"train_3": ["a.png", "f.png", "k.png"], "train_6": [...], "train_9": [...], "test": ["b.png", ...]}
 
-Any ``train_<K>`` key may be present; the one for the requested number of views is used. Names must be image names of
-the scene; training and test lists must be non-empty and disjoint.
+Any ``train_<K>`` key may be present; the one for the requested number of views is used. Names must be image
+names of the scene; training and test lists must be non-empty and disjoint.
 
-Default split (no ``split.json``): test = every 8th image in name order (indices 0, 8, 16, ..., the usual LLFF /
-Mip-NeRF 360 protocol), and the K training views are spread evenly over the remaining images:
+Default split (no ``split.json``): test = every 8th image in name order (indices 0, 8, 16, ..., the usual LLFF
+/ Mip-NeRF 360 protocol), and the K training views are spread evenly over the remaining images:
 ``rest[round(linspace(0, len(rest) - 1, K))]``.
 
-Sparse-view honesty: the SfM cloud that ships with a dataset was triangulated from **all** its images, test views
-included, and its density encodes where every view saw texture. Initialising Gaussians from the full cloud leaks that
-information into a "3-view" reconstruction. :func:`init_points_mask` keeps only points observed by at least two
-**training** views (points a 3-view SfM run could have triangulated; their positions still come from the full
-bundle adjustment, a residual leakage that is small next to the cloud's extent and density).
+Sparse-view honesty: the SfM cloud that ships with a dataset was triangulated from **all** its images, test
+views included, and its density encodes where every view saw texture. Initialising Gaussians from the full
+cloud leaks that information into a "3-view" reconstruction. :func:`init_points_mask` keeps only points
+observed by at least two **training** views (points a 3-view SfM run could have triangulated; their positions
+still come from the full bundle adjustment, a residual leakage that is small next to the cloud's extent and
+density).
 """
 
 from __future__ import annotations
@@ -62,8 +63,8 @@ def default_split(num_images: int, views: int, *, test_every: int = 8) -> Split:
     rest = [i for i in range(num_images) if i % test_every != 0]
     if views > len(rest):
         raise ConfigError(
-            f"default_split: {views} training views asked for, but only {len(rest)} of {num_images} images are not "
-            f"test views (every {test_every}th).",
+            f"default_split: {views} training views asked for, but only {len(rest)} of {num_images} "
+            f"images are not test views (every {test_every}th).",
             expected=f"<= {len(rest)}",
             actual=views,
         )
@@ -73,7 +74,9 @@ def default_split(num_images: int, views: int, *, test_every: int = 8) -> Split:
 
 def _indices(scene: SceneData, names: Any, key: str, path: Any) -> list[int]:
     if not isinstance(names, list) or not names:
-        raise ConfigError(f"load_split: {path} key {key!r} must be a non-empty list of image names, got {names!r}.")
+        raise ConfigError(
+            f"load_split: {path} key {key!r} must be a non-empty list of image names, got {names!r}."
+        )
     unknown = [n for n in names if n not in scene.names]
     if unknown:
         raise ConfigError(
@@ -85,11 +88,11 @@ def _indices(scene: SceneData, names: Any, key: str, path: Any) -> list[int]:
 
 
 def load_split(scene: SceneData, views: int) -> Split:
-    """The split for ``views`` training views: from ``scene.root/split.json`` when it exists, else the default.
+    """The split for ``views`` training views: ``scene.root/split.json`` when it exists, else the default.
 
     Raises:
-        ConfigError: the split file is not valid JSON, lacks ``train_<views>`` or ``test``, names unknown images,
-            has an empty list, or its training and test lists overlap; or the default cannot be built.
+        ConfigError: the split file is not valid JSON, lacks ``train_<views>`` or ``test``, names unknown
+            images, has an empty list, or its training and test lists overlap; or the default cannot be built.
     """
     path = scene.root / "split.json"
     if not path.is_file():
@@ -102,8 +105,8 @@ def load_split(scene: SceneData, views: int) -> Split:
     missing = [k for k in (key, "test") if k not in spec]
     if missing:
         raise ConfigError(
-            f"load_split: {path} has no {missing} list (it has {sorted(spec)}); add it or remove the file to use "
-            "the default split.",
+            f"load_split: {path} has no {missing} list (it has {sorted(spec)}); add it or remove the file "
+            "to use the default split.",
             expected=[key, "test"],
             actual=sorted(spec),
         )
@@ -111,13 +114,14 @@ def load_split(scene: SceneData, views: int) -> Split:
     both = sorted(set(train) & set(test))
     if both:
         raise ConfigError(
-            f"load_split: {path} lists {[scene.names[i] for i in both]} both in {key!r} and 'test'.", actual=both
+            f"load_split: {path} lists {[scene.names[i] for i in both]} both in {key!r} and 'test'.",
+            actual=both,
         )
     return Split(train, test, "split.json")
 
 
 def init_points_mask(scene: SceneData, train: Any, *, min_views: int = 2) -> Tensor:
-    """(P,) bool: SfM points observed by at least ``min_views`` distinct training images (sparse-view honest init).
+    """(P,) bool: SfM points seen by at least ``min_views`` distinct training images (honest init).
 
     Args:
         scene: the scene.

@@ -2,25 +2,26 @@
 
 ``ensure_demo_scene()`` returns the folder, generating it on first use (a few seconds)::
 
-    <cache>/demo_scene_v1/images/view_000.png ... view_027.png     256 x 192 renders of the procedural room
-    <cache>/demo_scene_v1/sparse/0/{cameras,images,points3D,...}.bin   PINHOLE cameras, poses, SfM-like points + tracks
-    <cache>/demo_scene_v1/depth_gt/view_000.npy ...              exact float32 camera z-depth (0 = empty)
-    <cache>/demo_scene_v1/split.json                             train_3 / train_6 / train_9 / test (the default rule)
-    <cache>/demo_scene_v1/scene.json                             version, camera path, the oracle's MODULE:CALLABLE
+    <cache>/demo_scene_v1/
+        images/view_000.png ... view_027.png   256 x 192 renders of the procedural room
+        sparse/0/*.bin                         PINHOLE cameras, poses, SfM-like points + tracks
+        depth_gt/view_000.npy ...              exact float32 camera z-depth (0 = empty)
+        split.json                             train_3 / train_6 / train_9 / test (the default rule)
+        scene.json                             version, sizes, the oracle's MODULE:CALLABLE
 
 ``<cache>`` is the ``cache_dir`` argument, else ``$V2G_CACHE``, else ``~/.cache/v2g``.
 
-The camera path: 28 views on a 160-degree arc (radius 3.4 m, height 1.25 m +- 0.25 m) around the objects, each looking
-at a slightly jittered point near the scene centre. Under the default split the three training views are about 80
-degrees apart, so several box faces, the sphere's sides and parts of the walls are seen by one training view only:
-3-view reconstruction is genuinely ambiguous there (depth cannot be triangulated from one view), which is where
-pseudo-views and V2G must help.
+The camera path: 28 views on a 160-degree arc (radius 3.4 m, height 1.25 m +- 0.25 m) around the objects, each
+looking at a slightly jittered point near the scene centre. Under the default split the three training views
+are about 80 degrees apart, so several box faces, the sphere's sides and parts of the walls are seen by one
+training view only: 3-view reconstruction is genuinely ambiguous there (depth cannot be triangulated from one
+view), which is where pseudo-views and V2G must help.
 
-SfM points: surface points at a regular pixel grid of every other view, back-projected with the exact depth and
-kept when at least two views see them (depth test against the other views' exact depth maps); each observation's
-keypoint is the point's exact projection. They imitate a dense SfM cloud without its noise. All training and test
-views contribute, as in a real dataset's cloud: use :func:`v2g.reference_pipelines.data.splits.init_points_mask`
-for sparse-view-honest initialisation.
+SfM points: surface points at a regular pixel grid of every other view, back-projected with the exact depth
+and kept when at least two views see them (depth test against the other views' exact depth maps); each
+observation's keypoint is the point's exact projection. They imitate a dense SfM cloud without its noise. All
+training and test views contribute, as in a real dataset's cloud: use
+:func:`v2g.reference_pipelines.data.splits.init_points_mask` for sparse-view-honest initialisation.
 """
 
 from __future__ import annotations
@@ -49,8 +50,12 @@ NATIVE_WIDTH = 256
 
 
 def demo_scene_dir(cache_dir: str | os.PathLike | None = None) -> Path:
-    """The demo scene's folder: ``<cache>/demo_scene_v<DEMO_VERSION>`` (see the module docstring for ``<cache>``)."""
-    root = Path(cache_dir) if cache_dir is not None else Path(os.environ.get("V2G_CACHE") or Path.home() / ".cache/v2g")
+    """The demo scene's folder ``<cache>/demo_scene_v<DEMO_VERSION>`` (``<cache>``: module docstring)."""
+    root = (
+        Path(cache_dir)
+        if cache_dir is not None
+        else Path(os.environ.get("V2G_CACHE") or Path.home() / ".cache/v2g")
+    )
     return root.expanduser() / f"demo_scene_v{DEMO_VERSION}"
 
 
@@ -58,7 +63,9 @@ def demo_cameras(num_views: int = 28, width: int = 256, height: int = 192) -> tu
     """The demo camera path: K (N, 3, 3) and w2c (N, 4, 4) float64 (see the module docstring)."""
     phi = np.radians(np.linspace(-80.0, 80.0, num_views))
     target = demo_geometry().look_at
-    eye = np.stack([target[0] + 3.4 * np.cos(phi), target[1] + 3.4 * np.sin(phi), 1.25 + 0.25 * np.sin(3 * phi)], 1)
+    eye = np.stack(
+        [target[0] + 3.4 * np.cos(phi), target[1] + 3.4 * np.sin(phi), 1.25 + 0.25 * np.sin(3 * phi)], 1
+    )
     jitter = np.random.default_rng(1234).uniform(-0.15, 0.15, (num_views, 3)) * [1.0, 1.0, 0.5]
     w2c = look_at(eye, target + jitter, _UP).numpy()
     f = FOCAL_PER_WIDTH * width  # ~60 degrees horizontal field of view
@@ -71,12 +78,14 @@ def _sfm_points(K, w2c, rgb, depth, *, stride: int, rel_tol: float = 5e-3, seed:
     rng = np.random.default_rng(seed)
     pts, cols = [], []
     for k in range(0, N, 2):
-        ys, xs = np.mgrid[stride // 2:H:stride, stride // 2:W:stride]
+        ys, xs = np.mgrid[stride // 2 : H : stride, stride // 2 : W : stride]
         ys, xs = ys.ravel(), xs.ravel()
         keep = depth[k, ys, xs] > 0
         ys, xs = ys[keep], xs[keep]
         z = depth[k, ys, xs].astype(np.float64)
-        pix = np.stack([xs + 0.5, ys + 0.5, np.ones_like(z)], 1)  # pixel centres: depth and colour are exact there
+        pix = np.stack(
+            [xs + 0.5, ys + 0.5, np.ones_like(z)], 1
+        )  # pixel centres: depth and colour are exact there
         Xc = (pix @ np.linalg.inv(K[k]).T) * z[:, None]
         R, t = w2c[k, :3, :3], w2c[k, :3, 3]
         pts.append((Xc - t) @ R)
@@ -103,7 +112,12 @@ def _sfm_points(K, w2c, rgb, depth, *, stride: int, rel_tol: float = 5e-3, seed:
 
 
 def generate_demo_scene(
-    out_dir: str | os.PathLike, *, num_views: int = 28, width: int = 256, height: int = 192, point_stride: int = 12
+    out_dir: str | os.PathLike,
+    *,
+    num_views: int = 28,
+    width: int = 256,
+    height: int = 192,
+    point_stride: int = 12,
 ) -> Path:
     """Write the demo scene to ``out_dir`` (overwriting files there); see the module docstring.
 
@@ -133,7 +147,7 @@ def generate_demo_scene(
         "num_views": num_views,
         "width": width,
         "height": height,
-        "num_points": int(len(X)),
+        "num_points": len(X),
         "world_up": _UP.tolist(),
         "oracle": ORACLE_SPEC,
         "depth": "depth_gt/<stem>.npy: exact camera z-depth from the analytic ray caster, 0 = empty",

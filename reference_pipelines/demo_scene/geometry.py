@@ -1,13 +1,15 @@
 """The demo scene's geometry, textures and analytic ray caster (numpy, float64).
 
 The scene is a small room in a z-up world frame (metres): a textured ground rectangle ``z = 0``, a back wall
-``x = -2.5`` and two side walls ``y = +-4.5`` (2.5 m high), and four objects near the origin: two boxes rotated about
-z, a sphere, and a small box. Every surface carries one of scikit-image's bundled photographs (tiled on the ground
-and walls, stretched over each box face and the sphere), shaded with a fixed directional light (Lambertian, so the
-colour of a surface point does not depend on the viewer: a static scene that multi-view geometry can explain).
+``x = -2.5`` and two side walls ``y = +-4.5`` (2.5 m high), and four objects near the origin: two boxes
+rotated about z, a sphere, and a small box. Every surface carries one of scikit-image's bundled photographs
+(tiled on the ground and walls, stretched over each box face and the sphere), shaded with a fixed directional
+light (Lambertian, so the colour of a surface point does not depend on the viewer: a static scene that
+multi-view geometry can explain).
 
-Rays are intersected analytically with every primitive, so the returned z-depth is exact up to float64 rounding;
-empty pixels (rays that hit nothing) get colour 0 (the renderer's default black background) and depth 0.
+Rays are intersected analytically with every primitive, so the returned z-depth is exact up to float64
+rounding; empty pixels (rays that hit nothing) get colour 0 (the renderer's default black background) and
+depth 0.
 
 Convention:
     - ``K`` (T, 3, 3) pixels, pixel centres at j + 0.5; ``w2c`` (T, 4, 4) world-to-camera OpenCV axes.
@@ -23,7 +25,16 @@ import numpy as np
 
 from v2g.errors import ShapeError
 
-__all__ = ["DemoGeometry", "LIGHT_DIR", "Box", "Rect", "Sphere", "demo_geometry", "render_rays", "render_views"]
+__all__ = [
+    "LIGHT_DIR",
+    "Box",
+    "DemoGeometry",
+    "Rect",
+    "Sphere",
+    "demo_geometry",
+    "render_rays",
+    "render_views",
+]
 
 LIGHT_DIR = np.array([0.45, 0.3, 0.84]) / np.linalg.norm([0.45, 0.3, 0.84])
 _EPS = 1e-9
@@ -87,7 +98,14 @@ class Rect:
             t = ((p0 - o) @ n) / denom
         p = o + t[:, None] * d
         a, b = (p - p0) @ au, (p - p0) @ av
-        hit = (np.abs(denom) > _EPS) & (t > _EPS) & (a >= 0) & (a <= self.size_u) & (b >= 0) & (b <= self.size_v)
+        hit = (
+            (np.abs(denom) > _EPS)
+            & (t > _EPS)
+            & (a >= 0)
+            & (a <= self.size_u)
+            & (b >= 0)
+            & (b <= self.size_v)
+        )
         normal = np.where((denom < 0)[:, None], n, -n)  # faces the ray
         return np.where(hit, t, np.inf), normal, np.stack([a / self.period, b / self.period], 1)
 
@@ -186,7 +204,16 @@ def demo_geometry() -> DemoGeometry:
             Rect((-2.5, -4.5, 0.0), (1, 0, 0), (0, 1, 0), 8.0, 9.0, "gravel", (0.85, 0.72, 0.55), 1.6),
             Rect((-2.5, 4.5, 2.5), (0, -1, 0), (0, 0, -1), 9.0, 2.5, "brick", (0.85, 0.55, 0.45), 1.8),
             Rect((5.5, -4.5, 2.5), (-1, 0, 0), (0, 0, -1), 8.0, 2.5, "grass", (0.45, 0.7, 0.4), 2.0),
-            Rect((-2.5, 4.5, 2.5), (1, 0, 0), (0, 0, -1), 8.0, 2.5, "immunohistochemistry", (1.0, 1.0, 1.0), 2.5),
+            Rect(
+                (-2.5, 4.5, 2.5),
+                (1, 0, 0),
+                (0, 0, -1),
+                8.0,
+                2.5,
+                "immunohistochemistry",
+                (1.0, 1.0, 1.0),
+                2.5,
+            ),
             Box((0.35, -0.55, 0.45), (0.45, 0.45, 0.45), 0.35, "coffee", (1.0, 1.0, 1.0)),
             Box((-1.25, -1.35, 0.7), (0.25, 0.25, 0.7), -0.26, "rocket", (1.0, 1.0, 1.0)),
             Box((0.95, 0.95, 0.2), (0.2, 0.2, 0.2), 0.8, "astronaut", (1.0, 1.0, 1.0)),
@@ -201,7 +228,7 @@ def _cached_texture(name: str, tint: tuple[float, float, float]) -> np.ndarray:
 
 
 def _hits_sphere(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: float) -> np.ndarray:
-    """(R,) bool: the ray's line passes within ``r`` (plus a margin) of ``c``, in front of or around the origin."""
+    """(R,) bool: the ray's line passes within ``r`` (plus a margin) of ``c``, not behind the origin."""
     oc = c - o
     dd = np.einsum("ij,ij->i", d, d)
     proj = np.einsum("ij,ij->i", oc, d)
@@ -209,8 +236,10 @@ def _hits_sphere(o: np.ndarray, d: np.ndarray, c: np.ndarray, r: float) -> np.nd
     return (dist2 <= (r * 1.001 + 1e-9) ** 2) & (proj > -r * np.sqrt(dd))
 
 
-def render_rays(geometry: DemoGeometry, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Cast rays ``o + t d`` (R, 3) each; return ``t`` (R,) (inf = miss), colour (R, 3) and the hit index (R,).
+def render_rays(
+    geometry: DemoGeometry, o: np.ndarray, d: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cast rays ``o + t d`` (R, 3 each); return ``t`` (R,) (inf = miss), colour (R, 3), hit index (R,).
 
     When ``d`` is the camera-frame ray ``K^-1 [u, v, 1]`` rotated to the world, ``t`` is the camera z-depth.
     """
@@ -218,7 +247,9 @@ def render_rays(geometry: DemoGeometry, o: np.ndarray, d: np.ndarray) -> tuple[n
     best_i = np.full(len(o), -1, np.int64)
     results = []
     for i, prim in enumerate(geometry.primitives):
-        if hasattr(prim, "bound"):  # only rays that pass the bounding sphere (about 5x faster for small objects)
+        if hasattr(
+            prim, "bound"
+        ):  # only rays that pass the bounding sphere (about 5x faster for small objects)
             sel = _hits_sphere(o, d, *prim.bound())
             t = np.full(len(o), np.inf)
             n, uv = np.zeros((len(o), 3)), np.zeros((len(o), 2))
@@ -253,7 +284,12 @@ def _check_cameras(K: np.ndarray, w2c: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def render_views(
-    K: np.ndarray, w2c: np.ndarray, height: int, width: int, *, supersample: int = 1,
+    K: np.ndarray,
+    w2c: np.ndarray,
+    height: int,
+    width: int,
+    *,
+    supersample: int = 1,
     geometry: DemoGeometry | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ray-cast the demo scene at T cameras.
@@ -263,8 +299,9 @@ def render_views(
         w2c: (T, 4, 4) world-to-camera, OpenCV axes, in the demo scene's world frame.
         height: image height H in pixels.
         width: image width W in pixels.
-        supersample: colour is the mean of ``supersample**2`` rays on a regular sub-pixel grid (anti-aliasing);
-            depth always comes from the single ray through the pixel centre, so it is exact there.
+        supersample: colour is the mean of ``supersample**2`` rays on a regular sub-pixel grid
+            (anti-aliasing); depth always comes from the single ray through the pixel centre, so it is exact
+            there.
         geometry: the scene (default: :func:`demo_geometry`).
 
     Returns:

@@ -4,7 +4,7 @@
 :func:`v2g.reference_pipelines.restorers.oracle.load_oracle`)::
 
     rgb, depth = demo_oracle(K, w2c, height, width)
-    # K (T, 3, 3), w2c (T, 4, 4) float64 numpy, OpenCV world-to-camera, pixel centres at j + 0.5, dataset frame
+    # K (T, 3, 3), w2c (T, 4, 4): float64 numpy, OpenCV world-to-camera, pixel centres j + 0.5, dataset frame
     # rgb (T, H, W, 3) float32 in [0, 1]; depth (T, H, W) float32 camera z, 0 where empty
 
 The dataset's images are this function's output at the dataset cameras, quantised to 8 bits. At coarser
@@ -24,8 +24,9 @@ from .geometry import _check_cameras, render_views
 __all__ = ["demo_oracle"]
 
 
-def demo_oracle(K: np.ndarray, w2c: np.ndarray, height: int, width: int, *, supersample: int | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+def demo_oracle(
+    K: np.ndarray, w2c: np.ndarray, height: int, width: int, *, supersample: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth RGB and z-depth of the demo scene at T cameras (see the module docstring).
 
     Args:

@@ -1,1 +1,1 @@
-"""Restorers: rendered clip -> restored clip (none, classical, oracle; G2V plugs in), and simulated artefacts."""
+"""Restorers: rendered clip -> restored clip (none, classical, oracle; G2V plugs in); simulated artefacts."""

@@ -1,27 +1,29 @@
 """The ``classical`` restorer: weights-free, geometry-guided propagation of the real endpoint references.
 
-Design (g2v.md section 5.2; prior art: view interpolation, Chen & Williams 1993; Unstructured Lumigraph Rendering,
-Buehler et al. 2001; forward-backward/occlusion validity, Sundaram et al. 2010; blind temporal consistency,
-Bonneel et al. 2015):
+Design (g2v.md section 5.2; prior art: view interpolation, Chen & Williams 1993; Unstructured Lumigraph
+Rendering, Buehler et al. 2001; forward-backward/occlusion validity, Sundaram et al. 2010; blind temporal
+consistency, Bonneel et al. 2015):
 
-1. **Correspondences.** Each pixel x of frame t is back-projected with the rendered depth ``D_t(x)`` and projected
-   into every reference camera r: ``c = pi(K_r, T_r T_t^-1 D_t(x) K_t^-1 x~)``, landing at depth ``z``.
-2. **Depth consistency.** ``g_t^r(x) = exp(-(|z - D_r(c)| / (tol * D_r(c)))^2)`` where ``D_r`` is the reference's
-   depth (its rendered depth, or ``reference_depths`` when given); 0 outside the reference image or where either
-   depth is missing. It is the occlusion test made soft.
+1. **Correspondences.** Each pixel x of frame t is back-projected with the rendered depth ``D_t(x)`` and
+   projected into every reference camera r: ``c = pi(K_r, T_r T_t^-1 D_t(x) K_t^-1 x~)``, landing at depth
+   ``z``.
+2. **Depth consistency.** ``g_t^r(x) = exp(-(|z - D_r(c)| / (tol * D_r(c)))^2)`` where ``D_r`` is the
+   reference's depth (its rendered depth, or ``reference_depths`` when given); 0 outside the reference image
+   or where either depth is missing. It is the occlusion test made soft.
 3. **Propagation and frame-position blend.** ``P_t = sum_r w_t^r g_t^r I_r(c) / sum_r w_t^r g_t^r`` with
-   ``w_t^r = max(1 - |t - t_r| / (T - 1), w_min)``: for the usual endpoint pair this is the paper's ``1 - tau_t`` /
-   ``tau_t`` (``tau_t = t / (T - 1)``), floored so a far reference still fills what the near one cannot see.
-4. **Render fallback.** ``O_t = (1 - a_t) R_t + a_t P_t`` with ``a_t = strength * max_r g_t^r``: where no reference
-   sees the pixel consistently the render stays.
+   ``w_t^r = max(1 - |t - t_r| / (T - 1), w_min)``: for the usual endpoint pair this is the paper's ``1 -
+   tau_t`` / ``tau_t`` (``tau_t = t / (T - 1)``), floored so a far reference still fills what the near one
+   cannot see.
+4. **Render fallback.** ``O_t = (1 - a_t) R_t + a_t P_t`` with ``a_t = strength * max_r g_t^r``: where no
+   reference sees the pixel consistently the render stays.
 5. **Light temporal filtering.** A forward and a backward recursive pass ``y_t = (1 - beta v) x_t + beta v
    warp(y_{t-+1})`` (warped with the same depth reprojection, ``v`` its depth consistency), averaged. Frames
    that carry a reference are pinned to it exactly.
 
-What it knows: only the references and the **current** rendered depth. Where that depth is wrong, the references
-are pasted at the wrong places consistently with the wrong geometry, so V2G's teacher flow on its output mostly
-agrees with the current geometry (motion follows ``D_t``): V2G then adds little. It is the honest CPU default, not
-a substitute for a video model's knowledge.
+What it knows: only the references and the **current** rendered depth. Where that depth is wrong, the
+references are pasted at the wrong places consistently with the wrong geometry, so V2G's teacher flow on its
+output mostly agrees with the current geometry (motion follows ``D_t``): V2G then adds little. It is the
+honest CPU default, not a substitute for a video model's knowledge.
 """
 
 from __future__ import annotations
@@ -64,15 +66,25 @@ class ClassicalRestorer:
         if not 0.0 <= self.temporal < 1.0:
             raise ConfigError(f"ClassicalRestorer: expected temporal in [0, 1), got {self.temporal}.")
         if not 0.0 < self.min_frame_weight <= 1.0:
-            raise ConfigError(f"ClassicalRestorer: expected min_frame_weight in (0, 1], got {self.min_frame_weight}.")
+            raise ConfigError(
+                f"ClassicalRestorer: expected min_frame_weight in (0, 1], got {self.min_frame_weight}."
+            )
 
     def _consistency(self, z: Tensor, d_ref: Tensor, ok: Tensor) -> Tensor:
         rel = (z - d_ref).abs() / (self.depth_tol * d_ref.clamp_min(1e-12))
         return torch.where(ok & (d_ref > 0), torch.exp(-rel.square()), torch.zeros_like(z))
 
-    def _warp_from(self, src_img: Tensor, src_depth: Tensor, depth: Tensor, K: Tensor, w2c: Tensor,
-                   K_src: Tensor, w2c_src: Tensor) -> tuple[Tensor, Tensor]:
-        """Sample ``src_img`` (B, 3, H, W) into frames with ``depth``; returns values and consistency g (B, 1, H, W)."""
+    def _warp_from(
+        self,
+        src_img: Tensor,
+        src_depth: Tensor,
+        depth: Tensor,
+        K: Tensor,
+        w2c: Tensor,
+        K_src: Tensor,
+        w2c_src: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """Sample ``src_img`` (B, 3, H, W) into frames of ``depth``: values, consistency g (B, 1, H, W)."""
         uv, z, valid = reproject(depth, K, w2c, K_src, w2c_src)
         vals, inside = sample(src_img, uv)
         d_src, _ = sample(src_depth, uv)
@@ -94,8 +106,15 @@ class ClassicalRestorer:
             for r, ref in clip.references.items():
                 d_ref = clip.reference_depths.get(r, D[r])
                 idx = torch.full((T,), int(r), dtype=torch.long)
-                vals, g = self._warp_from(ref.to(R.dtype).expand(T, -1, -1, -1), d_ref.to(D.dtype).expand(T, -1, -1, -1),
-                                          D, K, w2c, K[idx], w2c[idx])
+                vals, g = self._warp_from(
+                    ref.to(R.dtype).expand(T, -1, -1, -1),
+                    d_ref.to(D.dtype).expand(T, -1, -1, -1),
+                    D,
+                    K,
+                    w2c,
+                    K[idx],
+                    w2c[idx],
+                )
                 t = torch.arange(T, dtype=D.dtype, device=D.device)
                 w = (1 - (t - int(r)).abs() / max(T - 1, 1)).clamp_min(self.min_frame_weight).view(T, 1, 1, 1)
                 num += w * g * vals
@@ -117,9 +136,16 @@ class ClassicalRestorer:
             y = x.clone()
             for t in order:
                 p = t - 1 if order.step == 1 else t + 1
-                vals, g = self._warp_from(y[p:p + 1], D[p:p + 1], D[t:t + 1], K[t:t + 1], w2c[t:t + 1],
-                                          K[p:p + 1], w2c[p:p + 1])
+                vals, g = self._warp_from(
+                    y[p : p + 1],
+                    D[p : p + 1],
+                    D[t : t + 1],
+                    K[t : t + 1],
+                    w2c[t : t + 1],
+                    K[p : p + 1],
+                    w2c[p : p + 1],
+                )
                 b = self.temporal * g
-                y[t] = ((1 - b) * x[t:t + 1] + b * vals)[0]
+                y[t] = ((1 - b) * x[t : t + 1] + b * vals)[0]
             passes.append(y)
         return 0.5 * (passes[0] + passes[1])

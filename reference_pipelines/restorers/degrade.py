@@ -2,19 +2,20 @@
 
 A clean oracle is a perfect restorer; real restored videos are not. Their errors come in families that matter
 differently to V2G, whose teacher is the optical flow between restored frames. ``degrade`` adds them to any
-restorer's output; each family is usable alone, ``level`` 0 = none .. 1 = strong, and everything is deterministic
-per ``(seed, clip_id)``.
+restorer's output; each family is usable alone, ``level`` 0 = none .. 1 = strong, and everything is
+deterministic per ``(seed, clip_id)``.
 
-Motion stays true (the flow between degraded frames is the flow between clean frames, so V2G's teacher is right):
+Motion stays true (the flow between degraded frames is the flow between clean frames, so V2G's teacher is
+right):
 
-- ``texture``: **surface-attached texture and colour changes.** A smooth 3D colour field (gain up to +-35 %, offset
-  up to +-0.12 at level 1, two octaves of value noise with cells of ``feature_size`` world units) is evaluated at
-  each pixel's **world point** (back-projected with ``depths`` and ``cameras``) and applied to its colour. The
-  change sticks to surfaces, so it moves exactly with them. Seeded by ``seed`` only: identical in every clip (a
-  model that consistently repaints a surface). Pixels without depth are unchanged.
+- ``texture``: **surface-attached texture and colour changes.** A smooth 3D colour field (gain up to +-35 %,
+  offset up to +-0.12 at level 1, two octaves of value noise with cells of ``feature_size`` world units) is
+  evaluated at each pixel's **world point** (back-projected with ``depths`` and ``cameras``) and applied to
+  its colour. The change sticks to surfaces, so it moves exactly with them. Seeded by ``seed`` only: identical
+  in every clip (a model that consistently repaints a surface). Pixels without depth are unchanged.
 - ``hallucination``: **hallucinated detail that differs from clip to clip** (clips are restored independently)
-  but is consistent inside a clip: blotches of foreign colour from a finer 3D field (cells ``feature_size / 3``)
-  seeded by ``(seed, clip_id)``, blended in with weight up to 0.6, again attached to world points.
+  but is consistent inside a clip: blotches of foreign colour from a finer 3D field (cells ``feature_size /
+  3``) seeded by ``(seed, clip_id)``, blended in with weight up to 0.6, again attached to world points.
 - ``flicker``: per-frame global gain (+-12 %) and per-channel offset (+-0.03), independent per frame.
 - ``blur``: Gaussian blur, sigma = 1.2 px x (W / 256) at level 1, the same for the whole clip.
 
@@ -22,8 +23,8 @@ Motion is **not** true (V2G's teacher is then wrong; the bench reports these sep
 
 - ``swim``: slow local warps: a smooth image-space displacement (amplitude 2 % of the image's larger side at
   level 1, spatial period about a third of the image) that drifts slowly over the clip, so textures swim.
-- ``pose_drift``: the restored frames are seen from slightly rotated cameras (ViewCrafter users report this): a
-  rotation growing linearly from 0 at frame 0 to 1 degree at the last frame (level 1) about a random axis,
+- ``pose_drift``: the restored frames are seen from slightly rotated cameras (ViewCrafter users report this):
+  a rotation growing linearly from 0 at frame 0 to 1 degree at the last frame (level 1) about a random axis,
   applied exactly as the homography ``K R K^-1``.
 
 Which depth makes "motion stays true" true: the surface-attached families follow the depth they are given. The
@@ -35,7 +36,8 @@ from __future__ import annotations
 
 import hashlib
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -69,8 +71,11 @@ def parse_families(families: str | Sequence[str]) -> tuple[str, ...]:
         families = [f.strip() for f in families.split(",") if f.strip()]
     unknown = [f for f in families if f not in FAMILIES]
     if unknown:
-        raise ConfigError(f"degrade: unknown artefact families {unknown}; choose from {FAMILIES}, 'all' or 'motion'.",
-                          expected=FAMILIES, actual=unknown)
+        raise ConfigError(
+            f"degrade: unknown artefact families {unknown}; choose from {FAMILIES}, 'all' or 'motion'.",
+            expected=FAMILIES,
+            actual=unknown,
+        )
     return tuple(dict.fromkeys(families))
 
 
@@ -87,10 +92,10 @@ _PRIMES = (73856093, 19349663, 83492791, 2654435761)
 
 
 def value_noise(x: Tensor, table: Tensor) -> Tensor:
-    """Smooth lattice value noise: ``x`` (N, D) (D <= 4) in cell units -> (N, C) in [-1, 1]; C = table columns.
+    """Smooth lattice value noise: ``x`` (N, D <= 4) in cell units -> (N, C) in [-1, 1], C = table columns.
 
-    Values at integer lattice points come from hashing the point into ``table``; in between they are interpolated
-    with a smoothstep per axis, so the field is continuous with continuous first derivatives.
+    Values at integer lattice points come from hashing the point into ``table``; in between they are
+    interpolated with a smoothstep per axis, so the field is continuous with continuous first derivatives.
     """
     x = x.double()
     N, D = x.shape
@@ -112,7 +117,7 @@ def value_noise(x: Tensor, table: Tensor) -> Tensor:
 
 
 def _fbm(x: Tensor, tables: Sequence[Tensor]) -> Tensor:
-    """Octaves of :func:`value_noise` at frequencies 1, 2, ... with amplitudes 1, 1/2, ..., normalised to [-1, 1]."""
+    """Octaves of :func:`value_noise` (frequencies 1, 2, .., amplitudes 1, 1/2, ..), scaled to [-1, 1]."""
     total = sum(0.5**k for k in range(len(tables)))
     return sum(0.5**k * value_noise(x * 2**k, t) for k, t in enumerate(tables)) / total
 
@@ -127,8 +132,9 @@ def _feature_size(depths: Tensor, feature_size: float | None) -> float:
     return 2.0 ** round(math.log2(0.25 * med))  # power of two: clips of similar depth share one field
 
 
-def _world_field(frames: Tensor, depths: Tensor, K: Tensor, w2c: Tensor, cell: float, tables: Sequence[Tensor]
-                 ) -> tuple[Tensor, Tensor]:
+def _world_field(
+    frames: Tensor, depths: Tensor, K: Tensor, w2c: Tensor, cell: float, tables: Sequence[Tensor]
+) -> tuple[Tensor, Tensor]:
     T, _, H, W = frames.shape
     Xw = backproject(depths.double(), K.double(), w2c.double()).reshape(-1, 3)
     n = _fbm(Xw / cell, tables).reshape(T, H, W, -1).permute(0, 3, 1, 2)
@@ -157,9 +163,11 @@ def _swim(frames, level, seed, clip_id):
     pix = pixel_grid(H, W, dtype=torch.float64)
     out = []
     for t in range(T):
-        q = torch.cat([pix[..., 0:1] / W * 3, pix[..., 1:2] / H * 3, torch.full_like(pix[..., :1], 1.5 * t / T)], -1)
+        q = torch.cat(
+            [pix[..., 0:1] / W * 3, pix[..., 1:2] / H * 3, torch.full_like(pix[..., :1], 1.5 * t / T)], -1
+        )
         disp = _fbm(q.reshape(-1, 3), tables).reshape(H, W, 2) * (0.02 * level * max(H, W))
-        vals, _ = sample(frames[t:t + 1], (pix + disp)[None].to(frames.dtype))
+        vals, _ = sample(frames[t : t + 1], (pix + disp)[None].to(frames.dtype))
         out.append(vals)
     return torch.cat(out)
 
@@ -183,7 +191,7 @@ def _pose_drift(frames, K, level, seed, clip_id):
         Hm = Kt @ _rotation(axis, angle).T @ torch.linalg.inv(Kt)
         q = pix_h @ Hm.T
         uv = (q[:, :2] / q[:, 2:]).reshape(1, H, W, 2)
-        vals, _ = sample(frames[t:t + 1], uv.to(frames.dtype))
+        vals, _ = sample(frames[t : t + 1], uv.to(frames.dtype))
         out.append(vals)
     return torch.cat(out)
 
@@ -206,8 +214,12 @@ def _blur(frames, level):
     k = torch.exp(-0.5 * (x / sigma) ** 2)
     k = k / k.sum()
     C = frames.shape[1]
-    y = F.conv2d(F.pad(frames, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1).repeat(C, 1, 1, 1), groups=C)
-    return F.conv2d(F.pad(y, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1).repeat(C, 1, 1, 1), groups=C)
+    y = F.conv2d(
+        F.pad(frames, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1).repeat(C, 1, 1, 1), groups=C
+    )
+    return F.conv2d(
+        F.pad(y, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1).repeat(C, 1, 1, 1), groups=C
+    )
 
 
 def degrade(
@@ -225,23 +237,27 @@ def degrade(
 
     Args:
         frames: (T, 3, H, W) restored RGB in [0, 1].
-        level: strength, 0 = none (the input is returned unchanged) .. 1 = strong (values above 1 are allowed).
-        families: names from :data:`FAMILIES`, a comma-separated string, ``"all"`` or ``"motion"`` (default: the
-            motion-preserving ``texture, hallucination, flicker, blur``).
+        level: strength, 0 = none (the input is returned unchanged) .. 1 = strong (values above 1 are
+            allowed).
+        families: names from :data:`FAMILIES`, a comma-separated string, ``"all"`` or ``"motion"`` (default:
+            the motion-preserving ``texture, hallucination, flicker, blur``).
         seed: the experiment's seed.
         clip_id: the clip's id; per-clip families (hallucination, swim, pose_drift, flicker) draw from
             ``(seed, clip_id)``.
-        depths: (T, 1, H, W) z-depth the surface-attached families stick to (needed by texture, hallucination).
+        depths: (T, 1, H, W) z-depth the surface-attached families stick to (needed by texture,
+            hallucination).
         cameras: the clip's cameras (``v2g.Cameras`` or ``(K, w2c)``; needed by texture, hallucination,
             pose_drift).
-        feature_size: world-space cell size of the surface fields; default ``0.25 x`` the median valid depth of
-            the clip rounded to a power of two (pass the scene's own scale for fields that agree across clips).
+        feature_size: world-space cell size of the surface fields; default ``0.25 x`` the median valid depth
+            of the clip rounded to a power of two (pass the scene's own scale for fields that agree across
+            clips).
 
     Returns:
         (T, 3, H, W) degraded frames clamped to [0, 1], same dtype and device.
 
     Raises:
-        ConfigError: ``level < 0``, an unknown family, or a family that needs ``depths``/``cameras`` without them.
+        ConfigError: ``level < 0``, an unknown family, or a family that needs ``depths``/``cameras`` without
+            them.
         ShapeError: ``frames``, ``depths`` or the cameras have the wrong shape.
     """
     fams = parse_families(families)
@@ -255,15 +271,19 @@ def degrade(
     K = w2c = None
     if any(f in fams for f in (*_GEOMETRIC, "pose_drift")):
         if cameras is None:
-            raise ConfigError(f"degrade: families {[f for f in fams if f in (*_GEOMETRIC, 'pose_drift')]} need the "
-                              "clip's cameras; pass cameras=.")
+            raise ConfigError(
+                f"degrade: families {[f for f in fams if f in (*_GEOMETRIC, 'pose_drift')]} need the "
+                "clip's cameras; pass cameras=."
+            )
         K, w2c = camera_tensors(cameras)
         if K.shape[0] != T:
             raise ShapeError(f"degrade: expected {T} cameras to match frames, got {K.shape[0]}.")
     if any(f in fams for f in _GEOMETRIC):
         if depths is None:
-            raise ConfigError(f"degrade: families {[f for f in fams if f in _GEOMETRIC]} attach to surfaces and need "
-                              "depths= (the oracle's true depth or the rendered depth).")
+            raise ConfigError(
+                f"degrade: families {[f for f in fams if f in _GEOMETRIC]} attach to surfaces and need "
+                "depths= (the oracle's true depth or the rendered depth)."
+            )
         if tuple(depths.shape) != (T, 1, H, W):
             raise ShapeError(f"degrade: expected depths of shape {(T, 1, H, W)}, got {tuple(depths.shape)}.")
     out = frames

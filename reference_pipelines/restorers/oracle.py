@@ -1,20 +1,21 @@
 """The ``oracle`` restorer: ground-truth frames at the clip's cameras, a stand-in for a perfect video model.
 
-It calls a scene oracle ``fn(K, w2c, height, width) -> (rgb, depth)`` with K (T, 3, 3) and w2c (T, 4, 4) float64
-numpy arrays in our conventions (OpenCV world-to-camera, pixel centres at j + 0.5) **in the dataset's own world
-frame** (the frame of its ``sparse/0``), returning ``rgb`` (T, H, W, 3) float32 in [0, 1] and ``depth`` (T, H, W)
-float32 camera z-depth (0 where empty). When the pipeline normalised the scene, pass the
+It calls a scene oracle ``fn(K, w2c, height, width) -> (rgb, depth)`` with K (T, 3, 3) and w2c (T, 4, 4)
+float64 numpy arrays in our conventions (OpenCV world-to-camera, pixel centres at j + 0.5) **in the dataset's
+own world frame** (the frame of its ``sparse/0``), returning ``rgb`` (T, H, W, 3) float32 in [0, 1] and
+``depth`` (T, H, W) float32 camera z-depth (0 where empty). When the pipeline normalised the scene, pass the
 :class:`~v2g.reference_pipelines.data.scene.SceneNormalization` and the restorer maps the clip's cameras back
 before calling and the depth forward afterwards.
 
-Its output is ground truth: every result built on it must be labelled "oracle" (``RestoredClip.metadata["oracle"]``
-is True), because no real restorer knows the scene this well.
+Its output is ground truth: every result built on it must be labelled "oracle"
+(``RestoredClip.metadata["oracle"]`` is True), because no real restorer knows the scene this well.
 """
 
 from __future__ import annotations
 
 import importlib
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -36,22 +37,25 @@ def load_oracle(spec: str) -> OracleFn:
     ``"demo"`` is short for the demo scene's ray caster.
 
     Raises:
-        ConfigError: ``spec`` is not ``MODULE:CALLABLE``, the module cannot be imported, it has no such attribute,
-            or the attribute is not callable.
+        ConfigError: ``spec`` is not ``MODULE:CALLABLE``, the module cannot be imported, it has no such
+            attribute, or the attribute is not callable.
     """
     return load_callable(DEMO_ORACLE if spec == "demo" else spec, caller="load_oracle")
 
 
 def load_callable(spec: str, *, caller: str = "load_callable") -> Callable[..., Any]:
-    """Import ``"package.module:attr.path"`` and return it; errors name ``caller`` (see :func:`load_oracle`)."""
+    """Import ``"package.module:attr.path"`` and return it; errors name ``caller`` (see load_oracle)."""
     module_name, sep, attr = spec.partition(":")
     if not sep or not module_name or not attr:
-        raise ConfigError(f"{caller}: expected 'MODULE:CALLABLE' (e.g. {DEMO_ORACLE!r}), got {spec!r}.", actual=spec)
+        raise ConfigError(
+            f"{caller}: expected 'MODULE:CALLABLE' (e.g. {DEMO_ORACLE!r}), got {spec!r}.", actual=spec
+        )
     try:
         module = importlib.import_module(module_name)
     except ImportError as e:
         raise ConfigError(
-            f"{caller}: cannot import module {module_name!r} from {spec!r} ({e}); is it on PYTHONPATH?", actual=spec
+            f"{caller}: cannot import module {module_name!r} from {spec!r} ({e}); is it on PYTHONPATH?",
+            actual=spec,
         ) from e
     obj: Any = module
     for part in attr.split("."):
@@ -70,7 +74,9 @@ def call_oracle(fn: OracleFn, K: Tensor, w2c: Tensor, height: int, width: int) -
         ShapeError: the oracle returned arrays of the wrong shape.
     """
     T = int(K.shape[0])
-    rgb, depth = fn(K.detach().cpu().double().numpy(), w2c.detach().cpu().double().numpy(), int(height), int(width))
+    rgb, depth = fn(
+        K.detach().cpu().double().numpy(), w2c.detach().cpu().double().numpy(), int(height), int(width)
+    )
     rgb, depth = np.asarray(rgb, np.float32), np.asarray(depth, np.float32)
     if rgb.shape != (T, height, width, 3) or depth.shape != (T, height, width):
         raise ShapeError(
@@ -89,8 +95,8 @@ class OracleRestorer:
 
     Args:
         oracle: a callable, a ``"MODULE:CALLABLE"`` string, or ``"demo"`` (default).
-        normalization: the scene normalisation the pipeline applied (None: the clip's cameras are in the dataset
-            frame).
+        normalization: the scene normalisation the pipeline applied (None: the clip's cameras are in the
+            dataset frame).
     """
 
     name = "oracle"
@@ -99,11 +105,13 @@ class OracleRestorer:
     def __init__(self, oracle: OracleFn | str = "demo", normalization: Any = None) -> None:
         self.oracle = load_oracle(oracle) if isinstance(oracle, str) else oracle
         if not callable(self.oracle):
-            raise ConfigError(f"OracleRestorer: expected a callable or 'MODULE:CALLABLE', got {type(oracle).__name__}.")
+            raise ConfigError(
+                f"OracleRestorer: expected a callable or 'MODULE:CALLABLE', got {type(oracle).__name__}."
+            )
         self.normalization = normalization
 
     def restore_with_depth(self, clip: ClipToRestore) -> tuple[Tensor, Tensor]:
-        """Ground-truth frames (T, 3, H, W) and their true z-depth (T, 1, H, W), in the clip's (pipeline) frame."""
+        """Ground-truth frames (T, 3, H, W) and true z-depth (T, 1, H, W), in the clip's (pipeline) frame."""
         w2c = clip.w2c.double()
         if self.normalization is not None:
             w2c = self.normalization.w2c_to_dataset(w2c)

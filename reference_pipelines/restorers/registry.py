@@ -3,12 +3,14 @@
 ``make_restorer(name, **options)`` builds ``none``, ``classical``, ``oracle`` or anything registered with
 :func:`register_restorer` (the G2V diffusion restorer registers itself as ``g2v``), or a ``"MODULE:CALLABLE"``
 factory. :func:`restore_clip` runs a restorer, applies :func:`.degrade.degrade` when asked, and returns a
-:class:`.protocol.RestoredClip` whose metadata names the restorer, flags oracle output and records the artefacts.
+:class:`.protocol.RestoredClip` whose metadata names the restorer, flags oracle output and records the
+artefacts.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from v2g.errors import ConfigError
 
@@ -34,7 +36,9 @@ def register_restorer(name: str, factory: Callable[..., Restorer], *, replace: b
         ConfigError: ``name`` is taken and ``replace`` is False.
     """
     if name in _FACTORIES and not replace:
-        raise ConfigError(f"register_restorer: {name!r} is already registered; pass replace=True to override.")
+        raise ConfigError(
+            f"register_restorer: {name!r} is already registered; pass replace=True to override."
+        )
     _FACTORIES[name] = factory
 
 
@@ -47,20 +51,27 @@ def make_restorer(name: str, **options: Any) -> Restorer:
     """Build a restorer by name (or ``"MODULE:CALLABLE"`` factory) with keyword options.
 
     Raises:
-        ConfigError: unknown name, options the restorer does not accept, or a factory result without ``restore``.
+        ConfigError: unknown name, options the restorer does not accept, or a factory result without
+            ``restore``.
     """
     factory = _FACTORIES.get(name)
     if factory is None:
         if ":" not in name:
-            raise ConfigError(f"make_restorer: unknown restorer {name!r}; available: {available_restorers()} or "
-                              "'MODULE:CALLABLE'.", expected=available_restorers(), actual=name)
+            raise ConfigError(
+                f"make_restorer: unknown restorer {name!r}; available: {available_restorers()} or "
+                "'MODULE:CALLABLE'.",
+                expected=available_restorers(),
+                actual=name,
+            )
         factory = load_callable(name, caller="make_restorer")
     try:
         restorer = factory(**options)
     except TypeError as e:
         raise ConfigError(f"make_restorer: {name!r} does not accept options {sorted(options)} ({e}).") from e
     if not callable(getattr(restorer, "restore", None)):
-        raise ConfigError(f"make_restorer: {name!r} built a {type(restorer).__name__} without a restore() method.")
+        raise ConfigError(
+            f"make_restorer: {name!r} built a {type(restorer).__name__} without a restore() method."
+        )
     return restorer
 
 
@@ -88,8 +99,16 @@ def restore_clip(
     info: dict[str, Any] | None = None
     if degrade_level > 0:
         fams = parse_families(families)
-        frames = degrade(frames, degrade_level, fams, seed=seed, clip_id=clip.clip_id, depths=depth,
-                         cameras=clip.cameras, feature_size=feature_size)
+        frames = degrade(
+            frames,
+            degrade_level,
+            fams,
+            seed=seed,
+            clip_id=clip.clip_id,
+            depths=depth,
+            cameras=clip.cameras,
+            feature_size=feature_size,
+        )
         info = {"level": float(degrade_level), "families": list(fams), "seed": int(seed)}
     meta = {
         "restorer": getattr(restorer, "name", type(restorer).__name__),

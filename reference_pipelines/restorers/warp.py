@@ -1,9 +1,10 @@
 """Depth-based reprojection and sampling shared by the classical restorer and the artefact simulator.
 
 Convention:
-    - depth (B, 1, H, W) camera z, ``<= 0`` = none; K (B, 3, 3) px with pixel centres at j + 0.5; w2c (B, 4, 4).
-    - ``uv`` (B, H, W, 2): continuous pixel coordinates (x right, y down) in the j + 0.5 convention, so pixel (i, j)
-      of the source maps to itself under the identity at ``(j + 0.5, i + 0.5)``.
+    - depth (B, 1, H, W) camera z, ``<= 0`` = none; K (B, 3, 3) px with pixel centres at j + 0.5; w2c (B, 4,
+      4).
+    - ``uv`` (B, H, W, 2): continuous pixel coordinates (x right, y down) in the j + 0.5 convention, so pixel
+      (i, j) of the source maps to itself under the identity at ``(j + 0.5, i + 0.5)``.
     - Sampling uses ``grid_sample(align_corners=False)`` with ``x_n = 2 u / W - 1`` (architecture.md).
 """
 
@@ -29,15 +30,18 @@ def backproject(depth: Tensor, K: Tensor, w2c: Tensor) -> Tensor:
     B, _, H, W = depth.shape
     pix = pixel_grid(H, W, device=depth.device, dtype=depth.dtype)
     ones = torch.ones_like(pix[..., :1])
-    rays = torch.cat([pix, ones], -1).reshape(1, -1, 3) @ torch.linalg.inv(K).transpose(1, 2)  # (B, HW, 3), z = 1
+    rays = torch.cat([pix, ones], -1).reshape(1, -1, 3) @ torch.linalg.inv(K).transpose(
+        1, 2
+    )  # (B, HW, 3), z = 1
     Xc = rays * depth.reshape(B, -1, 1)
     R, t = w2c[:, :3, :3], w2c[:, :3, 3]
     Xw = (Xc - t[:, None, :]) @ R  # R^T (Xc - t) with row vectors
     return Xw.reshape(B, H, W, 3)
 
 
-def reproject(depth_src: Tensor, K_src: Tensor, w2c_src: Tensor, K_dst: Tensor, w2c_dst: Tensor
-              ) -> tuple[Tensor, Tensor, Tensor]:
+def reproject(
+    depth_src: Tensor, K_src: Tensor, w2c_src: Tensor, K_dst: Tensor, w2c_dst: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
     """Where each source pixel lands in the destination camera.
 
     Returns:
@@ -55,7 +59,7 @@ def reproject(depth_src: Tensor, K_src: Tensor, w2c_src: Tensor, K_dst: Tensor, 
 
 
 def sample(img: Tensor, uv: Tensor, *, mode: str = "bilinear") -> tuple[Tensor, Tensor]:
-    """Sample ``img`` (B, C, H', W') at ``uv`` (B, H, W, 2); returns values (B, C, H, W) and ``inside`` (B, 1, H, W)
+    """Sample ``img`` (B, C, H', W') at ``uv`` (B, H, W, 2): values (B, C, H, W) and ``inside`` (B, 1, H, W)
     (the coordinate lies within the image: 0 <= u <= W', 0 <= v <= H')."""
     Hs, Ws = img.shape[-2:]
     grid = torch.stack([2 * uv[..., 0] / Ws - 1, 2 * uv[..., 1] / Hs - 1], -1)

@@ -7,7 +7,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from v2g.reference_pipelines.data.colmap import write_colmap
 
 
@@ -31,8 +30,17 @@ def project(K: np.ndarray, w2c: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, 
     return uv[:, :2] / uv[:, 2:], Xc[:, 2]
 
 
-def make_tiny_scene(root: Path, n: int = 10, width: int = 40, height: int = 30, *, text: bool = False,
-                    model: str = "PINHOLE", depth: bool = False, seed: int = 0) -> dict:
+def make_tiny_scene(
+    root: Path,
+    n: int = 10,
+    width: int = 40,
+    height: int = 30,
+    *,
+    text: bool = False,
+    model: str = "PINHOLE",
+    depth: bool = False,
+    seed: int = 0,
+) -> dict:
     rng = np.random.default_rng(seed)
     root.mkdir(parents=True, exist_ok=True)
     (root / "images").mkdir(exist_ok=True)
@@ -40,13 +48,15 @@ def make_tiny_scene(root: Path, n: int = 10, width: int = 40, height: int = 30, 
     K = np.array([[30.0, 0, width / 2], [0, 31.0, height / 2], [0, 0, 1]])
     Ks = np.repeat(K[None], n, 0)
     angles = np.linspace(0, np.pi / 2, n)
-    w2c = np.stack([look_at_w2c(np.array([4 * np.sin(a), -0.5, -4 * np.cos(a)]), np.zeros(3)) for a in angles])
+    w2c = np.stack(
+        [look_at_w2c(np.array([4 * np.sin(a), -0.5, -4 * np.cos(a)]), np.zeros(3)) for a in angles]
+    )
     X = rng.uniform(-1, 1, (25, 3))
     tracks = []
     for p in range(len(X)):
         tr = []
         for i in range(n):
-            uv, z = project(Ks[i], w2c[i], X[p:p + 1])
+            uv, z = project(Ks[i], w2c[i], X[p : p + 1])
             if z[0] > 0 and 0 <= uv[0, 0] < width and 0 <= uv[0, 1] < height and (p + i) % 3 != 0:
                 tr.append((i, uv[0]))
         tracks.append(tr)
@@ -58,8 +68,22 @@ def make_tiny_scene(root: Path, n: int = 10, width: int = 40, height: int = 30, 
     if depth:
         (root / "depth_gt").mkdir(exist_ok=True)
         for i, name in enumerate(names[:-1]):  # the last image has no depth map: zeros expected
-            np.save(root / "depth_gt" / f"{Path(name).stem}.npy", rng.uniform(1, 5, (height, width)).astype(np.float32))
-    return dict(names=names, K=Ks, w2c=w2c, X=X, tracks=tracks, colors=colors)
+            np.save(
+                root / "depth_gt" / f"{Path(name).stem}.npy",
+                rng.uniform(1, 5, (height, width)).astype(np.float32),
+            )
+    return {"names": names, "K": Ks, "w2c": w2c, "X": X, "tracks": tracks, "colors": colors}
+
+
+@pytest.fixture(autouse=True)
+def _single_thread():
+    """Tiny tensors: intra-op threads only add overhead on a shared machine. Restored afterwards."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 @pytest.fixture

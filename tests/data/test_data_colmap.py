@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 from conftest import make_tiny_scene, project
-
-from v2g.errors import ConfigError, ShapeError
 from v2g.reference_pipelines.data.colmap import read_colmap
 from v2g.reference_pipelines.data.scene import resize_depth
+
+from v2g.errors import ConfigError, ShapeError
 
 
 @pytest.mark.parametrize("text", [False, True])
@@ -27,7 +27,11 @@ def test_round_trip(tmp_path, text, model):
     np.testing.assert_allclose(scene.w2c.numpy(), truth["w2c"], atol=1e-5)
     np.testing.assert_allclose(scene.points.numpy(), truth["X"], atol=1e-5)
     np.testing.assert_allclose(scene.point_colors.numpy(), np.round(truth["colors"] * 255) / 255, atol=1e-6)
-    assert scene.images.shape == (10, 3, 30, 40) and 0 <= float(scene.images.min()) and float(scene.images.max()) <= 1
+    assert (
+        scene.images.shape == (10, 3, 30, 40)
+        and 0 <= float(scene.images.min())
+        and float(scene.images.max()) <= 1
+    )
     img0 = cv2.imread(str(tmp_path / "s" / "images" / truth["names"][0]))[..., ::-1] / 255.0
     np.testing.assert_allclose(scene.images[0].numpy().transpose(1, 2, 0), img0, atol=1e-6)
     for p, tr in enumerate(truth["tracks"]):
@@ -59,12 +63,12 @@ def test_downscale_keeps_projection(tmp_path, factor):
     m = small.track_point
     for k in range(0, len(m), 7):
         i, p = int(small.track_image[k]), int(m[k])
-        uv, _ = project(small.K[i].double().numpy(), truth["w2c"][i], X[p:p + 1])
+        uv, _ = project(small.K[i].double().numpy(), truth["w2c"][i], X[p : p + 1])
         np.testing.assert_allclose(small.track_xy[k].numpy(), uv[0], atol=1e-3)
 
 
 def test_depth_gt_loading_and_downscale(tiny_scene):
-    root, truth = tiny_scene
+    root, _truth = tiny_scene
     scene = read_colmap(root)
     assert scene.depth_gt.shape == (10, 30, 40) and scene.depth_gt.dtype == torch.float32
     d0 = np.load(root / "depth_gt" / "img_000.npy")

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 import torch
-
-from v2g.errors import ConfigError
 from v2g.reference_pipelines.data.colmap import read_colmap
 from v2g.reference_pipelines.data.scene import SceneNormalization, normalize_scene
 from v2g.reference_pipelines.data.splits import default_split, init_points_mask, load_split
+
+from v2g.errors import ConfigError
 
 
 def test_default_split_known_answer():
@@ -20,7 +20,9 @@ def test_default_split_known_answer():
     rest = [i for i in range(25) if i % 8]
     assert s.train == [rest[0], rest[10], rest[20]] == [1, 12, 23]
     assert not set(s.train) & set(s.test)
-    assert default_split(25, 9).train == sorted({rest[k] for k in np.round(np.linspace(0, 20, 9)).astype(int)})
+    assert default_split(25, 9).train == sorted(
+        {rest[k] for k in np.round(np.linspace(0, 20, 9)).astype(int)}
+    )
 
 
 def test_default_split_errors():
@@ -31,11 +33,14 @@ def test_default_split_errors():
 
 
 def test_split_file(tiny_scene):
-    root, truth = tiny_scene
+    root, _truth = tiny_scene
     scene = read_colmap(root, load_images=False)
     assert load_split(scene, 3).source == "default"
-    (root / "split.json").write_text(json.dumps({"train_3": ["img_005.png", "img_001.png", "img_009.png"],
-                                                 "test": ["img_000.png", "img_004.png"]}))
+    (root / "split.json").write_text(
+        json.dumps(
+            {"train_3": ["img_005.png", "img_001.png", "img_009.png"], "test": ["img_000.png", "img_004.png"]}
+        )
+    )
     s = load_split(scene, 3)
     assert (s.train, s.test, s.source) == ([1, 5, 9], [0, 4], "split.json")
 
@@ -44,7 +49,10 @@ def test_split_file(tiny_scene):
     ("spec", "match"),
     [
         ({"train_3": ["img_001.png"]}, r"has no \['test'\] list"),
-        ({"train_3": ["img_001.png", "x.png"], "test": ["img_000.png"]}, r"images that are not in the scene: \['x.png'\]"),
+        (
+            {"train_3": ["img_001.png", "x.png"], "test": ["img_000.png"]},
+            r"images that are not in the scene: \['x.png'\]",
+        ),
         ({"train_3": [], "test": ["img_000.png"]}, "must be a non-empty list"),
         ({"train_3": ["img_001.png"], "test": ["img_001.png"]}, "both in 'train_3' and 'test'"),
     ],
@@ -77,7 +85,7 @@ def test_init_points_mask_counts_distinct_training_views(tiny_scene):
 
 
 def test_normalization_round_trip(tiny_scene):
-    root, truth = tiny_scene
+    root, _truth = tiny_scene
     scene = read_colmap(root, load_images=False)
     norm = normalize_scene(scene, radius=2.0, indices=[0, 3, 9])
     rec = norm.normalization
@@ -85,7 +93,9 @@ def test_normalization_round_trip(tiny_scene):
     assert torch.allclose(centres.mean(0), torch.zeros(3, dtype=torch.float64), atol=1e-5)
     assert abs(float(centres.norm(dim=1).max()) - 2.0) < 1e-5
     torch.testing.assert_close(rec.w2c_to_dataset(norm.w2c.double()).float(), scene.w2c, atol=1e-5, rtol=0)
-    torch.testing.assert_close(rec.points_to_dataset(norm.points.double()).float(), scene.points, atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        rec.points_to_dataset(norm.points.double()).float(), scene.points, atol=1e-5, rtol=0
+    )
     # Depths scale by `scale`: z of a point in camera 0, in both frames.
     z_n = (norm.w2c[0, :3, :3] @ norm.points[0] + norm.w2c[0, :3, 3])[2]
     z_d = (scene.w2c[0, :3, :3] @ scene.points[0] + scene.w2c[0, :3, 3])[2]

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-
-from v2g.errors import ConfigError, ShapeError
 from v2g.reference_pipelines.restorers.degrade import (
     FAMILIES,
     MOTION_PRESERVING,
@@ -13,6 +11,8 @@ from v2g.reference_pipelines.restorers.degrade import (
     parse_families,
     value_noise,
 )
+
+from v2g.errors import ConfigError, ShapeError
 
 H, W, F, DEPTH = 16, 24, 30.0, 2.0
 
@@ -23,8 +23,13 @@ def clip(shifts_px, seed=0, W=W):
     K = torch.tensor([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1]], dtype=torch.float64).repeat(T, 1, 1)
     w2c = torch.eye(4, dtype=torch.float64).repeat(T, 1, 1)
     w2c[:, 0, 3] = -torch.tensor(shifts_px, dtype=torch.float64) * DEPTH / F
-    tex = torch.rand(3, H, W + 16, generator=torch.Generator().manual_seed(seed), dtype=torch.float64) * 0.6 + 0.2
-    frames = torch.stack([tex[:, :, s:s + W] for s in shifts_px])  # frame t pixel j shows plane column j + s_t
+    tex = (
+        torch.rand(3, H, W + 16, generator=torch.Generator().manual_seed(seed), dtype=torch.float64) * 0.6
+        + 0.2
+    )
+    frames = torch.stack(
+        [tex[:, :, s : s + W] for s in shifts_px]
+    )  # frame t pixel j shows plane column j + s_t
     return frames, torch.full((T, 1, H, W), DEPTH, dtype=torch.float64), (K, w2c)
 
 
@@ -57,8 +62,15 @@ def test_surface_attached_families_keep_the_known_flow(family):
 
 def test_static_camera_pair_gets_identical_changes():
     frames, depths, cams = clip([3, 3])
-    out = degrade(frames, 1.0, ("texture", "hallucination", "blur"), depths=depths, cameras=cams, clip_id="x",
-                  feature_size=0.3)
+    out = degrade(
+        frames,
+        1.0,
+        ("texture", "hallucination", "blur"),
+        depths=depths,
+        cameras=cams,
+        clip_id="x",
+        feature_size=0.3,
+    )
     torch.testing.assert_close(out[0], out[1], atol=0, rtol=0)
     # Families whose motion is not true change a static pair differently.
     for family in ("swim", "pose_drift", "flicker"):
@@ -68,7 +80,7 @@ def test_static_camera_pair_gets_identical_changes():
 
 def test_per_clip_and_shared_fields():
     frames, depths, cams = clip([0, 1])
-    kw = dict(depths=depths, cameras=cams, feature_size=0.3)
+    kw = {"depths": depths, "cameras": cams, "feature_size": 0.3}
     t_a = degrade(frames, 1.0, "texture", clip_id="a", **kw)
     t_b = degrade(frames, 1.0, "texture", clip_id="b", **kw)
     torch.testing.assert_close(t_a, t_b, atol=0, rtol=0)  # surface-attached change is the same in every clip
@@ -80,7 +92,7 @@ def test_per_clip_and_shared_fields():
 
 
 def test_pose_drift_starts_at_zero_and_grows():
-    frames, depths, cams = clip([0, 0, 0, 0])
+    frames, _depths, cams = clip([0, 0, 0, 0])
     out = degrade(frames, 1.0, "pose_drift", cameras=cams, clip_id="c")
     torch.testing.assert_close(out[0], frames[0], atol=1e-6, rtol=0)
     d = [float((out[t] - frames[t]).abs().mean()) for t in range(4)]

@@ -9,8 +9,6 @@ import math
 import numpy as np
 import pytest
 import torch
-
-from v2g.errors import ShapeError
 from v2g.reference_pipelines.data.colmap import read_colmap
 from v2g.reference_pipelines.data.splits import load_split
 from v2g.reference_pipelines.demo_scene.generate import (
@@ -22,6 +20,8 @@ from v2g.reference_pipelines.demo_scene.generate import (
 from v2g.reference_pipelines.demo_scene.geometry import demo_geometry, render_rays
 from v2g.reference_pipelines.demo_scene.oracle import demo_oracle
 from v2g.reference_pipelines.trajectories import look_at
+
+from v2g.errors import ShapeError
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -48,7 +48,9 @@ def test_generation_is_deterministic(tmp_path):
     files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
     assert len(files) > 10
     for f in files:
-        assert hashlib.sha256((a / f).read_bytes()).digest() == hashlib.sha256((b / f).read_bytes()).digest(), f
+        assert (
+            hashlib.sha256((a / f).read_bytes()).digest() == hashlib.sha256((b / f).read_bytes()).digest()
+        ), f
 
 
 def _ray_dirs(K, w2c, H, W):
@@ -80,7 +82,8 @@ def test_sphere_depth_is_analytic():
     K = np.array([[80.0, 0, 8.0], [0, 80.0, 8.0], [0, 0, 1]])
     w2c = look_at(eye[None], c, UP).numpy()
     _, depth = demo_oracle(K[None], w2c, 16, 16)
-    # The ray through the image centre (between pixels 7 and 8) hits the sphere at distance D - r; the 4 centre
+    # The ray through the image centre (between pixels 7 and 8) hits the sphere at distance D - r; the 4
+    # centre
     # pixels' rays are 0.5 px off-axis: their z-depth is the near root of the ray-sphere quadratic.
     x = 0.5 / 80.0
     dirs = np.array([[sx * x, sy * x, 1.0] for sy in (-1, 1) for sx in (-1, 1)])  # camera frame
@@ -96,7 +99,9 @@ def test_depth_gt_and_images_match_the_oracle(demo_root):
     K, w2c = scene.K[[3, 17]].double().numpy(), scene.w2c[[3, 17]].double().numpy()
     rgb, depth = demo_oracle(K, w2c, scene.height, scene.width)
     np.testing.assert_allclose(depth, scene.depth_gt[[3, 17]].numpy(), rtol=1e-5)
-    np.testing.assert_allclose(rgb.transpose(0, 3, 1, 2), scene.images[[3, 17]].numpy(), atol=0.5 / 255 + 1e-4)
+    np.testing.assert_allclose(
+        rgb.transpose(0, 3, 1, 2), scene.images[[3, 17]].numpy(), atol=0.5 / 255 + 1e-4
+    )
     assert (depth > 0).mean() > 0.95  # the room fills almost every view
 
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
-
-from v2g.errors import ShapeError
 from v2g.reference_pipelines.data.cameras import PinholeCameras, camera_tensors, make_cameras
 from v2g.reference_pipelines.restorers.protocol import ClipToRestore
+
+from v2g.errors import ShapeError
 
 
 def _cams(T: int):
@@ -16,9 +16,12 @@ def _cams(T: int):
 
 def _clip(**kw):
     T = 3
-    args = dict(
-        frames=torch.zeros(T, 3, 4, 5), depths=torch.ones(T, 1, 4, 5), alphas=torch.ones(T, 1, 4, 5), cameras=_cams(T)
-    )
+    args = {
+        "frames": torch.zeros(T, 3, 4, 5),
+        "depths": torch.ones(T, 1, 4, 5),
+        "alphas": torch.ones(T, 1, 4, 5),
+        "cameras": _cams(T),
+    }
     args.update(kw)
     return ClipToRestore(**args)
 
@@ -32,13 +35,13 @@ def test_clip_properties():
 @pytest.mark.parametrize(
     ("kw", "match"),
     [
-        (dict(frames=torch.zeros(3, 4, 4, 5)), "frames of shape"),
-        (dict(depths=torch.zeros(3, 4, 5)), "depths of shape"),
-        (dict(alphas=torch.zeros(2, 1, 4, 5)), "alphas of shape"),
-        (dict(cameras=(torch.eye(3).repeat(2, 1, 1), torch.eye(4).repeat(2, 1, 1))), "3 cameras"),
-        (dict(references={5: torch.zeros(3, 4, 5)}), "outside the clip"),
-        (dict(references={0: torch.zeros(3, 5, 4)}), r"references\[0\]"),
-        (dict(reference_depths={0: torch.zeros(3, 4, 5)}), r"reference_depths\[0\]"),
+        ({"frames": torch.zeros(3, 4, 4, 5)}, "frames of shape"),
+        ({"depths": torch.zeros(3, 4, 5)}, "depths of shape"),
+        ({"alphas": torch.zeros(2, 1, 4, 5)}, "alphas of shape"),
+        ({"cameras": (torch.eye(3).repeat(2, 1, 1), torch.eye(4).repeat(2, 1, 1))}, "3 cameras"),
+        ({"references": {5: torch.zeros(3, 4, 5)}}, "outside the clip"),
+        ({"references": {0: torch.zeros(3, 5, 4)}}, r"references\[0\]"),
+        ({"reference_depths": {0: torch.zeros(3, 4, 5)}}, r"reference_depths\[0\]"),
     ],
 )
 def test_clip_errors(kw, match):

@@ -5,8 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
-from v2g.errors import ConfigError, ShapeError
 from v2g.reference_pipelines.data.cameras import make_cameras
 from v2g.reference_pipelines.data.scene import SceneNormalization
 from v2g.reference_pipelines.demo_scene.oracle import demo_oracle
@@ -21,11 +19,13 @@ from v2g.reference_pipelines.restorers.registry import (
 )
 from v2g.reference_pipelines.trajectories import look_at
 
+from v2g.errors import ConfigError, ShapeError
+
 H, W, F = 12, 16, 50.0
 
 
 def plane_clip(shifts_px, depth=2.0, refs=(0,), T=None, seed=0):
-    """Frames at cameras translated along x so that a fronto-parallel plane at `depth` shifts by integer pixels."""
+    """Cameras translated along x so that a fronto-parallel plane at `depth` shifts by integer pixels."""
     T = len(shifts_px)
     K = torch.tensor([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1]], dtype=torch.float64).repeat(T, 1, 1)
     w2c = torch.eye(4, dtype=torch.float64).repeat(T, 1, 1)
@@ -33,9 +33,14 @@ def plane_clip(shifts_px, depth=2.0, refs=(0,), T=None, seed=0):
     g = torch.Generator().manual_seed(seed)
     ref = torch.rand(3, H, W, generator=g, dtype=torch.float64)
     frames = torch.rand(T, 3, H, W, generator=g, dtype=torch.float64)  # "renders" that are wrong everywhere
-    return ClipToRestore(frames=frames, depths=torch.full((T, 1, H, W), depth, dtype=torch.float64),
-                         alphas=torch.ones(T, 1, H, W, dtype=torch.float64), cameras=make_cameras(K, w2c, H, W),
-                         references={r: ref for r in refs}, clip_id="c0")
+    return ClipToRestore(
+        frames=frames,
+        depths=torch.full((T, 1, H, W), depth, dtype=torch.float64),
+        alphas=torch.ones(T, 1, H, W, dtype=torch.float64),
+        cameras=make_cameras(K, w2c, H, W),
+        references={r: ref for r in refs},
+        clip_id="c0",
+    )
 
 
 def test_none_restorer():
@@ -59,7 +64,7 @@ def test_classical_warps_with_exact_depth():
     # Camera 1 sits 3 px (at this depth) to the right: its pixel j shows the reference's pixel j + 3.
     torch.testing.assert_close(out[1, :, :, : W - 3], ref[:, :, 3:], atol=1e-9, rtol=0)
     # No reference sees the last 3 columns: the render stays.
-    torch.testing.assert_close(out[1, :, :, W - 2:], clip.frames[1, :, :, W - 2:], atol=1e-9, rtol=0)
+    torch.testing.assert_close(out[1, :, :, W - 2 :], clip.frames[1, :, :, W - 2 :], atol=1e-9, rtol=0)
 
 
 def test_classical_blends_two_references_by_frame_position():
@@ -68,14 +73,19 @@ def test_classical_blends_two_references_by_frame_position():
     out = ClassicalRestorer(temporal=0.0).restore(clip)
     for t in range(5):
         w0, w1 = max(1 - t / 4, 0.05), max(1 - (4 - t) / 4, 0.05)
-        expected = clip.references[0] * w0 / (w0 + w1) if t not in (0, 4) else (
-            clip.references[0] if t == 0 else clip.references[4])
+        expected = (
+            clip.references[0] * w0 / (w0 + w1)
+            if t not in (0, 4)
+            else (clip.references[0] if t == 0 else clip.references[4])
+        )
         torch.testing.assert_close(out[t], expected, atol=1e-9, rtol=0)
 
 
 def test_classical_depth_test_rejects_occluded_pixels():
     clip = plane_clip([0, 0])
-    clip.reference_depths[0] = torch.full((1, H, W), 1.0, dtype=torch.float64)  # the reference saw something nearer
+    clip.reference_depths[0] = torch.full(
+        (1, H, W), 1.0, dtype=torch.float64
+    )  # the reference saw something nearer
     out = ClassicalRestorer(temporal=0.0).restore(clip)
     torch.testing.assert_close(out[1], clip.frames[1], atol=1e-9, rtol=0)
 
@@ -86,12 +96,18 @@ def test_classical_on_the_demo_scene():
     w2c = look_at(np.stack([eye0, eye1]), target, np.array([0.0, 0.0, 1.0]))
     K = torch.tensor([[70.0, 0, 40], [0, 70.0, 30], [0, 0, 1]], dtype=torch.float64).repeat(2, 1, 1)
     rgb, depth = call_oracle(demo_oracle, K, w2c, 60, 80)
-    clip = ClipToRestore(frames=torch.zeros(2, 3, 60, 80), depths=depth, alphas=torch.ones(2, 1, 60, 80),
-                         cameras=(K.float(), w2c.float()), references={0: rgb[0]})
+    clip = ClipToRestore(
+        frames=torch.zeros(2, 3, 60, 80),
+        depths=depth,
+        alphas=torch.ones(2, 1, 60, 80),
+        cameras=(K.float(), w2c.float()),
+        references={0: rgb[0]},
+    )
     restorer = ClassicalRestorer(temporal=0.0)
     out = restorer.restore(clip)
-    _, g = restorer._warp_from(rgb[:1], depth[:1], depth[1:], K[1:].float(), w2c[1:].float(), K[:1].float(),
-                               w2c[:1].float())
+    _, g = restorer._warp_from(
+        rgb[:1], depth[:1], depth[1:], K[1:].float(), w2c[1:].float(), K[:1].float(), w2c[:1].float()
+    )
     seen = (g > 0.99).expand(1, 3, -1, -1)[0]
     assert seen.float().mean() > 0.7
     err = float((out[1] - rgb[1]).abs()[seen].mean())
@@ -111,31 +127,46 @@ def test_temporal_filter_reduces_flicker():
     torch.testing.assert_close(ClassicalRestorer(temporal=0.0).restore(clip), clip.frames)
 
 
-@pytest.mark.parametrize(("kw", "match"), [
-    (dict(depth_tol=0), "depth_tol > 0"), (dict(strength=2), r"strength in \[0, 1\]"),
-    (dict(temporal=1.0), r"temporal in \[0, 1\)"), (dict(min_frame_weight=0), "min_frame_weight"),
-])
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"depth_tol": 0}, "depth_tol > 0"),
+        ({"strength": 2}, r"strength in \[0, 1\]"),
+        ({"temporal": 1.0}, r"temporal in \[0, 1\)"),
+        ({"min_frame_weight": 0}, "min_frame_weight"),
+    ],
+)
 def test_classical_config_errors(kw, match):
     with pytest.raises(ConfigError, match=match):
         ClassicalRestorer(**kw)
 
 
 def _demo_clip():
-    w2c = look_at(np.array([[3.0, -0.5, 1.2], [2.8, 0.3, 1.3]]), np.array([-0.2, 0.0, 0.45]), np.array([0, 0, 1.0]))
+    w2c = look_at(
+        np.array([[3.0, -0.5, 1.2], [2.8, 0.3, 1.3]]), np.array([-0.2, 0.0, 0.45]), np.array([0, 0, 1.0])
+    )
     K = torch.tensor([[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]).repeat(2, 1, 1)
-    return ClipToRestore(frames=torch.zeros(2, 3, 24, 32), depths=torch.zeros(2, 1, 24, 32),
-                         alphas=torch.zeros(2, 1, 24, 32), cameras=(K, w2c.float()), clip_id="r0c0")
+    return ClipToRestore(
+        frames=torch.zeros(2, 3, 24, 32),
+        depths=torch.zeros(2, 1, 24, 32),
+        alphas=torch.zeros(2, 1, 24, 32),
+        cameras=(K, w2c.float()),
+        clip_id="r0c0",
+    )
 
 
 def test_oracle_restorer_and_labels():
     clip = _demo_clip()
     r = make_restorer("oracle")
-    rgb, depth = demo_oracle(clip.K.double().numpy(), clip.w2c.double().numpy(), 24, 32)
+    rgb, _depth = demo_oracle(clip.K.double().numpy(), clip.w2c.double().numpy(), 24, 32)
     out = r.restore(clip)
     torch.testing.assert_close(out, torch.from_numpy(rgb).permute(0, 3, 1, 2), atol=2e-6, rtol=0)
     res = restore_clip(r, clip, degrade_level=0.5, families="texture", seed=3)
-    assert res.metadata == {"restorer": "oracle", "oracle": True,
-                            "degrade": {"level": 0.5, "families": ["texture"], "seed": 3}}
+    assert res.metadata == {
+        "restorer": "oracle",
+        "oracle": True,
+        "degrade": {"level": 0.5, "families": ["texture"], "seed": 3},
+    }
     assert res.clip_id == "r0c0" and not torch.equal(res.frames, out)
     plain = restore_clip(make_restorer("classical"), clip)
     assert plain.metadata == {"restorer": "classical", "oracle": False, "degrade": None}
@@ -144,8 +175,12 @@ def test_oracle_restorer_and_labels():
 def test_oracle_maps_normalised_cameras_back():
     clip = _demo_clip()
     norm = SceneNormalization((0.3, -0.1, 0.2), 0.5)
-    clip_n = ClipToRestore(frames=clip.frames, depths=clip.depths, alphas=clip.alphas,
-                           cameras=(clip.K, norm.w2c_from_dataset(clip.w2c.double()).float()))
+    clip_n = ClipToRestore(
+        frames=clip.frames,
+        depths=clip.depths,
+        alphas=clip.alphas,
+        cameras=(clip.K, norm.w2c_from_dataset(clip.w2c.double()).float()),
+    )
     rgb, depth = OracleRestorer("demo").restore_with_depth(clip)
     rgb_n, depth_n = OracleRestorer("demo", normalization=norm).restore_with_depth(clip_n)
     torch.testing.assert_close(rgb_n, rgb, atol=1e-3, rtol=0)

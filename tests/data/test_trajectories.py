@@ -7,8 +7,6 @@ import math
 import numpy as np
 import pytest
 import torch
-
-from v2g.errors import ConfigError, ShapeError
 from v2g.reference_pipelines.trajectories import (
     camera_up,
     ellipse_trajectory,
@@ -19,12 +17,16 @@ from v2g.reference_pipelines.trajectories import (
     pca_circle_trajectory,
 )
 
+from v2g.errors import ConfigError, ShapeError
+
 UP = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
 
 
 def ring(n=8, a=3.0, b=3.0, h=1.0, target=(0.0, 0.0, 0.0), arc=2 * math.pi, offset=0.0):
     th = offset + arc * torch.arange(n, dtype=torch.float64) / (n if arc >= 2 * math.pi else n - 1)
-    eye = torch.stack([a * torch.cos(th), b * torch.sin(th), torch.full_like(th, h)], 1) + torch.tensor(target, dtype=torch.float64)
+    eye = torch.stack([a * torch.cos(th), b * torch.sin(th), torch.full_like(th, h)], 1) + torch.tensor(
+        target, dtype=torch.float64
+    )
     w2c = look_at(eye, torch.tensor(target, dtype=torch.float64), UP)
     K = torch.tensor([[100.0, 0, 32], [0, 100, 24], [0, 0, 1]], dtype=torch.float64).repeat(n, 1, 1)
     return K, w2c
@@ -36,7 +38,9 @@ def centres(w2c):
 
 def assert_rigid(w2c):
     R = w2c[:, :3, :3]
-    torch.testing.assert_close(R @ R.transpose(1, 2), torch.eye(3, dtype=R.dtype).expand_as(R), atol=1e-9, rtol=0)
+    torch.testing.assert_close(
+        R @ R.transpose(1, 2), torch.eye(3, dtype=R.dtype).expand_as(R), atol=1e-9, rtol=0
+    )
     assert torch.allclose(torch.linalg.det(R), torch.ones(len(R), dtype=R.dtype), atol=1e-9)
     torch.testing.assert_close(w2c[:, 3], torch.tensor([0, 0, 0, 1.0], dtype=w2c.dtype).expand(len(w2c), 4))
 
@@ -44,14 +48,16 @@ def assert_rigid(w2c):
 def test_look_at_known_answer():
     w2c = look_at(torch.tensor([[0.0, -5.0, 0.0]]), torch.zeros(3), UP)[0]
     # Looking along +y with z up: x_cam = +x_world, y_cam = -z_world, z_cam = +y_world.
-    torch.testing.assert_close(w2c[:3, :3], torch.tensor([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=torch.float64))
+    torch.testing.assert_close(
+        w2c[:3, :3], torch.tensor([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=torch.float64)
+    )
     torch.testing.assert_close(w2c[:3, 3], torch.tensor([0.0, 0, 5], dtype=torch.float64))
     with pytest.raises(ConfigError, match="looks along its up vector"):
         look_at(torch.tensor([[0.0, 0, 5]]), torch.zeros(3), UP)
 
 
 def test_circle_center_and_radii():
-    K, w2c = ring(n=7, a=3.0, b=3.0, h=1.2, target=(0.5, -0.2, 0.3))
+    _K, w2c = ring(n=7, a=3.0, b=3.0, h=1.2, target=(0.5, -0.2, 0.3))
     c = optical_axes_center(w2c)
     torch.testing.assert_close(c, torch.tensor([0.5, -0.2, 0.3], dtype=torch.float64), atol=1e-9, rtol=0)
     torch.testing.assert_close(camera_up(w2c) @ UP, torch.tensor(1.0, dtype=torch.float64), atol=0.1, rtol=0)
@@ -73,8 +79,9 @@ def test_ellipse_radii_and_path():
     torch.testing.assert_close(o[0], centres(w2c)[0], atol=1e-9, rtol=0)  # starts at the first camera's angle
     # Every frame looks at the centre: the optical axis passes through the origin.
     axis = traj.w2c[:, 2, :3]
-    torch.testing.assert_close(torch.linalg.cross(axis, -o) .norm(dim=1), torch.zeros(24, dtype=torch.float64),
-                               atol=1e-9, rtol=0)
+    torch.testing.assert_close(
+        torch.linalg.cross(axis, -o).norm(dim=1), torch.zeros(24, dtype=torch.float64), atol=1e-9, rtol=0
+    )
     # Image x stays horizontal (consistent up): the camera x axis has no up component.
     assert float(traj.w2c[:, 0, 2].abs().max()) < 1e-9
 
@@ -109,7 +116,8 @@ def test_pca_circle_stays_within_partial_coverage():
     K, w2c = ring(n=5, a=3.0, b=3.0, h=1.0, arc=math.radians(120), offset=math.radians(-60))
     for r in range(3):
         o = centres(pca_circle_trajectory(K, w2c, 30, round_index=r).w2c)
-        # The PCA circle is centred at the mean of the centres; its frames stay within the cameras' angle range
+        # The PCA circle is centred at the mean of the centres; its frames stay within the cameras' angle
+        # range
         # seen from that centre.
         m = centres(w2c).mean(0)
         ang = torch.atan2(o[:, 1] - m[1], o[:, 0] - m[0])
