@@ -19,6 +19,11 @@ from typing import Any
 
 from v2g.errors import ConfigError
 
+MIN_REFINE_EVERY = 10
+"""Rescaled schedules (:meth:`PipelineConfig.set_total_iterations`) keep at least this many steps between growths."""
+MIN_RESET_EVERY = 200
+"""Rescaled schedules drop opacity resets that would come more often than this."""
+
 __all__ = ["DensifyConfig", "InitConfig", "LoopConfig", "OptimConfig", "PipelineConfig", "lambda_pseudo"]
 
 
@@ -127,7 +132,11 @@ class LoopConfig:
         iterations_initial: steps on the K real views before the first round (the paper trains 7k steps first).
         rounds: restoration rounds.
         iterations_per_round: steps after each round's restoration.
-        clips_per_round: clips rendered and restored per round (the paper renders two).
+        trajectory: the clip path (appendix A.3): ``"gsfixer"`` (default: reference view -> ellipse arc ->
+            reference view, so both ends are real views), ``"ellipse"`` (the data-adaptive ellipse, cut into
+            clips) or ``"pca_circle"`` (the PCA-plane circle, cut into clips).
+        clips_per_round: clips rendered and restored per round (the paper renders two); ``"gsfixer"`` makes at most
+            one clip per pair of neighbouring training views.
         clip_frames: frames per clip (paper: 49 at 480x720; CPU: 13).
         lambda_pseudo_start: weight of the pseudo-view loss at the first co-refinement step.
         lambda_pseudo_end: its weight at the last step; ``lambda_pseudo(t)`` follows a cosine from start to end over
@@ -138,12 +147,14 @@ class LoopConfig:
         use_v2g: add the V2G term (``--no-v2g`` sets False: the same pipeline, seeds, trajectories and pseudo-view
             draws without it).
         checkpoint_every: also write a checkpoint every this many steps (0: only at phase and round ends).
+        log_every: write a line to the run's ``log.jsonl`` every this many steps.
         background: the background colour of renders (3 floats in [0, 1]).
     """
 
     iterations_initial: int = 600
     rounds: int = 2
     iterations_per_round: int = 450
+    trajectory: str = "gsfixer"
     clips_per_round: int = 2
     clip_frames: int = 13
     lambda_pseudo_start: float = 0.5
@@ -151,6 +162,7 @@ class LoopConfig:
     lambda_ssim: float = 0.2
     use_v2g: bool = True
     checkpoint_every: int = 200
+    log_every: int = 10
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
@@ -185,7 +197,8 @@ class PipelineConfig:
         """Rescale the initial phase and the rounds so that they add up to ``n`` steps, keeping their proportions.
 
         Density control and the SH schedule scale by the same factor, so ``--iterations`` stretches the schedule
-        instead of cutting it off.
+        instead of cutting it off, with two floors: growth stays at least :data:`MIN_REFINE_EVERY` steps apart, and
+        opacity resets that would come more often than every :data:`MIN_RESET_EVERY` steps are dropped.
 
         Raises:
             ConfigError: ``n`` is too small to give every phase at least one step.
@@ -205,8 +218,12 @@ class PipelineConfig:
         d = self.densify
         d.start = int(round(d.start * factor))
         d.stop = int(round(d.stop * factor))
-        d.every = max(1, int(round(d.every * factor)))
-        d.reset_every = int(round(d.reset_every * factor))
+        # growth every few steps makes the count explode before the statistics mean anything, and an opacity reset
+        # takes ~100-200 steps to recover (opacity lr 0.05 in logit space): short schedules keep >= 10 steps
+        # between growths and drop resets that would come more often than every 200 steps
+        d.every = max(min(d.every, MIN_REFINE_EVERY), int(round(d.every * factor)))
+        reset = int(round(d.reset_every * factor))
+        d.reset_every = reset if reset >= MIN_RESET_EVERY else 0
         self.optim.sh_degree_every = max(1, int(round(self.optim.sh_degree_every * factor)))
         self.validate()
 
@@ -234,6 +251,9 @@ class PipelineConfig:
             ("loop.rounds", self.loop.rounds, self.loop.rounds >= 0, ">= 0"),
             ("loop.iterations_per_round", self.loop.iterations_per_round, self.loop.iterations_per_round >= 1,
              ">= 1"),
+            ("loop.trajectory", self.loop.trajectory, self.loop.trajectory in ("gsfixer", "ellipse", "pca_circle"),
+             "'gsfixer', 'ellipse' or 'pca_circle'"),
+            ("loop.log_every", self.loop.log_every, self.loop.log_every >= 1, ">= 1"),
             ("loop.clips_per_round", self.loop.clips_per_round, self.loop.clips_per_round >= 1, ">= 1"),
             ("loop.clip_frames", self.loop.clip_frames, self.loop.clip_frames >= 3, ">= 3 (V2G pairs use stride 2)"),
             ("loop.lambda_ssim", self.loop.lambda_ssim, 0.0 <= self.loop.lambda_ssim <= 1.0, "in [0, 1]"),

@@ -1,0 +1,120 @@
+"""The co-refinement loop end to end on the tiny scene: it learns, --no-v2g differs only in the V2G term, and a
+killed run resumes to exactly the same result."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from v2g.errors import ConfigError
+from v2g.reference_pipelines.corefine import CoRefinement
+from v2g.reference_pipelines.data.colmap import read_colmap
+from v2g.reference_pipelines.data.scene import normalize_scene
+from v2g.reference_pipelines.data.splits import load_split
+from v2g.reference_pipelines.photometric import photometric_loss
+from v2g.reference_pipelines.ply import read_ply
+from v2g.reference_pipelines.render import make_renderer
+
+from .conftest import tiny_config
+
+
+class RenderedAsRestored:
+    """The ``none`` restorer: the renders as they are."""
+
+    name = "none"
+
+    def restore(self, clip: Any) -> torch.Tensor:
+        return clip.frames
+
+
+def _scene(root: Path) -> tuple[Any, list[int]]:
+    scene = read_colmap(root)
+    split = load_split(scene, 3)
+    return normalize_scene(scene, indices=split.train), split.train
+
+
+def _make(root: Path, out: Path, **loop: Any) -> CoRefinement:
+    scene, train = _scene(root)
+    return CoRefinement(scene, train, tiny_config(**loop), make_renderer("cpu"), RenderedAsRestored(), out,
+                        progress=False)
+
+
+def _train_loss(run: CoRefinement) -> float:
+    tr = run.trainer
+    with torch.no_grad():
+        out = tr.render(run.train_K, run.train_w2c, run.width, run.height)
+    return float(photometric_loss(out.rgb, run.train_images))
+
+
+def _log(out: Path) -> list[dict[str, Any]]:
+    return [json.loads(ln) for ln in (out / "log.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def runs(tiny_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    result: dict[str, Any] = {}
+    for name, use_v2g in (("v2g", True), ("base", False)):
+        out = tmp_path_factory.mktemp(name)
+        run = _make(tiny_scene_dir, out, use_v2g=use_v2g)
+        before = _train_loss(run)
+        run.run()
+        result[name] = {"run": run, "out": out, "before": before, "after": _train_loss(run), "log": _log(out)}
+    return result
+
+
+def test_training_reduces_the_loss_and_writes_the_run_folder(runs: dict[str, Any]) -> None:
+    for r in runs.values():
+        assert r["after"] < 0.8 * r["before"], (r["before"], r["after"])
+        out = r["out"]
+        assert (out / "checkpoint.pt").is_file() and (out / "point_cloud.ply").is_file()
+        assert sorted(p.name for p in (out / "clips").iterdir()) == [
+            "r0c0_rendered.mp4", "r0c0_restored.mp4", "r1c0_rendered.mp4", "r1c0_restored.mp4"]
+        ply = read_ply(out / "point_cloud.ply")
+        assert len(ply) == len(r["run"].trainer.model)
+    # the PLY is in the dataset's own frame: mapping the trained centres back reproduces it
+    run = runs["v2g"]["run"]
+    expected = run.scene.normalization.points_to_dataset(run.trainer.model.means.detach().double()).float()
+    torch.testing.assert_close(read_ply(runs["v2g"]["out"] / "point_cloud.ply").means.detach(), expected)
+
+
+def test_no_v2g_differs_only_in_the_v2g_term(runs: dict[str, Any]) -> None:
+    v, b = runs["v2g"]["log"], runs["base"]["log"]
+    steps_v = [r for r in v if "event" not in r]
+    steps_b = [r for r in b if "event" not in r]
+    assert len(steps_v) == len(steps_b) == tiny_config().total_iterations
+    assert [r["views"] for r in steps_v] == [r["views"] for r in steps_b]  # same real and pseudo draws
+    first = tiny_config().loop.iterations_initial
+    for rv, rb in zip(steps_v[:first], steps_b[:first]):  # no V2G before the first round: bitwise the same run
+        assert rv["loss"] == rb["loss"] and "v2g" not in rv and "v2g" not in rb
+    # the first round restores the same model, so the first co-refinement step sees the same pseudo view
+    assert steps_v[first]["view_losses"] == steps_b[first]["view_losses"]
+    assert all("v2g" in r for r in steps_v[first:]) and not any("v2g" in r for r in steps_b)
+    assert any(r["v2g"]["term"] > 0 for r in steps_v[first:])
+    # the pseudo render was reused as V2G's source depth whenever the pair could start there
+    assert all(r["v2g"]["reused_render"] for r in steps_v[first:])
+    assert [e for e in v if "event" in e] == [e for e in b if "event" in e]
+
+
+def test_killed_run_resumes_to_the_same_result(runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path) -> None:
+    cut = tiny_config().loop.iterations_initial + 2  # mid round 0; the last checkpoint is right after restoring it
+    _make(tiny_scene_dir, tmp_path).run(stop_at=cut)
+    resumed = _make(tiny_scene_dir, tmp_path)
+    resumed.resume()
+    assert resumed.trainer.step == tiny_config().loop.iterations_initial and resumed.restored_round == 0
+    resumed.run()
+    full = runs["v2g"]["run"].trainer.model
+    for k, p in resumed.trainer.model.params.items():
+        assert torch.equal(p.detach(), full.params[k].detach()), k
+    assert _log(tmp_path) == runs["v2g"]["log"]
+
+
+def test_resume_errors(runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="no checkpoint at .* drop --resume"):
+        _make(tiny_scene_dir, tmp_path).resume()
+    out = runs["v2g"]["out"]
+    with pytest.raises(ConfigError, match="written with another configuration"):
+        _make(tiny_scene_dir, out, clip_frames=6).resume()
