@@ -15,7 +15,7 @@ def intrinsics(fx: float, fy: float, cx: float, cy: float) -> torch.Tensor:
 
 
 def look_at(centre: list[float], target: list[float], up: list[float] = (0.0, -1.0, 0.0)) -> torch.Tensor:
-    """(4, 4) float64 world-to-camera, OpenCV axes (z towards ``target``, y roughly along ``up`` = world down)."""
+    """(4, 4) float64 world-to-camera, OpenCV axes (z towards ``target``, y roughly along ``up``)."""
     c = torch.tensor(centre, dtype=torch.float64)
     z = torch.tensor(target, dtype=torch.float64) - c
     z = z / z.norm()
@@ -29,12 +29,16 @@ def look_at(centre: list[float], target: list[float], up: list[float] = (0.0, -1
     return T
 
 
-def plane_depth(K: torch.Tensor, w2c: torch.Tensor, normal: list[float], offset: float, h: int, w: int) -> torch.Tensor:
-    """Exact camera z-depth (1, 1, H, W) of the plane ``normal . X = offset`` at every pixel centre (j + 0.5)."""
+def plane_depth(
+    K: torch.Tensor, w2c: torch.Tensor, normal: list[float], offset: float, h: int, w: int
+) -> torch.Tensor:
+    """Exact camera z-depth (1, 1, H, W) of the plane ``normal . X = offset`` at pixel centres (j + 0.5)."""
     n = torch.tensor(normal, dtype=torch.float64)
     R, t = w2c[:3, :3], w2c[:3, 3]
     centre = -R.T @ t
-    jj, ii = torch.meshgrid(torch.arange(w, dtype=torch.float64), torch.arange(h, dtype=torch.float64), indexing="xy")
+    jj, ii = torch.meshgrid(
+        torch.arange(w, dtype=torch.float64), torch.arange(h, dtype=torch.float64), indexing="xy"
+    )
     x = (jj + 0.5 - K[0, 2]) / K[0, 0]
     y = (ii + 0.5 - K[1, 2]) / K[1, 1]
     rays_cam = torch.stack([x, y, torch.ones_like(x)], dim=-1)  # camera z = 1 along each ray
@@ -43,8 +47,10 @@ def plane_depth(K: torch.Tensor, w2c: torch.Tensor, normal: list[float], offset:
     return s[None, None]
 
 
-def pixel_centre_points(K: torch.Tensor, w2c: torch.Tensor, depth: torch.Tensor, pixels: list[tuple[int, int]]):
-    """World points of the given (row, col) pixel centres lifted with ``depth`` (1, 1, H, W); also their (u, v)."""
+def pixel_centre_points(
+    K: torch.Tensor, w2c: torch.Tensor, depth: torch.Tensor, pixels: list[tuple[int, int]]
+):
+    """World points of the (row, col) pixel centres lifted with ``depth`` (1, 1, H, W), and their (u, v)."""
     R, t = w2c[:3, :3], w2c[:3, 3]
     uv, pts = [], []
     for i, j in pixels:

@@ -1,4 +1,4 @@
-"""Sparse/dense depth metrics of appendix C: hand-computed values, the opacity, intersection and 85 % rules, Geo. Avg."""
+"""Depth metrics of appendix C: hand-computed values, the opacity, intersection and 85 % rules, Geo. Avg."""
 
 from __future__ import annotations
 
@@ -187,9 +187,19 @@ class TestSampleSparseDepth:
         alpha[..., 1] = 0.2  # column 1 (centre u = 1.5) = 0.2, the other columns 0
         alpha[0, 0, 0, 3] = 0.05  # exactly the threshold, at the centre (3.5, 0.5)
         K, w2c = intrinsics(4.0, 4.0, 2.0, 2.0)[None], torch.eye(4, dtype=D64)[None]
-        # Bilinear alpha at v = 2: u = 1.5 -> 0.2, 0.8 -> 0.06, 0.7 -> 0.04, 1.75 -> 0.15, 2.2 -> 0.06, 2.3 -> 0.04,
+        # Bilinear alpha at v = 2: u = 1.5 -> 0.2, 0.8 -> 0.06, 0.7 -> 0.04, 1.75 -> 0.15, 2.2 -> 0.06, 2.3 ->
+        # 0.04,
         # 2.6 -> 0 (between the centres of columns 2 and 3); then the exact-threshold pixel.
-        uvs = [(1.5, 2.0), (0.8, 2.0), (0.7, 2.0), (1.75, 2.0), (2.2, 2.0), (2.3, 2.0), (2.6, 2.0), (3.5, 0.5)]
+        uvs = [
+            (1.5, 2.0),
+            (0.8, 2.0),
+            (0.7, 2.0),
+            (1.75, 2.0),
+            (2.2, 2.0),
+            (2.3, 2.0),
+            (2.6, 2.0),
+            (3.5, 0.5),
+        ]
         pts = t([[(u - 2.0) / 4.0 * 2.0, (v - 2.0) / 4.0 * 2.0, 2.0] for u, v in uvs])
         s = sample_sparse_depth(pts, K, w2c, depth, alpha)
         assert s.valid[0].tolist() == [True, True, False, True, True, False, False, False]
@@ -201,7 +211,9 @@ class TestSampleSparseDepth:
         depth[0, 0, 3, 3] = -1.0
         K, w2c = intrinsics(4.0, 4.0, 2.0, 2.0)[None], torch.eye(4, dtype=D64)[None]
         uvs = [(0.5, 0.5), (3.5, 3.5), (1.5, 1.5), (9.0, 1.5)]  # NaN pixel, negative pixel, fine, off-image
-        pts = [[(u - 2.0) / 4.0 * 2.0, (v - 2.0) / 4.0 * 2.0, 2.0] for u, v in uvs] + [[0.0, 0.0, -2.0]]  # + behind
+        pts = [[(u - 2.0) / 4.0 * 2.0, (v - 2.0) / 4.0 * 2.0, 2.0] for u, v in uvs] + [
+            [0.0, 0.0, -2.0]
+        ]  # + behind
         s = sample_sparse_depth(t(pts), K, w2c, depth, torch.ones_like(depth))
         assert s.valid[0].tolist() == [False, False, True, False, False]
         assert math.isnan(s.reference[0, 3].item())  # off-image reference stays undefined
@@ -217,7 +229,9 @@ class TestSampleSparseDepth:
         with pytest.raises(ShapeError, match="K must have V=2 views"):
             sample_sparse_depth(torch.zeros(1, 3), K, w2c, torch.ones(2, 1, 4, 4), None)
         with pytest.raises(ShapeError, match=r"visible must have shape \(V, N\)"):
-            sample_sparse_depth(torch.zeros(1, 3), K, w2c, torch.ones(1, 1, 4, 4), None, visible=torch.ones(2, 1))
+            sample_sparse_depth(
+                torch.zeros(1, 3), K, w2c, torch.ones(1, 1, 4, 4), None, visible=torch.ones(2, 1)
+            )
 
 
 class TestDense:
@@ -252,7 +266,9 @@ class TestGeoAvg:
         assert g.excluded == ()
         worse = {**_BASE, "abs_rel": 0.3, "delta1": 0.25}
         gw = geo_avg(worse, _BASE)
-        assert gw.improvements["abs_rel"] == pytest.approx(-0.5) and gw.improvements["delta1"] == pytest.approx(-0.5)
+        assert gw.improvements["abs_rel"] == pytest.approx(-0.5) and gw.improvements[
+            "delta1"
+        ] == pytest.approx(-0.5)
         assert gw.value == pytest.approx(-1.0 / 8)
         assert geo_avg(_BASE, _BASE).value == 0.0
 
@@ -280,8 +296,10 @@ class TestGeoAvg:
 
 
 def test_end_to_end_two_methods_on_analytic_scene():
-    # Fronto-parallel plane z = 2 seen by two cameras (bilinear sampling of a constant map is exact): a perfect
-    # render and one 10 % too far. AbsRel 0 vs 0.1; Geo. Avg of perfect over scaled: 1 for the five error metrics
+    # Fronto-parallel plane z = 2 seen by two cameras (bilinear sampling of a constant map is exact): a
+    # perfect
+    # render and one 10 % too far. AbsRel 0 vs 0.1; Geo. Avg of perfect over scaled: 1 for the five error
+    # metrics
     # (m = 0), 0 for the deltas (both 1) -> 5 / 8.
     from v2g.eval import track_visibility
 
@@ -291,7 +309,9 @@ def test_end_to_end_two_methods_on_analytic_scene():
     depth = torch.full((2, 1, 12, 16), 2.0, dtype=D64)
     alpha = torch.ones_like(depth)
     g = torch.Generator().manual_seed(0)
-    pts = torch.cat([torch.rand(40, 2, generator=g, dtype=D64) * 1.2 - 0.6, torch.full((40, 1), 2.0, dtype=D64)], 1)
+    pts = torch.cat(
+        [torch.rand(40, 2, generator=g, dtype=D64) * 1.2 - 0.6, torch.full((40, 1), 2.0, dtype=D64)], 1
+    )
     vis = track_visibility(torch.arange(40).repeat(2), torch.arange(2).repeat_interleave(40), 40, [0, 1])
     perfect = sample_sparse_depth(pts, K, w2c, depth, alpha, visible=vis)
     scaled = sample_sparse_depth(pts, K, w2c, depth * 1.1, alpha, visible=vis)

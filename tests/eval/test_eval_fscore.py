@@ -1,4 +1,4 @@
-"""T&T F-score: voxel down-sampling, nearest neighbours, precision/recall/F known answers, ICP and TSDF (open3d)."""
+"""T&T F-score: voxel down-sampling, nearest neighbours, P/R/F known answers, ICP and TSDF (open3d)."""
 
 from __future__ import annotations
 
@@ -64,7 +64,9 @@ class TestVoxelDownsample:
         o3d = _open3d_or_skip()
         pts = torch.rand(2000, 3, generator=torch.Generator().manual_seed(3), dtype=D64) * 2 - 0.3
         ours = voxel_downsample(pts, 0.1).numpy()
-        theirs = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.numpy())).voxel_down_sample(0.1).points)
+        theirs = np.asarray(
+            o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.numpy())).voxel_down_sample(0.1).points
+        )
         assert ours.shape == theirs.shape
         key = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731 - sort rows to compare as sets
         assert np.allclose(key(ours), key(theirs), atol=1e-12)
@@ -106,7 +108,9 @@ class TestPrecisionRecall:
 
     def test_shift_beyond_tau_gives_zero(self):
         pts = torch.tensor([[float(i), 0.0, 0.0] for i in range(10)], dtype=D64)
-        r = precision_recall_fscore(pts + torch.tensor([0.0, 0.0, 0.3], dtype=D64), pts, tau=0.25, voxel_size=0)
+        r = precision_recall_fscore(
+            pts + torch.tensor([0.0, 0.0, 0.3], dtype=D64), pts, tau=0.25, voxel_size=0
+        )
         assert (r.precision, r.recall, r.fscore) == (0.0, 0.0, 0.0)
 
     def test_partial_hand_computed_and_strict_threshold(self):
@@ -143,7 +147,9 @@ class TestPrecisionRecall:
         pred = gt[:60] + 0.05 * torch.randn(60, 3, generator=g, dtype=D64)
         a = precision_recall_fscore(pred, gt, tau, backend="torch")
         b = precision_recall_fscore(pred[torch.randperm(60, generator=g)], gt.flip(0), tau, backend="torch")
-        assert (a.precision, a.recall, a.fscore) == pytest.approx((b.precision, b.recall, b.fscore), abs=1e-12)
+        assert (a.precision, a.recall, a.fscore) == pytest.approx(
+            (b.precision, b.recall, b.fscore), abs=1e-12
+        )
         assert 0 <= a.fscore <= max(a.precision, a.recall) <= 1
         assert min(a.precision, a.recall) <= a.fscore or a.fscore == 0
 
@@ -229,7 +235,10 @@ class TestTSDF:
         Ks, w2c = K.expand(3, 3, 3), torch.stack(w2cs)
         alpha = torch.ones_like(depth)
         alpha[:, :, :, :8] = 0.0  # a masked stripe must not be fused
-        box = ((-0.4, -0.3, 0.85), (0.4, 0.3, 1.15))  # the cameras see more than this: fuse and score inside it
+        box = (
+            (-0.4, -0.3, 0.85),
+            (0.4, 0.3, 1.15),
+        )  # the cameras see more than this: fuse and score inside it
         pts = fuse_tsdf(depth, Ks, w2c, voxel_length=0.01, alpha=alpha, bounds=box)
         n = torch.tensor(normal, dtype=D64)
         dist = (pts @ n - offset).abs() / n.norm()
@@ -240,14 +249,16 @@ class TestTSDF:
         assert one.shape[0] > 100 and u.min().item() > 7.0  # nothing from the masked columns 0..7
         assert fuse_tsdf(depth, Ks, w2c, voxel_length=0.01, alpha=torch.zeros_like(depth)).shape == (0, 3)
         # Reference: the plane sampled densely over the box.
-        gx, gy = torch.meshgrid(torch.linspace(-0.4, 0.4, 120, dtype=D64), torch.linspace(-0.3, 0.3, 90,
-                                dtype=D64), indexing="xy")
+        gx, gy = torch.meshgrid(
+            torch.linspace(-0.4, 0.4, 120, dtype=D64), torch.linspace(-0.3, 0.3, 90, dtype=D64), indexing="xy"
+        )
         gz = (offset - normal[0] * gx - normal[1] * gy) / normal[2]
         gt = torch.stack([gx.ravel(), gy.ravel(), gz.ravel()], 1)
         r = surface_fscore(depth, Ks, w2c, gt, tau=0.02, alpha=alpha, icp=False, bounds=box, crop_box=box)
         assert r.precision > 0.99 and r.recall > 0.99
-        shifted = surface_fscore(depth * 1.05, Ks, w2c, gt, tau=0.02, alpha=alpha, icp=False, bounds=box,
-                                 crop_box=box)
+        shifted = surface_fscore(
+            depth * 1.05, Ks, w2c, gt, tau=0.02, alpha=alpha, icp=False, bounds=box, crop_box=box
+        )
         assert shifted.fscore < 0.1  # a 5 % depth error (about 10 cm) moves the surface off by more than tau
 
     def test_shape_errors(self):
@@ -257,8 +268,13 @@ class TestTSDF:
         with pytest.raises(ShapeError, match=r"K must be \(1, 3, 3\)"):
             fuse_tsdf(torch.ones(1, 1, 4, 4), torch.eye(3), torch.eye(4)[None], voxel_length=0.1)
         with pytest.raises(ShapeError, match="alpha must have the shape"):
-            fuse_tsdf(torch.ones(1, 1, 4, 4), torch.eye(3)[None], torch.eye(4)[None], voxel_length=0.1,
-                      alpha=torch.ones(1, 1, 2, 2))
+            fuse_tsdf(
+                torch.ones(1, 1, 4, 4),
+                torch.eye(3)[None],
+                torch.eye(4)[None],
+                voxel_length=0.1,
+                alpha=torch.ones(1, 1, 2, 2),
+            )
         with pytest.raises(ConfigError, match="voxel_length must be > 0"):
             fuse_tsdf(torch.ones(1, 1, 4, 4), torch.eye(3)[None], torch.eye(4)[None], voxel_length=0.0)
         with pytest.raises(ConfigError, match="more than max_resolution=320; pass bounds"):

@@ -31,7 +31,12 @@ def test_ssim_matches_skimage_valid_mode():
     ours = ssim(torch.from_numpy(pred), torch.from_numpy(gt))
     for b in range(2):
         ref = structural_similarity(
-            pred[b], gt[b], channel_axis=0, gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
+            pred[b],
+            gt[b],
+            channel_axis=0,
+            gaussian_weights=True,
+            sigma=1.5,
+            use_sample_covariance=False,
             data_range=1.0,
         )
         assert ours[b].item() == pytest.approx(ref, abs=1e-6)

@@ -1,4 +1,4 @@
-"""LPIPS loading and calling code, with randomly initialised weights saved to temporary files (no real weights here)."""
+"""LPIPS loading and calling code, with random weights saved to temporary files (no real weights here)."""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def _reference_alex_lpips(x, y, sd, heads):
         return out
 
     total = torch.zeros(x.shape[0])
-    for k, (a, b) in enumerate(zip(feats(x), feats(y))):
+    for k, (a, b) in enumerate(zip(feats(x), feats(y), strict=True)):
         na = a / (a.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
         nb = b / (b.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
         w = heads[f"lin{k}.model.1.weight"]

@@ -57,7 +57,8 @@ class TestSampleBilinear:
 
     def test_between_centres_interpolates(self):
         maps = torch.tensor([[[[0.0, 1.0], [2.0, 3.0]]]])
-        # (1.0, 1.0) is the midpoint of the four centres; (1.25, 0.5) is a quarter of the way from pixel 0 to 1.
+        # (1.0, 1.0) is the midpoint of the four centres; (1.25, 0.5) is a quarter of the way from pixel 0 to
+        # 1.
         out = sample_bilinear(maps, torch.tensor([[[1.0, 1.0], [0.75, 0.5]]]))
         assert torch.allclose(out, torch.tensor([[[1.5, 0.25]]]))
 
@@ -87,7 +88,9 @@ class TestBackproject:
         torch.manual_seed(0)
         K = intrinsics(80.0, 70.0, 33.0, 21.0)[None]
         w2c = look_at([0.3, -0.2, -2.0], [0.0, 0.0, 1.0])[None]
-        pts = torch.randn(10, 3, dtype=torch.float64) * 0.3 + torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+        pts = torch.randn(10, 3, dtype=torch.float64) * 0.3 + torch.tensor(
+            [0.0, 0.0, 1.0], dtype=torch.float64
+        )
         uv, z = project_points(pts, K, w2c)
         assert torch.allclose(backproject_points(uv, z, K, w2c)[0], pts, atol=1e-12)
 
@@ -97,17 +100,26 @@ class TestBackproject:
         w2c = look_at([0.2, 0.1, -1.5], [0.0, 0.0, 1.0])
         normal, offset = [0.3, -0.2, 1.0], 1.0
         depth = plane_depth(K, w2c, normal, offset, 24, 32)
-        uv = torch.tensor([[[j + 0.5, i + 0.5] for i in range(0, 24, 5) for j in range(0, 32, 7)]], dtype=torch.float64)
+        uv = torch.tensor(
+            [[[j + 0.5, i + 0.5] for i in range(0, 24, 5) for j in range(0, 32, 7)]], dtype=torch.float64
+        )
         d = torch.stack([depth[0, 0, int(v), int(u)] for u, v in uv[0]])[None]
         world = backproject_points(uv, d, K[None], w2c[None])[0]
-        assert torch.allclose(world @ torch.tensor(normal, dtype=torch.float64), torch.full((len(d[0]),), offset,
-                              dtype=torch.float64), atol=1e-10)
+        assert torch.allclose(
+            world @ torch.tensor(normal, dtype=torch.float64),
+            torch.full((len(d[0]),), offset, dtype=torch.float64),
+            atol=1e-10,
+        )
         pts, uv_ref = pixel_centre_points(K, w2c, depth, [(3, 4), (20, 30)])
         uv_p, _ = project_points(pts, K[None], w2c[None])
         assert torch.allclose(uv_p[0], uv_ref, atol=1e-10)
 
     def test_shape_errors(self):
         with pytest.raises(ShapeError, match=r"depth must have shape \(1, 2\)"):
-            backproject_points(torch.zeros(1, 2, 2), torch.zeros(1, 3), torch.eye(3)[None], torch.eye(4)[None])
+            backproject_points(
+                torch.zeros(1, 2, 2), torch.zeros(1, 3), torch.eye(3)[None], torch.eye(4)[None]
+            )
         with pytest.raises(ShapeError, match=r"uv must have shape \(V=1, N, 2\)"):
-            backproject_points(torch.zeros(1, 2, 3), torch.zeros(1, 2), torch.eye(3)[None], torch.eye(4)[None])
+            backproject_points(
+                torch.zeros(1, 2, 3), torch.zeros(1, 2), torch.eye(3)[None], torch.eye(4)[None]
+            )

@@ -1,4 +1,4 @@
-"""SfM-track reprojection error on an analytic two-camera plane scene, summaries, shared colour scale, heat maps."""
+"""SfM-track reprojection error on an analytic two-camera plane scene, summaries, colour scale, heat maps."""
 
 from __future__ import annotations
 
@@ -38,7 +38,9 @@ def scene():
 
 
 def _err(s, depth, **kw):
-    return track_reprojection_error(s["uv_a"], s["uv_b"], depth, s["K_a"], s["w2c_a"], s["K_b"], s["w2c_b"], **kw)
+    return track_reprojection_error(
+        s["uv_a"], s["uv_b"], depth, s["K_a"], s["w2c_a"], s["K_b"], s["w2c_b"], **kw
+    )
 
 
 class TestTrackReprojectionError:
@@ -90,13 +92,21 @@ class TestTrackReprojectionError:
     def test_shape_errors(self, scene):
         s = scene
         with pytest.raises(ShapeError, match="must list the same tracks"):
-            track_reprojection_error(s["uv_a"][:2], s["uv_b"], s["depth_a"], s["K_a"], s["w2c_a"], s["K_b"], s["w2c_b"])
+            track_reprojection_error(
+                s["uv_a"][:2], s["uv_b"], s["depth_a"], s["K_a"], s["w2c_a"], s["K_b"], s["w2c_b"]
+            )
         with pytest.raises(ShapeError, match=r"depth_src must be \(1, 1, H, W\)"):
-            track_reprojection_error(s["uv_a"], s["uv_b"], s["depth_a"][0], s["K_a"], s["w2c_a"], s["K_b"], s["w2c_b"])
+            track_reprojection_error(
+                s["uv_a"], s["uv_b"], s["depth_a"][0], s["K_a"], s["w2c_a"], s["K_b"], s["w2c_b"]
+            )
         with pytest.raises(ShapeError, match=r"K_src must be \(3, 3\)"):
-            track_reprojection_error(s["uv_a"], s["uv_b"], s["depth_a"], s["w2c_a"], s["w2c_a"], s["K_b"], s["w2c_b"])
+            track_reprojection_error(
+                s["uv_a"], s["uv_b"], s["depth_a"], s["w2c_a"], s["w2c_a"], s["K_b"], s["w2c_b"]
+            )
         with pytest.raises(ShapeError, match=r"uv_src must be \(N, 2\)"):
-            track_reprojection_error(s["uv_a"][0], s["uv_b"], s["depth_a"], s["K_a"], s["w2c_a"], s["K_b"], s["w2c_b"])
+            track_reprojection_error(
+                s["uv_a"][0], s["uv_b"], s["depth_a"], s["K_a"], s["w2c_a"], s["K_b"], s["w2c_b"]
+            )
         with pytest.raises(ShapeError, match="alpha_src must have the shape"):
             _err(s, s["depth_a"], alpha_src=torch.ones(1, 1, 2, 2))
 
@@ -104,7 +114,9 @@ class TestTrackReprojectionError:
 def _errors(values, valid=None):
     e = torch.tensor(values, dtype=torch.float64)
     v = torch.ones_like(e, dtype=torch.bool) if valid is None else torch.tensor(valid)
-    return ReprojectionErrors(error=torch.where(v, e, torch.nan), valid=v, uv_pred=torch.zeros(len(values), 2))
+    return ReprojectionErrors(
+        error=torch.where(v, e, torch.nan), valid=v, uv_pred=torch.zeros(len(values), 2)
+    )
 
 
 def test_summary_hand_computed():
@@ -128,15 +140,26 @@ class TestHeatmap:
     def test_colours_follow_the_shared_scale(self, tmp_path):
         uv = torch.tensor([[4.5, 4.5], [20.5, 10.5], [28.5, 20.5]], dtype=torch.float64)
         err = torch.tensor([0.0, 5.0, 50.0], dtype=torch.float64)
-        img = reprojection_heatmap(uv, err, torch.tensor([True, True, False]), vmax=10.0, size=(H, W), radius=1)
+        img = reprojection_heatmap(
+            uv, err, torch.tensor([True, True, False]), vmax=10.0, size=(H, W), radius=1
+        )
         assert img.shape == (H, W + 56, 3) and img.dtype == np.uint8
-        cmap = cv2.applyColorMap(np.array([[0], [128], [255]], dtype=np.uint8), cv2.COLORMAP_TURBO)[:, 0, ::-1]
+        cmap = cv2.applyColorMap(np.array([[0], [128], [255]], dtype=np.uint8), cv2.COLORMAP_TURBO)[
+            :, 0, ::-1
+        ]
         assert img[4, 4].tolist() == cmap[0].tolist()  # error 0 -> bottom of the map
         assert img[10, 20].tolist() == cmap[1].tolist()  # 5 / 10 -> middle
         assert img[20, 28].tolist() == [40, 40, 40]  # invalid: not drawn
         # The same error on another method's map with the same vmax gets the same colour; clipped above vmax.
-        other = reprojection_heatmap(uv[:1], torch.tensor([25.0]), torch.tensor([True]), vmax=10.0, size=(H, W),
-                                     radius=1, colorbar=False)
+        other = reprojection_heatmap(
+            uv[:1],
+            torch.tensor([25.0]),
+            torch.tensor([True]),
+            vmax=10.0,
+            size=(H, W),
+            radius=1,
+            colorbar=False,
+        )
         assert other.shape == (H, W, 3) and other[4, 4].tolist() == cmap[2].tolist()
         path = tmp_path / "maps" / "a.png"
         save_png(path, img)
@@ -145,8 +168,14 @@ class TestHeatmap:
 
     def test_background_image(self):
         image = torch.ones(3, H, W)
-        out = reprojection_heatmap(torch.zeros(0, 2), torch.zeros(0), torch.zeros(0, dtype=torch.bool), vmax=1.0,
-                                   image=image, colorbar=False)
+        out = reprojection_heatmap(
+            torch.zeros(0, 2),
+            torch.zeros(0),
+            torch.zeros(0, dtype=torch.bool),
+            vmax=1.0,
+            image=image,
+            colorbar=False,
+        )
         assert out.shape == (H, W, 3) and int(out[0, 0, 0]) == 40 + int(0.5 * 255)
 
     def test_errors(self):

@@ -44,7 +44,9 @@ class TestTable:
     def test_write_and_errors(self, tmp_path):
         path = tmp_path / "out" / "metrics.md"
         text = write_metrics_table(path, {"m": {"psnr": 20.0}}, title="Demo scene, 3 views")
-        assert path.read_text(encoding="utf-8") == text and text.startswith("# Demo scene, 3 views\n\n| Method")
+        assert path.read_text(encoding="utf-8") == text and text.startswith(
+            "# Demo scene, 3 views\n\n| Method"
+        )
         with pytest.raises(ConfigError, match="at least one method"):
             metrics_table({})
 

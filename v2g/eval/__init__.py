@@ -1,12 +1,12 @@
 """v2g.eval: the metrics of the paper's evaluation (section 4, appendices C and D).
 
-Light dependencies only (torch, numpy, kornia, opencv); open3d is needed only for TSDF fusion and ICP (the ``eval``
-extra) and imported lazily. ``import v2g`` does not import this subpackage.
+Light dependencies only (torch, numpy, kornia, opencv); open3d is needed only for TSDF fusion and ICP (the
+``eval`` extra) and imported lazily. ``import v2g`` does not import this subpackage.
 
 - rendering: :func:`psnr`, :func:`ssim`, :class:`LPIPS` / :func:`load_lpips` (local weights only),
   :func:`rendering_metrics`;
-- sparse / dense depth: :func:`sample_sparse_depth`, :func:`dense_depth_samples`, :func:`pooled_depth_metrics`,
-  :func:`geo_avg`, :func:`add_geo_avg`;
+- sparse / dense depth: :func:`sample_sparse_depth`, :func:`dense_depth_samples`,
+  :func:`pooled_depth_metrics`, :func:`geo_avg`, :func:`add_geo_avg`;
 - SfM-track reprojection: :func:`track_reprojection_error`, :func:`reprojection_summary`,
   :func:`shared_error_scale`, :func:`reprojection_heatmap`, :func:`save_png`;
 - T&T F-score: :func:`tnt_fscore`, :func:`precision_recall_fscore`, :func:`voxel_downsample`,

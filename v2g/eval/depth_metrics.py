@@ -2,20 +2,20 @@
 
 Protocol (appendix C), in the order the functions apply it:
 
-1. :func:`sample_sparse_depth`: project SfM (or ground-truth) world points into each test view; the reference depth is
-   the camera z of the point, the prediction is the rendered depth bilinearly sampled at the projected continuous
-   coordinate. A point is valid when it projects inside the image, both depths are finite and ``> 0``, and the
-   rendered opacity, bilinearly sampled at the same coordinate, is ``> 0.05``.
+1. :func:`sample_sparse_depth`: project SfM (or ground-truth) world points into each test view; the reference
+   depth is the camera z of the point, the prediction is the rendered depth bilinearly sampled at the
+   projected continuous coordinate. A point is valid when it projects inside the image, both depths are finite
+   and ``> 0``, and the rendered opacity, bilinearly sampled at the same coordinate, is ``> 0.05``.
    :func:`dense_depth_samples` is the dense variant: every pixel of a ground-truth z-depth map (0 = no value).
-2. :func:`pooled_depth_metrics`: per scene, intersect the valid points of all compared methods; per view, keep the
-   nearest 85 % of the surviving points by reference depth (:func:`keep_nearest`); pool the kept points over scenes
-   and views; compute the eight metrics (:func:`depth_errors`).
+2. :func:`pooled_depth_metrics`: per scene, intersect the valid points of all compared methods; per view, keep
+   the nearest 85 % of the surviving points by reference depth (:func:`keep_nearest`); pool the kept points
+   over scenes and views; compute the eight metrics (:func:`depth_errors`).
 3. :func:`geo_avg`: the mean relative improvement of the eight metrics against a named baseline.
 
 Convention:
-    depth maps ``(V, 1, H, W)`` camera z (not ray length); ``<= 0`` or non-finite = invalid. Alpha ``(V, 1, H, W)`` in
-    [0, 1]. ``K`` ``(V, 3, 3)`` px at the depth map's resolution (pixel centres at ``j + 0.5``), ``w2c`` ``(V, 4, 4)``
-    OpenCV world-to-camera. All metric arithmetic is float64.
+    depth maps ``(V, 1, H, W)`` camera z (not ray length); ``<= 0`` or non-finite = invalid. Alpha ``(V, 1, H,
+    W)`` in [0, 1]. ``K`` ``(V, 3, 3)`` px at the depth map's resolution (pixel centres at ``j + 0.5``),
+    ``w2c`` ``(V, 4, 4)`` OpenCV world-to-camera. All metric arithmetic is float64.
 """
 
 from __future__ import annotations
@@ -73,7 +73,8 @@ class DepthSamples:
     Attributes:
         reference: ``(V, N)`` float64 reference camera z (NaN where the point does not project into the view).
         prediction: ``(V, N)`` float64 predicted camera z (bilinear sample of the rendered depth).
-        valid: ``(V, N)`` bool, the per-method validity of appendix C (inside, both finite and ``> 0``, opacity).
+        valid: ``(V, N)`` bool, the per-method validity of appendix C (inside, both finite and ``> 0``,
+            opacity).
     """
 
     reference: torch.Tensor
@@ -94,7 +95,9 @@ class DepthSamples:
 def _check_map(name: str, x: torch.Tensor, V: int | None = None) -> None:
     if x.ndim != 4 or x.shape[1] != 1 or (V is not None and x.shape[0] != V):
         want = f"({V if V is not None else 'V'}, 1, H, W)"
-        raise ShapeError(f"{name} must have shape {want}, got {tuple(x.shape)}", expected=want, actual=x.shape)
+        raise ShapeError(
+            f"{name} must have shape {want}, got {tuple(x.shape)}", expected=want, actual=x.shape
+        )
 
 
 def _valid_depth(d: torch.Tensor) -> torch.Tensor:
@@ -113,19 +116,19 @@ def sample_sparse_depth(
 ) -> DepthSamples:
     """Reference and predicted depth of world points in each view (appendix C, step 1).
 
-    The opacity is bilinearly sampled at the same continuous coordinate as the depth (our choice; the paper only says
-    "the rendered opacity"), so both numbers describe the same surface location.
+    The opacity is bilinearly sampled at the same continuous coordinate as the depth (our choice; the paper
+    only says "the rendered opacity"), so both numbers describe the same surface location.
 
     Args:
         points: ``(N, 3)`` world points (SfM or ground truth), the world unit of ``w2c``.
         K: ``(V, 3, 3)`` intrinsics in pixels at the resolution of ``depth``.
         w2c: ``(V, 4, 4)`` world-to-camera poses, OpenCV axes.
         depth: ``(V, 1, H, W)`` rendered camera z-depth.
-        alpha: ``(V, 1, H, W)`` rendered opacity in [0, 1]; ``None`` skips the opacity rule (not the paper protocol:
-            only for renderers without alpha, and the report should say so).
-        visible: optional ``(V, N)`` bool, e.g. "point ``n`` is observed in image ``v``" from the SfM tracks; points not
-            visible are invalid. Without it, every point in front of the camera and inside the image counts, including
-            points hidden behind nearer surfaces.
+        alpha: ``(V, 1, H, W)`` rendered opacity in [0, 1]; ``None`` skips the opacity rule (not the paper
+            protocol: only for renderers without alpha, and the report should say so).
+        visible: optional ``(V, N)`` bool, e.g. "point ``n`` is observed in image ``v``" from the SfM tracks;
+            points not visible are invalid. Without it, every point in front of the camera and inside the
+            image counts, including points hidden behind nearer surfaces.
         min_opacity: strict lower bound on the sampled opacity (appendix C: 0.05).
 
     Returns:
@@ -145,7 +148,9 @@ def sample_sparse_depth(
                 actual=alpha.shape,
             )
     if K.shape[0] != V:
-        raise ShapeError(f"K must have V={V} views like depth, got {tuple(K.shape)}", expected=V, actual=K.shape)
+        raise ShapeError(
+            f"K must have V={V} views like depth, got {tuple(K.shape)}", expected=V, actual=K.shape
+        )
     H, W = depth.shape[-2:]
     uv, z = project_points(points.to(torch.float64), K.to(torch.float64), w2c.to(torch.float64))
     inside = inside_image(uv, H, W)
@@ -226,18 +231,22 @@ def intersect_valid(samples: Sequence[DepthSamples]) -> torch.Tensor:
         )
         if not same_ref:
             raise ConfigError(
-                "methods compared in one scene must use the same views and points (identical reference depths); "
-                f"got shapes {tuple(first.reference.shape)} and {tuple(s.reference.shape)} or different values"
+                "methods compared in one scene must use the same views and points (identical reference "
+                f"depths); got shapes {tuple(first.reference.shape)} and {tuple(s.reference.shape)} or "
+                "different values"
             )
         mask &= s.valid
     return mask
 
 
-def keep_nearest(reference: torch.Tensor, valid: torch.Tensor, fraction: float = DEFAULT_KEEP_FRACTION) -> torch.Tensor:
+def keep_nearest(
+    reference: torch.Tensor, valid: torch.Tensor, fraction: float = DEFAULT_KEEP_FRACTION
+) -> torch.Tensor:
     """Keep, per view, the nearest ``fraction`` of the valid points by reference depth.
 
-    Per view ``v`` with ``n`` valid points, ``k = max(1, floor(fraction * n + 1e-9))`` points are kept (``k = 0`` when
-    ``n = 0``); ties at the cut are broken by point index (stable sort), so the result is deterministic.
+    Per view ``v`` with ``n`` valid points, ``k = max(1, floor(fraction * n + 1e-9))`` points are kept (``k =
+    0`` when ``n = 0``); ties at the cut are broken by point index (stable sort), so the result is
+    deterministic.
 
     Args:
         reference: ``(V, N)`` reference depths.
@@ -255,11 +264,14 @@ def keep_nearest(reference: torch.Tensor, valid: torch.Tensor, fraction: float =
         raise ConfigError(f"fraction must be in (0, 1], got {fraction}", expected="(0, 1]", actual=fraction)
     if reference.ndim != 2 or reference.shape != valid.shape:
         raise ShapeError(
-            f"reference and valid must share a (V, N) shape, got {tuple(reference.shape)} and {tuple(valid.shape)}",
+            f"reference and valid must share a (V, N) shape, got {tuple(reference.shape)} and "
+            f"{tuple(valid.shape)}",
             expected="(V, N)",
             actual=(reference.shape, valid.shape),
         )
-    key = torch.where(valid, reference.to(torch.float64), torch.full_like(reference, math.inf, dtype=torch.float64))
+    key = torch.where(
+        valid, reference.to(torch.float64), torch.full_like(reference, math.inf, dtype=torch.float64)
+    )
     order = torch.argsort(key, dim=1, stable=True)
     n = valid.sum(dim=1)
     k = torch.floor(n.to(torch.float64) * fraction + 1e-9).to(torch.long).clamp(min=1)
@@ -328,15 +340,18 @@ def pooled_depth_metrics(
     """Appendix C, steps 2 and 3: intersection, nearest-85 % rule, pooling over scenes and views, metrics.
 
     Args:
-        samples: ``{method: [DepthSamples of scene 0, scene 1, ...]}``; every method lists the same scenes in the
-            same order (for one input-view setting).
-        keep_fraction: fraction kept per view by :func:`keep_nearest` (0.85 as the paper for SfM points; 1.0 is the
-            natural choice for dense ground-truth depth, where the far-point outlier argument does not apply).
-        intersect: use the intersection of the valid points across methods (the paper). ``False`` evaluates each
-            method on its own valid points (only for a single method's diagnostics: the numbers are not comparable).
+        samples: ``{method: [DepthSamples of scene 0, scene 1, ...]}``; every method lists the same scenes in
+            the same order (for one input-view setting).
+        keep_fraction: fraction kept per view by :func:`keep_nearest` (0.85 as the paper for SfM points; 1.0
+            is the natural choice for dense ground-truth depth, where the far-point outlier argument does not
+            apply).
+        intersect: use the intersection of the valid points across methods (the paper). ``False`` evaluates
+            each method on its own valid points (only for a single method's diagnostics: the numbers are not
+            comparable).
 
     Returns:
-        ``{method: {metric: value, "num_points": n}}``; with ``intersect`` every method has the same ``num_points``.
+        ``{method: {metric: value, "num_points": n}}``; with ``intersect`` every method has the same
+        ``num_points``.
 
     Raises:
         ConfigError: no methods, or methods with different numbers of scenes.
@@ -352,7 +367,7 @@ def pooled_depth_metrics(
     for scene in range(n_scenes[names[0]]):
         per_method = [samples[name][scene] for name in names]
         common = intersect_valid(per_method) if intersect else None
-        for name, s in zip(names, per_method):
+        for name, s in zip(names, per_method, strict=True):
             mask = common if common is not None else s.valid
             kept = keep_nearest(s.reference, mask, keep_fraction)
             refs[name].append(s.reference[kept])
@@ -365,7 +380,8 @@ class GeoAvg:
     """Geo. Avg against a baseline.
 
     Attributes:
-        value: mean of the defined per-metric improvements (a fraction: 0.1 = +10 %); NaN when none is defined.
+        value: mean of the defined per-metric improvements (a fraction: 0.1 = +10 %); NaN when none is
+            defined.
         improvements: ``{metric: improvement}``, NaN where undefined.
         excluded: metrics left out of the mean because the improvement is undefined (see :func:`geo_avg`).
     """
@@ -385,10 +401,10 @@ def geo_avg(
         lower is better  (abs_rel, sq_rel, rmse, rmse_log, median_rel):  I = (b - m) / b
         higher is better (delta1, delta2, delta3):                        I = (m - b) / b
 
-    so a positive ``I`` is always an improvement. ``Geo. Avg = mean(I)`` over the eight metrics.
-    When ``b = 0``: ``I = 0`` if ``m = 0`` too (no change); otherwise ``I`` is undefined (infinite), the metric is
-    excluded from the mean and listed in :attr:`GeoAvg.excluded` (report it). Non-finite ``m`` or ``b`` are excluded
-    the same way.
+    so a positive ``I`` is always an improvement. ``Geo. Avg = mean(I)`` over the eight metrics. When ``b =
+    0``: ``I = 0`` if ``m = 0`` too (no change); otherwise ``I`` is undefined (infinite), the metric is
+    excluded from the mean and listed in :attr:`GeoAvg.excluded` (report it). Non-finite ``m`` or ``b`` are
+    excluded the same way.
 
     Args:
         metrics: the method's metrics (at least ``names``).
@@ -406,7 +422,9 @@ def geo_avg(
     for name in names:
         for where, mapping in (("metrics", metrics), ("baseline", baseline)):
             if name not in mapping:
-                raise ConfigError(f"geo_avg: metric {name!r} missing from {where}; got keys {sorted(mapping)}")
+                raise ConfigError(
+                    f"geo_avg: metric {name!r} missing from {where}; got keys {sorted(mapping)}"
+                )
         m, b = float(metrics[name]), float(baseline[name])
         if not (math.isfinite(m) and math.isfinite(b)):
             improvements[name] = math.nan
@@ -422,7 +440,7 @@ def geo_avg(
 
 
 def add_geo_avg(results: Mapping[str, Mapping[str, float]], baseline: str) -> dict[str, dict[str, float]]:
-    """Copy ``results`` and add ``"geo_avg"`` (a fraction) to every method, against the method named ``baseline``.
+    """Copy ``results`` and add ``"geo_avg"`` (a fraction) to every method, against the method ``baseline``.
 
     Args:
         results: ``{method: metrics}`` as returned by :func:`pooled_depth_metrics`.

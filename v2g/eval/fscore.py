@@ -1,19 +1,19 @@
-"""Tanks-and-Temples F-score (appendix D): alignment refinement, voxel down-sampling, precision / recall / F at tau.
+"""Tanks-and-Temples F-score (appendix D): alignment refinement, voxel down-sampling, precision, recall, F.
 
 Protocol (the official T&T toolbox, which the paper follows):
 
-1. optional crop of both clouds to an axis-aligned box (the T&T crop files are polygons; crop before calling if you
-   have one);
+1. optional crop of both clouds to an axis-aligned box (the T&T crop files are polygons; crop before calling
+   if you have one);
 2. alignment refinement by ICP in three point-to-point stages (the paper's "three iterations", the toolbox's
-   "registration refinement in 3 iterations"): voxel ``tau`` / max distance ``80 tau``, voxel ``tau/2`` / ``20 tau``,
-   no down-sampling / ``2 tau``; 20 ICP iterations each, with scale estimation as in the toolbox
+   "registration refinement in 3 iterations"): voxel ``tau`` / max distance ``80 tau``, voxel ``tau/2`` / ``20
+   tau``, no down-sampling / ``2 tau``; 20 ICP iterations each, with scale estimation as in the toolbox
    (:func:`refine_alignment`, needs open3d);
 3. voxel down-sampling of both clouds at ``tau / 2`` (:func:`voxel_downsample`, plain torch);
 4. ``P = mean_{x^ in X^} [min_x ||x^ - x|| < tau]``, ``R = mean_{x in X} [min_x^ ||x - x^|| < tau]``,
    ``F = 2PR / (P + R)`` (0 when ``P + R = 0``) (:func:`precision_recall_fscore`).
 
-Only step 2 needs open3d (the ``eval`` extra); steps 1, 3 and 4 run on torch alone, and open3d's KD-tree is used
-for the nearest-neighbour distances when it is installed and the clouds are large.
+Only step 2 needs open3d (the ``eval`` extra); steps 1, 3 and 4 run on torch alone, and open3d's KD-tree is
+used for the nearest-neighbour distances when it is installed and the clouds are large.
 
 Convention:
     point clouds ``(N, 3)`` in world units (the unit of ``tau``); transforms ``(4, 4)`` act on column vectors
@@ -43,8 +43,12 @@ __all__ = [
     "voxel_downsample",
 ]
 
-#: T&T's refinement stages: (voxel size / tau or None for none, max correspondence distance / tau, ICP iterations).
-TNT_ICP_STAGES: tuple[tuple[float | None, float, int], ...] = ((1.0, 80.0, 20), (0.5, 20.0, 20), (None, 2.0, 20))
+#: T&T's refinement stages: (voxel size / tau or None, max correspondence distance / tau, ICP iterations).
+TNT_ICP_STAGES: tuple[tuple[float | None, float, int], ...] = (
+    (1.0, 80.0, 20),
+    (0.5, 20.0, 20),
+    (None, 2.0, 20),
+)
 
 Backend = Literal["auto", "torch", "open3d"]
 
@@ -55,7 +59,7 @@ _OPEN3D_HINT = (
 
 
 def import_open3d() -> Any:
-    """Import open3d (the ``eval`` extra) or raise a :class:`~v2g.errors.MissingDependencyError` that says how to get it.
+    """Import open3d (the ``eval`` extra), or raise a :class:`~v2g.errors.MissingDependencyError` saying how.
 
     Returns:
         The ``open3d`` module.
@@ -76,7 +80,9 @@ def _check_points(name: str, p: torch.Tensor, allow_empty: bool = True) -> torch
     if not isinstance(p, torch.Tensor):
         p = torch.as_tensor(np.asarray(p))
     if p.ndim != 2 or p.shape[1] != 3:
-        raise ShapeError(f"{name} must be an (N, 3) point cloud, got {tuple(p.shape)}", expected="(N, 3)", actual=p.shape)
+        raise ShapeError(
+            f"{name} must be an (N, 3) point cloud, got {tuple(p.shape)}", expected="(N, 3)", actual=p.shape
+        )
     if not allow_empty and p.shape[0] == 0:
         raise ShapeError(f"{name} is empty; the reference cloud needs at least one point", actual=p.shape)
     return p.detach().to("cpu", torch.float64)
@@ -91,7 +97,9 @@ def transform_points(points: torch.Tensor, transform: torch.Tensor | np.ndarray)
     return p @ T[:3, :3].T + T[:3, 3]
 
 
-def crop_to_box(points: torch.Tensor, box_min: torch.Tensor | tuple, box_max: torch.Tensor | tuple) -> torch.Tensor:
+def crop_to_box(
+    points: torch.Tensor, box_min: torch.Tensor | tuple, box_max: torch.Tensor | tuple
+) -> torch.Tensor:
     """Keep the points inside an axis-aligned box (inclusive bounds).
 
     Args:
@@ -111,8 +119,8 @@ def crop_to_box(points: torch.Tensor, box_min: torch.Tensor | tuple, box_max: to
 def voxel_downsample(points: torch.Tensor, voxel_size: float) -> torch.Tensor:
     """Replace the points of each occupied voxel by their centroid (open3d's ``voxel_down_sample`` rule).
 
-    The grid is anchored like open3d's: ``index = floor((p - (min(p) - voxel_size / 2)) / voxel_size)``, so the two
-    give the same point set (in a different order: ours is sorted by voxel index).
+    The grid is anchored like open3d's: ``index = floor((p - (min(p) - voxel_size / 2)) / voxel_size)``, so
+    the two give the same point set (in a different order: ours is sorted by voxel index).
 
     Args:
         points: ``(N, 3)``.
@@ -144,8 +152,8 @@ def nearest_neighbor_distance(
     Args:
         query: ``(N, 3)``.
         reference: ``(M, 3)``, ``M >= 1``.
-        backend: ``"torch"`` (chunked brute force, ``O(N M)``, fine up to ~1e9 pairs), ``"open3d"`` (KD-tree), or
-            ``"auto"`` (open3d when installed and ``N M > 2e7``, else torch).
+        backend: ``"torch"`` (chunked brute force, ``O(N M)``, fine up to ~1e9 pairs), ``"open3d"`` (KD-tree),
+            or ``"auto"`` (open3d when installed and ``N M > 2e7``, else torch).
         chunk: query rows per brute-force block (memory ``chunk * M * 8`` bytes).
 
     Returns:
@@ -184,7 +192,7 @@ def nearest_neighbor_distance(
 
 @dataclass(frozen=True)
 class FScore:
-    """Precision, recall and F-score at ``tau`` (fractions in [0, 1]; multiply by 100 for the paper's percent).
+    """Precision, recall and F-score at ``tau`` (fractions in [0, 1]; times 100 for the paper's percent).
 
     Attributes:
         precision: fraction of (down-sampled) predicted points within ``tau`` of the reference.
@@ -205,7 +213,7 @@ class FScore:
     transform: np.ndarray = field(default_factory=lambda: np.eye(4))
 
     def as_dict(self) -> dict[str, float]:
-        """``{"precision", "recall", "fscore", "tau", "num_pred", "num_gt"}`` (no transform), for tables/JSON."""
+        """``{"precision", "recall", "fscore", "tau", "num_pred", "num_gt"}`` (no transform), for JSON."""
         return {
             "precision": self.precision,
             "recall": self.recall,
@@ -229,7 +237,8 @@ def precision_recall_fscore(
     Args:
         pred: ``(N, 3)`` predicted points (Gaussian centres or fused surface points), aligned to ``gt``.
         gt: ``(M, 3)`` reference points, ``M >= 1``.
-        tau: distance threshold ``> 0`` (strict: a point at exactly ``tau`` does not count, as in the toolbox).
+        tau: distance threshold ``> 0`` (strict: a point at exactly ``tau`` does not count, as in the
+            toolbox).
         voxel_size: down-sampling voxel; ``None`` = ``tau / 2`` (the paper), ``0`` = no down-sampling.
         backend: nearest-neighbour backend (:func:`nearest_neighbor_distance`).
 
@@ -244,7 +253,9 @@ def precision_recall_fscore(
         raise ConfigError(f"tau must be > 0, got {tau}", expected="> 0", actual=tau)
     vs = 0.5 * tau if voxel_size is None else float(voxel_size)
     if vs < 0:
-        raise ConfigError(f"voxel_size must be >= 0 (0 = no down-sampling), got {voxel_size}", actual=voxel_size)
+        raise ConfigError(
+            f"voxel_size must be >= 0 (0 = no down-sampling), got {voxel_size}", actual=voxel_size
+        )
     p = _check_points("pred", pred)
     g = _check_points("gt", gt, allow_empty=False)
     if vs > 0:
@@ -266,18 +277,18 @@ def refine_alignment(
     stages: tuple[tuple[float | None, float, int], ...] = TNT_ICP_STAGES,
     with_scaling: bool = True,
 ) -> np.ndarray:
-    """Refine the prediction-to-reference alignment with staged point-to-point ICP (open3d), as the T&T toolbox.
+    """Refine the prediction-to-reference alignment by staged point-to-point ICP (open3d), as T&T does.
 
     Args:
         pred: ``(N, 3)`` predicted points.
         gt: ``(M, 3)`` reference points.
         tau: the F-score threshold; stage parameters are multiples of it.
-        init: initial ``(4, 4)`` transform (identity when the prediction is already in the reference frame, as for
-            scenes whose cameras share the ground truth's frame).
+        init: initial ``(4, 4)`` transform (identity when the prediction is already in the reference frame, as
+            for scenes whose cameras share the ground truth's frame).
         stages: ``(voxel / tau or None, max correspondence distance / tau, iterations)`` per stage
             (default :data:`TNT_ICP_STAGES`).
-        with_scaling: estimate a similarity (scale too), as the toolbox does; ``False`` for a rigid refinement when
-            the metric scale is known and should be judged.
+        with_scaling: estimate a similarity (scale too), as the toolbox does; ``False`` for a rigid refinement
+            when the metric scale is known and should be judged.
 
     Returns:
         ``(4, 4)`` float64 transform mapping ``pred`` onto ``gt``.
@@ -294,7 +305,9 @@ def refine_alignment(
     g = _check_points("gt", gt, allow_empty=False)
     T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
     for voxel, max_dist, iters in stages:
-        ps, gs = (p, g) if voxel is None else (voxel_downsample(p, voxel * tau), voxel_downsample(g, voxel * tau))
+        ps, gs = (
+            (p, g) if voxel is None else (voxel_downsample(p, voxel * tau), voxel_downsample(g, voxel * tau))
+        )
         src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(transform_points(ps, T).numpy()))
         dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(gs.numpy()))
         result = reg.registration_icp(

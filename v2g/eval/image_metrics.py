@@ -1,8 +1,8 @@
-"""Rendering metrics: PSNR, SSIM (kornia) and LPIPS (only from local weights, otherwise reported as unavailable).
+"""Rendering metrics: PSNR, SSIM (kornia) and LPIPS (from local weights only, else reported unavailable).
 
 Convention:
-    images ``(B, 3, H, W)`` float in [0, 1] (``max_val = 1``). Every metric is computed per image and then averaged
-    over images (the usual 3DGS reporting), not on the concatenated batch.
+    images ``(B, 3, H, W)`` float in [0, 1] (``max_val = 1``). Every metric is computed per image and then
+    averaged over images (the usual 3DGS reporting), not on the concatenated batch.
 """
 
 from __future__ import annotations
@@ -61,10 +61,10 @@ def ssim(
         pred: ``(B, 3, H, W)`` in [0, 1].
         target: ``(B, 3, H, W)`` in [0, 1].
         window_size: Gaussian window side (11 = the standard).
-        padding: ``"valid"`` averages the SSIM map only where the window fits in the image (Wang et al.; equals
-            ``skimage.metrics.structural_similarity(gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
-            data_range=1)``). ``"same"`` averages over every pixel with kornia's reflect padding (close to, not equal
-            to, the zero-padded SSIM of the graphdeco 3DGS scripts).
+        padding: ``"valid"`` averages the SSIM map only where the window fits in the image (Wang et al.;
+            equals ``skimage.metrics.structural_similarity(gaussian_weights=True, sigma=1.5,
+            use_sample_covariance=False, data_range=1)``). ``"same"`` averages over every pixel with kornia's
+            reflect padding (close to, not equal to, the zero-padded SSIM of the graphdeco 3DGS scripts).
 
     Returns:
         ``(B,)`` float64 mean SSIM over channels and pixels.

@@ -1,40 +1,53 @@
-"""LPIPS (Zhang et al. 2018) from local weight files, with AlexNet / VGG16 feature stacks written in plain torch.
+"""LPIPS (Zhang et al. 2018) from local weight files, with AlexNet / VGG16 feature stacks in plain torch.
 
-v2g never downloads weights and cannot use torchvision here, so the two backbones are defined below with the exact
-layer layout of ``torchvision.models.alexnet().features`` and ``torchvision.models.vgg16().features`` (same module
-indices, so a torchvision state dict loads as is). The user supplies two files:
+v2g never downloads weights and cannot use torchvision here, so the two backbones are defined below with the
+exact layer layout of ``torchvision.models.alexnet().features`` and ``torchvision.models.vgg16().features``
+(same module indices, so a torchvision state dict loads as is). The user supplies two files:
 
-- **backbone**: a torchvision-style state dict of the ImageNet classifier, e.g. ``alexnet-owt-7be5be79.pth`` or
-  ``vgg16-397923af.pth`` (keys ``features.<i>.weight`` / ``features.<i>.bias``; ``classifier.*`` keys are ignored).
-  Keys without the ``features.`` prefix (a saved ``features`` module) are accepted too. ``.pth``/``.pt`` files are read
-  with ``torch.load(weights_only=True)``; ``.safetensors`` files need the ``safetensors`` package.
-- **linear heads**: the ``lpips`` package's ``weights/v0.1/alex.pth`` or ``vgg.pth`` (keys ``lin<k>.model.1.weight``
-  of shape ``(1, C_k, 1, 1)``; ``lin<k>.model.0.weight`` and ``lin<k>.weight`` are accepted as well).
+- **backbone**: a torchvision-style state dict of the ImageNet classifier, e.g. ``alexnet-owt-7be5be79.pth``
+  or ``vgg16-397923af.pth`` (keys ``features.<i>.weight`` / ``features.<i>.bias``; ``classifier.*`` keys are
+  ignored). Keys without the ``features.`` prefix (a saved ``features`` module) are accepted too.
+  ``.pth``/``.pt`` files are read with ``torch.load(weights_only=True)``; ``.safetensors`` files need the
+  ``safetensors`` package.
+- **linear heads**: the ``lpips`` package's ``weights/v0.1/alex.pth`` or ``vgg.pth`` (keys
+  ``lin<k>.model.1.weight`` of shape ``(1, C_k, 1, 1)``; ``lin<k>.model.0.weight`` and ``lin<k>.weight`` are
+  accepted as well).
 
 Convention:
-    images ``(B, 3, H, W)`` float in [0, 1]; they are mapped to [-1, 1] and normalised with LPIPS's fixed shift/scale
-    before the backbone. The output is ``(B,)``, 0 for identical images, larger = more different.
+    images ``(B, 3, H, W)`` float in [0, 1]; they are mapped to [-1, 1] and normalised with LPIPS's fixed
+    shift/scale before the backbone. The output is ``(B,)``, 0 for identical images, larger = more different.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from typing import Literal
+from typing import Literal, cast
 
 import torch
 from torch import nn
 
 from v2g.errors import ConfigError, MissingDependencyError, MissingWeightsError, ShapeError
 
-__all__ = ["LPIPS", "LPIPS_CHANNELS", "AlexNetFeatures", "VGG16Features", "load_lpips", "load_state_dict_file"]
+__all__ = [
+    "LPIPS",
+    "LPIPS_CHANNELS",
+    "AlexNetFeatures",
+    "VGG16Features",
+    "load_lpips",
+    "load_state_dict_file",
+]
 
 NetName = Literal["alex", "vgg"]
 
 #: Channels of the five tapped feature layers per backbone.
-LPIPS_CHANNELS: dict[str, tuple[int, ...]] = {"alex": (64, 192, 384, 256, 256), "vgg": (64, 128, 256, 512, 512)}
+LPIPS_CHANNELS: dict[str, tuple[int, ...]] = {
+    "alex": (64, 192, 384, 256, 256),
+    "vgg": (64, 128, 256, 512, 512),
+}
 
-# Cumulative end index (exclusive) in ``features`` of each tapped ReLU: AlexNet relu1..relu5, VGG16 relu1_2..relu5_3.
+# Cumulative end index (exclusive) in ``features`` of each tapped ReLU: AlexNet relu1..relu5, VGG16
+# relu1_2..relu5_3.
 _TAPS: dict[str, tuple[int, ...]] = {"alex": (2, 5, 8, 10, 12), "vgg": (4, 9, 16, 23, 30)}
 # LPIPS's ScalingLayer constants (inputs in [-1, 1]).
 _SHIFT = (-0.030, -0.088, -0.188)
@@ -63,7 +76,7 @@ class AlexNetFeatures(nn.Sequential):
 
 
 class VGG16Features(nn.Sequential):
-    """``torchvision.models.vgg16().features`` (configuration "D", no batch norm): 31 modules, indices 0-30."""
+    """``torchvision.models.vgg16().features`` (configuration "D", no batch norm): modules 0-30."""
 
     def __init__(self) -> None:
         layers: list[nn.Module] = []
@@ -81,7 +94,8 @@ def load_state_dict_file(path: str | os.PathLike[str], what: str) -> dict[str, t
     """Read a state dict from a local file (never downloads).
 
     Args:
-        path: a ``.pth``/``.pt``/``.bin`` file (read with ``torch.load(weights_only=True)``) or ``.safetensors``.
+        path: a ``.pth``/``.pt``/``.bin`` file (read with ``torch.load(weights_only=True)``) or
+            ``.safetensors``.
         what: what the file is, for error messages (e.g. ``"LPIPS backbone"``).
 
     Returns:
@@ -142,17 +156,22 @@ def _linear_state(sd: Mapping[str, torch.Tensor], n_layers: int, path: str) -> l
 class LPIPS(nn.Module):
     """LPIPS distance with a frozen backbone and linear heads (eval mode, no dropout).
 
-    Build it with :func:`load_lpips`; the constructor makes an uninitialised network (for tests that fill it with
-    random weights).
+    Build it with :func:`load_lpips`; the constructor makes an uninitialised network (for tests that fill it
+    with random weights).
 
     Args:
         net: ``"alex"`` (the common choice for reporting) or ``"vgg"``.
     """
 
+    shift: torch.Tensor
+    scale: torch.Tensor
+
     def __init__(self, net: NetName = "alex") -> None:
         super().__init__()
         if net not in _TAPS:
-            raise ConfigError(f"net must be 'alex' or 'vgg', got {net!r}", expected=("alex", "vgg"), actual=net)
+            raise ConfigError(
+                f"net must be 'alex' or 'vgg', got {net!r}", expected=("alex", "vgg"), actual=net
+            )
         self.net = net
         self.features = AlexNetFeatures() if net == "alex" else VGG16Features()
         self.lins = nn.ModuleList(nn.Conv2d(c, 1, kernel_size=1, bias=False) for c in LPIPS_CHANNELS[net])
@@ -185,7 +204,8 @@ class LPIPS(nn.Module):
         """
         if pred.shape != target.shape or pred.ndim != 4 or pred.shape[1] != 3:
             raise ShapeError(
-                f"pred and target must both be (B, 3, H, W), got {tuple(pred.shape)} and {tuple(target.shape)}",
+                f"pred and target must both be (B, 3, H, W), got {tuple(pred.shape)} and "
+                f"{tuple(target.shape)}",
                 expected="(B, 3, H, W)",
                 actual=(pred.shape, target.shape),
             )
@@ -193,8 +213,9 @@ class LPIPS(nn.Module):
         fa = self._taps(((pred.to(dtype) * 2 - 1) - self.shift) / self.scale)
         fb = self._taps(((target.to(dtype) * 2 - 1) - self.shift) / self.scale)
         total = torch.zeros(pred.shape[0], dtype=dtype, device=pred.device)
-        for a, b, lin in zip(fa, fb, self.lins):
-            # Unit-normalise along channels (LPIPS's eps 1e-10), square the difference, weight, average over space.
+        for a, b, lin in zip(fa, fb, self.lins, strict=True):
+            # Unit-normalise along channels (LPIPS's eps 1e-10), square the difference, weight, average over
+            # space.
             a = a / (a.square().sum(dim=1, keepdim=True).sqrt() + 1e-10)
             b = b / (b.square().sum(dim=1, keepdim=True).sqrt() + 1e-10)
             total = total + lin((a - b).square()).mean(dim=(1, 2, 3))
@@ -223,10 +244,13 @@ def load_lpips(
         ConfigError: a file does not match the chosen ``net`` (wrong keys or shapes).
     """
     if backbone_path is None or linear_path is None:
-        missing = [name for name, p in (("backbone_path", backbone_path), ("linear_path", linear_path)) if p is None]
+        missing = [
+            name for name, p in (("backbone_path", backbone_path), ("linear_path", linear_path)) if p is None
+        ]
         raise MissingWeightsError(
-            f"LPIPS needs local weight files, missing: {', '.join(missing)}. Give a torchvision {net} state dict "
-            f"(e.g. alexnet-owt-7be5be79.pth) and the lpips package's weights/v0.1/{net}.pth; v2g never downloads them"
+            f"LPIPS needs local weight files, missing: {', '.join(missing)}. Give a torchvision {net} state "
+            f"dict (e.g. alexnet-owt-7be5be79.pth) and the lpips package's weights/v0.1/{net}.pth; v2g never "
+            "downloads them"
         )
     model = LPIPS(net)
     bb = _backbone_state(load_state_dict_file(backbone_path, "LPIPS backbone"), net, os.fspath(backbone_path))
@@ -234,14 +258,18 @@ def load_lpips(
         model.features.load_state_dict(bb, strict=True)
     except RuntimeError as exc:
         raise ConfigError(
-            f"LPIPS backbone file {os.fspath(backbone_path)!r} does not match torchvision's {net} features: {exc}"
+            f"LPIPS backbone file {os.fspath(backbone_path)!r} does not match torchvision's {net} features: "
+            f"{exc}"
         ) from exc
-    lin = _linear_state(load_state_dict_file(linear_path, "LPIPS linear head"), len(model.lins), os.fspath(linear_path))
-    for k, (layer, w) in enumerate(zip(model.lins, lin)):
-        if tuple(w.shape) != tuple(layer.weight.shape):
+    lin = _linear_state(
+        load_state_dict_file(linear_path, "LPIPS linear head"), len(model.lins), os.fspath(linear_path)
+    )
+    for k, w in enumerate(lin):
+        weight = cast(torch.Tensor, model.lins[k].weight)
+        if tuple(w.shape) != tuple(weight.shape):
             raise ConfigError(
-                f"LPIPS linear head lin{k} in {os.fspath(linear_path)!r} has shape {tuple(w.shape)}, expected "
-                f"{tuple(layer.weight.shape)} for net={net!r} (alex and vgg heads are not interchangeable)"
+                f"LPIPS linear head lin{k} in {os.fspath(linear_path)!r} has shape {tuple(w.shape)}, "
+                f"expected {tuple(weight.shape)} for net={net!r} (alex and vgg heads are not interchangeable)"
             )
-        layer.weight.copy_(w)
+        weight.copy_(w)
     return model.to(device)

@@ -1,11 +1,12 @@
 """Point projection, bilinear sampling at continuous pixel coordinates, and back-projection.
 
-These three helpers are the geometry shared by every metric in :mod:`v2g.eval` (sparse depth, track reprojection,
-TSDF fusion checks). They take plain tensors, so they work with any camera container that exposes ``K`` and ``w2c``.
+These three helpers are the geometry shared by every metric in :mod:`v2g.eval` (sparse depth, track
+reprojection, TSDF fusion checks). They take plain tensors, so they work with any camera container that
+exposes ``K`` and ``w2c``.
 
 Convention:
-    - ``K`` ``(V, 3, 3)`` in pixels for the resolution of the map it is used with; the centre of pixel index ``j`` is at
-      the continuous coordinate ``j + 0.5`` (COLMAP).
+    - ``K`` ``(V, 3, 3)`` in pixels for the resolution of the map it is used with; the centre of pixel index
+      ``j`` is at the continuous coordinate ``j + 0.5`` (COLMAP).
     - ``w2c`` ``(V, 4, 4)`` world-to-camera, OpenCV axes (x right, y down, z forward): ``X_cam = R X_w + t``.
     - pixel coordinates ``uv`` are ``(..., 2)`` continuous ``(u, v)`` = ``(x, y)`` in pixels.
     - maps are ``(V, C, H, W)``; sampling uses ``grid_sample(align_corners=False)`` with ``x_n = 2u/W - 1``.
@@ -23,7 +24,9 @@ __all__ = ["backproject_points", "inside_image", "project_points", "sample_bilin
 
 def _check_cameras(K: torch.Tensor, w2c: torch.Tensor) -> int:
     if K.ndim != 3 or K.shape[-2:] != (3, 3):
-        raise ShapeError(f"K must have shape (V, 3, 3), got {tuple(K.shape)}", expected="(V, 3, 3)", actual=K.shape)
+        raise ShapeError(
+            f"K must have shape (V, 3, 3), got {tuple(K.shape)}", expected="(V, 3, 3)", actual=K.shape
+        )
     if w2c.ndim != 3 or w2c.shape[-2:] != (4, 4):
         raise ShapeError(
             f"w2c must have shape (V, 4, 4), got {tuple(w2c.shape)}", expected="(V, 4, 4)", actual=w2c.shape
@@ -49,9 +52,9 @@ def project_points(
         eps: points with ``|z| < eps`` get ``uv = nan`` instead of dividing by zero.
 
     Returns:
-        ``(uv, z)``: ``uv`` ``(V, N, 2)`` continuous pixel coordinates, ``z`` ``(V, N)`` camera z-depth (the same unit
-        as the world). Points behind the camera keep their (negative) ``z``; their ``uv`` is the mirrored projection,
-        so callers must test ``z > 0``.
+        ``(uv, z)``: ``uv`` ``(V, N, 2)`` continuous pixel coordinates, ``z`` ``(V, N)`` camera z-depth (the
+        same unit as the world). Points behind the camera keep their (negative) ``z``; their ``uv`` is the
+        mirrored projection, so callers must test ``z > 0``.
 
     Example:
         >>> K = torch.tensor([[[10.0, 0, 4], [0, 10, 3], [0, 0, 1]]]); w2c = torch.eye(4)[None]
@@ -99,11 +102,11 @@ def inside_image(uv: torch.Tensor, height: int, width: int) -> torch.Tensor:
 def sample_bilinear(maps: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """Bilinearly sample maps at continuous pixel coordinates.
 
-    Sampling is ``grid_sample(mode="bilinear", align_corners=False, padding_mode="border")`` with
-    ``x_n = 2u/W - 1``, ``y_n = 2v/H - 1``: a coordinate at a pixel centre ``j + 0.5`` returns that pixel exactly.
-    Coordinates in the outer half-pixel ring clamp to the border pixel (no blending with zeros); coordinates off the
-    image return the border value too, so test :func:`inside_image` separately. A NaN neighbour with a non-zero weight
-    makes the sample NaN (treated as invalid by the metrics).
+    Sampling is ``grid_sample(mode="bilinear", align_corners=False, padding_mode="border")`` with ``x_n = 2u/W
+    - 1``, ``y_n = 2v/H - 1``: a coordinate at a pixel centre ``j + 0.5`` returns that pixel exactly.
+    Coordinates in the outer half-pixel ring clamp to the border pixel (no blending with zeros); coordinates
+    off the image return the border value too, so test :func:`inside_image` separately. A NaN neighbour with a
+    non-zero weight makes the sample NaN (treated as invalid by the metrics).
 
     Args:
         maps: ``(V, C, H, W)`` maps (depth, alpha, ...).
@@ -114,7 +117,9 @@ def sample_bilinear(maps: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """
     if maps.ndim != 4:
         raise ShapeError(
-            f"maps must have shape (V, C, H, W), got {tuple(maps.shape)}", expected="(V, C, H, W)", actual=maps.shape
+            f"maps must have shape (V, C, H, W), got {tuple(maps.shape)}",
+            expected="(V, C, H, W)",
+            actual=maps.shape,
         )
     V, _, H, W = maps.shape
     if uv.ndim != 3 or uv.shape[0] != V or uv.shape[-1] != 2:
@@ -126,11 +131,15 @@ def sample_bilinear(maps: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     # grid_sample gives no defined value for NaN coordinates: sample at 0 and put the NaN back afterwards.
     nan = torch.isnan(grid).any(dim=-1)
     grid = torch.nan_to_num(grid, nan=0.0)
-    out = F.grid_sample(maps, grid[:, None], mode="bilinear", padding_mode="border", align_corners=False)[:, :, 0]
+    out = F.grid_sample(maps, grid[:, None], mode="bilinear", padding_mode="border", align_corners=False)[
+        :, :, 0
+    ]
     return torch.where(nan[:, None, :], torch.full_like(out, float("nan")), out)
 
 
-def backproject_points(uv: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor) -> torch.Tensor:
+def backproject_points(
+    uv: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor
+) -> torch.Tensor:
     """Lift pixels with known camera z-depth to world points.
 
     Args:
@@ -156,7 +165,9 @@ def backproject_points(uv: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, w
     dt = torch.promote_types(uv.dtype, depth.dtype)
     uv, depth, Kd, T = uv.to(dt), depth.to(dt), K.to(dt), w2c.to(dt)
     ones = torch.ones_like(uv[..., :1])
-    rays = torch.linalg.solve(Kd[:, None], torch.cat([uv, ones], dim=-1)[..., None])[..., 0]  # z-normalised rays
+    rays = torch.linalg.solve(Kd[:, None], torch.cat([uv, ones], dim=-1)[..., None])[
+        ..., 0
+    ]  # z-normalised rays
     cam = rays * depth[..., None]
     R, t = T[:, :3, :3], T[:, :3, 3]
     return (cam - t[:, None, :]) @ R  # R^T (X_cam - t), row-vector form

@@ -1,18 +1,20 @@
 """SfM-track reprojection error (appendix C) and its heat maps.
 
-For a pair of views (source ``a``, target ``b``) and the SfM tracks observed in both, each source observation ``p_a``
-is lifted with the source's rendered depth sampled at ``p_a``, moved into the target camera and projected:
-``p_hat = pi_b(T_b T_a^-1 pi_a^-1(p_a, D_a(p_a)))``. The error is ``e = ||p_hat - p_b||_2`` in target pixels, with
-``p_b`` the target's SfM observation of the same track. A perfect depth map gives ``e = 0`` exactly (up to float
-rounding) whatever the cameras, so ``e`` measures the rendered geometry, not the appearance.
+For a pair of views (source ``a``, target ``b``) and the SfM tracks observed in both, each source observation
+``p_a`` is lifted with the source's rendered depth sampled at ``p_a``, moved into the target camera and
+projected: ``p_hat = pi_b(T_b T_a^-1 pi_a^-1(p_a, D_a(p_a)))``. The error is ``e = ||p_hat - p_b||_2`` in
+target pixels, with ``p_b`` the target's SfM observation of the same track. A perfect depth map gives ``e =
+0`` exactly (up to float rounding) whatever the cameras, so ``e`` measures the rendered geometry, not the
+appearance.
 
-Heat maps draw each track at ``p_b`` (or any coordinates the caller picks) on an image, coloured by ``e / vmax`` with
-an OpenCV colour map. Use one ``vmax`` for every compared method (:func:`shared_error_scale`), as the paper does.
+Heat maps draw each track at ``p_b`` (or any coordinates the caller picks) on an image, coloured by ``e /
+vmax`` with an OpenCV colour map. Use one ``vmax`` for every compared method (:func:`shared_error_scale`), as
+the paper does.
 
 Convention:
     pixel coordinates ``(N, 2)`` continuous ``(x, y)`` with pixel centres at ``j + 0.5`` (COLMAP keypoints);
-    ``K`` ``(3, 3)`` or ``(1, 3, 3)`` px at the depth map's resolution; ``w2c`` ``(4, 4)`` or ``(1, 4, 4)`` OpenCV;
-    depth/alpha ``(1, 1, H, W)``; images ``(3, H, W)`` in [0, 1]. PNGs are written as RGB via OpenCV.
+    ``K`` ``(3, 3)`` or ``(1, 3, 3)`` px at the depth map's resolution; ``w2c`` ``(4, 4)`` or ``(1, 4, 4)``
+    OpenCV; depth/alpha ``(1, 1, H, W)``; images ``(3, H, W)`` in [0, 1]. PNGs are written as RGB via OpenCV.
 """
 
 from __future__ import annotations
@@ -46,8 +48,9 @@ class ReprojectionErrors:
 
     Attributes:
         error: ``(N,)`` float64 error in target pixels (NaN where not valid).
-        valid: ``(N,)`` bool: the source observation lies on the image, the sampled depth is finite and ``> 0``, the
-            sampled opacity exceeds the threshold, and the lifted point is in front of the target camera.
+        valid: ``(N,)`` bool: the source observation lies on the image, the sampled depth is finite and ``>
+            0``, the sampled opacity exceeds the threshold, and the lifted point is in front of the target
+            camera.
         uv_pred: ``(N, 2)`` float64 reprojected coordinates in the target view.
     """
 
@@ -86,18 +89,19 @@ def track_reprojection_error(
     Args:
         uv_src: ``(N, 2)`` source-view SfM observations (px, centres at ``j + 0.5``).
         uv_dst: ``(N, 2)`` target-view observations of the same tracks, same order.
-        depth_src: ``(1, 1, H, W)`` rendered camera z-depth of the source view (bilinearly sampled at ``uv_src``).
+        depth_src: ``(1, 1, H, W)`` rendered camera z-depth of the source view (bilinearly sampled at
+            ``uv_src``).
         K_src: source intrinsics ``(3, 3)`` px at the depth map's resolution.
         w2c_src: source world-to-camera ``(4, 4)``.
         K_dst: target intrinsics ``(3, 3)`` px at the resolution of ``uv_dst``.
         w2c_dst: target world-to-camera ``(4, 4)``.
-        alpha_src: optional ``(1, 1, H, W)`` rendered opacity; tracks with sampled opacity ``<= min_opacity`` are
-            invalid (the rule of the sparse-depth metrics).
+        alpha_src: optional ``(1, 1, H, W)`` rendered opacity; tracks with sampled opacity ``<= min_opacity``
+            are invalid (the rule of the sparse-depth metrics).
         min_opacity: opacity threshold.
 
     Returns:
-        :class:`ReprojectionErrors`. A reprojection that lands outside the target image still has a defined error
-        and stays valid.
+        :class:`ReprojectionErrors`. A reprojection that lands outside the target image still has a defined
+        error and stays valid.
 
     Raises:
         ShapeError: a tensor has the wrong shape.
@@ -106,13 +110,23 @@ def track_reprojection_error(
     _check_uv("uv_dst", uv_dst)
     if uv_src.shape != uv_dst.shape:
         raise ShapeError(
-            f"uv_src and uv_dst must list the same tracks, got {tuple(uv_src.shape)} and {tuple(uv_dst.shape)}",
+            f"uv_src and uv_dst must list the same tracks, got {tuple(uv_src.shape)} and "
+            f"{tuple(uv_dst.shape)}",
             actual=(uv_src.shape, uv_dst.shape),
         )
     if depth_src.ndim != 4 or depth_src.shape[:2] != (1, 1):
-        raise ShapeError(f"depth_src must be (1, 1, H, W), got {tuple(depth_src.shape)}", actual=depth_src.shape)
-    Ks, Ts, Kd, Td = (_one_view(n, x, s) for n, x, s in (("K_src", K_src, 3), ("w2c_src", w2c_src, 4),
-                                                            ("K_dst", K_dst, 3), ("w2c_dst", w2c_dst, 4)))
+        raise ShapeError(
+            f"depth_src must be (1, 1, H, W), got {tuple(depth_src.shape)}", actual=depth_src.shape
+        )
+    Ks, Ts, Kd, Td = (
+        _one_view(n, x, s)
+        for n, x, s in (
+            ("K_src", K_src, 3),
+            ("w2c_src", w2c_src, 4),
+            ("K_dst", K_dst, 3),
+            ("w2c_dst", w2c_dst, 4),
+        )
+    )
     H, W = depth_src.shape[-2:]
     uv_s = uv_src.to(torch.float64)[None]
     d = sample_bilinear(depth_src.to(torch.float64), uv_s)[0, 0]
@@ -120,7 +134,8 @@ def track_reprojection_error(
     if alpha_src is not None:
         if alpha_src.shape != depth_src.shape:
             raise ShapeError(
-                f"alpha_src must have the shape of depth_src {tuple(depth_src.shape)}, got {tuple(alpha_src.shape)}",
+                f"alpha_src must have the shape of depth_src {tuple(depth_src.shape)}, got "
+                f"{tuple(alpha_src.shape)}",
                 actual=alpha_src.shape,
             )
         valid &= sample_bilinear(alpha_src.to(torch.float64), uv_s)[0, 0] > min_opacity
@@ -163,8 +178,8 @@ def shared_error_scale(errors: Iterable[ReprojectionErrors], percentile: float =
 
     Args:
         errors: the :class:`ReprojectionErrors` of every method (and view) that will share the scale.
-        percentile: the percentile of the pooled valid errors used as ``vmax`` (100 = the maximum); a percentile
-            keeps one outlier from washing out every map.
+        percentile: the percentile of the pooled valid errors used as ``vmax`` (100 = the maximum); a
+            percentile keeps one outlier from washing out every map.
 
     Returns:
         ``vmax`` in pixels (``1.0`` when there is no valid error or all are 0, so the scale stays usable).
@@ -173,7 +188,9 @@ def shared_error_scale(errors: Iterable[ReprojectionErrors], percentile: float =
         ConfigError: ``percentile`` outside ``(0, 100]``.
     """
     if not (0.0 < percentile <= 100.0):
-        raise ConfigError(f"percentile must be in (0, 100], got {percentile}", expected="(0, 100]", actual=percentile)
+        raise ConfigError(
+            f"percentile must be in (0, 100], got {percentile}", expected="(0, 100]", actual=percentile
+        )
     pooled = [e.error[e.valid].detach().cpu().numpy() for e in errors]
     values = np.concatenate(pooled) if pooled else np.zeros(0)
     if values.size == 0:
@@ -200,8 +217,10 @@ def reprojection_heatmap(
         uv: ``(N, 2)`` where to draw each track (px, centres at ``j + 0.5``), usually the target observations.
         error: ``(N,)`` errors in pixels.
         valid: ``(N,)`` bool; invalid tracks are not drawn.
-        vmax: the error mapped to the top of the colour map (share it between methods); larger errors saturate.
-        image: optional ``(3, H, W)`` background in [0, 1], shown desaturated and dimmed; else a dark grey canvas.
+        vmax: the error mapped to the top of the colour map (share it between methods); larger errors
+            saturate.
+        image: optional ``(3, H, W)`` background in [0, 1], shown desaturated and dimmed; else a dark grey
+            canvas.
         size: ``(H, W)`` of the canvas when ``image`` is ``None``.
         radius: dot radius in pixels.
         colormap: an OpenCV colour map id (default ``cv2.COLORMAP_TURBO``).
@@ -220,12 +239,15 @@ def reprojection_heatmap(
     _check_uv("uv", uv)
     if error.shape != uv.shape[:1] or valid.shape != uv.shape[:1]:
         raise ShapeError(
-            f"error and valid must be ({uv.shape[0]},) like uv, got {tuple(error.shape)} and {tuple(valid.shape)}",
+            f"error and valid must be ({uv.shape[0]},) like uv, got {tuple(error.shape)} and "
+            f"{tuple(valid.shape)}",
             actual=(error.shape, valid.shape),
         )
     if image is not None:
         if image.ndim != 3 or image.shape[0] != 3:
-            raise ShapeError(f"image must be (3, H, W) in [0, 1], got {tuple(image.shape)}", actual=image.shape)
+            raise ShapeError(
+                f"image must be (3, H, W) in [0, 1], got {tuple(image.shape)}", actual=image.shape
+            )
         gray = image.detach().to("cpu", torch.float64).clamp(0, 1).mean(dim=0).numpy()
         canvas = np.repeat((40 + 0.5 * 255 * gray).astype(np.uint8)[..., None], 3, axis=2)
     elif size is not None:
@@ -244,7 +266,9 @@ def reprojection_heatmap(
         # Continuous coordinate u covers pixel floor(u): draw at that pixel index.
         x, y = int(math.floor(pts[i, 0])), int(math.floor(pts[i, 1]))
         if 0 <= x < W and 0 <= y < H:
-            cv2.circle(canvas, (x, y), radius, tuple(int(c) for c in colours[i]), thickness=-1, lineType=cv2.LINE_AA)
+            cv2.circle(
+                canvas, (x, y), radius, tuple(int(c) for c in colours[i]), thickness=-1, lineType=cv2.LINE_AA
+            )
     if colorbar:
         canvas = np.concatenate([canvas, _colour_bar(H, vmax, colormap)], axis=1)
     return canvas
@@ -273,7 +297,9 @@ def save_png(path: str | os.PathLike[str], rgb: np.ndarray) -> None:
         OSError: OpenCV could not write the file.
     """
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise ShapeError(f"rgb must be an (H, W, 3) uint8 array, got {rgb.shape} {rgb.dtype}", actual=rgb.shape)
+        raise ShapeError(
+            f"rgb must be an (H, W, 3) uint8 array, got {rgb.shape} {rgb.dtype}", actual=rgb.shape
+        )
     path = os.fspath(path)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     if not cv2.imwrite(path, np.ascontiguousarray(rgb[:, :, ::-1])):

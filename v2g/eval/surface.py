@@ -1,15 +1,15 @@
 """Surfaces fused from rendered depths (TSDF, open3d) and the surface F-score of appendix D.
 
-The paper renders the scene from the (normalised) COLMAP views, fuses the valid depth maps into a TSDF and extracts
-the zero-crossing surface points as the predicted set. :func:`fuse_tsdf` does that with open3d's TSDF volume (the
-maintained implementation; the ``eval`` extra); :func:`surface_fscore` chains it with
+The paper renders the scene from the (normalised) COLMAP views, fuses the valid depth maps into a TSDF and
+extracts the zero-crossing surface points as the predicted set. :func:`fuse_tsdf` does that with open3d's TSDF
+volume (the maintained implementation; the ``eval`` extra); :func:`surface_fscore` chains it with
 :func:`~v2g.eval.fscore.tnt_fscore`.
 
 Convention:
-    depth ``(V, 1, H, W)`` camera z; alpha ``(V, 1, H, W)``; ``K`` ``(V, 3, 3)`` px with pixel centres at
-    ``j + 0.5``; ``w2c`` ``(V, 4, 4)`` OpenCV. open3d puts pixel centres at integer coordinates, so its principal
-    point is ``cx - 0.5, cy - 0.5`` (:func:`open3d_intrinsic`). "Valid" depth: finite, ``> 0``, opacity
-    ``> min_opacity`` (the sparse-depth rule); invalid pixels are written as 0, which open3d skips.
+    depth ``(V, 1, H, W)`` camera z; alpha ``(V, 1, H, W)``; ``K`` ``(V, 3, 3)`` px with pixel centres at ``j
+    + 0.5``; ``w2c`` ``(V, 4, 4)`` OpenCV. open3d puts pixel centres at integer coordinates, so its principal
+    point is ``cx - 0.5, cy - 0.5`` (:func:`open3d_intrinsic`). "Valid" depth: finite, ``> 0``, opacity ``>
+    min_opacity`` (the sparse-depth rule); invalid pixels are written as 0, which open3d skips.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ __all__ = ["fuse_tsdf", "open3d_intrinsic", "surface_fscore"]
 
 
 def open3d_intrinsic(K: torch.Tensor) -> np.ndarray:
-    """Our ``K`` in open3d's pixel convention (centres at integers): the principal point moves by half a pixel.
+    """Our ``K`` in open3d's pixel convention (centres at integers): the principal point moves half a pixel.
 
     Args:
         K: ``(3, 3)`` px, pixel centres at ``j + 0.5``, zero skew.
@@ -65,11 +65,12 @@ def fuse_tsdf(
 ) -> torch.Tensor:
     """Fuse depth maps into a TSDF (open3d ``UniformTSDFVolume``) and return its zero-crossing points.
 
-    The volume is a cube of side ``max(bounds extent) + 2 sdf_trunc`` starting at ``bounds[0] - sdf_trunc``, divided
-    into ``ceil(side / voxel_length)`` voxels per axis (memory about ``8 * resolution^3`` bytes). open3d's
-    ``extract_point_cloud`` returns the points where the TSDF crosses zero between neighbouring voxels.
-    (open3d 0.20's CPU wheel fused nothing with the hashed ``ScalableTSDFVolume`` and left holes with
-    ``t.geometry.VoxelBlockGrid`` when a pixel is wider than a voxel, in our tests; the uniform volume was exact.)
+    The volume is a cube of side ``max(bounds extent) + 2 sdf_trunc`` starting at ``bounds[0] - sdf_trunc``,
+    divided into ``ceil(side / voxel_length)`` voxels per axis (memory about ``8 * resolution^3`` bytes).
+    open3d's ``extract_point_cloud`` returns the points where the TSDF crosses zero between neighbouring
+    voxels. (open3d 0.20's CPU wheel fused nothing with the hashed ``ScalableTSDFVolume`` and left holes with
+    ``t.geometry.VoxelBlockGrid`` when a pixel is wider than a voxel, in our tests; the uniform volume was
+    exact.)
 
     Args:
         depth: ``(V, 1, H, W)`` rendered camera z-depth.
@@ -78,11 +79,12 @@ def fuse_tsdf(
         voxel_length: TSDF voxel edge in world units (``tau / 2`` is a sensible default for the F-score).
         alpha: optional ``(V, 1, H, W)`` opacity; pixels with ``alpha <= min_opacity`` are dropped.
         min_opacity: opacity threshold.
-        bounds: ``(box_min, box_max)`` world box to reconstruct (e.g. the evaluation crop); default: the bounding box
-            of all valid back-projected depth pixels.
+        bounds: ``(box_min, box_max)`` world box to reconstruct (e.g. the evaluation crop); default: the
+            bounding box of all valid back-projected depth pixels.
         trunc_voxels: truncation distance in voxels (``sdf_trunc = trunc_voxels * voxel_length``).
         depth_trunc: depths beyond this are dropped (default: none).
-        max_resolution: refuse volumes with more voxels per axis than this (raise instead of exhausting memory).
+        max_resolution: refuse volumes with more voxels per axis than this (raise instead of exhausting
+            memory).
 
     Returns:
         ``(M, 3)`` float64 surface points (world units); empty when nothing valid was fused.
@@ -90,8 +92,8 @@ def fuse_tsdf(
     Raises:
         MissingDependencyError: open3d is not installed.
         ShapeError: inconsistent shapes.
-        ConfigError: ``voxel_length <= 0``, or the volume would exceed ``max_resolution`` (pass ``bounds`` or a
-            larger ``voxel_length``).
+        ConfigError: ``voxel_length <= 0``, or the volume would exceed ``max_resolution`` (pass ``bounds`` or
+            a larger ``voxel_length``).
     """
     o3d = import_open3d()
     if depth.ndim != 4 or depth.shape[1] != 1:
@@ -99,13 +101,16 @@ def fuse_tsdf(
     V, _, H, W = depth.shape
     if K.shape != (V, 3, 3) or w2c.shape != (V, 4, 4):
         raise ShapeError(
-            f"K must be ({V}, 3, 3) and w2c ({V}, 4, 4) like depth, got {tuple(K.shape)} and {tuple(w2c.shape)}",
+            f"K must be ({V}, 3, 3) and w2c ({V}, 4, 4) like depth, got {tuple(K.shape)} and "
+            f"{tuple(w2c.shape)}",
             actual=(K.shape, w2c.shape),
         )
     if alpha is not None and alpha.shape != depth.shape:
         raise ShapeError(f"alpha must have the shape of depth {tuple(depth.shape)}, got {tuple(alpha.shape)}")
     if not voxel_length > 0:
-        raise ConfigError(f"voxel_length must be > 0, got {voxel_length}", expected="> 0", actual=voxel_length)
+        raise ConfigError(
+            f"voxel_length must be > 0, got {voxel_length}", expected="> 0", actual=voxel_length
+        )
     d = depth.detach().to("cpu", torch.float32)
     valid = torch.isfinite(d) & (d > 0)
     if depth_trunc is not None:
@@ -124,8 +129,9 @@ def fuse_tsdf(
     resolution = max(2, math.ceil(side / voxel_length))
     if resolution > max_resolution:
         raise ConfigError(
-            f"a TSDF of voxel_length {voxel_length} over a {side:.4g}-unit cube needs {resolution}^3 voxels, more "
-            f"than max_resolution={max_resolution}; pass bounds (the evaluation crop), a larger voxel_length, or "
+            f"a TSDF of voxel_length {voxel_length} over a {side:.4g}-unit cube needs {resolution}^3 voxels, "
+            f"more than max_resolution={max_resolution}; pass bounds (the evaluation crop), a larger "
+            "voxel_length, or "
             "raise max_resolution (memory about 8 * resolution^3 bytes)"
         )
     integration = o3d.pipelines.integration
@@ -158,9 +164,13 @@ def _valid_point_bounds(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Axis-aligned bounds ``(3,), (3,)`` of all valid depth pixels lifted to world points."""
     V, _, H, W = depth.shape
-    jj, ii = torch.meshgrid(torch.arange(W, dtype=torch.float64), torch.arange(H, dtype=torch.float64), indexing="xy")
+    jj, ii = torch.meshgrid(
+        torch.arange(W, dtype=torch.float64), torch.arange(H, dtype=torch.float64), indexing="xy"
+    )
     uv = torch.stack([jj + 0.5, ii + 0.5], dim=-1).reshape(1, -1, 2).expand(V, -1, -1)
-    world = backproject_points(uv, depth.to(torch.float64).reshape(V, -1), K.to(torch.float64), w2c.to(torch.float64))
+    world = backproject_points(
+        uv, depth.to(torch.float64).reshape(V, -1), K.to(torch.float64), w2c.to(torch.float64)
+    )
     pts = world[valid.reshape(V, -1)]
     return pts.min(dim=0).values, pts.max(dim=0).values
 

@@ -1,8 +1,9 @@
 """Markdown result tables in the paper's layout: one row per method, one column per metric.
 
-A cell value may be a number, ``None`` (written ``n/a``: e.g. LPIPS without weights, never a made-up number), or a
-``(mean, spread)`` pair (written ``mean ± spread``, e.g. over seeds). Geo. Avg is stored as a fraction and shown in
-percent with a sign. The best value of each column with a known direction is bold (ties: all bold).
+A cell value may be a number, ``None`` (written ``n/a``: e.g. LPIPS without weights, never a made-up number),
+or a ``(mean, spread)`` pair (written ``mean ± spread``, e.g. over seeds). Geo. Avg is stored as a fraction
+and shown in percent with a sign. The best value of each column with a known direction is bold (ties: all
+bold).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from v2g.errors import ConfigError
 
 __all__ = ["COLUMNS", "DEFAULT_COLUMNS", "format_cell", "metrics_table", "write_metrics_table"]
 
-#: ``key: (header, higher_is_better or None, digits)``; unknown keys get their own name, no direction, 4 digits.
+#: ``key: (header, higher_is_better or None, digits)``; unknown keys: their name, no direction, 4 digits.
 COLUMNS: dict[str, tuple[str, bool | None, int]] = {
     "psnr": ("PSNR↑", True, 2),
     "ssim": ("SSIM↑", True, 3),
@@ -39,7 +40,8 @@ COLUMNS: dict[str, tuple[str, bool | None, int]] = {
 }
 #: The paper's column order.
 DEFAULT_COLUMNS: tuple[str, ...] = (
-    "psnr", "ssim", "lpips", "abs_rel", "sq_rel", "rmse", "rmse_log", "median_rel", "delta1", "delta2", "delta3",
+    "psnr", "ssim", "lpips",
+    "abs_rel", "sq_rel", "rmse", "rmse_log", "median_rel", "delta1", "delta2", "delta3",
     "geo_avg", "ms_per_step",
 )  # fmt: skip
 
@@ -90,8 +92,8 @@ def metrics_table(
 
     Args:
         results: rows in insertion order.
-        columns: metric keys in order; default: the keys of :data:`DEFAULT_COLUMNS` present in any row, then the
-            remaining numeric keys in first-seen order.
+        columns: metric keys in order; default: the keys of :data:`DEFAULT_COLUMNS` present in any row, then
+            the remaining numeric keys in first-seen order.
         bold_best: bold the best value of each column whose direction is known.
         method_header: header of the first column.
 
@@ -109,7 +111,9 @@ def metrics_table(
             for k, v in row.items():
                 if k not in present and (v is None or isinstance(v, (int, float, tuple, list))):
                     present.append(k)
-        columns = [k for k in DEFAULT_COLUMNS if k in present] + [k for k in present if k not in DEFAULT_COLUMNS]
+        columns = [k for k in DEFAULT_COLUMNS if k in present] + [
+            k for k in present if k not in DEFAULT_COLUMNS
+        ]
     best: dict[str, float] = {}
     for key in columns:
         direction = COLUMNS.get(key, (key, None, 4))[1]

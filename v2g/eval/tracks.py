@@ -7,8 +7,8 @@ pipeline's COLMAP reader (``SceneData.track_point``, ``track_image``, ``track_xy
 - ``track_image`` ``(T,)`` long: index of the image;
 - ``track_xy`` ``(T, 2)``: the keypoint in that image, pixels, centres at ``j + 0.5`` (COLMAP).
 
-A point observed more than once in one image (not produced by COLMAP, but possible in hand-made tables) uses its
-first row.
+A point observed more than once in one image (not produced by COLMAP, but possible in hand-made tables) uses
+its first row.
 """
 
 from __future__ import annotations
@@ -22,14 +22,17 @@ from v2g.errors import ShapeError
 __all__ = ["shared_observations", "track_visibility"]
 
 
-def _check_table(track_point: torch.Tensor, track_image: torch.Tensor, track_xy: torch.Tensor | None = None) -> None:
+def _check_table(
+    track_point: torch.Tensor, track_image: torch.Tensor, track_xy: torch.Tensor | None = None
+) -> None:
     T = track_point.shape[0] if track_point.ndim == 1 else -1
     ok = track_point.ndim == 1 and track_image.shape == (T,)
     if track_xy is not None:
         ok = ok and track_xy.shape == (T, 2)
     if not ok:
         raise ShapeError(
-            "track_point (T,), track_image (T,) and track_xy (T, 2) must describe the same T observations, got "
+            "track_point (T,), track_image (T,) and track_xy (T, 2) must describe the same T observations, "
+            "got "
             f"{tuple(track_point.shape)}, {tuple(track_image.shape)}"
             + (f", {tuple(track_xy.shape)}" if track_xy is not None else ""),
             actual=(track_point.shape, track_image.shape),
@@ -39,7 +42,7 @@ def _check_table(track_point: torch.Tensor, track_image: torch.Tensor, track_xy:
 def track_visibility(
     track_point: torch.Tensor, track_image: torch.Tensor, num_points: int, views: Sequence[int] | torch.Tensor
 ) -> torch.Tensor:
-    """``visible[v, n]``: point ``n`` has an observation in image ``views[v]`` (for :func:`sample_sparse_depth`).
+    """``visible[v, n]``: point ``n`` is observed in image ``views[v]`` (for :func:`sample_sparse_depth`).
 
     Args:
         track_point: ``(T,)`` point index per observation.
