@@ -39,9 +39,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+import v2g
 from v2g.errors import ConfigError, ShapeError
-
-from .data.cameras import make_cameras
 
 __all__ = [
     "Trajectory",
@@ -79,9 +78,9 @@ class Trajectory:
     def __len__(self) -> int:
         return int(self.w2c.shape[0])
 
-    def cameras(self, height: int, width: int, dtype: torch.dtype = torch.float32) -> Any:
+    def cameras(self, height: int, width: int, dtype: torch.dtype = torch.float32) -> v2g.Cameras:
         """The trajectory as ``v2g.Cameras`` (float32 by default) for images of ``height`` x ``width``."""
-        return make_cameras(self.K.to(dtype), self.w2c.to(dtype), height, width)
+        return v2g.Cameras(self.K.to(dtype), self.w2c.to(dtype), height, width)
 
 
 def _inputs(K: Any, w2c: Any, fn: str) -> tuple[np.ndarray, np.ndarray]:

@@ -20,9 +20,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+import v2g
 from v2g.errors import ConfigError, ShapeError
-
-from .cameras import make_cameras
 
 __all__ = ["SceneData", "SceneNormalization", "normalize_scene", "resize_depth"]
 
@@ -140,10 +139,10 @@ class SceneData:
             img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
         return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
 
-    def cameras(self, indices: Any = None) -> Any:
-        """The cameras of ``indices`` (all when None) as ``v2g.Cameras`` (or the :mod:`.cameras` stand-in)."""
+    def cameras(self, indices: Any = None) -> v2g.Cameras:
+        """The cameras of ``indices`` (all when None) as ``v2g.Cameras``."""
         idx = slice(None) if indices is None else torch.as_tensor(indices, dtype=torch.long)
-        return make_cameras(self.K[idx], self.w2c[idx], self.height, self.width)
+        return v2g.Cameras(self.K[idx], self.w2c[idx], self.height, self.width)
 
     def tracks(self, p: int) -> list[tuple[int, Tensor]]:
         """Point ``p``'s track: a list of (image index, keypoint xy (2,) in pixels)."""

@@ -33,8 +33,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+import v2g
 from v2g.errors import ConfigError
 
+from ..data.cameras import as_cameras
 from .protocol import ClipToRestore
 from .warp import reproject, sample
 
@@ -75,17 +77,11 @@ class ClassicalRestorer:
         return torch.where(ok & (d_ref > 0), torch.exp(-rel.square()), torch.zeros_like(z))
 
     def _warp_from(
-        self,
-        src_img: Tensor,
-        src_depth: Tensor,
-        depth: Tensor,
-        K: Tensor,
-        w2c: Tensor,
-        K_src: Tensor,
-        w2c_src: Tensor,
+        self, src_img: Tensor, src_depth: Tensor, depth: Tensor, cams: v2g.Cameras, cams_src: v2g.Cameras
     ) -> tuple[Tensor, Tensor]:
-        """Sample ``src_img`` (B, 3, H, W) into frames of ``depth``: values, consistency g (B, 1, H, W)."""
-        uv, z, valid = reproject(depth, K, w2c, K_src, w2c_src)
+        """Sample ``src_img`` (B, 3, H, W), seen by ``cams_src`` with depth ``src_depth``, into the frames of
+        ``cams`` with ``depth``: values (B, 3, H, W) and depth consistency g (B, 1, H, W)."""
+        uv, z, valid = reproject(depth, cams, cams_src)
         vals, inside = sample(src_img, uv)
         d_src, _ = sample(src_depth, uv)
         # Bilinear depth mixes surfaces at edges: also require every tap to be valid (min-pool of validity).
@@ -97,25 +93,22 @@ class ClassicalRestorer:
         """Restored frames (T, 3, H, W) in [0, 1]."""
         R, D = clip.frames, clip.depths
         T = clip.num_frames
-        K, w2c = clip.K.to(D.dtype), clip.w2c.to(D.dtype)
+        cams = as_cameras(clip.cameras, clip.height, clip.width).to(device=D.device, dtype=D.dtype)
         out = R.clone()
         if clip.references and self.strength > 0:
             num = torch.zeros_like(R)
             den = torch.zeros_like(D)
             a = torch.zeros_like(D)
+            t = torch.arange(T, dtype=D.dtype, device=D.device)
             for r, ref in clip.references.items():
-                d_ref = clip.reference_depths.get(r, D[r])
-                idx = torch.full((T,), int(r), dtype=torch.long)
+                d_ref = clip.reference_depths.get(r, D[r]).to(D.dtype)
                 vals, g = self._warp_from(
                     ref.to(R.dtype).expand(T, -1, -1, -1),
-                    d_ref.to(D.dtype).expand(T, -1, -1, -1),
+                    d_ref.expand(T, -1, -1, -1),
                     D,
-                    K,
-                    w2c,
-                    K[idx],
-                    w2c[idx],
+                    cams,
+                    cams[[int(r)] * T],
                 )
-                t = torch.arange(T, dtype=D.dtype, device=D.device)
                 w = (1 - (t - int(r)).abs() / max(T - 1, 1)).clamp_min(self.min_frame_weight).view(T, 1, 1, 1)
                 num += w * g * vals
                 den += w * g
@@ -124,27 +117,19 @@ class ClassicalRestorer:
             a = self.strength * a
             out = torch.where(den > 0, (1 - a) * R + a * P, R)
         if self.temporal > 0 and T > 1:
-            out = self._temporal_filter(out, D, K, w2c)
+            out = self._temporal_filter(out, D, cams)
         for r, ref in clip.references.items():
             out[r] = ref.to(out.dtype)
         return out.clamp(0.0, 1.0)
 
-    def _temporal_filter(self, x: Tensor, D: Tensor, K: Tensor, w2c: Tensor) -> Tensor:
+    def _temporal_filter(self, x: Tensor, D: Tensor, cams: v2g.Cameras) -> Tensor:
         T = x.shape[0]
         passes = []
         for order in (range(1, T), range(T - 2, -1, -1)):
             y = x.clone()
             for t in order:
                 p = t - 1 if order.step == 1 else t + 1
-                vals, g = self._warp_from(
-                    y[p : p + 1],
-                    D[p : p + 1],
-                    D[t : t + 1],
-                    K[t : t + 1],
-                    w2c[t : t + 1],
-                    K[p : p + 1],
-                    w2c[p : p + 1],
-                )
+                vals, g = self._warp_from(y[p : p + 1], D[p : p + 1], D[t : t + 1], cams[t], cams[p])
                 b = self.temporal * g
                 y[t] = ((1 - b) * x[t : t + 1] + b * vals)[0]
             passes.append(y)

@@ -43,10 +43,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+import v2g
 from v2g.errors import ConfigError, ShapeError
 
-from ..data.cameras import camera_tensors
-from .warp import backproject, pixel_grid, sample
+from ..data.cameras import as_cameras
+from .warp import backproject, sample
 
 __all__ = ["FAMILIES", "MOTION_PRESERVING", "degrade", "parse_families"]
 
@@ -133,24 +134,24 @@ def _feature_size(depths: Tensor, feature_size: float | None) -> float:
 
 
 def _world_field(
-    frames: Tensor, depths: Tensor, K: Tensor, w2c: Tensor, cell: float, tables: Sequence[Tensor]
+    frames: Tensor, depths: Tensor, cams: v2g.Cameras, cell: float, tables: Sequence[Tensor]
 ) -> tuple[Tensor, Tensor]:
     T, _, H, W = frames.shape
-    Xw = backproject(depths.double(), K.double(), w2c.double()).reshape(-1, 3)
+    Xw = backproject(depths.double(), cams).reshape(-1, 3)
     n = _fbm(Xw / cell, tables).reshape(T, H, W, -1).permute(0, 3, 1, 2)
     return n.to(frames.dtype), (depths > 0).to(frames.dtype)
 
 
-def _texture(frames, depths, K, w2c, level, seed, cell):
+def _texture(frames, depths, cams, level, seed, cell):
     tables = [_table(_generator(seed, "texture", k), 6) for k in range(2)]
-    n, m = _world_field(frames, depths, K, w2c, cell, tables)
+    n, m = _world_field(frames, depths, cams, cell, tables)
     changed = frames * (1 + 0.35 * level * n[:, :3]) + 0.12 * level * n[:, 3:]
     return torch.where(m > 0, changed, frames)
 
 
-def _hallucination(frames, depths, K, w2c, level, seed, clip_id, cell):
+def _hallucination(frames, depths, cams, level, seed, clip_id, cell):
     tables = [_table(_generator(seed, "hallucination", clip_id, k), 4) for k in range(2)]
-    n, m = _world_field(frames, depths, K, w2c, cell / 3, tables)
+    n, m = _world_field(frames, depths, cams, cell / 3, tables)
     blotch = ((n[:, 3:] - 0.15) / 0.2).clamp(0, 1)  # sparse blobs where the 4th channel is high
     colour = 0.5 + 0.5 * n[:, :3] * 1.6
     w = 0.6 * level * blotch * m
@@ -160,14 +161,15 @@ def _hallucination(frames, depths, K, w2c, level, seed, clip_id, cell):
 def _swim(frames, level, seed, clip_id):
     T, _, H, W = frames.shape
     tables = [_table(_generator(seed, "swim", clip_id, k), 2) for k in range(2)]
-    pix = pixel_grid(H, W, dtype=torch.float64)
+    pix = v2g.pixel_grid(H, W, dtype=torch.float64)[0].permute(1, 2, 0)  # (H, W, 2)
     out = []
     for t in range(T):
         q = torch.cat(
             [pix[..., 0:1] / W * 3, pix[..., 1:2] / H * 3, torch.full_like(pix[..., :1], 1.5 * t / T)], -1
         )
         disp = _fbm(q.reshape(-1, 3), tables).reshape(H, W, 2) * (0.02 * level * max(H, W))
-        vals, _ = sample(frames[t : t + 1], (pix + disp)[None].to(frames.dtype))
+        uv = (pix + disp).permute(2, 0, 1)[None]
+        vals, _ = sample(frames[t : t + 1], uv.to(frames.dtype))
         out.append(vals)
     return torch.cat(out)
 
@@ -181,7 +183,7 @@ def _rotation(axis: Tensor, angle: float) -> Tensor:
 def _pose_drift(frames, K, level, seed, clip_id):
     T, _, H, W = frames.shape
     axis = torch.randn(3, generator=_generator(seed, "pose_drift", clip_id), dtype=torch.float64)
-    pix = pixel_grid(H, W, dtype=torch.float64).reshape(-1, 2)
+    pix = v2g.pixel_grid(H, W, dtype=torch.float64)[0].flatten(1).T  # (HW, 2)
     pix_h = torch.cat([pix, torch.ones_like(pix[:, :1])], 1)
     out = []
     for t in range(T):
@@ -190,7 +192,7 @@ def _pose_drift(frames, K, level, seed, clip_id):
         # The drifted camera has rotation R_d w.r.t. the true one: its pixel x shows the ray R_d^T K^-1 x.
         Hm = Kt @ _rotation(axis, angle).T @ torch.linalg.inv(Kt)
         q = pix_h @ Hm.T
-        uv = (q[:, :2] / q[:, 2:]).reshape(1, H, W, 2)
+        uv = (q[:, :2] / q[:, 2:]).T.reshape(1, 2, H, W)
         vals, _ = sample(frames[t : t + 1], uv.to(frames.dtype))
         out.append(vals)
     return torch.cat(out)
@@ -268,16 +270,16 @@ def degrade(
     if level == 0 or not fams:
         return frames.clone()
     T, _, H, W = frames.shape
-    K = w2c = None
+    cams = None
     if any(f in fams for f in (*_GEOMETRIC, "pose_drift")):
         if cameras is None:
             raise ConfigError(
                 f"degrade: families {[f for f in fams if f in (*_GEOMETRIC, 'pose_drift')]} need the "
                 "clip's cameras; pass cameras=."
             )
-        K, w2c = camera_tensors(cameras)
-        if K.shape[0] != T:
-            raise ShapeError(f"degrade: expected {T} cameras to match frames, got {K.shape[0]}.")
+        cams = as_cameras(cameras, H, W).to(device=frames.device)
+        if len(cams) != T:
+            raise ShapeError(f"degrade: expected {T} cameras to match frames, got {len(cams)}.")
     if any(f in fams for f in _GEOMETRIC):
         if depths is None:
             raise ConfigError(
@@ -288,13 +290,13 @@ def degrade(
             raise ShapeError(f"degrade: expected depths of shape {(T, 1, H, W)}, got {tuple(depths.shape)}.")
     out = frames
     if "texture" in fams:
-        out = _texture(out, depths, K, w2c, level, seed, _feature_size(depths, feature_size))
+        out = _texture(out, depths, cams, level, seed, _feature_size(depths, feature_size))
     if "hallucination" in fams:
-        out = _hallucination(out, depths, K, w2c, level, seed, clip_id, _feature_size(depths, feature_size))
+        out = _hallucination(out, depths, cams, level, seed, clip_id, _feature_size(depths, feature_size))
     if "swim" in fams:
         out = _swim(out, level, seed, clip_id)
     if "pose_drift" in fams:
-        out = _pose_drift(out, K, level, seed, clip_id)
+        out = _pose_drift(out, cams.K, level, seed, clip_id)
     if "flicker" in fams:
         out = _flicker(out, level, seed, clip_id)
     if "blur" in fams:

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import pytest
 import torch
-from v2g.reference_pipelines.data.cameras import PinholeCameras, camera_tensors, make_cameras
+from v2g.reference_pipelines.data.cameras import as_cameras, camera_tensors
 from v2g.reference_pipelines.restorers.protocol import ClipToRestore
 
+import v2g
 from v2g.errors import ShapeError
 
 
 def _cams(T: int):
-    return make_cameras(torch.eye(3).repeat(T, 1, 1), torch.eye(4).repeat(T, 1, 1), 4, 5)
+    return v2g.Cameras(torch.eye(3).repeat(T, 1, 1), torch.eye(4).repeat(T, 1, 1), 4, 5)
 
 
 def _clip(**kw):
@@ -51,16 +52,16 @@ def test_clip_errors(kw, match):
 
 def test_camera_helpers():
     K, w2c = torch.eye(3)[None], torch.eye(4)[None]
-    cams = PinholeCameras(K, w2c, 4, 5)
-    assert camera_tensors(cams)[0] is K and camera_tensors((K, w2c))[1] is w2c
-    assert len(cams[0]) == 1 and torch.equal(cams.c2w, w2c)
+    cams = v2g.Cameras(K, w2c, 4, 5)
+    assert torch.equal(camera_tensors(cams)[0], K) and camera_tensors((K, w2c))[1] is w2c
+    assert as_cameras(cams, 4, 5) is cams
+    built = as_cameras((K, w2c), 4, 5)
+    assert isinstance(built, v2g.Cameras) and (built.height, built.width) == (4, 5)
     with pytest.raises(ShapeError, match="expected a v2g.Cameras"):
         camera_tensors(object())
     with pytest.raises(ShapeError, match="expected tensors"):
         camera_tensors((1, 2))
     with pytest.raises(ShapeError, match=r"K \(B, 3, 3\) and w2c"):
         camera_tensors((torch.eye(3), torch.eye(4)))
-    with pytest.raises(ShapeError, match="K of shape"):
-        make_cameras(torch.eye(3), w2c, 4, 5)
-    with pytest.raises(ShapeError, match="w2c of shape"):
-        make_cameras(K, torch.eye(4).repeat(2, 1, 1), 4, 5)
+    with pytest.raises(ShapeError, match="cameras are for 4x5 images, expected 8x10"):
+        as_cameras(cams, 8, 10)

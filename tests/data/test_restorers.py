@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from v2g.reference_pipelines.data.cameras import make_cameras
 from v2g.reference_pipelines.data.scene import SceneNormalization
 from v2g.reference_pipelines.demo_scene.oracle import demo_oracle
 from v2g.reference_pipelines.restorers.classical import ClassicalRestorer
@@ -19,6 +18,7 @@ from v2g.reference_pipelines.restorers.registry import (
 )
 from v2g.reference_pipelines.trajectories import look_at
 
+import v2g
 from v2g.errors import ConfigError, ShapeError
 
 H, W, F = 12, 16, 50.0
@@ -37,7 +37,7 @@ def plane_clip(shifts_px, depth=2.0, refs=(0,), T=None, seed=0):
         frames=frames,
         depths=torch.full((T, 1, H, W), depth, dtype=torch.float64),
         alphas=torch.ones(T, 1, H, W, dtype=torch.float64),
-        cameras=make_cameras(K, w2c, H, W),
+        cameras=v2g.Cameras(K, w2c, H, W),
         references={r: ref for r in refs},
         clip_id="c0",
     )
@@ -105,9 +105,8 @@ def test_classical_on_the_demo_scene():
     )
     restorer = ClassicalRestorer(temporal=0.0)
     out = restorer.restore(clip)
-    _, g = restorer._warp_from(
-        rgb[:1], depth[:1], depth[1:], K[1:].float(), w2c[1:].float(), K[:1].float(), w2c[:1].float()
-    )
+    cams = v2g.Cameras(K.float(), w2c.float(), 60, 80)
+    _, g = restorer._warp_from(rgb[:1], depth[:1], depth[1:], cams[1], cams[0])
     seen = (g > 0.99).expand(1, 3, -1, -1)[0]
     assert seen.float().mean() > 0.7
     err = float((out[1] - rgb[1]).abs()[seen].mean())
