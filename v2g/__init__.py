@@ -12,7 +12,7 @@ from v2g.cache import TeacherRecord
 from v2g.cameras import Cameras
 from v2g.config import V2GConfig
 from v2g.errors import ConfigError, DeviceError, MissingDependencyError, MissingWeightsError, ShapeError, V2GError
-from v2g.flow import DEFAULT_OCCLUSION_RTOL, geometry_induced_flow, pixel_grid, sample_at
+from v2g.flow import DEFAULT_OCCLUSION_RTOL, geometry_induced_flow, pair_rays, pixel_grid, sample_at
 from v2g.hookspecs import hookimpl, hookspec
 from v2g.losses import reliability_weight, v2g_loss
 from v2g.masks import forward_backward_cycle_error, teacher_reliability
@@ -47,6 +47,7 @@ __all__ = sorted(
         "get_plugin_manager",
         "hookimpl",
         "hookspec",
+        "pair_rays",
         "pixel_grid",
         "reliability_weight",
         "sample_at",

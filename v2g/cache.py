@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["TeacherRecord", "decode_confidence", "encode_confidence"]
+__all__ = ["TeacherRecord", "decode_confidence", "encode_confidence", "weight_table"]
 
 _LEVELS = 254  # code 0 = invalid, codes 1..255 = confidence 0..1
 
@@ -26,6 +26,14 @@ def decode_confidence(code: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     valid = code > 0
     conf = (code.float() - 1.0).clamp_min(0.0) / _LEVELS
     return valid, torch.where(valid, conf, torch.zeros_like(conf))
+
+
+def weight_table(gamma: float, *, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+                 ) -> torch.Tensor:
+    """(256,) ``C^gamma`` for every confidence code, 0 for the invalid code 0 (one lookup replaces a pow per pixel)."""
+    codes = torch.arange(256, dtype=torch.float64)
+    table = torch.where(codes > 0, ((codes - 1).clamp_min(0) / _LEVELS) ** gamma, 0.0)
+    return table.to(device=device, dtype=dtype)
 
 
 @dataclass
@@ -46,6 +54,18 @@ class TeacherRecord:
         flow = torch.where(valid, flow, torch.zeros_like(flow))
         return cls(flow.detach().to("cpu", torch.float16).contiguous(),
                    encode_confidence(valid.cpu(), confidence.detach().cpu()).contiguous())
+
+    def weights_and_target(self, grid: torch.Tensor, lut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The fast path's inputs: (1, 1, H, W) ``M^T C^gamma`` and (1, 2, H, W) landing points ``p + F^T``.
+
+        Args:
+            grid: (1, 2, H, W) pixel centres (:func:`v2g.pixel_grid`) on the target device and dtype.
+            lut: (256,) weight per confidence code (:func:`weight_table`), same device and dtype.
+        """
+        code = self.code.to(grid.device, non_blocking=True)
+        weight = lut[code.long()].unsqueeze(0)
+        target = self.flow.to(grid.device, non_blocking=True).to(grid.dtype).unsqueeze(0) + grid
+        return weight, target
 
     def unpack(self, device: torch.device | str, dtype: torch.dtype = torch.float32
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -15,7 +15,7 @@ from v2g._checks import check_float, check_map, check_same_device, check_spatial
 from v2g.cameras import Cameras
 from v2g.errors import ShapeError
 
-__all__ = ["DEFAULT_OCCLUSION_RTOL", "geometry_induced_flow", "pixel_grid", "sample_at"]
+__all__ = ["DEFAULT_OCCLUSION_RTOL", "geometry_induced_flow", "pair_rays", "pixel_grid", "sample_at"]
 
 #: Relative depth tolerance of the occlusion test: a reprojected point is visible in the target view when its
 #: depth there is at most (1 + rtol) times the target render's depth at that pixel. Rendered expected depth is
@@ -59,6 +59,27 @@ def _pair_projection(cameras_src: Cameras, cameras_dst: Cameras) -> tuple[torch.
     m = cameras_dst.K @ rot @ torch.linalg.inv(cameras_src.K)
     b = (cameras_dst.K @ trans.unsqueeze(-1)).squeeze(-1)
     return m, b
+
+
+def homogeneous_grid(height: int, width: int, *, device: torch.device | str | None = None,
+                     dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """(1, 3, H*W) homogeneous pixel centres ``[u, v, 1]`` (see :func:`pixel_grid`)."""
+    grid = pixel_grid(height, width, device=device, dtype=dtype)
+    return torch.cat([grid, torch.ones_like(grid[:, :1])], dim=1).flatten(2)
+
+
+def pair_rays(cameras_src: Cameras, cameras_dst: Cameras, *, homog: torch.Tensor | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-pixel ``q = M [u, v, 1]`` (B, 3, H, W) and ``b`` (B, 3, 1, 1): a source pixel with depth d lands at the
+    homogeneous target point ``d q + b`` (pixel centres of the source image, in the cameras' dtype and device).
+
+    ``homog`` optionally passes a cached :func:`homogeneous_grid` of the source size.
+    """
+    batch, height, width = len(cameras_src), cameras_src.height, cameras_src.width
+    m, b = _pair_projection(cameras_src, cameras_dst)
+    if homog is None:
+        homog = homogeneous_grid(height, width, device=m.device, dtype=m.dtype)
+    return (m @ homog).view(batch, 3, height, width), b.view(batch, 3, 1, 1)
 
 
 def geometry_induced_flow(
@@ -109,11 +130,9 @@ def geometry_induced_flow(
     depth_ok = torch.isfinite(depth_src) & (depth_src > 0)
     depth = torch.where(depth_ok, depth_src, torch.ones_like(depth_src))  # safe values keep gradients finite
 
-    m, b = _pair_projection(cameras_src.to(dtype=dtype), cameras_dst.to(dtype=dtype))
+    rays, offset = pair_rays(cameras_src.to(dtype=dtype), cameras_dst.to(dtype=dtype))
     grid = pixel_grid(height, width, device=depth.device, dtype=dtype)
-    homog = torch.cat([grid, torch.ones_like(grid[:, :1])], dim=1).flatten(2)   # (1, 3, HW)
-    rays = (m @ homog).view(batch, 3, height, width)                           # no gradient w.r.t. depth
-    proj = depth * rays + b.view(batch, 3, 1, 1)
+    proj = depth * rays + offset
     z = proj[:, 2:3]
     in_front = z > min_depth
     safe_z = torch.where(in_front, z, torch.ones_like(z))

@@ -13,7 +13,8 @@ __all__ = ["reliability_weight", "v2g_loss"]
 def reliability_weight(teacher_valid: torch.Tensor, geometric_valid: torch.Tensor, confidence: torch.Tensor,
                        gamma: float = 1.5) -> torch.Tensor:
     """``W = M^T * M^G * C^gamma`` (all (B, 1, H, W)); detached, float, zero where either mask is False."""
-    conf = confidence.detach().float().clamp(0.0, 1.0)
+    conf = confidence.detach()
+    conf = (conf if conf.is_floating_point() else conf.float()).clamp(0.0, 1.0)
     mask = teacher_valid.bool() & geometric_valid.bool()
     return torch.where(mask, conf.pow(gamma), torch.zeros_like(conf))
 

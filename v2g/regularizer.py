@@ -16,13 +16,13 @@ import pluggy
 import torch
 
 from v2g._checks import check_map
-from v2g.cache import TeacherRecord
+from v2g.cache import TeacherRecord, weight_table
 from v2g.cameras import Cameras
 from v2g.config import V2GConfig
 from v2g.errors import ConfigError, ShapeError
-from v2g.flow import geometry_induced_flow
+from v2g._fused import fused_v2g_loss
+from v2g.flow import geometry_induced_flow, homogeneous_grid, pair_rays, pixel_grid
 from v2g.hookspecs import hookimpl
-from v2g.losses import reliability_weight, v2g_loss
 from v2g.masks import teacher_reliability
 from v2g.schedule import cap_scale, warmup_weight
 from v2g.teacher import DISTeacher, FlowTeacher
@@ -124,6 +124,7 @@ class V2GRegularizer:
         self.valid_updates = 0
         self._cap_binds = 0
         self._share_sum = 0.0
+        self._grid_cache: dict[tuple[Any, ...], tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 
     # -- clips ---------------------------------------------------------------------------------------------------
     def clear(self) -> None:
@@ -243,6 +244,16 @@ class V2GRegularizer:
         return V2GPair(clip_id, i, j, clip.cameras[i].to(device, dtype), clip.cameras[j].to(device, dtype))
 
     # -- losses --------------------------------------------------------------------------------------------------
+    def _grids(self, height: int, width: int, device: torch.device, dtype: torch.dtype
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Pixel grid, homogeneous grid and confidence-weight table, cached per size, device and dtype."""
+        key = (height, width, str(device), dtype)
+        if key not in self._grid_cache:
+            self._grid_cache[key] = (pixel_grid(height, width, device=device, dtype=dtype),
+                                     homogeneous_grid(height, width, device=device, dtype=dtype),
+                                     weight_table(self.config.gamma, device=device, dtype=dtype))
+        return self._grid_cache[key]
+
     def _finish(self, loss: torch.Tensor, info: dict[str, Any]) -> V2GOutput:
         self.steps += 1
         info["valid_updates"] = self.valid_updates
@@ -286,28 +297,35 @@ class V2GRegularizer:
         base = None
         if base_loss is not None:
             base = float(base_loss.detach()) if isinstance(base_loss, torch.Tensor) else float(base_loss)
-        nonfinite = int((~torch.isfinite(depth_src.detach())).sum())
-        pair_info = {"pair": (pair.clip_id, pair.src, pair.dst), "nonfinite_depth": nonfinite, "base_loss": base}
+        pair_info: dict[str, Any] = {"pair": (pair.clip_id, pair.src, pair.dst), "base_loss": base}
+        if depth_dst is not None:
+            depth_dst = check_map(fn, "depth_dst", depth_dst, 1)
+            if tuple(depth_dst.shape) != (1, 1, height, width):
+                raise ShapeError(f"{fn}: expected depth_dst of shape (1, 1, {height}, {width}), got "
+                                 f"{tuple(depth_dst.shape)}.", expected=(1, 1, height, width),
+                                 actual=tuple(depth_dst.shape))
+            depth_dst = depth_dst.detach().to(depth_src.dtype)
         cam_src = pair.cameras_src.to(device=device, dtype=depth_src.dtype)
         cam_dst = pair.cameras_dst.to(device=device, dtype=depth_src.dtype)
-        student, valid_g = geometry_induced_flow(depth_src, cam_src, cam_dst, depth_dst,
-                                                 occlusion_rtol=cfg.occlusion_rtol)
+        grid, homog, lut = self._grids(height, width, device, depth_src.dtype)
+        teacher_weight, target = record.weights_and_target(grid, lut)
         if alpha_src is not None:
             alpha_src = check_map(fn, "alpha_src", alpha_src, 1)
-            valid_g = valid_g & (alpha_src.detach() >= cfg.min_alpha)
-        teacher, valid_t, conf = record.unpack(device, depth_src.dtype)
-        weight = reliability_weight(valid_t, valid_g, conf, cfg.gamma)
-        used = weight > 0
-        valid_fraction = float(used.float().mean())
+            teacher_weight = torch.where(alpha_src.detach() >= cfg.min_alpha, teacher_weight, 0.0)
+        rays, offset = pair_rays(cam_src, cam_dst, homog=homog)
+        raw, count, nonfinite = fused_v2g_loss(depth_src, rays, offset, target, teacher_weight, (height, width), depth_dst,
+                                    scale=cfg.flow_scale(width), beta=cfg.beta, eps=cfg.eps,
+                                    occlusion_rtol=cfg.occlusion_rtol)
+        pair_info["nonfinite_depth"] = int(nonfinite)
+        valid_fraction = float(count) / (height * width)
         if valid_fraction == 0.0:
-            behind = "" if float(valid_g.float().mean()) > 0 else " (no geometrically valid pixel: check that poses " \
+            _, valid_g = geometry_induced_flow(depth_src.detach(), cam_src, cam_dst)
+            behind = "" if bool(valid_g.any()) else " (no geometrically valid pixel: check that poses " \
                 "are world-to-camera in OpenCV axes and depth is camera z)"
-            return self._skip("no valid pixel" + behind, student, **pair_info)
-        scale = cfg.flow_scale(width)
-        raw = v2g_loss(student * scale, teacher * scale, weight, beta=cfg.beta, eps=cfg.eps)
+            return self._skip("no valid pixel" + behind, raw, **pair_info)
         raw_value = float(raw.detach())
         if not math.isfinite(raw_value):
-            return self._skip("non-finite loss", student, **pair_info)
+            return self._skip("non-finite loss", None, **pair_info)
         self.valid_updates += 1
         lam = warmup_weight(self.valid_updates, lambda_v2g=cfg.lambda_v2g, warmup_updates=cfg.warmup_updates)
         term_value = lam * raw_value

@@ -139,7 +139,11 @@ class TorchFlowTeacher:
         if isinstance(normalization, str) and normalization not in _NORMALISATIONS:
             raise ConfigError(f"TorchFlowTeacher: unknown normalization {normalization!r}; expected one of "
                               f"{sorted(_NORMALISATIONS)} or a callable.")
-        self.model = model.eval().requires_grad_(False)
+        try:
+            model.eval()
+        except NotImplementedError:  # modules of torch.export programs are fixed in inference form already
+            pass
+        self.model = model.requires_grad_(False)
         if device is not None:
             self.model.to(device)
         self.stride = int(stride)
@@ -154,7 +158,8 @@ class TorchFlowTeacher:
 
         Args:
             path: a state-dict checkpoint (``.pth``/``.pt``, loaded with ``weights_only=True``; ``module.`` prefixes of
-                DataParallel checkpoints are stripped) or, without ``model_factory``, a TorchScript file.
+                DataParallel checkpoints are stripped) or, without ``model_factory``, a ``torch.export`` program
+                (``.pt2``) whose forward takes the two normalised, padded images.
             model_factory: builds the untrained architecture the state dict belongs to.
             state_dict_key: key of the state dict inside the checkpoint (e.g. ``"model"``), if nested.
             strict: passed to ``load_state_dict``.
@@ -166,12 +171,10 @@ class TorchFlowTeacher:
                                       "downloads weights: pass the path of a local RAFT/WAFT-style checkpoint.",
                                       expected="an existing file", actual=str(file))
         if model_factory is None:
-            try:
-                model = torch.jit.load(str(file), map_location="cpu")
-            except RuntimeError as err:
-                raise ConfigError(f"TorchFlowTeacher.from_checkpoint: {str(file)!r} is not a TorchScript file; pass "
-                                  "model_factory= to load a state dict into your architecture.") from err
-            return cls(model, **kwargs)
+            if file.suffix != ".pt2":
+                raise ConfigError(f"TorchFlowTeacher.from_checkpoint: {str(file)!r} is not a torch.export program "
+                                  "(.pt2); pass model_factory= to load a state dict into your architecture.")
+            return cls(torch.export.load(str(file)).module(), **kwargs)
         state = torch.load(str(file), map_location="cpu", weights_only=True)
         if state_dict_key is not None:
             if state_dict_key not in state:

@@ -1,0 +1,79 @@
+"""The regularizer's fused fast path against the public reference functions (values and gradients)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import v2g
+from tests.core.conftest import look_cameras
+from v2g._fused import fused_v2g_loss
+
+
+def _inputs(seed: int, dtype=torch.float64, h: int = 12, w: int = 16):
+    g = torch.Generator().manual_seed(seed)
+    cams = look_cameras(2, h, w, dtype=dtype, step=0.15)
+    depth = 1.0 + 2.0 * torch.rand(1, 1, h, w, generator=g, dtype=dtype)
+    depth[0, 0, 0, :3] = torch.tensor([float("nan"), -1.0, 0.0], dtype=dtype)
+    depth_dst = 1.0 + 2.0 * torch.rand(1, 1, h, w, generator=g, dtype=dtype)
+    depth_dst[..., 5:8, 4:9] = 0.8  # an occluder
+    depth_dst[..., 0, :] = 0.0       # empty target pixels occlude nothing
+    teacher = 3.0 * torch.randn(1, 2, h, w, generator=g, dtype=dtype)
+    valid_t = torch.rand(1, 1, h, w, generator=g) > 0.2
+    conf = torch.where(valid_t, 0.4 + 0.6 * torch.rand(1, 1, h, w, generator=g, dtype=dtype), 0.0)
+    return cams, depth, depth_dst, teacher, valid_t, conf
+
+
+def _reference(depth, cams, depth_dst, teacher, valid_t, conf, scale, beta=1.0, gamma=1.5):
+    student, valid_g = v2g.geometry_induced_flow(depth, cams[0], cams[1], depth_dst)
+    weight = v2g.reliability_weight(valid_t, valid_g, conf, gamma).to(depth.dtype)
+    return v2g.v2g_loss(student * scale, teacher * scale, weight, beta=beta), int((weight > 0).sum())
+
+
+def _fused(depth, cams, depth_dst, teacher, valid_t, conf, scale, beta=1.0, gamma=1.5):
+    rays, offset = v2g.pair_rays(cams[0], cams[1])
+    target = v2g.pixel_grid(cams.height, cams.width, dtype=depth.dtype) + teacher
+    weight = torch.where(valid_t, conf.pow(gamma), 0.0)
+    return fused_v2g_loss(depth, rays, offset, target, weight, (cams.height, cams.width), depth_dst, scale=scale,
+                          beta=beta, eps=1e-6, occlusion_rtol=v2g.DEFAULT_OCCLUSION_RTOL)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("scale", [1.0, 45.0])
+@pytest.mark.parametrize("with_target", [True, False])
+def test_fused_matches_reference_value_and_gradient(seed, scale, with_target):
+    cams, depth, depth_dst, teacher, valid_t, conf = _inputs(seed)
+    dst = depth_dst if with_target else None
+    d_ref = depth.clone().requires_grad_()
+    d_fast = depth.clone().requires_grad_()
+    ref, n_ref = _reference(d_ref, cams, dst, teacher, valid_t, conf, scale)
+    fast, n_fast, nonfinite = _fused(d_fast, cams, dst, teacher, valid_t, conf, scale)
+    assert n_ref == int(n_fast) and n_ref > 0 and int(nonfinite) == 1
+    assert torch.allclose(ref, fast, rtol=1e-9, atol=1e-12)  # float64 summation order
+    (ref * 3.0).backward()
+    (fast * 3.0).backward()
+    assert torch.allclose(d_ref.grad, d_fast.grad, rtol=1e-6, atol=1e-10)  # cancellation at scale 45
+
+
+def test_fused_gradcheck_float64():
+    cams, depth, depth_dst, teacher, valid_t, conf = _inputs(5, h=5, w=6)
+    depth = depth.nan_to_num(2.0).clamp_min(1.0)
+    flow, _ = v2g.geometry_induced_flow(depth, cams[0], cams[1])
+    teacher = flow + 0.3 + 0.2 * torch.randn_like(flow)  # residuals away from the Smooth-L1 kink at 1 px
+    rays, offset = v2g.pair_rays(cams[0], cams[1])
+    target = v2g.pixel_grid(5, 6, dtype=torch.float64) + teacher
+    weight = torch.where(valid_t, conf.pow(1.5), 0.0)
+
+    def fn(d):
+        return fused_v2g_loss(d, rays, offset, target, weight, (5, 6), None, scale=2.0, beta=1.0, eps=1e-6,
+                              occlusion_rtol=0.05)[0]
+
+    torch.autograd.gradcheck(fn, (depth.requires_grad_(),))
+
+
+def test_all_invalid_is_a_differentiable_zero():
+    cams, depth, depth_dst, teacher, valid_t, conf = _inputs(0)
+    d = depth.clone().requires_grad_()
+    loss, count, _ = _fused(d, cams, None, teacher, torch.zeros_like(valid_t), conf, 1.0)
+    loss.backward()
+    assert loss.item() == 0.0 and int(count) == 0 and torch.equal(d.grad, torch.zeros_like(d))
