@@ -33,7 +33,7 @@ from torch import Tensor
 
 from v2g.errors import ConfigError
 
-__all__ = ["RenderOutput", "Renderer", "make_renderer", "cuda_available"]
+__all__ = ["RenderCall", "RenderOutput", "Renderer", "RendererBase", "cuda_available", "make_renderer"]
 
 
 @dataclass
@@ -134,6 +134,71 @@ class Renderer(Protocol):
         ...
 
 
+@dataclass(frozen=True)
+class RenderCall:
+    """The arguments of one :class:`Renderer` call, as backends receive them (see ``Renderer.__call__``)."""
+
+    means: Tensor
+    quats: Tensor
+    scales: Tensor
+    opacities: Tensor
+    colors: Tensor
+    viewmats: Tensor
+    Ks: Tensor
+    width: int
+    height: int
+    sh_degree: int | None = None
+    backgrounds: Tensor | None = None
+    near_plane: float = 0.01
+    far_plane: float = 1e10
+
+    @property
+    def n_gaussians(self) -> int:
+        """N."""
+        return int(self.means.shape[0])
+
+    @property
+    def n_cameras(self) -> int:
+        """C."""
+        return int(self.viewmats.shape[0])
+
+
+class RendererBase:
+    """Base of the shipped backends: implements the :class:`Renderer` call once, validates it, and hands a
+    :class:`RenderCall` to :meth:`render`."""
+
+    def __call__(
+        self,
+        means: Tensor,
+        quats: Tensor,
+        scales: Tensor,
+        opacities: Tensor,
+        colors: Tensor,
+        viewmats: Tensor,
+        Ks: Tensor,
+        width: int,
+        height: int,
+        *,
+        sh_degree: int | None = None,
+        backgrounds: Tensor | None = None,
+        near_plane: float = 0.01,
+        far_plane: float = 1e10,
+    ) -> RenderOutput:
+        """Render; see :meth:`Renderer.__call__` (raises ShapeError, ConfigError, DeviceError on bad input)."""
+        from .inputs import check_render_inputs
+
+        call = RenderCall(
+            means, quats, scales, opacities, colors, viewmats, Ks, width, height, sh_degree, backgrounds,
+            near_plane, far_plane,
+        )  # fmt: skip
+        check_render_inputs(type(self).__name__, call)
+        return self.render(call)
+
+    def render(self, call: RenderCall) -> RenderOutput:
+        """Render a validated call (implemented by each backend)."""
+        raise NotImplementedError
+
+
 def cuda_available() -> bool:
     """True when a CUDA device is usable and gsplat imports (the conditions of the ``"cuda"`` backend)."""
     if not torch.cuda.is_available():
@@ -150,8 +215,8 @@ def make_renderer(backend: str = "auto") -> Renderer:
 
     Args:
         backend: ``"cpu"`` (our pure-PyTorch rasterizer; runs on any device, slow on GPU), ``"cuda"``
-            (``gsplat.rasterization``; needs ``pip install 'v2g[cuda]'`` and a CUDA device), or ``"auto"`` (``"cuda"``
-            when :func:`cuda_available`, else ``"cpu"``).
+            (``gsplat.rasterization``; needs ``pip install 'v2g[cuda]'`` and CUDA tensors), or ``"auto"``
+            (``"cuda"`` when :func:`cuda_available`, else ``"cpu"``).
 
     Returns:
         A callable implementing :class:`Renderer`.
