@@ -94,10 +94,11 @@ class Rect:
         p0, au, av = (np.asarray(x, np.float64) for x in (self.origin, self.axis_u, self.axis_v))
         n = np.cross(au, av)
         denom = d @ n
+        rel = o - p0
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = ((p0 - o) @ n) / denom
-        p = o + t[:, None] * d
-        a, b = (p - p0) @ au, (p - p0) @ av
+            t = -(rel @ n) / denom
+        # In-plane coordinates of o + t d without forming the (R, 3) hit points.
+        a, b = rel @ au + t * (d @ au), rel @ av + t * (d @ av)
         hit = (
             (np.abs(denom) > _EPS)
             & (t > _EPS)
