@@ -265,9 +265,11 @@ def _forward_chunk(
         ],
         dim=0,
     )  # (6, E)
-    sigma = basis @ coef  # (t*t, E)
+    # The conic is positive definite for visible Gaussians, so sigma >= 0; the expansion can round an exact 0 (a
+    # centre on a pixel centre) to -1e-17, which gsplat's "skip sigma < 0" rule must not drop: clamp instead.
+    sigma = (basis @ coef).clamp_min(0.0)  # (t*t, E)
     raw = op[None, :] * torch.exp(-sigma)
-    valid = (sigma >= 0) & (raw >= ALPHA_THRESHOLD)
+    valid = raw >= ALPHA_THRESHOLD
     if width % t or height % t:  # pixels of the padded border tiles do not exist
         col = (tx * t)[None, :] + (basis[:, 1] + 0.5 * (t - 1)).round().long()[:, None]
         row = (ty * t)[None, :] + (basis[:, 2] + 0.5 * (t - 1)).round().long()[:, None]
