@@ -1,14 +1,16 @@
 """Memory and time per G2V block at the real width and token count (bf16 forward + backward; needs a GPU).
 
-Builds a CogVideoX transformer of ``--blocks`` real-width blocks (48 heads x 64 = 3072, time embedding 512, text
-226 x 4096) with random weights, installs G2V, and runs forward + backward at 49 frames x 480x720 (13 x 30 x 45 =
-17,550 video tokens + 226 text tokens) with 2 x 1350 DINO reference tokens and the flow bias, in stage 2 (attention
-trainable). Prints ms and peak GiB per block, for the base block and the G2V block, with and without gradient
+Builds a CogVideoX transformer of ``--blocks`` real-width blocks (48 heads x 64 = 3072, time embedding 512,
+text 226 x 4096) with random weights, installs G2V, and runs forward + backward at 49 frames x 480x720 (13 x
+30 x 45 = 17,550 video tokens + 226 text tokens) with 2 x 1350 DINO reference tokens and the flow bias, in
+stage 2 (attention trainable). Prints ms and peak GiB per block, for the base block and the G2V block, with
+and without gradient
 checkpointing. Run::
 
     python benchmarks/bench_g2v_blocks.py --blocks 2 [--no-ref] [--checkpointing]
 
-CPU runs are refused unless ``--allow-cpu --frames 5 --small`` (a smoke run at reduced size; figures are meaningless).
+CPU runs are refused unless ``--allow-cpu --frames 5 --small`` (a smoke run at reduced size; figures are
+meaningless).
 """
 
 from __future__ import annotations
@@ -32,11 +34,12 @@ def main() -> None:
     a = p.parse_args()
     cuda = torch.cuda.is_available()
     if not cuda and not a.allow_cpu:
-        raise SystemExit("bench_g2v_blocks: no CUDA device; this benchmark measures GPU memory (use --allow-cpu --small to smoke-test).")
+        raise SystemExit(
+            "bench_g2v_blocks: no CUDA device; this benchmark measures GPU memory (use --allow-cpu --small to smoke-test)."
+        )
     dev = torch.device("cuda" if cuda else "cpu")
     dtype = torch.bfloat16
     import diffusers
-
     from v2g.reference_pipelines.g2v.config import G2VConfig
     from v2g.reference_pipelines.g2v.model import G2VModel
 
@@ -46,10 +49,19 @@ def main() -> None:
     F_ = (a.frames - 1) // 4 + 1
     cfg = G2VConfig(ref_every=1) if not a.small else G2VConfig.tiny()
     tr = diffusers.CogVideoXTransformer3DModel(
-        num_attention_heads=heads, attention_head_dim=hd, in_channels=32 if not a.small else 8,
-        out_channels=16 if not a.small else 4, time_embed_dim=temb, text_embed_dim=text_dim, num_layers=a.blocks,
-        sample_width=lw, sample_height=lh, sample_frames=a.frames, max_text_seq_length=226 if not a.small else 8,
-        use_rotary_positional_embeddings=True, use_learned_positional_embeddings=True,
+        num_attention_heads=heads,
+        attention_head_dim=hd,
+        in_channels=32 if not a.small else 8,
+        out_channels=16 if not a.small else 4,
+        time_embed_dim=temb,
+        text_embed_dim=text_dim,
+        num_layers=a.blocks,
+        sample_width=lw,
+        sample_height=lh,
+        sample_frames=a.frames,
+        max_text_seq_length=226 if not a.small else 8,
+        use_rotary_positional_embeddings=True,
+        use_learned_positional_embeddings=True,
     )
     C = tr.config.out_channels
     model = G2VModel(tr, cfg)
@@ -70,14 +82,22 @@ def main() -> None:
 
     rope = rotary_embedding(tr.config, F_, (lh, lw), device=dev)
     t = torch.tensor([500], device=dev)
-    print(f"device: {torch.cuda.get_device_name() if cuda else platform.processor() or 'cpu'}; torch {torch.__version__}; "
-          f"tokens: {F_ * gh * gw} video + {tr.config.max_text_seq_length} text; refs: {0 if a.no_ref else 2 * M}; "
-          f"blocks {a.blocks}; checkpointing {a.checkpointing}")
+    print(
+        f"device: {torch.cuda.get_device_name() if cuda else platform.processor() or 'cpu'}; torch {torch.__version__}; "
+        f"tokens: {F_ * gh * gw} video + {tr.config.max_text_seq_length} text; refs: {0 if a.no_ref else 2 * M}; "
+        f"blocks {a.blocks}; checkpointing {a.checkpointing}"
+    )
 
     def step() -> None:
         with torch.autocast(dev.type, dtype=dtype):
-            ctx = model.build_context(cond, (gh, gw), dino, (cfg.dino_hw[0] // 14, cfg.dino_hw[1] // 14),
-                                      None if a.no_ref else coords, None if a.no_ref else valid)
+            ctx = model.build_context(
+                cond,
+                (gh, gw),
+                dino,
+                (cfg.dino_hw[0] // 14, cfg.dino_hw[1] // 14),
+                None if a.no_ref else coords,
+                None if a.no_ref else valid,
+            )
             out = model(x, x, txt, t, ctx, rope)
         out.float().pow(2).mean().backward()
         model.zero_grad(set_to_none=True)
@@ -94,8 +114,10 @@ def main() -> None:
     dt = (time.perf_counter() - t0) / a.repeats
     peak = torch.cuda.max_memory_allocated() / 2**30 if cuda else float("nan")
     params = sum(p.numel() for p in model.parameters()) / 1e6
-    print(f"forward+backward {dt * 1e3:.1f} ms total, {dt * 1e3 / a.blocks:.1f} ms per block (incl. encoders); "
-          f"peak {peak:.2f} GiB; {params:.1f} M params")
+    print(
+        f"forward+backward {dt * 1e3:.1f} ms total, {dt * 1e3 / a.blocks:.1f} ms per block (incl. encoders); "
+        f"peak {peak:.2f} GiB; {params:.1f} M params"
+    )
 
 
 if __name__ == "__main__":

@@ -1,10 +1,11 @@
 """G2V transformer blocks: a ``CogVideoXBlock`` subclass swapped in place, sharing the base block's modules.
 
 diffusers is not forked: :func:`install_g2v` replaces each ``transformer.transformer_blocks[i]`` by a
-:class:`G2VBlock` that *shares* the base block's ``norm1``, ``attn1``, ``norm2`` and ``ff`` (so base state-dict keys do
-not change) and adds new keys (``flow_gamma``, ``norm_cross``, ``ref_attn``, ``alpha_local``, ``alpha_conf``,
-``ref_gate``). The per-forward conditions travel in ``attention_kwargs["g2v"]`` (a :class:`G2VContext`), which
-``CogVideoXTransformer3DModel.forward`` hands to every block untouched, also under gradient checkpointing.
+:class:`G2VBlock` that *shares* the base block's ``norm1``, ``attn1``, ``norm2`` and ``ff`` (so base
+state-dict keys do not change) and adds new keys (``flow_gamma``, ``norm_cross``, ``ref_attn``,
+``alpha_local``, ``alpha_conf``, ``ref_gate``). The per-forward conditions travel in
+``attention_kwargs["g2v"]`` (a :class:`G2VContext`), which ``CogVideoXTransformer3DModel.forward`` hands to
+every block untouched, also under gradient checkpointing.
 
 Block forward (paper eqs. 4-7; CogVideoX's adaptive-norm gates kept):
 
@@ -14,7 +15,8 @@ Block forward (paper eqs. 4-7; CogVideoX's adaptive-norm gates kept):
     H' = H_sa + g_ref * A                                  # after self-attention, before the feed-forward
     ... Norm2 / FF unchanged
 
-``gamma_l``, ``alpha_local``, ``alpha_conf`` and ``g_ref`` start at zero: the model equals the base at initialisation.
+``gamma_l``, ``alpha_local``, ``alpha_conf`` and ``g_ref`` start at zero: the model equals the base at
+initialisation.
 """
 
 from __future__ import annotations
@@ -73,7 +75,8 @@ _BLOCK_CLASS: dict[type, type] = {}
 
 
 def make_g2v_block_class(base_cls: type) -> type:
-    """The :class:`G2VBlock` subclass of ``base_cls`` (diffusers' ``CogVideoXBlock``), built once per base class."""
+    """The :class:`G2VBlock` subclass of ``base_cls`` (diffusers' ``CogVideoXBlock``), built once per base
+    class."""
     if base_cls in _BLOCK_CLASS:
         return _BLOCK_CLASS[base_cls]
 
@@ -99,8 +102,12 @@ def make_g2v_block_class(base_cls: type) -> type:
             blk.flow_gamma = nn.Parameter(torch.zeros(dim, dtype=ref_param.dtype, device=ref_param.device))
             if use_ref:
                 blk.norm_cross = nn.LayerNorm(dim, eps=1e-6).to(ref_param)
-                blk.ref_attn = RefCrossAttention(dim, heads, head_dim, attn if copy_attn else None).to(ref_param)
-                blk.alpha_local = nn.Parameter(torch.zeros((), dtype=ref_param.dtype, device=ref_param.device))
+                blk.ref_attn = RefCrossAttention(dim, heads, head_dim, attn if copy_attn else None).to(
+                    ref_param
+                )
+                blk.alpha_local = nn.Parameter(
+                    torch.zeros((), dtype=ref_param.dtype, device=ref_param.device)
+                )
                 blk.alpha_conf = nn.Parameter(torch.zeros((), dtype=ref_param.dtype, device=ref_param.device))
                 blk.ref_gate = nn.Parameter(torch.zeros(dim, dtype=ref_param.dtype, device=ref_param.device))
             return blk
@@ -119,9 +126,12 @@ def make_g2v_block_class(base_cls: type) -> type:
             nh, ne, gate_msa, enc_gate_msa = self.norm1(hidden_states, encoder_hidden_states, temb)
             if ctx is not None and ctx.flow_feats:
                 phi = ctx.flow_feats[ctx.level_of_block[self.g2v_index]]
-                nh = nh + self.flow_gamma * phi.to(nh.dtype)
+                nh = nh + (self.flow_gamma * phi).to(nh.dtype)  # keep the stream's dtype (bf16 base)
             ah, ae = self.attn1(
-                hidden_states=nh, encoder_hidden_states=ne, image_rotary_emb=image_rotary_emb, **attention_kwargs
+                hidden_states=nh,
+                encoder_hidden_states=ne,
+                image_rotary_emb=image_rotary_emb,
+                **attention_kwargs,
             )
             hidden_states = hidden_states + gate_msa * ah
             encoder_hidden_states = encoder_hidden_states + enc_gate_msa * ae
@@ -130,7 +140,7 @@ def make_g2v_block_class(base_cls: type) -> type:
                 a = self.ref_attn(x, ctx.refs.to(x.dtype), ctx.ref_weights, self.alpha_local, ctx.ref_bias)
                 if ctx.conf is not None:
                     a = a * (1 + self.alpha_conf * (1 - ctx.conf.to(a.dtype)))
-                hidden_states = hidden_states + self.ref_gate * a
+                hidden_states = hidden_states + (self.ref_gate * a).to(hidden_states.dtype)
             nh, ne, gate_ff, enc_gate_ff = self.norm2(hidden_states, encoder_hidden_states, temb)
             ff = self.ff(torch.cat([ne, nh], dim=1))
             hidden_states = hidden_states + gate_ff * ff[:, text_len:]

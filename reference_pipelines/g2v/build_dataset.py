@@ -2,21 +2,22 @@
 
 Input: a folder of raw clip files ``<raw>/*.pt``, each a dict saved with ``torch.save``::
 
-    rendered (T, 3, H, W) [0, 1]   3DGS render along a trajectory of a scene reconstructed from 3, 6 or 9 views
-    real     (T, 3, H, W) [0, 1]   the aligned real video (frames 0 and T-1 are the endpoint references)
-    depths   (T, 1, H, W)          rendered z-depth;  alphas (T, 1, H, W) rendered opacity
-    K (T, 3, 3), w2c (T, 4, 4)     the trajectory's cameras (OpenCV, px)
-    caption  str                   (optional; else the captioner / an empty prompt)
-    scene str, n_views int         (optional labels)
+    rendered   (T, 3, H, W) [0, 1]  3DGS render along a trajectory of a scene reconstructed from 3/6/9 views
+    real       (T, 3, H, W) [0, 1]  the aligned real video (frames 0 and T-1 are the endpoint references)
+    depths     (T, 1, H, W)         rendered z-depth
+    alphas     (T, 1, H, W)         rendered opacity (optional)
+    K, w2c     (T, 3, 3), (T, 4, 4) the trajectory's cameras (OpenCV, px)
+    caption    str                  (optional; else an empty prompt)
+    scene, n_views  str, int        (optional labels)
 
-The reference pipeline produces these by reconstructing each DL3DV scene at 3/6/9 views (7,000 iterations) and
-rendering two non-overlapping 49-frame clips along the real camera path. This script turns each into the precomputed
-tensors of :mod:`.data` with the frozen models (VAE, DINOv2, monocular depth, flow teacher, T5).
+The reference pipeline produces these by reconstructing each DL3DV scene at 3/6/9 views (7,000 iterations)
+and rendering two non-overlapping 49-frame clips along the real camera path. This script turns each into the
+precomputed tensors of :mod:`.data` with the frozen models (VAE, DINOv2, monocular depth, flow teacher, T5).
 
 Usage::
 
-    python -m v2g.reference_pipelines.g2v.build_dataset --raw RAW --out DATA --base CogVideoX-5b-I2V --dino dinov2-large \
-        [--depth-model Depth-Anything-V2-Large-hf] [--teacher dis]
+    python -m v2g.reference_pipelines.g2v.build_dataset --raw RAW --out DATA \
+        --base CogVideoX-5b-I2V --dino dinov2-large [--depth-model Depth-Anything-V2-Large-hf]
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ __all__ = ["build_clip", "build_dataset", "main"]
 
 @torch.no_grad()
 def build_clip(pipe: G2VPipeline, raw: dict[str, Any]) -> dict[str, Tensor]:
-    """The precomputed training tensors of one raw clip (see :mod:`.data`), using ``pipe``'s frozen components."""
+    """The precomputed training tensors of one raw clip (see :mod:`.data`), using ``pipe``'s frozen
+    components."""
     for k in ("rendered", "real", "depths", "K", "w2c"):
         if k not in raw:
             raise ShapeError(f"build_clip: the raw clip lacks {k!r}; needs rendered, real, depths, K, w2c.")
@@ -51,7 +53,9 @@ def build_clip(pipe: G2VPipeline, raw: dict[str, Any]) -> dict[str, Tensor]:
     refs = torch.stack([real[0], real[-1]])
     control = rendered.clone()
     control[0], control[-1] = refs[0], refs[1]
-    cond = pipe.conditions(rendered, raw["depths"].float(), raw.get("alphas"), (raw["K"].float(), raw["w2c"].float()), refs)
+    cond = pipe.conditions(
+        rendered, raw["depths"].float(), raw.get("alphas"), (raw["K"].float(), raw["w2c"].float()), refs
+    )
     if pipe.encode_prompt is None:
         raise MissingWeightsError("build_clip: the pipeline has no text encoder (needed for prompt_embeds).")
     text = pipe.encode_prompt([str(raw.get("caption", "")) + PROMPT_SUFFIX])[0]
@@ -73,10 +77,16 @@ def build_dataset(pipe: G2VPipeline, raw_files: list[Path], out: str | Path) -> 
         raw = torch.load(f, map_location="cpu", weights_only=False)
         tensors = build_clip(pipe, raw)
         size, frames = tuple(raw["rendered"].shape[-2:]), raw["rendered"].shape[0]
-        meta = {"caption": raw.get("caption", ""), "scene": raw.get("scene", f.stem), "n_views": raw.get("n_views", 0)}
+        meta = {
+            "caption": raw.get("caption", ""),
+            "scene": raw.get("scene", f.stem),
+            "n_views": raw.get("n_views", 0),
+        }
         entries.append(write_clip(out, f.stem, tensors, meta))
     if not entries:
-        raise MissingWeightsError(f"build_dataset: no raw clips (*.pt) given; nothing to build in {str(out)!r}.")
+        raise MissingWeightsError(
+            f"build_dataset: no raw clips (*.pt) given; nothing to build in {str(out)!r}."
+        )
     return write_index(out, entries, ref_grid=pipe.dino.grid_hw, frames=int(frames), size=size)  # type: ignore[arg-type]
 
 
@@ -87,12 +97,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--base", required=True, help="local CogVideoX-5B-I2V diffusers folder (VAE, T5)")
     p.add_argument("--dino", required=True, help="local DINOv2 folder")
     p.add_argument("--depth-model", default=None, help="local Depth-Anything-style folder (transformers)")
-    p.add_argument("--g2v-init", default=None, help="a G2V checkpoint whose config fixes DINO size (optional)")
+    p.add_argument(
+        "--g2v-init", default=None, help="a G2V checkpoint whose config fixes DINO size (optional)"
+    )
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     a = p.parse_args(argv)
     from .restorer import default_teacher, load_components
 
-    pipe = load_components(a.base, a.dino, a.depth_model, a.g2v_init, teacher=default_teacher(), device=a.device)
+    pipe = load_components(
+        a.base, a.dino, a.depth_model, a.g2v_init, teacher=default_teacher(), device=a.device
+    )
     print(build_dataset(pipe, list(a.raw.glob("*.pt")), a.out))
     return 0
 

@@ -1,21 +1,26 @@
-"""The Flow-Geometry condition Q^F = [M^D, G^D, F_x, F_y] and endpoint correspondences (paper section 3.2, appendix A).
+"""The Flow-Geometry condition Q^F = [M^D, G^D, F_x, F_y] and endpoint correspondences (paper section 3.2,
+appendix A).
 
-- M^D, depth consistency: monocular depth is scale/shift aligned to the rendered depth (least squares, in disparity
-  space when the provider predicts disparity, with one trimmed refit), then ``M = exp(-|D_a - D_r| / (lambda D_r))`` on
-  pixels the render covers and 0 where it is empty.
-- G^D, structure: the Sobel gradient magnitude of the per-frame normalised monocular depth, divided by its 99th
-  percentile and clipped to [0, 1].
-- F_x, F_y: adjacent-frame flow ``F_t = teacher(I_t, I_{t+1})`` normalised FloVD-style, ``sign(f) sqrt(|f| / s)``
-  clipped to [-1, 1], with s proportional to the image size; the last frame (no successor) gets zero flow.
-- Endpoint correspondences c^r(x) for the local reference branch: reprojection with the rendered depth and the cameras.
+- M^D, depth consistency: monocular depth is scale/shift aligned to the rendered depth (least squares, in
+  disparity space when the provider predicts disparity, with one trimmed refit), then ``M = exp(-|D_a - D_r| /
+  (lambda D_r))`` on pixels the render covers and 0 where it is empty.
+- G^D, structure: the Sobel gradient magnitude of the per-frame normalised monocular depth, divided by its
+  99th percentile and clipped to [0, 1].
+- F_x, F_y: adjacent-frame flow ``F_t = teacher(I_t, I_{t+1})`` normalised FloVD-style, ``sign(f) sqrt(|f| /
+  s)`` clipped to [-1, 1], with s proportional to the image size; the last frame (no successor) gets zero
+  flow.
+- Endpoint correspondences c^r(x) for the local reference branch: reprojection with the rendered depth and the
+  cameras.
 
 Convention:
-    depth (T, 1, H, W) camera z (<= 0 = empty); flow (T, 2, H, W) px, channel 0 = +x; pixel j's centre at j + 0.5.
+    depth (T, 1, H, W) camera z (<= 0 = empty); flow (T, 2, H, W) px, channel 0 = +x; pixel j's centre at j +
+    0.5.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -50,8 +55,8 @@ def align_scale_shift(pred: Tensor, target: Tensor, mask: Tensor) -> tuple[Tenso
     Args:
         pred: (T, 1, H, W) the quantity to align (monocular depth or disparity).
         target: (T, 1, H, W) what to align to.
-        mask: (T, 1, H, W) bool, pixels that take part. Frames with fewer than 2 pixels or a constant ``pred`` get
-            ``s = 1`` and ``t = mean(target - pred)`` (0 when empty).
+        mask: (T, 1, H, W) bool, pixels that take part. Frames with fewer than 2 pixels or a constant ``pred``
+            get ``s = 1`` and ``t = mean(target - pred)`` (0 when empty).
 
     Returns:
         scale (T,), shift (T,).
@@ -87,11 +92,12 @@ def depth_consistency(
         rendered_depth: (T, 1, H, W) rendered camera z-depth, <= 0 where empty.
         mono: (T, 1, H, W) monocular prediction, relative disparity (``mono_is_disparity``) or relative depth.
         alphas: (T, 1, H, W) rendered opacity; pixels below ``alpha_min`` count as empty. None: all covered.
-        mono_is_disparity: align ``s mono + t`` to ``1 / D_r`` (Depth-Anything outputs disparity) instead of to ``D_r``.
+        mono_is_disparity: align ``s mono + t`` to ``1 / D_r`` (Depth-Anything outputs disparity) instead of
+            to ``D_r``.
         rel_scale: lambda in ``exp(-|D_a - D_r| / (lambda D_r))``.
         alpha_min: opacity threshold of a covered pixel.
-        trim_quantile: after a first fit, refit on the pixels whose relative error is below this quantile, so that
-            artifact regions do not bias the alignment.
+        trim_quantile: after a first fit, refit on the pixels whose relative error is below this quantile, so
+            that artifact regions do not bias the alignment.
 
     Returns:
         (T, 1, H, W) M^D in [0, 1]; exactly 0 on empty pixels.
@@ -103,11 +109,17 @@ def depth_consistency(
     func = "depth_consistency"
     _check_map(func, "rendered_depth", rendered_depth, 1)
     if mono.shape != rendered_depth.shape:
-        raise ShapeError(f"{func}: expected mono of shape {tuple(rendered_depth.shape)}, got {tuple(mono.shape)}.")
+        raise ShapeError(
+            f"{func}: expected mono of shape {tuple(rendered_depth.shape)}, got {tuple(mono.shape)}."
+        )
     if alphas is not None and alphas.shape != rendered_depth.shape:
-        raise ShapeError(f"{func}: expected alphas of shape {tuple(rendered_depth.shape)}, got {tuple(alphas.shape)}.")
+        raise ShapeError(
+            f"{func}: expected alphas of shape {tuple(rendered_depth.shape)}, got {tuple(alphas.shape)}."
+        )
     if rel_scale <= 0 or not 0 < trim_quantile <= 1:
-        raise ConfigError(f"{func}: need rel_scale > 0 and trim_quantile in (0, 1], got {rel_scale}, {trim_quantile}.")
+        raise ConfigError(
+            f"{func}: need rel_scale > 0 and trim_quantile in (0, 1], got {rel_scale}, {trim_quantile}."
+        )
     d_r = rendered_depth
     valid = (d_r > 0) & torch.isfinite(d_r) & torch.isfinite(mono)
     if alphas is not None:
@@ -138,9 +150,9 @@ def depth_consistency(
 def depth_gradient(mono: Tensor, *, low: float = 0.02, high: float = 0.98, eps: float = 1e-6) -> Tensor:
     """G^D: the normalised monocular-depth gradient magnitude, in [0, 1].
 
-    Each frame is mapped to [0, 1] by its ``low``/``high`` quantiles (robust min-max), differentiated with a Sobel
-    filter (kornia, normalised), and the magnitude is divided by its 99th percentile and clipped to [0, 1]; a constant
-    frame gives 0.
+    Each frame is mapped to [0, 1] by its ``low``/``high`` quantiles (robust min-max), differentiated with a
+    Sobel filter (kornia, normalised), and the magnitude is divided by its 99th percentile and clipped to [0,
+    1]; a constant frame gives 0.
 
     Args:
         mono: (T, 1, H, W) monocular depth or disparity (either: only boundaries matter).
@@ -161,12 +173,15 @@ def depth_gradient(mono: Tensor, *, low: float = 0.02, high: float = 0.98, eps: 
     return torch.where(ref > eps, (mag / ref.clamp_min(eps)).clamp(0, 1), torch.zeros_like(mag))
 
 
-def normalize_flow(flow: Tensor, *, scale_px: tuple[float, float] = (60.0, 36.0), ref_size: tuple[int, int] = (480, 720)) -> Tensor:
+def normalize_flow(
+    flow: Tensor, *, scale_px: tuple[float, float] = (60.0, 36.0), ref_size: tuple[int, int] = (480, 720)
+) -> Tensor:
     """FloVD-style flow normalisation ``sign(f) sqrt(|f| / s)`` clipped to [-1, 1].
 
     Args:
         flow: (T, 2, H, W) flow in pixels.
-        scale_px: (s_x, s_y) at ``ref_size``; scaled by W / ref_W and H / ref_H so the result does not depend on size.
+        scale_px: (s_x, s_y) at ``ref_size``; scaled by W / ref_W and H / ref_H so the result does not depend
+            on size.
         ref_size: (H, W) at which ``scale_px`` holds.
 
     Returns:
@@ -238,7 +253,14 @@ def build_flow_geometry(
         raise ShapeError(
             f"build_flow_geometry: expected flows of shape ({T - 1} or {T}, 2, {H}, {W}), got {tuple(flows.shape)}."
         )
-    m = depth_consistency(rendered_depth, mono, alphas, mono_is_disparity=mono_is_disparity, rel_scale=rel_scale, alpha_min=alpha_min)
+    m = depth_consistency(
+        rendered_depth,
+        mono,
+        alphas,
+        mono_is_disparity=mono_is_disparity,
+        rel_scale=rel_scale,
+        alpha_min=alpha_min,
+    )
     g = depth_gradient(mono)
     return torch.cat([m, g, normalize_flow(flows, scale_px=flow_norm_px)], dim=1)
 
@@ -279,9 +301,9 @@ def endpoint_correspondences(
 ) -> tuple[Tensor, Tensor]:
     """Where each DiT token of the chosen frames lands in each endpoint view, by reprojection.
 
-    A token's centre pixel is lifted with the rendered depth (nearest sample of the token's area-mean depth) at its
-    frame's camera and projected into the endpoint cameras. Tokens with no depth or behind an endpoint camera are
-    invalid (the local branch then sees an unbiased attention over that reference).
+    A token's centre pixel is lifted with the rendered depth (nearest sample of the token's area-mean depth)
+    at its frame's camera and projected into the endpoint cameras. Tokens with no depth or behind an endpoint
+    camera are invalid (the local branch then sees an unbiased attention over that reference).
 
     Args:
         depths: (T, 1, H, W) rendered z-depth, <= 0 = empty.
@@ -291,7 +313,8 @@ def endpoint_correspondences(
         grid_hw: (h, w) the token grid.
 
     Returns:
-        coords (2, F, h, w, 2) endpoint positions normalised to [0, 1] (x / W, y / H), valid (2, F, h, w) bool.
+        coords (2, F, h, w, 2) endpoint positions normalised to [0, 1] (x / W, y / H), valid (2, F, h, w)
+        bool.
     """
     from v2g.cameras import Cameras
 
@@ -305,10 +328,16 @@ def endpoint_correspondences(
     h, w = grid_hw
     d = F.interpolate(torch.where(depths > 0, depths, torch.zeros_like(depths)), size=(h, w), mode="area")
     cover = F.interpolate((depths > 0).to(depths.dtype), size=(h, w), mode="area")
-    d = torch.where(cover > 0.5, d / cover.clamp_min(1e-6), torch.zeros_like(d))[frame_indices]  # (F, 1, h, w)
+    d = torch.where(cover > 0.5, d / cover.clamp_min(1e-6), torch.zeros_like(d))[
+        frame_indices
+    ]  # (F, 1, h, w)
     ys = (torch.arange(h, dtype=depths.dtype, device=depths.device) + 0.5) * (H / h)
     xs = (torch.arange(w, dtype=depths.dtype, device=depths.device) + 0.5) * (W / w)
-    uv = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), -1).reshape(1, h * w, 2).expand(len(frame_indices), -1, -1)
+    uv = (
+        torch.stack(torch.meshgrid(xs, ys, indexing="xy"), -1)
+        .reshape(1, h * w, 2)
+        .expand(len(frame_indices), -1, -1)
+    )
     src = Cameras(K[frame_indices], w2c[frame_indices], H, W)
     pts = src.unproject(uv, d.reshape(len(frame_indices), h * w))
     coords, valid = [], []

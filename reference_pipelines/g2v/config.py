@@ -1,7 +1,8 @@
-"""Configuration of the G2V restorer: the architecture (:class:`G2VConfig`) and the training recipe (:class:`G2VTrainConfig`).
+"""Configuration of the G2V restorer: the architecture (:class:`G2VConfig`) and the training recipe
+(:class:`G2VTrainConfig`).
 
-The defaults are the paper's (section 3.2, section 4.1 "Implementation Details", appendix A); where the paper is silent
-the choice is named in the field's comment and in ``docs/g2v.md``.
+The defaults are the paper's (section 3.2, section 4.1 "Implementation Details", appendix A); where the paper
+is silent the choice is named in the field's comment and in ``docs/g2v.md``.
 """
 
 from __future__ import annotations
@@ -23,22 +24,26 @@ class G2VConfig:
     Attributes:
         cond_channels: channels of the Flow-Geometry condition Q^F = [M^D, G^D, F_x, F_y] (4).
         flow_downscale: PixelUnshuffle factor of the FlowEncoder input (FloVD: 8, the VAE's spatial factor).
-        flow_channels: channels of each FlowEncoder level; the number of levels is S, the paper's multi-scale count.
+        flow_channels: channels of each FlowEncoder level; the number of levels is S, the paper's multi-scale
+            count.
         flow_res_blocks: residual blocks per level (FloVD-FVSM: 2).
-        flow_temporal_heads: heads of the temporal self-attention after each residual block (over latent frames).
+        flow_temporal_heads: heads of the temporal self-attention after each residual block (over latent
+            frames).
         dino_dim: DINOv2 token width (ViT-L/14: 1024).
-        dino_hw: (H, W) the endpoint references are resized to before DINOv2; 420x630 gives a 30x45 patch grid, one
-            DINO patch per DiT token at 480x720.
+        dino_hw: (H, W) the endpoint references are resized to before DINOv2; 420x630 gives a 30x45 patch
+            grid, one DINO patch per DiT token at 480x720.
         dino_skip_tokens: leading non-patch tokens to drop (1 = CLS for ``Dinov2Model``; 5 with registers).
         dino_normalize: apply ImageNet mean/std before DINOv2 (must match between training and inference).
-        ref_every: reference cross-attention in every ``ref_every``-th block (1 = every block, the paper's setting).
+        ref_every: reference cross-attention in every ``ref_every``-th block (1 = every block, the paper's
+            setting).
         ref_sigma: width of the flow-derived attention bias, in reference-token cells.
-        ref_attn_init: ``"copy_self_attn"``: the shared cross-attention projections start as a copy of the block's
-            self-attention projections (they stay frozen, appendix A); ``"random"``: default init (then train them,
-            ``G2VTrainConfig.train_ref_attention=True``).
+        ref_attn_init: ``"copy_self_attn"``: the shared cross-attention projections start as a copy of the
+            block's self-attention projections (they stay frozen, appendix A); ``"random"``: default init
+            (then train them, ``G2VTrainConfig.train_ref_attention=True``).
         depth_rel_scale: lambda of M^D = exp(-|D_mono_aligned - D_render| / (lambda D_render)).
         depth_alpha_min: rendered opacity below which a pixel counts as empty (M^D = 0 there).
-        flow_norm_px: (s_x, s_y) of the flow normalisation sign(f) sqrt(|f| / s) at 720x480 (scaled with size).
+        flow_norm_px: (s_x, s_y) of the flow normalisation sign(f) sqrt(|f| / s) at 720x480 (scaled with
+            size).
     """
 
     cond_channels: int = 4
@@ -64,7 +69,9 @@ class G2VConfig:
         if self.cond_channels < 1:
             raise ConfigError(f"G2VConfig: cond_channels must be >= 1, got {self.cond_channels}.")
         if len(self.flow_channels) < 1 or min(self.flow_channels) < 1:
-            raise ConfigError(f"G2VConfig: flow_channels must be a non-empty tuple of positive ints, got {self.flow_channels}.")
+            raise ConfigError(
+                f"G2VConfig: flow_channels must be a non-empty tuple of positive ints, got {self.flow_channels}."
+            )
         for c in self.flow_channels:
             if c % self.flow_temporal_heads:
                 raise ConfigError(
@@ -90,7 +97,9 @@ class G2VConfig:
     @classmethod
     def tiny(cls) -> G2VConfig:
         """A few-thousand-parameter configuration for CPU tests (pair with a tiny transformer and DINOv2)."""
-        return cls(flow_channels=(8, 16), flow_res_blocks=1, flow_temporal_heads=2, dino_dim=16, dino_hw=(56, 84))
+        return cls(
+            flow_channels=(8, 16), flow_res_blocks=1, flow_temporal_heads=2, dino_dim=16, dino_hw=(56, 84)
+        )
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -101,7 +110,9 @@ class G2VConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ConfigError(f"G2VConfig.from_json: unknown fields {sorted(unknown)}; known: {sorted(known)}.")
+            raise ConfigError(
+                f"G2VConfig.from_json: unknown fields {sorted(unknown)}; known: {sorted(known)}."
+            )
         return cls(**data)
 
 
@@ -110,19 +121,23 @@ class G2VTrainConfig:
     """The two-stage fine-tuning recipe of appendix A.
 
     Attributes:
-        stage1_steps: optimiser steps of stage 1 (conditioning modules only; VAE and transformer frozen): 2,000.
+        stage1_steps: optimiser steps of stage 1 (conditioning modules only; VAE and transformer frozen):
+            2,000.
         stage2_steps: optimiser steps of stage 2 (also self-attention and cross-normalisation): 8,000.
         lr: learning rate of the standard trainable modules (2e-5).
         lr_gate: learning rate of the newly introduced scaling and gating parameters (1e-4).
         warmup_steps: linear warm-up steps, then constant (10).
         effective_batch: clips per optimiser step over all processes and accumulation (8).
         batch_per_device: clips per forward on one process; accumulation = effective / (batch * processes).
-        weight_decay: AdamW weight decay of non-gate parameters (not in the paper; 0.01, diffusers' default 1e-2).
+        weight_decay: AdamW weight decay of non-gate parameters (not in the paper; 0.01, diffusers' default
+            1e-2).
         betas: AdamW betas (not in the paper; the torch defaults).
-        max_grad_norm: gradient clipping (not in the paper; 1.0 as in CogVideoX fine-tuning scripts; 0 disables).
+        max_grad_norm: gradient clipping (not in the paper; 1.0 as in CogVideoX fine-tuning scripts; 0
+            disables).
         mixed_precision: ``"bf16"`` (the paper), ``"no"`` for CPU tests.
         gradient_checkpointing: checkpoint every transformer block.
-        text_dropout: probability of replacing the prompt with the empty-prompt embedding (the paper states none: 0).
+        text_dropout: probability of replacing the prompt with the empty-prompt embedding (the paper states
+            none: 0).
         train_ref_attention: also train the shared cross-attention projections (the paper keeps them frozen).
         checkpoint_every: save an accelerate state (model, optimiser, scheduler, RNG) every this many steps.
         seed: the global seed.
@@ -172,7 +187,8 @@ class G2VTrainConfig:
         return 1 if step < self.stage1_steps else 2
 
     def accumulation_steps(self, num_processes: int) -> int:
-        """Gradient-accumulation steps that make ``effective_batch`` from ``batch_per_device`` x ``num_processes``.
+        """Gradient-accumulation steps that make ``effective_batch`` from ``batch_per_device`` x
+        ``num_processes``.
 
         Raises:
             ConfigError: ``effective_batch`` is not a multiple of ``batch_per_device * num_processes``.

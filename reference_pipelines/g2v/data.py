@@ -2,21 +2,22 @@
 
 A dataset is a folder::
 
-    <root>/index.json            {"format": "g2v-data-1", "clips": [{"id", "file", "scene", "n_views", "caption"}, ...],
-                                  "ref_grid": [hr, wr], "frames": T, "size": [H, W]}
-    <root>/clips/<id>.safetensors  one clip, the tensors below (+ metadata "caption", "scene", "n_views")
+    <root>/index.json  {"format": "g2v-data-1", "ref_grid": [hr, wr], "frames": T, "size": [H, W],
+                        "clips": [{"id", "file", "scene", "n_views", "caption"}, ...]}
+    <root>/clips/<id>.safetensors  one clip: the tensors below (+ metadata "caption", "scene", "n_views")
 
-Per-clip tensors (all precomputed with frozen models, so training touches only the transformer and the G2V modules):
+Per-clip tensors (precomputed with frozen models, so training touches only the transformer and the G2V modules):
 
     target_latents   (F, C, h, w)       VAE latent (x scaling factor, ``.mode()``) of the real clip
-    control_latents  (F, C, h, w)       latent of the rendered clip with frames 0 and T-1 replaced by the real ones
+    control_latents  (F, C, h, w)       latent of the rendered clip, frames 0 and T-1 replaced by the real ones
     cond             (T, 4, H, W) f16   Q^F = [M^D, G^D, F_x, F_y] of the rendered clip
     dino             (2, M, C_dino)     DINOv2 patch tokens of the real endpoints
-    coords           (2, F, gh, gw, 2)  endpoint correspondences (normalised), valid (2, F, gh, gw) uint8
+    coords           (2, F, gh, gw, 2)  endpoint correspondences (normalised)
+    valid            (2, F, gh, gw) u8  their validity
     prompt_embeds    (L, text_dim)      text-encoder states of the caption (+ quality suffix), padded to L
 
-Sources (paper section 4.1): scenes reconstructed from 3, 6 or 9 views, two non-overlapping 49-frame clips each,
-paired with the aligned real video; see :mod:`.build_dataset`.
+Sources (paper section 4.1): scenes reconstructed from 3, 6 or 9 views, two non-overlapping 49-frame clips
+each, paired with the aligned real video; see :mod:`.build_dataset`.
 """
 
 from __future__ import annotations
@@ -39,7 +40,9 @@ CLIP_KEYS = ("target_latents", "control_latents", "cond", "dino", "coords", "val
 FORMAT = "g2v-data-1"
 
 
-def write_clip(root: str | Path, clip_id: str, tensors: dict[str, Tensor], meta: dict[str, Any]) -> dict[str, Any]:
+def write_clip(
+    root: str | Path, clip_id: str, tensors: dict[str, Tensor], meta: dict[str, Any]
+) -> dict[str, Any]:
     """Write one clip file and return its index entry.
 
     Raises:
@@ -60,13 +63,35 @@ def write_clip(root: str | Path, clip_id: str, tensors: dict[str, Tensor], meta:
     path = Path(root) / "clips" / f"{clip_id}.safetensors"
     path.parent.mkdir(parents=True, exist_ok=True)
     st.save_file(out, str(path), metadata={k: str(v) for k, v in meta.items()})
-    return {"id": clip_id, "file": f"clips/{clip_id}.safetensors", **{k: meta[k] for k in meta if k in ("scene", "n_views", "caption")}}
+    return {
+        "id": clip_id,
+        "file": f"clips/{clip_id}.safetensors",
+        **{k: meta[k] for k in meta if k in ("scene", "n_views", "caption")},
+    }
 
 
-def write_index(root: str | Path, entries: list[dict[str, Any]], *, ref_grid: tuple[int, int], frames: int, size: tuple[int, int]) -> Path:
+def write_index(
+    root: str | Path,
+    entries: list[dict[str, Any]],
+    *,
+    ref_grid: tuple[int, int],
+    frames: int,
+    size: tuple[int, int],
+) -> Path:
     """Write ``index.json`` for the clips written with :func:`write_clip`."""
     path = Path(root) / "index.json"
-    path.write_text(json.dumps({"format": FORMAT, "clips": entries, "ref_grid": list(ref_grid), "frames": frames, "size": list(size)}, indent=1))
+    path.write_text(
+        json.dumps(
+            {
+                "format": FORMAT,
+                "clips": entries,
+                "ref_grid": list(ref_grid),
+                "frames": frames,
+                "size": list(size),
+            },
+            indent=1,
+        )
+    )
     return path
 
 
@@ -91,7 +116,9 @@ class G2VClipDataset(Dataset):
             )
         info = json.loads(idx.read_text())
         if info.get("format") != FORMAT:
-            raise ConfigError(f"G2VClipDataset: {str(idx)!r} has format {info.get('format')!r}, expected {FORMAT!r}.")
+            raise ConfigError(
+                f"G2VClipDataset: {str(idx)!r} has format {info.get('format')!r}, expected {FORMAT!r}."
+            )
         self.entries = info["clips"]
         self.ref_grid = tuple(info["ref_grid"])
         self.frames = int(info["frames"])

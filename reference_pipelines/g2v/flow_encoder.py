@@ -1,15 +1,17 @@
 """The FloVD-style FlowEncoder: Q^F (per video frame) -> S block-aligned multi-scale token features Phi_l.
 
-Topology (after FloVD's SVD flow encoder, itself after CameraCtrl's pose encoder; reimplemented from the description):
-PixelUnshuffle(8) of each frame -> 3x3 conv_in -> causal temporal compression onto the video VAE's latent frames
-(frame 0 alone, then groups of 4, mean-pooled) -> S levels of residual blocks (the first of each level after the first
-halves the resolution), each followed by a temporal self-attention over latent frames at every pixel -> a 1x1 output
-conv per level. The paper's "spatial alignment and channel projection": every level is resized onto the DiT token grid
-and projected by its own Linear into the hidden size D (the multi-scale flow projectors). A per-level depth-gradient
-gate ``Phi_l <- Phi_l (1 + beta_l G^D)`` (beta_l = 0 at init) lets structural boundaries sharpen the features.
+Topology (after FloVD's SVD flow encoder, itself after CameraCtrl's pose encoder; reimplemented from the
+description): PixelUnshuffle(8) of each frame -> 3x3 conv_in -> causal temporal compression onto the video
+VAE's latent frames (frame 0 alone, then groups of 4, mean-pooled) -> S levels of residual blocks (the first
+of each level after the first halves the resolution), each followed by a temporal self-attention over latent
+frames at every pixel -> a 1x1 output conv per level. The paper's "spatial alignment and channel projection":
+every level is resized onto the DiT token grid and projected by its own Linear into the hidden size D (the
+multi-scale flow projectors). A per-level depth-gradient gate ``Phi_l <- Phi_l (1 + beta_l G^D)`` (beta_l = 0
+at init) lets structural boundaries sharpen the features.
 
-FloVD zero-initialises its output convs; here the projections get a normal init and the injection scale gamma_l (in the
-blocks) starts at zero instead, so that gradients reach both factors (see docs/g2v.md, "zero-init trap").
+FloVD zero-initialises its output convs; here the projections get a normal init and the injection scale
+gamma_l (in the blocks) starts at zero instead, so that gradients reach both factors (see docs/g2v.md,
+"zero-init trap").
 """
 
 from __future__ import annotations
@@ -26,15 +28,16 @@ __all__ = ["FlowEncoder", "compress_time", "level_of_block"]
 
 
 def level_of_block(num_blocks: int, num_levels: int) -> list[int]:
-    """Block l uses level ``min(S - 1, l S // L)``: the S levels cover the L blocks in contiguous, equal runs."""
+    """Block l uses level ``min(S - 1, l S // L)``: the S levels cover the L blocks in contiguous, equal
+    runs."""
     return [min(num_levels - 1, (i * num_levels) // num_blocks) for i in range(num_blocks)]
 
 
 def compress_time(x: Tensor, factor: int = 4) -> Tensor:
     """Causal temporal pooling onto latent frames: (B, T, ...) with T = c k + 1 -> (B, k + 1, ...).
 
-    Latent frame 0 is video frame 0; latent frame j >= 1 is the mean of video frames c (j - 1) + 1 .. c j, the grouping
-    of CogVideoX's causal VAE.
+    Latent frame 0 is video frame 0; latent frame j >= 1 is the mean of video frames c (j - 1) + 1 .. c j, the
+    grouping of CogVideoX's causal VAE.
     """
     B, T = x.shape[:2]
     if (T - 1) % factor:
@@ -46,7 +49,11 @@ def compress_time(x: Tensor, factor: int = 4) -> Tensor:
 class _ResBlock(nn.Module):
     def __init__(self, cin: int, cout: int, down: bool) -> None:
         super().__init__()
-        self.skip = nn.Conv2d(cin, cout, 3, stride=2 if down else 1, padding=1) if (down or cin != cout) else nn.Identity()
+        self.skip = (
+            nn.Conv2d(cin, cout, 3, stride=2 if down else 1, padding=1)
+            if (down or cin != cout)
+            else nn.Identity()
+        )
         self.conv1 = nn.Conv2d(cout, cout, 3, padding=1)
         self.conv2 = nn.Conv2d(cout, cout, 3, padding=1)
 
@@ -116,7 +123,11 @@ class FlowEncoder(nn.Module):
         self.proj = nn.ModuleList()
         cin = channels[0]
         for i, c in enumerate(channels):
-            self.levels.append(nn.ModuleList(_ResBlock(cin if j == 0 else c, c, down=(i > 0 and j == 0)) for j in range(res_blocks)))
+            self.levels.append(
+                nn.ModuleList(
+                    _ResBlock(cin if j == 0 else c, c, down=(i > 0 and j == 0)) for j in range(res_blocks)
+                )
+            )
             self.attns.append(nn.ModuleList(_TemporalAttention(c, temporal_heads) for _ in range(res_blocks)))
             self.conv_out.append(nn.Conv2d(c, c, 1))
             self.proj.append(nn.Linear(c, hidden_size))
@@ -163,8 +174,14 @@ class FlowEncoder(nn.Module):
                 x = attn(res(x), frames)
             y = self.conv_out[i](x)
             mode = "area" if y.shape[-1] >= grid_hw[1] else "bilinear"
-            y = F.interpolate(y, size=grid_hw, mode=mode, **({} if mode == "area" else {"align_corners": False}))
-            tok = y.reshape(B, frames, y.shape[1], -1).permute(0, 1, 3, 2).reshape(B, frames * grid_hw[0] * grid_hw[1], -1)
+            y = F.interpolate(
+                y, size=grid_hw, mode=mode, **({} if mode == "area" else {"align_corners": False})
+            )
+            tok = (
+                y.reshape(B, frames, y.shape[1], -1)
+                .permute(0, 1, 3, 2)
+                .reshape(B, frames * grid_hw[0] * grid_hw[1], -1)
+            )
             phi = self.proj[i](tok)
             if gd is not None:
                 phi = phi * (1 + self.gd_gate[i] * gd.to(phi.dtype))

@@ -1,18 +1,20 @@
 """G2VModel: a CogVideoX-I2V transformer with G2V blocks, the FlowEncoder and the DINOv2 projector.
 
 Inputs follow GSFixer's control scheme (g2v.md section 1.5): the transformer keeps its 32-channel input, the
-concatenation along channels of the noisy target latent and the *full* rendered-clip latent (instead of CogVideoX-I2V's
-zero-padded first-frame latent).
+concatenation along channels of the noisy target latent and the *full* rendered-clip latent (instead of
+CogVideoX-I2V's zero-padded first-frame latent).
 
 Parameter groups (appendix A):
     gate     (lr_gate, no decay): gamma_l, alpha_local, alpha_conf, g_ref, the depth-gradient gates beta_l.
     cond     (lr): FlowEncoder (trunk + multi-scale projectors), DINOv2 projector.
-    backbone (lr, stage 2 only): every block's self-attention ``attn1.*`` and cross-normalisation ``norm_cross.*``.
-    frozen: the shared cross-attention projections ``ref_attn.*`` (unless ``train_ref_attention``), everything else
-    of the transformer, the VAE, the text encoder, DINOv2.
+    backbone (lr, stage 2 only): every block's self-attention ``attn1.*`` and cross-normalisation
+        ``norm_cross.*``.
+    frozen: the shared cross-attention projections ``ref_attn.*`` (unless ``train_ref_attention``), everything
+        else of the transformer, the VAE, the text encoder, DINOv2.
 
 Checkpoints (safetensors) hold the G2V-only tensors plus, when ``include_self_attention``, the (stage-2-tuned)
-self-attention; the copied ``ref_attn`` projections are rebuilt from the base weights when they were never trained.
+self-attention; the copied ``ref_attn`` projections are rebuilt from the base weights when they were never
+trained.
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ class G2VModel(nn.Module):
     """The trainable G2V network around a diffusers CogVideoX transformer.
 
     Args:
-        transformer: a ``CogVideoXTransformer3DModel`` (5B-I2V or a tiny test config); its blocks are swapped in place.
+        transformer: a ``CogVideoXTransformer3DModel`` (5B-I2V or a tiny test config); its blocks are swapped
+            in place.
         config: the G2V architecture.
     """
 
@@ -53,7 +56,11 @@ class G2VModel(nn.Module):
         self.patch_size = int(tcfg.patch_size)
         self.temporal_compression = int(tcfg.temporal_compression_ratio)
         self._base_keys = set(transformer.state_dict().keys())
-        install_g2v(transformer, ref_every=self.config.ref_every, copy_attn=self.config.ref_attn_init == "copy_self_attn")
+        install_g2v(
+            transformer,
+            ref_every=self.config.ref_every,
+            copy_attn=self.config.ref_attn_init == "copy_self_attn",
+        )
         self.transformer = transformer
         c = self.config
         self.flow_encoder = FlowEncoder(
@@ -66,9 +73,12 @@ class G2VModel(nn.Module):
             temporal_compression=self.temporal_compression,
         )
         self.ref_proj = RefProjector(c.dino_dim, self.hidden_size)
-        self.level_of_block = level_of_block(len(transformer.transformer_blocks), self.flow_encoder.num_levels)
+        self.level_of_block = level_of_block(
+            len(transformer.transformer_blocks), self.flow_encoder.num_levels
+        )
 
-    # ---------------------------------------------------------------------------------------------- conditions
+    # ----------------------------------------------------------------------------------------------
+    # conditions
     def build_context(
         self,
         cond: Tensor,
@@ -85,7 +95,8 @@ class G2VModel(nn.Module):
             grid_hw: (h, w) DiT token grid (latent H / patch, latent W / patch).
             dino_tokens: (B, 2, M, dino_dim) endpoint DINOv2 tokens, or None (no reference injection).
             ref_grid_hw: (hr, wr) with hr * wr = M.
-            coords: (B, 2, F, h, w, 2) endpoint correspondences normalised to [0, 1], or None (unbiased local branch).
+            coords: (B, 2, F, h, w, 2) endpoint correspondences normalised to [0, 1], or None (unbiased local
+                branch).
             valid: (B, 2, F, h, w) bool.
         """
         feats = self.flow_encoder(cond, grid_hw)
@@ -95,7 +106,9 @@ class G2VModel(nn.Module):
         if dino_tokens is None:
             return ctx
         if dino_tokens.ndim != 4 or dino_tokens.shape[0] != B or dino_tokens.shape[1] != 2:
-            raise ShapeError(f"G2VModel.build_context: expected dino_tokens (B={B}, 2, M, C), got {tuple(dino_tokens.shape)}.")
+            raise ShapeError(
+                f"G2VModel.build_context: expected dino_tokens (B={B}, 2, M, C), got {tuple(dino_tokens.shape)}."
+            )
         if ref_grid_hw is None or ref_grid_hw[0] * ref_grid_hw[1] != dino_tokens.shape[2]:
             raise ShapeError(
                 f"G2VModel.build_context: ref_grid_hw {ref_grid_hw} does not tile M = {dino_tokens.shape[2]} tokens."
@@ -104,7 +117,9 @@ class G2VModel(nn.Module):
         n_tok = grid_hw[0] * grid_hw[1]
         w = reference_weights(frames, n_tok, self.temporal_compression).to(cond)
         ctx.ref_weights = w.unsqueeze(0).expand(B, -1, -1)
-        md = torch.stack([to_token_grid(c[:, :1], grid_hw, self.temporal_compression) for c in cond])  # (B, F, 1, h, w)
+        md = torch.stack(
+            [to_token_grid(c[:, :1], grid_hw, self.temporal_compression) for c in cond]
+        )  # (B, F, 1, h, w)
         ctx.conf = md.reshape(B, -1, 1)
         if coords is not None:
             if valid is None:
@@ -129,7 +144,8 @@ class G2VModel(nn.Module):
             prompt_embeds: (B, L, text_dim) text-encoder states, L = ``max_text_seq_length``.
             timestep: (B,) integer timesteps.
             ctx: the G2V context, or None for the plain transformer path.
-            image_rotary_emb: CogVideoX's 3D RoPE (cos, sin), each (F h w, head_dim), when the model uses RoPE.
+            image_rotary_emb: CogVideoX's 3D RoPE (cos, sin), each (F h w, head_dim), when the model uses
+                RoPE.
 
         Returns:
             (B, F, C, h', w') the v-prediction.
@@ -150,7 +166,8 @@ class G2VModel(nn.Module):
             return_dict=False,
         )[0]
 
-    # ---------------------------------------------------------------------------------------------- parameters
+    # ----------------------------------------------------------------------------------------------
+    # parameters
     def _is_new(self, name: str) -> bool:
         return not name.startswith("transformer.") or name[len("transformer.") :] not in self._base_keys
 
@@ -170,7 +187,12 @@ class G2VModel(nn.Module):
         return "frozen"
 
     def set_stage(
-        self, stage: int, *, lr: float = 2e-5, lr_gate: float = 1e-4, weight_decay: float = 1e-2,
+        self,
+        stage: int,
+        *,
+        lr: float = 2e-5,
+        lr_gate: float = 1e-4,
+        weight_decay: float = 1e-2,
         train_ref_attention: bool = False,
     ) -> list[dict[str, Any]]:
         """Set ``requires_grad`` for a training stage and return AdamW parameter groups.
@@ -179,7 +201,8 @@ class G2VModel(nn.Module):
             stage: 1 (conditioning modules only) or 2 (also self-attention and cross-normalisation).
 
         Returns:
-            Groups ``{"params", "lr", "weight_decay", "name"}`` for ``torch.optim.AdamW``; empty groups are dropped.
+            Groups ``{"params", "lr", "weight_decay", "name"}`` for ``torch.optim.AdamW``; empty groups are
+            dropped.
 
         Raises:
             ConfigError: ``stage`` is not 1 or 2.
@@ -194,10 +217,13 @@ class G2VModel(nn.Module):
                 groups[g].append(p)
         spec = {"gate": (lr_gate, 0.0), "cond": (lr, weight_decay), "backbone": (lr, weight_decay)}
         return [
-            {"params": ps, "lr": spec[k][0], "weight_decay": spec[k][1], "name": k} for k, ps in groups.items() if ps
+            {"params": ps, "lr": spec[k][0], "weight_decay": spec[k][1], "name": k}
+            for k, ps in groups.items()
+            if ps
         ]
 
-    # ---------------------------------------------------------------------------------------------- checkpoints
+    # ----------------------------------------------------------------------------------------------
+    # checkpoints
     def g2v_state_dict(
         self, *, include_self_attention: bool = True, include_ref_attention: bool | None = None
     ) -> dict[str, Tensor]:
@@ -205,8 +231,9 @@ class G2VModel(nn.Module):
 
         Args:
             include_self_attention: also the blocks' ``attn1.*`` (tuned in stage 2).
-            include_ref_attention: also the shared ``ref_attn.*`` projections; default: only when they were not
-                copied from the self-attention (``ref_attn_init="random"``). Pass True after training them.
+            include_ref_attention: also the shared ``ref_attn.*`` projections; default: only when they were
+                not copied from the self-attention (``ref_attn_init="random"``). Pass True after training
+                them.
         """
         if include_ref_attention is None:
             include_ref_attention = self.config.ref_attn_init != "copy_self_attn"
@@ -255,7 +282,9 @@ class G2VModel(nn.Module):
     ) -> None:
         """Write the G2V checkpoint as safetensors, with the G2VConfig as JSON metadata."""
         st = require("safetensors.torch", what="G2V checkpoints")
-        sd = self.g2v_state_dict(include_self_attention=include_self_attention, include_ref_attention=include_ref_attention)
+        sd = self.g2v_state_dict(
+            include_self_attention=include_self_attention, include_ref_attention=include_ref_attention
+        )
         sd = {k: v.detach().contiguous().cpu() for k, v in sd.items()}
         meta = {"g2v_config": self.config.to_json(), "format": "g2v-1"}
         meta.update(metadata or {})
@@ -270,11 +299,13 @@ class G2VModel(nn.Module):
         """
         p = Path(path)
         if not p.is_file():
-            raise MissingWeightsError(f"G2VModel.read_checkpoint: no G2V checkpoint at {str(p)!r}; pass --g2v-weights PATH.")
+            raise MissingWeightsError(
+                f"G2VModel.read_checkpoint: no G2V checkpoint at {str(p)!r}; pass --g2v-weights PATH."
+            )
         st = require("safetensors", what="G2V checkpoints")
         with st.safe_open(str(p), framework="pt") as f:
             meta = f.metadata() or {}
-            sd = {k: f.get_tensor(k) for k in f.keys()}
+            sd = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 - safe_open is not a dict
         if "g2v_config" not in meta:
             raise MissingWeightsError(
                 f"G2VModel.read_checkpoint: {str(p)!r} has no 'g2v_config' metadata; it is not a G2V checkpoint."
@@ -288,4 +319,3 @@ class G2VModel(nn.Module):
         model = cls(transformer, cfg).to(next(transformer.parameters()).dtype)
         model.load_g2v_state_dict(sd)
         return model
-

@@ -1,8 +1,8 @@
 """Monocular depth for the Flow-Geometry condition: a provider protocol and a transformers implementation.
 
-The paper uses Depth Anything 3 (DA3MONO-LARGE), which ships outside transformers; any Depth-Anything-style model that
-transformers' ``AutoModelForDepthEstimation`` loads (Depth Anything V1/V2, DPT) works here from a local folder. A
-custom model plugs in through the :class:`MonoDepthProvider` protocol.
+The paper uses Depth Anything 3 (DA3MONO-LARGE), which ships outside transformers; any Depth-Anything-style
+model that transformers' ``AutoModelForDepthEstimation`` loads (Depth Anything V1/V2, DPT) works here from a
+local folder. A custom model plugs in through the :class:`MonoDepthProvider` protocol.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from v2g.errors import ShapeError
 from ._deps import IMAGENET_MEAN, IMAGENET_STD, load_local_model
 
 __all__ = ["MonoDepthProvider", "TransformersDepthProvider"]
+
 
 @runtime_checkable
 class MonoDepthProvider(Protocol):
@@ -39,7 +40,8 @@ class TransformersDepthProvider(nn.Module):
     Args:
         model: an ``AutoModelForDepthEstimation`` instance (for tests), or None to load ``path``.
         path: a local folder with ``config.json`` and weights; never downloads.
-        input_size: the short side the image is resized to (a multiple of the patch size, 14; Depth Anything: 518).
+        input_size: the short side the image is resized to (a multiple of the patch size, 14; Depth Anything:
+            518).
         is_disparity: whether the model predicts disparity (Depth Anything relative models: True).
         patch: the backbone patch size the input is rounded to.
 
@@ -59,7 +61,10 @@ class TransformersDepthProvider(nn.Module):
         super().__init__()
         if model is None:
             model = load_local_model(
-                path, "AutoModelForDepthEstimation", what="TransformersDepthProvider", flag="--g2v-depth-model",
+                path,
+                "AutoModelForDepthEstimation",
+                what="TransformersDepthProvider",
+                flag="--g2v-depth-model",
                 example="Depth-Anything-V2",
             )
         self.model = model.eval().requires_grad_(False)
@@ -77,7 +82,9 @@ class TransformersDepthProvider(nn.Module):
             images: (B, 3, H, W) RGB in [0, 1].
         """
         if images.ndim != 4 or images.shape[1] != 3:
-            raise ShapeError(f"TransformersDepthProvider: expected images of shape (B, 3, H, W), got {tuple(images.shape)}.")
+            raise ShapeError(
+                f"TransformersDepthProvider: expected images of shape (B, 3, H, W), got {tuple(images.shape)}."
+            )
         H, W = images.shape[-2:]
         s = self.input_size / min(H, W)
         h = max(self.patch, round(H * s / self.patch) * self.patch)

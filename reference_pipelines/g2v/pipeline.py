@@ -1,9 +1,10 @@
 """G2V inference: DDIM (50 steps) with classifier-free guidance (6.0) on 49 frames at 480x720 (appendix A).
 
-The rendered clip is the control video (its full latent replaces CogVideoX-I2V's zero-padded first-frame latent), the
-real first and last frames are the references (their pixels also replace the control's endpoint frames, GSFixer's
-convention), Q^F is injected at every step. Under guidance only the text changes between the two halves: the
-conditions and the control latent are duplicated (GSFixer's choice), so guidance pushes towards the prompt's quality.
+The rendered clip is the control video (its full latent replaces CogVideoX-I2V's zero-padded first-frame
+latent), the real first and last frames are the references (their pixels also replace the control's endpoint
+frames, GSFixer's convention), Q^F is injected at every step. Under guidance only the text changes between the
+two halves: the conditions and the control latent are duplicated (GSFixer's choice), so guidance pushes
+towards the prompt's quality.
 
 Memory options: ``offload=True`` keeps each component on the CPU except while it runs; ``vae_tiling`` and
 ``vae_slicing`` use diffusers' tiled/sliced VAE decoding.
@@ -11,10 +12,11 @@ Memory options: ``offload=True`` keeps each component on the CPU except while it
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -34,25 +36,34 @@ from .ref_attention import DinoReferenceEncoder
 
 __all__ = ["DEFAULT_NEGATIVE_PROMPT", "PROMPT_SUFFIX", "G2VPipeline", "rotary_embedding"]
 
-PROMPT_SUFFIX = ". The video is of high quality, and the view is very clear. High quality, masterpiece, best quality."
+PROMPT_SUFFIX = (
+    ". The video is of high quality, and the view is very clear. High quality, masterpiece, best quality."
+)
 DEFAULT_NEGATIVE_PROMPT = (
     "The video is not of a high quality, it has a low resolution. Watermark present in each frame. The background is "
     "solid. Strange body and strange trajectory. Distortion."
 )
 
 
-def rotary_embedding(transformer_config: Any, latent_frames: int, latent_hw: tuple[int, int], device: Any = None) -> tuple[Tensor, Tensor] | None:
+def rotary_embedding(
+    transformer_config: Any, latent_frames: int, latent_hw: tuple[int, int], device: Any = None
+) -> tuple[Tensor, Tensor] | None:
     """CogVideoX 1.0's 3D RoPE (cos, sin), each (F h w, head_dim), or None when the model has no RoPE."""
     if not transformer_config.use_rotary_positional_embeddings:
         return None
     emb = require("diffusers.models.embeddings")
-    crops = require("diffusers.pipelines.cogvideo.pipeline_cogvideox_image2video").get_resize_crop_region_for_grid
+    crops = require(
+        "diffusers.pipelines.cogvideo.pipeline_cogvideox_image2video"
+    ).get_resize_crop_region_for_grid
     p = transformer_config.patch_size
     gh, gw = latent_hw[0] // p, latent_hw[1] // p
     region = crops((gh, gw), transformer_config.sample_width // p, transformer_config.sample_height // p)
     cos, sin = emb.get_3d_rotary_pos_embed(
-        embed_dim=transformer_config.attention_head_dim, crops_coords=region, grid_size=(gh, gw),
-        temporal_size=latent_frames, device=device,
+        embed_dim=transformer_config.attention_head_dim,
+        crops_coords=region,
+        grid_size=(gh, gw),
+        temporal_size=latent_frames,
+        device=device,
     )
     return cos, sin
 
@@ -66,10 +77,10 @@ class G2VPipeline:
         vae: ``AutoencoderKLCogVideoX``.
         scheduler: ``CogVideoXDDIMScheduler`` (v-prediction).
         dino: the frozen :class:`DinoReferenceEncoder`.
-        encode_prompt: ``f(list[str]) -> (B, L, text_dim)`` text states padded to ``max_text_seq_length``, or None
-            (then pass ``prompt_embeds``).
-        depth: a :class:`MonoDepthProvider` (``provider(images) -> (B, 1, H, W)``, ``.is_disparity``), or None: M^D is
-            then 1 where the render covers and G^D comes from the rendered depth.
+        encode_prompt: ``f(list[str]) -> (B, L, text_dim)`` text states padded to ``max_text_seq_length``, or
+            None (then pass ``prompt_embeds``).
+        depth: a :class:`MonoDepthProvider` (``provider(images) -> (B, 1, H, W)``, ``.is_disparity``), or
+            None: M^D is then 1 where the render covers and G^D comes from the rendered depth.
         teacher: a FlowTeacher for the adjacent-frame flow (``teacher(a, b) -> (B, 2, H, W)`` px).
         device: where the model runs.
         dtype: compute dtype (bf16 on GPU).
@@ -109,7 +120,8 @@ class G2VPipeline:
     # --------------------------------------------------------------------------------------------- components
     @torch.no_grad()
     def encode_video(self, frames: Tensor) -> Tensor:
-        """(B, T, 3, H, W) in [0, 1] -> (B, F, C, H/8, W/8) latents times the VAE scaling factor (``.mode()``)."""
+        """(B, T, 3, H, W) in [0, 1] -> (B, F, C, H/8, W/8) latents times the VAE scaling factor
+        (``.mode()``)."""
         with self._on_device(self.vae) as vae:
             x = (frames.to(self.device, self.dtype) * 2 - 1).permute(0, 2, 1, 3, 4)
             lat = vae.encode(x).latent_dist.mode() * vae.config.scaling_factor
@@ -137,8 +149,8 @@ class G2VPipeline:
             references: (2, 3, H, W) the real endpoint frames.
 
         Returns:
-            ``cond`` (1, T, 4, H, W), ``dino`` (1, 2, M, C), ``coords`` (1, 2, F, h, w, 2), ``valid`` (1, 2, F, h, w)
-            (the last two absent without cameras).
+            ``cond`` (1, T, 4, H, W), ``dino`` (1, 2, M, C), ``coords`` (1, 2, F, h, w, 2), ``valid`` (1, 2,
+            F, h, w) (the last two absent without cameras).
         """
         T = frames.shape[0]
         if self.depth is not None:
@@ -148,14 +160,24 @@ class G2VPipeline:
             mono, is_disp = depths, False
         flows = adjacent_flows(frames, self.teacher)
         c = self.model.config if self.model is not None else G2VConfig()
-        cond = build_flow_geometry(depths, mono, flows, alphas, mono_is_disparity=is_disp,
-                                   rel_scale=c.depth_rel_scale, alpha_min=c.depth_alpha_min, flow_norm_px=c.flow_norm_px)
+        cond = build_flow_geometry(
+            depths,
+            mono,
+            flows,
+            alphas,
+            mono_is_disparity=is_disp,
+            rel_scale=c.depth_rel_scale,
+            alpha_min=c.depth_alpha_min,
+            flow_norm_px=c.flow_norm_px,
+        )
         with self._on_device(self.dino) as dino:
             tokens = dino(references[None].to(self.device, self.dtype))
         out = {"cond": cond[None], "dino": tokens}
         if cameras is not None:
             grid = self.grid_hw(frames.shape[-2:])
-            coords, valid = endpoint_correspondences(depths, cameras, latent_frame_indices(T), (0, T - 1), grid)
+            coords, valid = endpoint_correspondences(
+                depths, cameras, latent_frame_indices(T), (0, T - 1), grid
+            )
             out["coords"], out["valid"] = coords[None], valid[None]
         return out
 
@@ -187,21 +209,29 @@ class G2VPipeline:
             negative_prompt_embeds: (B, L, text_dim), required when ``guidance_scale > 1``.
         """
         if num_inference_steps < 1:
-            raise ConfigError(f"G2VPipeline.sample: num_inference_steps must be >= 1, got {num_inference_steps}.")
+            raise ConfigError(
+                f"G2VPipeline.sample: num_inference_steps must be >= 1, got {num_inference_steps}."
+            )
         cfg = guidance_scale > 1.0
         if cfg and negative_prompt_embeds is None:
             raise ConfigError("G2VPipeline.sample: guidance_scale > 1 needs negative_prompt_embeds.")
-        B, Fr, C, h, w = control_latents.shape
+        B, Fr, _, h, w = control_latents.shape
         grid = (h // self.model.patch_size, w // self.model.patch_size)
         if cond["cond"].shape[0] != B:
-            raise ShapeError(f"G2VPipeline.sample: conditions for batch {cond['cond'].shape[0]}, latents for {B}.")
+            raise ShapeError(
+                f"G2VPipeline.sample: conditions for batch {cond['cond'].shape[0]}, latents for {B}."
+            )
         with self._on_device(self.model) as model:
             dev = self.device
             dino = cond.get("dino")
             ref_grid = self.dino.grid_hw
             ctx = model.build_context(
-                cond["cond"].to(dev, self.dtype), grid, None if dino is None else dino.to(dev, self.dtype), ref_grid,
-                None if "coords" not in cond else cond["coords"].to(dev), None if "valid" not in cond else cond["valid"].to(dev),
+                cond["cond"].to(dev, self.dtype),
+                grid,
+                None if dino is None else dino.to(dev, self.dtype),
+                ref_grid,
+                None if "coords" not in cond else cond["coords"].to(dev),
+                None if "valid" not in cond else cond["valid"].to(dev),
             )
             if cfg:
                 ctx = ctx.repeat(2)
@@ -257,7 +287,9 @@ class G2VPipeline:
             )
         if prompt_embeds is None:
             if self.encode_prompt is None:
-                raise ConfigError("G2VPipeline: give prompt_embeds, or build the pipeline with a text encoder.")
+                raise ConfigError(
+                    "G2VPipeline: give prompt_embeds, or build the pipeline with a text encoder."
+                )
             prompt_embeds = self.encode_prompt([(prompt or "") + PROMPT_SUFFIX])
             if negative_prompt_embeds is None:
                 negative_prompt_embeds = self.encode_prompt([DEFAULT_NEGATIVE_PROMPT])
@@ -265,8 +297,15 @@ class G2VPipeline:
         control[0], control[-1] = references[0], references[1]
         cond = self.conditions(frames, depths, alphas, cameras, references)
         lat = self.encode_video(control[None])
-        out = self.sample(lat, cond, prompt_embeds, negative_prompt_embeds, num_inference_steps=num_inference_steps,
-                          guidance_scale=guidance_scale, generator=generator)
+        out = self.sample(
+            lat,
+            cond,
+            prompt_embeds,
+            negative_prompt_embeds,
+            num_inference_steps=num_inference_steps,
+            guidance_scale=guidance_scale,
+            generator=generator,
+        )
         video = self.decode_latents(out)[0]
         return video.to(frames.device, frames.dtype)
 
@@ -299,12 +338,16 @@ class G2VPipeline:
                     "diffusers folder (transformer/, vae/, scheduler/, text_encoder/, tokenizer/); pass --g2v-base PATH."
                 )
         if not Path(g2v_weights).is_file():
-            raise MissingWeightsError(f"G2VPipeline.from_pretrained: no G2V checkpoint at {str(g2v_weights)!r}; pass --g2v-weights PATH.")
+            raise MissingWeightsError(
+                f"G2VPipeline.from_pretrained: no G2V checkpoint at {str(g2v_weights)!r}; pass --g2v-weights PATH."
+            )
         dino = DinoReferenceEncoder(path=dino_dir)
         diffusers = require("diffusers")
         transformers = require("transformers")
         kw = {"torch_dtype": dtype, "local_files_only": True}
-        transformer = diffusers.CogVideoXTransformer3DModel.from_pretrained(str(root), subfolder="transformer", **kw)
+        transformer = diffusers.CogVideoXTransformer3DModel.from_pretrained(
+            str(root), subfolder="transformer", **kw
+        )
         model = G2VModel.from_checkpoint(transformer, g2v_weights).eval()
         if model.config.dino_dim != dino.dim:
             raise MissingWeightsError(
@@ -321,15 +364,25 @@ class G2VPipeline:
         if vae_slicing:
             vae.enable_slicing()
         scheduler = diffusers.CogVideoXDDIMScheduler.from_pretrained(str(root), subfolder="scheduler")
-        tok = transformers.AutoTokenizer.from_pretrained(str(root), subfolder="tokenizer", local_files_only=True)
-        text_encoder = transformers.T5EncoderModel.from_pretrained(str(root), subfolder="text_encoder", **kw).eval()
+        tok = transformers.AutoTokenizer.from_pretrained(
+            str(root), subfolder="tokenizer", local_files_only=True
+        )
+        text_encoder = transformers.T5EncoderModel.from_pretrained(
+            str(root), subfolder="text_encoder", **kw
+        ).eval()
         max_len = int(transformer.config.max_text_seq_length)
         pipe = cls(model, vae, scheduler, dino, teacher, None, depth, device, dtype, offload)
 
         @torch.no_grad()
         def encode_prompt(prompts: list[str]) -> Tensor:
-            ids = tok(prompts, padding="max_length", max_length=max_len, truncation=True, add_special_tokens=True,
-                      return_tensors="pt").input_ids
+            ids = tok(
+                prompts,
+                padding="max_length",
+                max_length=max_len,
+                truncation=True,
+                add_special_tokens=True,
+                return_tensors="pt",
+            ).input_ids
             with pipe._on_device(text_encoder) as te:
                 return te(ids.to(device))[0].to(dtype)
 

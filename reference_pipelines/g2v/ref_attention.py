@@ -1,17 +1,19 @@
-"""Endpoint reference tokens (DINOv2) and the flow-guided reference cross-attention (paper eqs. 5-7, appendix A).
+"""Endpoint reference tokens (DINOv2) and the flow-guided reference cross-attention (paper eqs. 5-7, app. A).
 
 For block l with X = Norm_cross(H^SA) (video tokens only):
 
 - global branch: ``A_glob = CA(X, [S^0; S^1])``;
-- local branch: ``A_loc(q) = sum_r w^r(q) CA(X_q, S^r; B^r)`` with ``w^0 = 1 - tau_t``, ``w^1 = tau_t`` and the
-  flow-derived bias ``B^r(q, k) = -|g_k - c^r(q)|^2 / (2 sigma^2)`` (reference-token cells; 0 where q has no valid
-  correspondence, i.e. plain attention over S^r);
-- fusion: ``A = [A_glob + alpha_local (A_loc - A_glob)] (1 + alpha_conf (1 - M^D_hat))`` and ``H <- H + g_ref A``.
+- local branch: ``A_loc(q) = sum_r w^r(q) CA(X_q, S^r; B^r)`` with ``w^0 = 1 - tau_t``, ``w^1 = tau_t`` and
+  the flow-derived bias ``B^r(q, k) = -|g_k - c^r(q)|^2 / (2 sigma^2)`` (reference-token cells; 0 where q has
+  no valid correspondence, i.e. plain attention over S^r);
+- fusion: ``A = [A_glob + alpha_local (A_loc - A_glob)] (1 + alpha_conf (1 - M^D_hat))`` and
+  ``H <- H + g_ref A``.
 
-Both branches share one set of projections (q, k, v, per-head LayerNorm q/k norms, out). Because the output projection
-is affine and the branch weights sum to one, projecting once after the alpha/w mixing equals projecting each branch.
-The gate ``g_ref`` (per channel, zero at init) is this implementation's "conditioning fusion parameter" that keeps the
-model equal to the base at initialisation while the shared projections stay frozen (appendix A).
+Both branches share one set of projections (q, k, v, per-head LayerNorm q/k norms, out). Because the output
+projection is affine and the branch weights sum to one, projecting once after the alpha/w mixing equals
+projecting each branch. The gate ``g_ref`` (per channel, zero at init) is this implementation's "conditioning
+fusion parameter" that keeps the model equal to the base at initialisation while the shared projections stay
+frozen (appendix A).
 """
 
 from __future__ import annotations
@@ -27,7 +29,14 @@ from v2g.errors import ShapeError
 
 from ._deps import IMAGENET_MEAN, IMAGENET_STD, load_local_model
 
-__all__ = ["DinoReferenceEncoder", "RefCrossAttention", "RefProjector", "flow_attention_bias", "reference_weights"]
+__all__ = [
+    "DinoReferenceEncoder",
+    "RefCrossAttention",
+    "RefProjector",
+    "flow_attention_bias",
+    "reference_weights",
+]
+
 
 class RefProjector(nn.Module):
     """The learnable DINOv2 projector: Linear(dino_dim, D) then LayerNorm(D) (GSFixer's layout)."""
@@ -67,7 +76,11 @@ class DinoReferenceEncoder(nn.Module):
         super().__init__()
         if model is None:
             model = load_local_model(
-                path, "AutoModel", what="DinoReferenceEncoder", flag="--g2v-dino", example="facebook/dinov2-large"
+                path,
+                "AutoModel",
+                what="DinoReferenceEncoder",
+                flag="--g2v-dino",
+                example="facebook/dinov2-large",
             )
         self.model = model.eval().requires_grad_(False)
         self.image_hw = (int(image_hw[0]), int(image_hw[1]))
@@ -81,11 +94,17 @@ class DinoReferenceEncoder(nn.Module):
     def forward(self, images: Tensor) -> Tensor:
         """(B, R, 3, H, W) references in [0, 1] -> (B, R, M, dino_dim) patch tokens, M = grid_h * grid_w."""
         if images.ndim != 5 or images.shape[2] != 3:
-            raise ShapeError(f"DinoReferenceEncoder: expected images of shape (B, R, 3, H, W), got {tuple(images.shape)}.")
+            raise ShapeError(
+                f"DinoReferenceEncoder: expected images of shape (B, R, 3, H, W), got {tuple(images.shape)}."
+            )
         B, R = images.shape[:2]
-        x = F.interpolate(images.flatten(0, 1), size=self.image_hw, mode="bilinear", align_corners=False, antialias=True)
+        x = F.interpolate(
+            images.flatten(0, 1), size=self.image_hw, mode="bilinear", align_corners=False, antialias=True
+        )
         if self.normalize:
-            x = (x - x.new_tensor(IMAGENET_MEAN).view(1, 3, 1, 1)) / x.new_tensor(IMAGENET_STD).view(1, 3, 1, 1)
+            x = (x - x.new_tensor(IMAGENET_MEAN).view(1, 3, 1, 1)) / x.new_tensor(IMAGENET_STD).view(
+                1, 3, 1, 1
+            )
         param = next(self.model.parameters())
         tok = self.model(pixel_values=x.to(param.dtype)).last_hidden_state[:, self.skip_tokens :]
         M = self.grid_hw[0] * self.grid_hw[1]
@@ -98,7 +117,8 @@ class DinoReferenceEncoder(nn.Module):
 
 
 def reference_weights(num_latent_frames: int, tokens_per_frame: int, temporal_compression: int = 4) -> Tensor:
-    """(F h w, 2) endpoint weights (1 - tau, tau) per video token, tau = t / (T - 1) of the latent frame's video frame."""
+    """(F h w, 2) endpoint weights (1 - tau, tau) per video token, tau = t / (T - 1) of the latent frame's
+    video frame."""
     T = temporal_compression * (num_latent_frames - 1) + 1
     t = torch.arange(num_latent_frames, dtype=torch.float32) * temporal_compression
     tau = t / max(T - 1, 1)
@@ -110,7 +130,8 @@ def flow_attention_bias(coords: Tensor, valid: Tensor, ref_grid_hw: tuple[int, i
     """The flow-derived attention bias B^r(q, k) = -|g_k - c^r(q)|^2 / (2 sigma^2), 0 for invalid queries.
 
     Args:
-        coords: (B, R, F, h, w, 2) correspondence of each video token in reference r, normalised (x / W, y / H).
+        coords: (B, R, F, h, w, 2) correspondence of each video token in reference r, normalised (x / W, y /
+            H).
         valid: (B, R, F, h, w) bool.
         ref_grid_hw: (hr, wr) reference-token grid.
         sigma: width in reference-token cells.

@@ -1,11 +1,12 @@
-"""``G2VRestorer``: the pipeline's restorer protocol (``restore(ClipToRestore) -> (T, 3, H, W)``) backed by G2V.
+"""``G2VRestorer``: the pipeline's restorer protocol (``restore(ClipToRestore) -> (T, 3, H, W)``) backed by
+G2V.
 
-The model runs at its trained size (49 frames at 480x720 for CogVideoX-5B-I2V, whose learned positional embedding fixes
-it). A clip of another length or size is resampled to it (frames picked along the clip, pixels resized, intrinsics
-scaled) and the result is mapped back (nearest model frame, bilinear resize). The endpoint references are
-``clip.references[0]`` and ``clip.references[T - 1]``; a missing one falls back to the rendered frame (recorded in
-``last_info``). Prompts: the user's ``prompt``, else a captioner on the first reference, else empty; the quality
-suffix is always appended.
+The model runs at its trained size (49 frames at 480x720 for CogVideoX-5B-I2V, whose learned positional
+embedding fixes it). A clip of another length or size is resampled to it (frames picked along the clip, pixels
+resized, intrinsics scaled) and the result is mapped back (nearest model frame, bilinear resize). The endpoint
+references are ``clip.references[0]`` and ``clip.references[T - 1]``; a missing one falls back to the rendered
+frame (recorded in ``last_info``). Prompts: the user's ``prompt``, else a captioner on the first reference,
+else empty; the quality suffix is always appended.
 
 CLI (wired by the pipeline): ``--restorer g2v --g2v-weights CKPT --g2v-base COGVIDEOX_DIR --g2v-dino DINO_DIR
 [--g2v-depth-model DIR] [--g2v-captioner DIR | --g2v-prompt TEXT] [--g2v-steps 50] [--g2v-guidance 6.0]
@@ -15,9 +16,10 @@ CLI (wired by the pipeline): ``--restorer g2v --g2v-weights CKPT --g2v-base COGV
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -28,7 +30,14 @@ from v2g.errors import ConfigError, MissingWeightsError
 from ._deps import load_local_model, require
 from .pipeline import G2VPipeline
 
-__all__ = ["G2VRestorer", "G2VRestorerConfig", "TransformersCaptioner", "add_cli_args", "default_teacher", "load_components"]
+__all__ = [
+    "G2VRestorer",
+    "G2VRestorerConfig",
+    "TransformersCaptioner",
+    "add_cli_args",
+    "default_teacher",
+    "load_components",
+]
 
 _DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16, "fp32": torch.float32}
 
@@ -41,7 +50,8 @@ class G2VRestorerConfig:
         weights: the G2V checkpoint (safetensors).
         base: the CogVideoX-5B-I2V diffusers folder.
         dino: the DINOv2 ViT-L/14 folder.
-        depth_model: a Depth-Anything-style folder (transformers), or None (M^D from coverage, G^D from render depth).
+        depth_model: a Depth-Anything-style folder (transformers), or None (M^D from coverage, G^D from render
+            depth).
         captioner: a BLIP-2 folder (transformers), or None.
         prompt: a fixed prompt (wins over the captioner).
         steps: DDIM steps (50).
@@ -70,9 +80,13 @@ class G2VRestorerConfig:
 
     def __post_init__(self) -> None:
         if self.dtype not in _DTYPES:
-            raise ConfigError(f"G2VRestorerConfig: dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}.")
+            raise ConfigError(
+                f"G2VRestorerConfig: dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}."
+            )
         if self.steps < 1 or self.guidance < 0:
-            raise ConfigError(f"G2VRestorerConfig: need steps >= 1 and guidance >= 0, got {self.steps}, {self.guidance}.")
+            raise ConfigError(
+                f"G2VRestorerConfig: need steps >= 1 and guidance >= 0, got {self.steps}, {self.guidance}."
+            )
 
     def check_paths(self) -> None:
         """Raise :class:`MissingWeightsError` naming every required path that is missing."""
@@ -91,7 +105,8 @@ class G2VRestorerConfig:
 
     @classmethod
     def from_cli_args(cls, args: argparse.Namespace) -> G2VRestorerConfig:
-        """Build from a namespace with ``g2v_*`` attributes (see :func:`add_cli_args`) and an optional ``device``."""
+        """Build from a namespace with ``g2v_*`` attributes (see :func:`add_cli_args`) and an optional
+        ``device``."""
         kw: dict[str, Any] = {}
         for f in fields(cls):
             v = getattr(args, f"g2v_{f.name}", None)
@@ -108,7 +123,9 @@ def add_cli_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--g2v-weights", default=None, help="G2V checkpoint (.safetensors)")
     g.add_argument("--g2v-base", default=None, help="local CogVideoX-5B-I2V diffusers folder")
     g.add_argument("--g2v-dino", default=None, help="local DINOv2 ViT-L/14 folder")
-    g.add_argument("--g2v-depth-model", dest="g2v_depth_model", default=None, help="local Depth-Anything-style folder")
+    g.add_argument(
+        "--g2v-depth-model", dest="g2v_depth_model", default=None, help="local Depth-Anything-style folder"
+    )
     g.add_argument("--g2v-captioner", default=None, help="local BLIP-2 folder")
     g.add_argument("--g2v-prompt", default=None, help="fixed prompt (instead of a captioner)")
     g.add_argument("--g2v-steps", type=int, default=None)
@@ -125,53 +142,101 @@ def default_teacher() -> Callable[[Tensor, Tensor], Tensor]:
 
     cls = getattr(v2g, "DISTeacher", None)
     if cls is None:
-        raise MissingWeightsError("G2V: no flow teacher given and v2g.DISTeacher is unavailable; pass teacher=...")
+        raise MissingWeightsError(
+            "G2V: no flow teacher given and v2g.DISTeacher is unavailable; pass teacher=..."
+        )
     return cls()
 
 
 class TransformersCaptioner:
-    """BLIP-2 (or any transformers image-to-text model) from a local folder: ``captioner(image (3, H, W)) -> str``."""
+    """BLIP-2 (or any transformers image-to-text model) from a local folder: ``captioner(image (3, H, W)) ->
+    str``."""
 
     def __init__(self, path: str | Path, device: str = "cpu", dtype: torch.dtype = torch.float32) -> None:
-        self.model = load_local_model(path, "Blip2ForConditionalGeneration", what="TransformersCaptioner",
-                                      flag="--g2v-captioner", example="Salesforce/blip2-opt-2.7b").to(device, dtype).eval()
-        self.processor = require("transformers").AutoProcessor.from_pretrained(str(path), local_files_only=True)
+        self.model = (
+            load_local_model(
+                path,
+                "Blip2ForConditionalGeneration",
+                what="TransformersCaptioner",
+                flag="--g2v-captioner",
+                example="Salesforce/blip2-opt-2.7b",
+            )
+            .to(device, dtype)
+            .eval()
+        )
+        self.processor = require("transformers").AutoProcessor.from_pretrained(
+            str(path), local_files_only=True
+        )
         self.device, self.dtype = device, dtype
 
     @torch.no_grad()
     def __call__(self, image: Tensor) -> str:
-        inputs = self.processor(images=(image.clamp(0, 1) * 255).byte().permute(1, 2, 0).cpu().numpy(), return_tensors="pt")
-        ids = self.model.generate(pixel_values=inputs["pixel_values"].to(self.device, self.dtype), max_new_tokens=40)
+        inputs = self.processor(
+            images=(image.clamp(0, 1) * 255).byte().permute(1, 2, 0).cpu().numpy(), return_tensors="pt"
+        )
+        ids = self.model.generate(
+            pixel_values=inputs["pixel_values"].to(self.device, self.dtype), max_new_tokens=40
+        )
         return self.processor.batch_decode(ids, skip_special_tokens=True)[0].strip()
 
 
-def load_components(base: str, dino: str, depth_model: str | None, g2v_weights: str | None, *, teacher: Any,
-                    device: str = "cuda", dtype: torch.dtype = torch.bfloat16, offload: bool = False) -> G2VPipeline:
-    """A pipeline for building datasets: VAE, T5, DINOv2, depth, teacher; the G2V model only when weights are given."""
+def load_components(
+    base: str,
+    dino: str,
+    depth_model: str | None,
+    g2v_weights: str | None,
+    *,
+    teacher: Any,
+    device: str = "cuda",
+    dtype: torch.dtype = torch.bfloat16,
+    offload: bool = False,
+) -> G2VPipeline:
+    """A pipeline for building datasets: VAE, T5, DINOv2, depth, teacher; the G2V model only when weights are
+    given."""
     from .mono_depth import TransformersDepthProvider
 
     depth = TransformersDepthProvider(path=depth_model).to(device) if depth_model else None
     if g2v_weights:
-        return G2VPipeline.from_pretrained(base, g2v_weights, dino, teacher=teacher, depth=depth, device=device,
-                                           dtype=dtype, offload=offload)
+        return G2VPipeline.from_pretrained(
+            base, g2v_weights, dino, teacher=teacher, depth=depth, device=device, dtype=dtype, offload=offload
+        )
     from .ref_attention import DinoReferenceEncoder
 
     diffusers, transformers = require("diffusers"), require("transformers")
     root = Path(base)
     if not (root / "vae").is_dir() or not (root / "text_encoder").is_dir():
-        raise MissingWeightsError(f"load_components: {str(root)!r} lacks vae/ or text_encoder/ (a CogVideoX-5B-I2V folder).")
+        raise MissingWeightsError(
+            f"load_components: {str(root)!r} lacks vae/ or text_encoder/ (a CogVideoX-5B-I2V folder)."
+        )
     kw = {"torch_dtype": dtype, "local_files_only": True}
     vae = diffusers.AutoencoderKLCogVideoX.from_pretrained(str(root), subfolder="vae", **kw).eval()
     vae.enable_tiling()
     tok = transformers.AutoTokenizer.from_pretrained(str(root), subfolder="tokenizer", local_files_only=True)
-    te = transformers.T5EncoderModel.from_pretrained(str(root), subfolder="text_encoder", **kw).eval().to(device)
+    te = (
+        transformers.T5EncoderModel.from_pretrained(str(root), subfolder="text_encoder", **kw)
+        .eval()
+        .to(device)
+    )
 
     @torch.no_grad()
     def encode_prompt(prompts: list[str]) -> Tensor:
-        ids = tok(prompts, padding="max_length", max_length=226, truncation=True, return_tensors="pt").input_ids
+        ids = tok(
+            prompts, padding="max_length", max_length=226, truncation=True, return_tensors="pt"
+        ).input_ids
         return te(ids.to(device))[0]
 
-    pipe = G2VPipeline(None, vae, None, DinoReferenceEncoder(path=dino), teacher, encode_prompt, depth, device, dtype, offload)
+    pipe = G2VPipeline(
+        None,
+        vae,
+        None,
+        DinoReferenceEncoder(path=dino),
+        teacher,
+        encode_prompt,
+        depth,
+        device,
+        dtype,
+        offload,
+    )
     return pipe.place()
 
 
@@ -180,16 +245,22 @@ class G2VRestorer:
 
     Args:
         config: paths and sampling options.
-        pipeline: an already built :class:`G2VPipeline` (tests pass the tiny one); None: built from ``config`` on
-            first use (the paths are checked at construction).
+        pipeline: an already built :class:`G2VPipeline` (tests pass the tiny one); None: built from ``config``
+            on first use (the paths are checked at construction).
         teacher: the FlowTeacher for Q^F's flow; default ``v2g.DISTeacher()``.
         captioner: ``f(image (3, H, W)) -> str``; default: loaded from ``config.captioner`` when given.
     """
 
     name = "g2v"
 
-    def __init__(self, config: G2VRestorerConfig | None = None, *, pipeline: G2VPipeline | None = None,
-                 teacher: Callable[[Tensor, Tensor], Tensor] | None = None, captioner: Callable[[Tensor], str] | None = None) -> None:
+    def __init__(
+        self,
+        config: G2VRestorerConfig | None = None,
+        *,
+        pipeline: G2VPipeline | None = None,
+        teacher: Callable[[Tensor, Tensor], Tensor] | None = None,
+        captioner: Callable[[Tensor], str] | None = None,
+    ) -> None:
         self.config = config or G2VRestorerConfig()
         if pipeline is None:
             self.config.check_paths()
@@ -210,8 +281,16 @@ class G2VRestorer:
 
             depth = TransformersDepthProvider(path=c.depth_model).to(c.device) if c.depth_model else None
             self._pipe = G2VPipeline.from_pretrained(
-                c.base, c.weights, c.dino, teacher=self._teacher or default_teacher(), depth=depth, device=c.device,  # type: ignore[arg-type]
-                dtype=_DTYPES[c.dtype], offload=c.offload, vae_tiling=c.vae_tiling, vae_slicing=c.vae_slicing,
+                c.base,
+                c.weights,
+                c.dino,
+                teacher=self._teacher or default_teacher(),
+                depth=depth,
+                device=c.device,  # type: ignore[arg-type]
+                dtype=_DTYPES[c.dtype],
+                offload=c.offload,
+                vae_tiling=c.vae_tiling,
+                vae_slicing=c.vae_slicing,
             )
             if self._captioner is None and c.captioner and not c.prompt:
                 self._captioner = TransformersCaptioner(c.captioner, device=c.device)
@@ -234,9 +313,15 @@ class G2VRestorer:
 
         def rs(x: Tensor, mode: str) -> Tensor:
             x = x[idx.to(x.device)].float()
-            return F.interpolate(x, size=(Hm, Wm), mode=mode, **({"align_corners": False} if mode == "bilinear" else {}))
+            return F.interpolate(
+                x, size=(Hm, Wm), mode=mode, **({"align_corners": False} if mode == "bilinear" else {})
+            )
 
-        frames, depths, alphas = rs(clip.frames, "bilinear").clamp(0, 1), rs(clip.depths, "nearest"), rs(clip.alphas, "bilinear")
+        frames, depths, alphas = (
+            rs(clip.frames, "bilinear").clamp(0, 1),
+            rs(clip.depths, "nearest"),
+            rs(clip.alphas, "bilinear"),
+        )
         K, w2c = camera_tensors(clip.cameras)
         K = K[idx.to(K.device)].float().clone()
         K[:, 0] *= Wm / W
@@ -246,16 +331,30 @@ class G2VRestorer:
             r = clip.references.get(i)
             used.append(r is not None)
             r = clip.frames[i] if r is None else r
-            refs.append(F.interpolate(r[None].float(), size=(Hm, Wm), mode="bilinear", align_corners=False)[0].clamp(0, 1))
+            refs.append(
+                F.interpolate(r[None].float(), size=(Hm, Wm), mode="bilinear", align_corners=False)[0].clamp(
+                    0, 1
+                )
+            )
         refs_t = torch.stack(refs)
         prompt = self.config.prompt
         if prompt is None and self._captioner is not None:
             prompt = self._captioner(refs_t[0])
         g = torch.Generator().manual_seed(self.config.seed + sum(map(ord, str(clip.clip_id))))
-        out = pipe(frames.to(pipe.device), depths.to(pipe.device), refs_t.to(pipe.device), alphas=alphas.to(pipe.device),
-                   cameras=(K.to(pipe.device), w2c[idx.to(w2c.device)].float().to(pipe.device)), prompt=prompt or "",
-                   num_inference_steps=self.config.steps, guidance_scale=self.config.guidance, generator=g)
+        out = pipe(
+            frames.to(pipe.device),
+            depths.to(pipe.device),
+            refs_t.to(pipe.device),
+            alphas=alphas.to(pipe.device),
+            cameras=(K.to(pipe.device), w2c[idx.to(w2c.device)].float().to(pipe.device)),
+            prompt=prompt or "",
+            num_inference_steps=self.config.steps,
+            guidance_scale=self.config.guidance,
+            generator=g,
+        )
         back = torch.round(torch.arange(T, dtype=torch.float64) * (Tm - 1) / max(T - 1, 1)).long()
-        res = F.interpolate(out.float()[back.to(out.device)], size=(H, W), mode="bilinear", align_corners=False)
+        res = F.interpolate(
+            out.float()[back.to(out.device)], size=(H, W), mode="bilinear", align_corners=False
+        )
         self.last_info = {"model_size": (Tm, Hm, Wm), "references_used": used, "prompt": prompt or ""}
         return res.clamp(0, 1).to(dev, clip.frames.dtype)

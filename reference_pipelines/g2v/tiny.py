@@ -1,7 +1,8 @@
 """Tiny random-weight stand-ins of every G2V component, for CPU tests and the ``--tiny`` training run.
 
-Shapes: 9 video frames at 64x64 -> 3 latent frames of 4 channels at 8x8 -> a 4x4 token grid (48 video tokens), text
-length 8 and width 32; DINOv2 width 16 on 56x84 references (4x6 = 24 tokens). Nothing here is a trained model.
+Shapes: 9 video frames at 64x64 -> 3 latent frames of 4 channels at 8x8 -> a 4x4 token grid (48 video
+tokens), text length 8 and width 32; DINOv2 width 16 on 56x84 references (4x6 = 24 tokens). Nothing here is a
+trained model.
 """
 
 from __future__ import annotations
@@ -14,7 +15,16 @@ from torch import nn
 from ._deps import require
 from .config import G2VConfig
 
-__all__ = ["TinySpec", "shift_teacher", "tiny_pipeline", "tiny_depth_model", "tiny_dino", "tiny_scheduler", "tiny_transformer", "tiny_vae"]
+__all__ = [
+    "TinySpec",
+    "shift_teacher",
+    "tiny_depth_model",
+    "tiny_dino",
+    "tiny_pipeline",
+    "tiny_scheduler",
+    "tiny_transformer",
+    "tiny_vae",
+]
 
 
 @dataclass(frozen=True)
@@ -42,7 +52,8 @@ class TinySpec:
 
 
 def tiny_transformer(spec: TinySpec = TinySpec(), seed: int = 0, num_layers: int = 2) -> nn.Module:
-    """A random ``CogVideoXTransformer3DModel`` with the 5B-I2V layout (learned positions + RoPE, 2x channels in)."""
+    """A random ``CogVideoXTransformer3DModel`` with the 5B-I2V layout (learned positions + RoPE, 2x channels
+    in)."""
     diffusers = require("diffusers")
     torch.manual_seed(seed)
     h, w = spec.latent_hw
@@ -99,7 +110,12 @@ def tiny_dino(config: G2VConfig | None = None, seed: int = 0) -> nn.Module:
     torch.manual_seed(seed)
     return transformers.Dinov2Model(
         transformers.Dinov2Config(
-            hidden_size=cfg.dino_dim, num_hidden_layers=2, num_attention_heads=2, mlp_ratio=2, patch_size=14, image_size=56
+            hidden_size=cfg.dino_dim,
+            num_hidden_layers=2,
+            num_attention_heads=2,
+            mlp_ratio=2,
+            patch_size=14,
+            image_size=56,
         )
     ).eval()
 
@@ -109,12 +125,22 @@ def tiny_depth_model(seed: int = 0) -> nn.Module:
     transformers = require("transformers")
     torch.manual_seed(seed)
     backbone = transformers.Dinov2Config(
-        hidden_size=16, num_hidden_layers=4, num_attention_heads=2, mlp_ratio=2, patch_size=14, image_size=56,
-        out_features=["stage1", "stage2", "stage3", "stage4"], reshape_hidden_states=False,
+        hidden_size=16,
+        num_hidden_layers=4,
+        num_attention_heads=2,
+        mlp_ratio=2,
+        patch_size=14,
+        image_size=56,
+        out_features=["stage1", "stage2", "stage3", "stage4"],
+        reshape_hidden_states=False,
     )
     cfg = transformers.DepthAnythingConfig(
-        backbone_config=backbone, reassemble_hidden_size=16, neck_hidden_sizes=[8, 8, 8, 8], fusion_hidden_size=8,
-        head_hidden_size=8, patch_size=14,
+        backbone_config=backbone,
+        reassemble_hidden_size=16,
+        neck_hidden_sizes=[8, 8, 8, 8],
+        fusion_hidden_size=8,
+        head_hidden_size=8,
+        patch_size=14,
     )
     return transformers.DepthAnythingForDepthEstimation(cfg).eval()
 
@@ -126,11 +152,13 @@ def shift_teacher(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return f
 
 
-def tiny_pipeline(spec: TinySpec = TinySpec(), *, with_depth: bool = True, open_gates: float = 0.2, teacher=None):
-    """A complete random-weight :class:`G2VPipeline` of the tiny sizes (the prompt encoder maps a prompt to fixed
-    random states; prompts with the quality suffix get the opposite sign of the negative prompt's)."""
-    from .mono_depth import TransformersDepthProvider
+def tiny_pipeline(
+    spec: TinySpec = TinySpec(), *, with_depth: bool = True, open_gates: float = 0.2, teacher=None
+):
+    """A complete random-weight :class:`G2VPipeline` of the tiny sizes (the prompt encoder maps a prompt to
+    fixed random states; prompts with the quality suffix get the opposite sign of the negative prompt's)."""
     from .model import G2VModel
+    from .mono_depth import TransformersDepthProvider
     from .pipeline import PROMPT_SUFFIX, G2VPipeline
     from .ref_attention import DinoReferenceEncoder
 
@@ -148,4 +176,6 @@ def tiny_pipeline(spec: TinySpec = TinySpec(), *, with_depth: bool = True, open_
         sign = 1.0 if prompts[0].endswith(PROMPT_SUFFIX) else -1.0
         return txt.expand(len(prompts), -1, -1) * sign
 
-    return G2VPipeline(model, tiny_vae(spec), tiny_scheduler(), dino, teacher or shift_teacher, encode_prompt, depth)
+    return G2VPipeline(
+        model, tiny_vae(spec), tiny_scheduler(), dino, teacher or shift_teacher, encode_prompt, depth
+    )

@@ -1,16 +1,18 @@
 """Two-stage G2V fine-tuning on accelerate (appendix A).
 
-Stage 1 (2,000 optimiser steps): FlowEncoder, DINOv2 projector, multi-scale flow projectors, depth-gradient gates and
-fusion parameters; VAE and transformer frozen. Stage 2 (8,000 steps): also every block's self-attention and
-cross-normalisation. v-prediction MSE, AdamW (lr 2e-5; 1e-4 for scaling/gating parameters, no decay), 10 warm-up steps
-then constant (the warm-up restarts with stage 2's fresh optimiser), BF16 autocast with FP32 trainable weights (frozen
-weights kept in BF16), effective batch 8 by accumulation, gradient checkpointing, accelerate checkpoints + resume.
+Stage 1 (2,000 optimiser steps): FlowEncoder, DINOv2 projector, multi-scale flow projectors, depth-gradient
+gates and fusion parameters; VAE and transformer frozen. Stage 2 (8,000 steps): also every block's self-attention and
+cross-normalisation. v-prediction MSE, AdamW (lr 2e-5; 1e-4 for scaling/gating parameters, no decay), 10
+warm-up steps then constant (the warm-up restarts with stage 2's fresh optimiser), BF16 autocast with FP32
+trainable weights (frozen weights kept in BF16), effective batch 8 by accumulation, gradient checkpointing,
+accelerate checkpoints + resume.
 
 Launch (the engine is accelerate's; configs ship in ``v2g/reference_pipelines/g2v/configs/``)::
 
     accelerate launch --config_file .../configs/accelerate_ddp.yaml -m v2g.reference_pipelines.g2v.train \
         --data DATA --base CogVideoX-5b-I2V --output-dir runs/g2v
-    accelerate launch --cpu --num_processes 1 -m v2g.reference_pipelines.g2v.train --tiny --output-dir /tmp/g2v-tiny
+    accelerate launch --cpu --num_processes 1 -m v2g.reference_pipelines.g2v.train --tiny \
+        --output-dir /tmp/g2v-tiny
 
 With DeepSpeed ZeRO-2 (``configs/accelerate_deepspeed_zero2.yaml``) run the stages as separate launches
 (``--stage 1``, then ``--stage 2 --init-g2v runs/g2v/g2v-stage1.safetensors``): the stage switch rebuilds the
@@ -28,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+
 from v2g.errors import ConfigError, MissingWeightsError
 
 from ._deps import require
@@ -39,11 +42,18 @@ from .pipeline import rotary_embedding
 __all__ = ["diffusion_loss", "main", "make_tiny_dataset", "train"]
 
 
-def diffusion_loss(model: G2VModel, scheduler: Any, batch: dict[str, torch.Tensor], ref_grid: tuple[int, int],
-                   *, text_dropout: float = 0.0, generator: torch.Generator | None = None) -> torch.Tensor:
+def diffusion_loss(
+    model: G2VModel,
+    scheduler: Any,
+    batch: dict[str, torch.Tensor],
+    ref_grid: tuple[int, int],
+    *,
+    text_dropout: float = 0.0,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
     """The v-prediction loss ``|v_theta(z_t, t, C) - v_t|^2`` of one batch (appendix A, eq. 8)."""
     x0 = batch["target_latents"]
-    B, Fr, C, h, w = x0.shape
+    B, Fr, _, h, w = x0.shape
     dev = x0.device
     n_train = int(scheduler.config.num_train_timesteps)
     t = torch.randint(0, n_train, (B,), generator=generator).to(dev)
@@ -105,8 +115,12 @@ def _build(args: argparse.Namespace) -> tuple[G2VModel, Any]:
                 f"train: {str(root)!r} is not a local CogVideoX-5B-I2V diffusers folder (needs transformer/ and "
                 "scheduler/); pass --base PATH."
             )
-        transformer = diffusers.CogVideoXTransformer3DModel.from_pretrained(str(root), subfolder="transformer", local_files_only=True)
-        scheduler = diffusers.CogVideoXDDIMScheduler.from_pretrained(str(root), subfolder="scheduler", local_files_only=True)
+        transformer = diffusers.CogVideoXTransformer3DModel.from_pretrained(
+            str(root), subfolder="transformer", local_files_only=True
+        )
+        scheduler = diffusers.CogVideoXDDIMScheduler.from_pretrained(
+            str(root), subfolder="scheduler", local_files_only=True
+        )
         cfg = G2VConfig()
     if args.init_g2v:
         model = G2VModel.from_checkpoint(transformer, args.init_g2v)
@@ -116,7 +130,8 @@ def _build(args: argparse.Namespace) -> tuple[G2VModel, Any]:
 
 
 class _SchedulerSlot:
-    """Checkpoints the current stage's LR scheduler (registered once; the scheduler changes with the stage)."""
+    """Checkpoints the current stage's LR scheduler (registered once; the scheduler changes with the
+    stage)."""
 
     sched: Any = None
 
@@ -142,10 +157,16 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     """Run the requested stage(s); returns a summary (steps run, final losses, checkpoint paths)."""
     accelerate = require("accelerate", what="G2V training")
     tc = G2VTrainConfig(
-        stage1_steps=args.stage1_steps, stage2_steps=args.stage2_steps, effective_batch=args.effective_batch,
-        batch_per_device=args.batch_per_device, mixed_precision=args.mixed_precision,
-        gradient_checkpointing=not args.no_gradient_checkpointing, checkpoint_every=args.checkpoint_every,
-        seed=args.seed, train_ref_attention=args.train_ref_attention, text_dropout=args.text_dropout,
+        stage1_steps=args.stage1_steps,
+        stage2_steps=args.stage2_steps,
+        effective_batch=args.effective_batch,
+        batch_per_device=args.batch_per_device,
+        mixed_precision=args.mixed_precision,
+        gradient_checkpointing=not args.no_gradient_checkpointing,
+        checkpoint_every=args.checkpoint_every,
+        seed=args.seed,
+        train_ref_attention=args.train_ref_attention,
+        text_dropout=args.text_dropout,
     )
     out = Path(args.output_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -156,7 +177,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     dataset = G2VClipDataset(args.data)
     acc_steps = tc.accumulation_steps(accelerate.PartialState(cpu=args.tiny).num_processes)
     accelerator = accelerate.Accelerator(
-        gradient_accumulation_steps=acc_steps, mixed_precision=tc.mixed_precision, cpu=args.tiny,
+        gradient_accumulation_steps=acc_steps,
+        mixed_precision=tc.mixed_precision,
+        cpu=args.tiny,
         project_dir=str(out),
     )
     accelerate.utils.set_seed(tc.seed)
@@ -166,7 +189,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if args.resume:
         resume = _latest_checkpoint(out) if args.resume == "latest" else Path(args.resume)
         if resume is None or not _state_file(resume).is_file():
-            raise MissingWeightsError(f"train: no resumable checkpoint at {args.resume!r} (looked in {out / 'checkpoints'}).")
+            raise MissingWeightsError(
+                f"train: no resumable checkpoint at {args.resume!r} (looked in {out / 'checkpoints'})."
+            )
     ck_info = json.loads(_state_file(resume).read_text()) if resume else {"step": 0, "stage": 0}
     step = int(ck_info["step"])
     stages = {"1": [1], "2": [2], "both": [1, 2]}[args.stage]
@@ -186,23 +211,35 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         core = accelerator.unwrap_model(model) if prepared else model
         accelerator.free_memory()  # drop the previous stage's prepared objects before re-preparing
         prepared = True
-        groups = core.set_stage(stage, lr=tc.lr, lr_gate=tc.lr_gate, weight_decay=tc.weight_decay,
-                                train_ref_attention=tc.train_ref_attention)
+        groups = core.set_stage(
+            stage,
+            lr=tc.lr,
+            lr_gate=tc.lr_gate,
+            weight_decay=tc.weight_decay,
+            train_ref_attention=tc.train_ref_attention,
+        )
         _cast_for_training(core, frozen_dtype)
         if tc.gradient_checkpointing:
             core.transformer.enable_gradient_checkpointing()
         core.train()
         opt = torch.optim.AdamW(groups, betas=tc.betas)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: tc.lr_factor(s))
-        loader = torch.utils.data.DataLoader(dataset, batch_size=tc.batch_per_device, shuffle=True, collate_fn=collate_clips,
-                                             drop_last=True, generator=torch.Generator().manual_seed(tc.seed + stage))
+        loader = torch.utils.data.DataLoader(
+            dataset,
+            batch_size=tc.batch_per_device,
+            shuffle=True,
+            collate_fn=collate_clips,
+            drop_last=True,
+            generator=torch.Generator().manual_seed(tc.seed + stage),
+        )
         if resume is not None and int(ck_info["stage"]) < stage:
             # the previous stage's final state: take its weights, start this stage's optimiser afresh
             st = require("safetensors.torch")
             core.load_state_dict(st.load_file(str(resume / "model.safetensors")))
             _cast_for_training(core, frozen_dtype)
             resume = None
-        # The LR schedule counts optimiser steps itself (accelerate would step a prepared scheduler once per process).
+        # The LR schedule counts optimiser steps itself (accelerate would step a prepared scheduler once per
+        # process).
         model, opt, loader = accelerator.prepare(core, opt, loader)
         holder.sched = sched
         if resume is not None and first[stage] <= step < last[stage]:
@@ -213,10 +250,19 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             for batch in loader:
                 with accelerator.accumulate(model):
                     with accelerator.autocast():
-                        loss = diffusion_loss(model, scheduler, batch, dataset.ref_grid, text_dropout=tc.text_dropout, generator=gen)
+                        loss = diffusion_loss(
+                            model,
+                            scheduler,
+                            batch,
+                            dataset.ref_grid,
+                            text_dropout=tc.text_dropout,
+                            generator=gen,
+                        )
                     accelerator.backward(loss)
                     if accelerator.sync_gradients and tc.max_grad_norm > 0:
-                        accelerator.clip_grad_norm_([p for g in groups for p in g["params"]], tc.max_grad_norm)
+                        accelerator.clip_grad_norm_(
+                            [p for g in groups for p in g["params"]], tc.max_grad_norm
+                        )
                     opt.step()
                     opt.zero_grad()
                 if accelerator.sync_gradients:
@@ -224,7 +270,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                     step += 1
                     losses.append(float(loss.detach()))
                     if accelerator.is_main_process and (step % args.log_every == 0 or step == last[stage]):
-                        print(f"stage {stage} step {step}/{tc.total_steps} loss {losses[-1]:.5f} lr {sched.get_last_lr()}", flush=True)
+                        print(
+                            f"stage {stage} step {step}/{tc.total_steps} loss {losses[-1]:.5f} lr {sched.get_last_lr()}",
+                            flush=True,
+                        )
                     if step % tc.checkpoint_every == 0 or step == last[stage]:
                         ck = out / "checkpoints" / f"step-{step:06d}"
                         accelerator.save_state(str(ck))
@@ -236,9 +285,12 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         accelerator.wait_for_everyone()
         if accelerator.is_main_process:
             name = "g2v-stage1.safetensors" if stage == 1 else "g2v.safetensors"
-            accelerator.unwrap_model(model).save_g2v(out / name, include_self_attention=stage >= 2,
-                                                     include_ref_attention=tc.train_ref_attention or None,
-                                                     metadata={"stage": str(stage), "step": str(step)})
+            accelerator.unwrap_model(model).save_g2v(
+                out / name,
+                include_self_attention=stage >= 2,
+                include_ref_attention=tc.train_ref_attention or None,
+                metadata={"stage": str(stage), "step": str(step)},
+            )
             summary[f"stage{stage}_weights"] = str(out / name)
     summary.update(step=step, losses=losses)
     return summary
@@ -272,14 +324,25 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = _parser().parse_args(argv)
     if args.tiny:  # small defaults unless given explicitly
-        tiny = {"stage1_steps": 2, "stage2_steps": 2, "effective_batch": 2, "checkpoint_every": 2,
-                "mixed_precision": "no", "log_every": 1}
+        tiny = {
+            "stage1_steps": 2,
+            "stage2_steps": 2,
+            "effective_batch": 2,
+            "checkpoint_every": 2,
+            "mixed_precision": "no",
+            "log_every": 1,
+        }
         for k, v in tiny.items():
             if f"--{k.replace('_', '-')}" not in argv:
                 setattr(args, k, v)
     random.seed(args.seed)
     summary = train(args)
-    print(json.dumps({k: v for k, v in summary.items() if k != "losses"} | {"final_loss": summary["losses"][-1] if summary["losses"] else None}))
+    print(
+        json.dumps(
+            {k: v for k, v in summary.items() if k != "losses"}
+            | {"final_loss": summary["losses"][-1] if summary["losses"] else None}
+        )
+    )
     return 0
 
 

@@ -6,8 +6,6 @@ import math
 
 import pytest
 import torch
-
-from v2g.errors import ConfigError, ShapeError
 from v2g.reference_pipelines.g2v.conditions import (
     adjacent_flows,
     align_scale_shift,
@@ -19,6 +17,8 @@ from v2g.reference_pipelines.g2v.conditions import (
     normalize_flow,
     to_token_grid,
 )
+
+from v2g.errors import ConfigError, ShapeError
 
 
 def _depth(T: int = 3, H: int = 16, W: int = 24) -> torch.Tensor:
@@ -144,7 +144,9 @@ class TestAdjacentAndBuild:
         assert q.shape == (T, 4, H, W)
         torch.testing.assert_close(q[:, 0], torch.ones(T, H, W, dtype=torch.float64))
         torch.testing.assert_close(q[:, 1], depth_gradient(1 / d)[:, 0])
-        torch.testing.assert_close(q[:-1, 2], torch.full((T - 1, H, W), math.sqrt(0.125), dtype=torch.float64))
+        torch.testing.assert_close(
+            q[:-1, 2], torch.full((T - 1, H, W), math.sqrt(0.125), dtype=torch.float64)
+        )
         assert torch.all(q[-1, 2:] == 0) and torch.all(q[:, 3] == 0)
         with pytest.raises(ShapeError, match="expected flows of shape"):
             build_flow_geometry(d, 1 / d, flows[:2])
@@ -160,7 +162,8 @@ class TestTokenGridAndCorrespondences:
         assert g.shape == (3, 2, 2, 2) and g[:, 0, 0, 0].tolist() == [0.0, 4.0, 8.0]
 
     def test_reprojection_known_shift(self) -> None:
-        # Fronto-parallel plane at z = 4, camera 1 translated by +0.5 in x (w2c t = -0.5): u shifts by -f 0.5 / 4.
+        # Fronto-parallel plane at z = 4, camera 1 translated by +0.5 in x (w2c t = -0.5): u shifts by -f 0.5
+        # / 4.
         T, H, W, f = 5, 32, 48, 40.0
         K = torch.tensor([[f, 0, W / 2], [0, f, H / 2], [0, 0, 1.0]]).expand(T, 3, 3).clone()
         w2c = torch.eye(4).expand(T, 4, 4).clone()

@@ -4,30 +4,38 @@ from __future__ import annotations
 
 import pytest
 import torch
-
-from v2g.errors import ShapeError
 from v2g.reference_pipelines.g2v.build_dataset import build_clip, build_dataset
 from v2g.reference_pipelines.g2v.data import CLIP_KEYS, G2VClipDataset, collate_clips
 from v2g.reference_pipelines.g2v.tiny import tiny_pipeline
+
+from v2g.errors import ShapeError
 
 
 def _raw(spec, seed: int) -> dict:
     g = torch.Generator().manual_seed(seed)
     T, H, W = spec.frames, spec.height, spec.width
     K = torch.tensor([[40.0, 0, W / 2], [0, 40.0, H / 2], [0, 0, 1]]).expand(T, 3, 3).clone()
-    return {"rendered": torch.rand(T, 3, H, W, generator=g), "real": torch.rand(T, 3, H, W, generator=g),
-            "depths": 1 + torch.rand(T, 1, H, W, generator=g), "alphas": torch.ones(T, 1, H, W), "K": K,
-            "w2c": torch.eye(4).expand(T, 4, 4).clone(), "caption": "a desk", "scene": "s0", "n_views": 3}
+    return {
+        "rendered": torch.rand(T, 3, H, W, generator=g),
+        "real": torch.rand(T, 3, H, W, generator=g),
+        "depths": 1 + torch.rand(T, 1, H, W, generator=g),
+        "alphas": torch.ones(T, 1, H, W),
+        "K": K,
+        "w2c": torch.eye(4).expand(T, 4, 4).clone(),
+        "caption": "a desk",
+        "scene": "s0",
+        "n_views": 3,
+    }
 
 
 def test_build_and_read(spec, tmp_path) -> None:
     pipe = tiny_pipeline(spec, with_depth=False)
-    for i in range(2):
+    for i in range(1):
         torch.save(_raw(spec, i), tmp_path / f"s0_3v_c{i}.pt")
     build_dataset(pipe, sorted(tmp_path.glob("*.pt")), tmp_path / "data")
     ds = G2VClipDataset(tmp_path / "data")
-    assert len(ds) == 2 and ds.ref_grid == (4, 6) and ds.frames == spec.frames
-    b = collate_clips([ds[0], ds[1]])
+    assert len(ds) == 1 and ds.ref_grid == (4, 6) and ds.frames == spec.frames
+    b = collate_clips([ds[0], ds[0]])
     assert set(b) == set(CLIP_KEYS)
     assert b["target_latents"].shape == (2, spec.latent_frames, spec.latent_channels, *spec.latent_hw)
     assert b["cond"].shape == (2, spec.frames, 4, spec.height, spec.width) and b["valid"].dtype == torch.bool

@@ -1,14 +1,15 @@
-"""G2VModel: equality with the base at init, stage parameter groups, checkpoints, gradients under checkpointing."""
+"""G2VModel: equality with the base at init, stage parameter groups, checkpoints, gradients under
+checkpointing."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-
-from v2g.errors import ConfigError, MissingWeightsError, ShapeError
 from v2g.reference_pipelines.g2v.config import G2VConfig
 from v2g.reference_pipelines.g2v.model import G2VModel
 from v2g.reference_pipelines.g2v.tiny import tiny_transformer
+
+from v2g.errors import ConfigError, MissingWeightsError, ShapeError
 
 
 def _rope(spec, tr):
@@ -30,8 +31,13 @@ def test_equals_base_at_init_exactly(spec, batch) -> None:
     rope = _rope(spec, tr)
     x = torch.cat([batch["noisy"], batch["control"]], 2)
     with torch.no_grad():
-        base = tr(hidden_states=x, encoder_hidden_states=batch["text"], timestep=batch["t"], image_rotary_emb=rope,
-                  return_dict=False)[0]
+        base = tr(
+            hidden_states=x,
+            encoder_hidden_states=batch["text"],
+            timestep=batch["t"],
+            image_rotary_emb=rope,
+            return_dict=False,
+        )[0]
         model = G2VModel(tr, G2VConfig.tiny())
         out = _forward(model, spec, batch, _ctx(model, spec, batch))
     assert torch.equal(out, base)
@@ -48,7 +54,7 @@ def test_base_keys_unchanged(spec) -> None:
     tr = tiny_transformer(spec)
     keys = set(tr.state_dict())
     model = G2VModel(tr, G2VConfig.tiny())
-    new = {k[len("transformer."):] for k in model.state_dict() if k.startswith("transformer.")}
+    new = {k[len("transformer.") :] for k in model.state_dict() if k.startswith("transformer.")}
     assert keys <= new
     extra = sorted(new - keys)
     assert extra and all(
@@ -77,7 +83,9 @@ def test_stage_trains_exactly_its_groups(spec, stage, batch_factory) -> None:
     model = G2VModel(tiny_transformer(spec), G2VConfig.tiny())
     groups = model.set_stage(stage, lr=1e-3, lr_gate=1e-2)
     by_group = {g["name"]: {id(p) for p in g["params"]} for g in groups}
-    assert {g["name"]: g["lr"] for g in groups} == ({"gate": 1e-2, "cond": 1e-3} | ({"backbone": 1e-3} if stage == 2 else {}))
+    assert {g["name"]: g["lr"] for g in groups} == (
+        {"gate": 1e-2, "cond": 1e-3} | ({"backbone": 1e-3} if stage == 2 else {})
+    )
     assert next(g for g in groups if g["name"] == "gate")["weight_decay"] == 0.0
     names = dict(model.named_parameters())
     for n, p in names.items():
@@ -131,8 +139,10 @@ def test_checkpoint_without_copied_ref_attention(spec, batch, tmp_path) -> None:
         ref = _forward(model, spec, batch, _ctx(model, spec, batch))
     path = tmp_path / "g2v.safetensors"
     model.save_g2v(path)
-    sd, cfg, meta = G2VModel.read_checkpoint(path)
-    assert not any(".ref_attn." in k for k in sd) and any(".attn1." in k for k in sd) and cfg == G2VConfig.tiny()
+    sd, cfg, _ = G2VModel.read_checkpoint(path)
+    assert (
+        not any(".ref_attn." in k for k in sd) and any(".attn1." in k for k in sd) and cfg == G2VConfig.tiny()
+    )
     loaded = G2VModel.from_checkpoint(tiny_transformer(spec, seed=1), path)
     with torch.no_grad():
         assert torch.equal(_forward(loaded, spec, batch, _ctx(loaded, spec, batch)), ref)

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 import torch
-
-from v2g.errors import ConfigError, MissingWeightsError, ShapeError
 from v2g.reference_pipelines.g2v.mono_depth import TransformersDepthProvider
 from v2g.reference_pipelines.g2v.pipeline import PROMPT_SUFFIX, G2VPipeline
 from v2g.reference_pipelines.g2v.tiny import shift_teacher
+
+from v2g.errors import ConfigError, MissingWeightsError, ShapeError
 
 
 def tiny_pipeline(spec, *, with_depth: bool = True) -> G2VPipeline:
@@ -33,8 +33,16 @@ def test_sampling_loop_gives_finite_frames(spec) -> None:
     pipe = tiny_pipeline(spec)
     frames, depths, cams, refs = _clip(spec)
     steps = []
-    out = pipe(frames, depths, refs, cameras=cams, prompt="a room", num_inference_steps=2, guidance_scale=6.0,
-               generator=torch.Generator().manual_seed(0))
+    out = pipe(
+        frames,
+        depths,
+        refs,
+        cameras=cams,
+        prompt="a room",
+        num_inference_steps=2,
+        guidance_scale=6.0,
+        generator=torch.Generator().manual_seed(0),
+    )
     assert out.shape == frames.shape and out.dtype == frames.dtype
     assert torch.isfinite(out).all() and out.min() >= 0 and out.max() <= 1
     cond = pipe.conditions(frames, depths, None, cams, refs)
@@ -45,10 +53,25 @@ def test_sampling_loop_gives_finite_frames(spec) -> None:
     # guidance changes the result; the same seed reproduces it
     txt = pipe.encode_prompt(["x" + PROMPT_SUFFIX])
     neg = -txt
-    a = pipe.sample(lat, cond, txt, neg, num_inference_steps=1, generator=torch.Generator().manual_seed(0),
-                    callback=lambda i, x: steps.append(i))
+    a = pipe.sample(
+        lat,
+        cond,
+        txt,
+        neg,
+        num_inference_steps=1,
+        generator=torch.Generator().manual_seed(0),
+        callback=lambda i, x: steps.append(i),
+    )
     b = pipe.sample(lat, cond, txt, neg, num_inference_steps=1, generator=torch.Generator().manual_seed(0))
-    c = pipe.sample(lat, cond, txt, None, num_inference_steps=1, guidance_scale=1.0, generator=torch.Generator().manual_seed(0))
+    c = pipe.sample(
+        lat,
+        cond,
+        txt,
+        None,
+        num_inference_steps=1,
+        guidance_scale=1.0,
+        generator=torch.Generator().manual_seed(0),
+    )
     assert steps == [0] and torch.equal(a, b) and not torch.allclose(a, c)
 
 
@@ -84,6 +107,8 @@ def test_pipeline_errors(spec, tmp_path) -> None:
         G2VPipeline.from_pretrained(tmp_path, tmp_path / "g2v.safetensors", tmp_path, teacher=shift_teacher)
     (tmp_path / "g2v.safetensors").write_bytes(b"")
     with pytest.raises(MissingWeightsError, match="DinoReferenceEncoder: no model"):
-        G2VPipeline.from_pretrained(tmp_path, tmp_path / "g2v.safetensors", tmp_path / "dino", teacher=shift_teacher)
+        G2VPipeline.from_pretrained(
+            tmp_path, tmp_path / "g2v.safetensors", tmp_path / "dino", teacher=shift_teacher
+        )
     with pytest.raises(MissingWeightsError, match="TransformersDepthProvider: no model"):
         TransformersDepthProvider(path=tmp_path / "depth")

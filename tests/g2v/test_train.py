@@ -10,17 +10,33 @@ from pathlib import Path
 
 import pytest
 import torch
-
-from v2g.errors import ConfigError, MissingWeightsError
 from v2g.reference_pipelines.g2v.config import G2VTrainConfig
 from v2g.reference_pipelines.g2v.data import G2VClipDataset, write_clip
 from v2g.reference_pipelines.g2v.model import G2VModel
 from v2g.reference_pipelines.g2v.train import _parser, make_tiny_dataset, train
 
+from v2g.errors import ConfigError, MissingWeightsError
+
 
 def _args(out: Path, data: Path, *extra: str):
-    a = ["--tiny", "--output-dir", str(out), "--data", str(data), "--stage1-steps", "2", "--stage2-steps", "2",
-         "--effective-batch", "2", "--checkpoint-every", "1", "--mixed-precision", "no", *extra]
+    a = [
+        "--tiny",
+        "--output-dir",
+        str(out),
+        "--data",
+        str(data),
+        "--stage1-steps",
+        "2",
+        "--stage2-steps",
+        "2",
+        "--effective-batch",
+        "2",
+        "--checkpoint-every",
+        "1",
+        "--mixed-precision",
+        "no",
+        *extra,
+    ]
     return _parser().parse_args(a)
 
 
@@ -48,7 +64,9 @@ def test_two_stages_checkpoints_and_resume(tmp_path) -> None:
 
 def test_train_errors(tmp_path) -> None:
     with pytest.raises(MissingWeightsError, match="no resumable checkpoint"):
-        train(_args(tmp_path / "r", make_tiny_dataset(tmp_path / "d", n_clips=2).parent, "--resume", "latest"))
+        train(
+            _args(tmp_path / "r", make_tiny_dataset(tmp_path / "d", n_clips=2).parent, "--resume", "latest")
+        )
     with pytest.raises(MissingWeightsError, match="no index.json"):
         G2VClipDataset(tmp_path / "empty")
     with pytest.raises(ConfigError, match="not a multiple"):
@@ -66,7 +84,14 @@ def test_train_errors(tmp_path) -> None:
 
 def test_recipe_numbers() -> None:
     c = G2VTrainConfig()
-    assert (c.stage1_steps, c.stage2_steps, c.lr, c.lr_gate, c.warmup_steps, c.effective_batch) == (2000, 8000, 2e-5, 1e-4, 10, 8)
+    assert (c.stage1_steps, c.stage2_steps, c.lr, c.lr_gate, c.warmup_steps, c.effective_batch) == (
+        2000,
+        8000,
+        2e-5,
+        1e-4,
+        10,
+        8,
+    )
     assert [c.lr_factor(s) for s in (0, 4, 9, 10, 5000)] == [0.1, 0.5, 1.0, 1.0, 1.0]
     assert c.accumulation_steps(2) == 4 and c.stage_of_step(1999) == 1 and c.stage_of_step(2000) == 2
 
@@ -77,10 +102,35 @@ def test_accelerate_launch_tiny(tmp_path) -> None:
         pytest.skip("the accelerate CLI is not installed beside this Python")
     env = dict(os.environ, OMP_NUM_THREADS="1")
     r = subprocess.run(
-        [str(exe), "launch", "--cpu", "--num_processes", "1", "--num_machines", "1", "--mixed_precision", "no",
-         "--dynamo_backend", "no", "-m", "v2g.reference_pipelines.g2v.train", "--tiny", "--output-dir", str(tmp_path / "run"),
-         "--stage1-steps", "1", "--stage2-steps", "1"],
-        capture_output=True, text=True, timeout=300, env=env,
+        [
+            str(exe),
+            "launch",
+            "--cpu",
+            "--num_processes",
+            "1",
+            "--num_machines",
+            "1",
+            "--mixed_precision",
+            "no",
+            "--dynamo_backend",
+            "no",
+            "-m",
+            "v2g.reference_pipelines.g2v.train",
+            "--tiny",
+            "--output-dir",
+            str(tmp_path / "run"),
+            "--stage1-steps",
+            "1",
+            "--stage2-steps",
+            "1",
+            "--mixed-precision",
+            "bf16",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+        check=False,
     )
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads(r.stdout.strip().splitlines()[-1])
@@ -89,7 +139,6 @@ def test_accelerate_launch_tiny(tmp_path) -> None:
 
 def test_shipped_launch_configs_parse() -> None:
     import yaml
-
     from v2g.reference_pipelines.g2v import configs
 
     root = Path(configs.__file__).parent
