@@ -41,3 +41,46 @@ def batch_factory():
 @pytest.fixture
 def batch(spec):
     return make_batch(spec)
+
+
+@pytest.fixture(scope="module")
+def tiny_folders(tmp_path_factory):
+    """Local folders laid out like CogVideoX-5B-I2V (transformer/ vae/ scheduler/ text_encoder/ tokenizer/), a DINOv2
+    folder and a G2V checkpoint, all tiny and random: the real loading code paths, offline."""
+    import transformers
+    from tokenizers import Tokenizer, models, pre_tokenizers
+
+    from v2g.reference_pipelines.g2v.config import G2VConfig
+    from v2g.reference_pipelines.g2v.model import G2VModel
+    from v2g.reference_pipelines.g2v.tiny import (
+        TinySpec,
+        tiny_dino,
+        tiny_scheduler,
+        tiny_transformer,
+        tiny_vae,
+    )
+
+    d = tmp_path_factory.mktemp("g2v_folders")
+    spec = TinySpec()
+    vocab = {"<pad>": 0, "</s>": 1, "<unk>": 2, "a": 3, "room": 4}
+    tk = Tokenizer(models.WordLevel(vocab, unk_token="<unk>"))
+    tk.pre_tokenizer = pre_tokenizers.Whitespace()
+    transformers.PreTrainedTokenizerFast(
+        tokenizer_object=tk, pad_token="<pad>", eos_token="</s>", unk_token="<unk>"
+    ).save_pretrained(d / "base" / "tokenizer")
+    torch.manual_seed(0)
+    t5 = transformers.T5Config(
+        vocab_size=8, d_model=spec.text_dim, d_kv=8, d_ff=32, num_layers=1, num_heads=2
+    )
+    transformers.T5EncoderModel(t5).save_pretrained(d / "base" / "text_encoder")
+    tiny_transformer(spec, seed=4).save_pretrained(d / "base" / "transformer")
+    tiny_vae(spec).save_pretrained(d / "base" / "vae")
+    tiny_scheduler().save_pretrained(d / "base" / "scheduler")
+    tiny_dino().save_pretrained(d / "dino")
+    model = G2VModel(tiny_transformer(spec, seed=4), G2VConfig.tiny())
+    with torch.no_grad():
+        for blk in model.transformer.transformer_blocks:
+            blk.flow_gamma.fill_(0.1)
+            blk.ref_gate.fill_(0.1)
+    model.save_g2v(d / "g2v.safetensors")
+    return d

@@ -49,6 +49,36 @@ def test_restore_any_size_through_the_protocol(spec) -> None:
     assert captions == [torch.Size([3, 64, 64])] and r.last_info["prompt"] == "a chair"
 
 
+def test_restorer_from_local_folders(tiny_folders) -> None:
+    """The whole loading path (CogVideoX folder, G2V checkpoint, DINOv2) through the CLI-style config."""
+    p = add_cli_args(argparse.ArgumentParser())
+    d = tiny_folders
+    ns = p.parse_args(
+        [
+            "--g2v-weights",
+            str(d / "g2v.safetensors"),
+            "--g2v-base",
+            str(d / "base"),
+            "--g2v-dino",
+            str(d / "dino"),
+            "--g2v-steps",
+            "1",
+            "--g2v-dtype",
+            "fp32",
+            "--g2v-prompt",
+            "a room",
+        ]
+    )
+    ns.device = "cpu"
+    r = G2VRestorer.from_cli_args(ns)
+    clip = _clip(T=5, H=32, W=48)
+    out = r.restore(clip)
+    assert out.shape == clip.frames.shape and torch.isfinite(out).all()
+    blk = r.pipeline.model.transformer.transformer_blocks[0]
+    assert torch.all(blk.flow_gamma == 0.1)  # the checkpoint was loaded
+    assert r.last_info["prompt"] == "a room"
+
+
 def test_config_from_cli_args_and_errors(tmp_path) -> None:
     p = add_cli_args(argparse.ArgumentParser())
     ns = p.parse_args(
