@@ -86,6 +86,21 @@ class TestNearestNeighbour:
         slow = torch.tensor([min(float((qi - rj).norm()) for rj in r) for qi in q], dtype=D64)
         assert torch.allclose(nearest_neighbor_distance(q, r, backend="torch", chunk=5), slow, atol=1e-10)
 
+    @pytest.mark.parametrize("radius, budget", [(0.3, 1 << 22), (0.05, 1 << 22), (2.0, 1 << 22), (0.4, 500)])
+    def test_grid_search_below_max_distance(self, radius, budget):
+        from v2g.eval.fscore import _grid_nearest
+
+        g = torch.Generator().manual_seed(2)
+        q = torch.rand(400, 3, generator=g, dtype=D64) * 2 - 0.5  # partly outside the reference's box
+        r = torch.rand(300, 3, generator=g, dtype=D64)
+        exact = nearest_neighbor_distance(q, r, backend="torch")
+        expected = torch.where(exact < radius, exact, torch.full_like(exact, math.inf))
+        fast = _grid_nearest(q, r, radius, budget=budget)
+        assert torch.equal(torch.isinf(fast), torch.isinf(expected))
+        assert torch.allclose(fast[torch.isfinite(fast)], expected[torch.isfinite(expected)], atol=1e-12)
+        public = nearest_neighbor_distance(q, r, max_distance=radius, backend="torch")
+        assert torch.equal(torch.isinf(public), torch.isinf(expected))
+
     def test_open3d_backend_agrees(self):
         _open3d_or_skip()
         g = torch.Generator().manual_seed(1)
@@ -96,6 +111,8 @@ class TestNearestNeighbour:
     def test_errors(self):
         with pytest.raises(ShapeError, match="reference cloud needs at least one point"):
             nearest_neighbor_distance(torch.zeros(2, 3), torch.zeros(0, 3))
+        with pytest.raises(ConfigError, match="max_distance must be > 0"):
+            nearest_neighbor_distance(torch.zeros(2, 3), torch.zeros(1, 3), max_distance=0.0)
         with pytest.raises(ConfigError, match="backend must be"):
             nearest_neighbor_distance(torch.zeros(2, 3), torch.zeros(1, 3), backend="kd")  # type: ignore[arg-type]
 

@@ -40,6 +40,8 @@ def test_ssim_matches_skimage_valid_mode():
             data_range=1.0,
         )
         assert ours[b].item() == pytest.approx(ref, abs=1e-6)
+    ours32 = ssim(torch.from_numpy(pred).float(), torch.from_numpy(gt).float())  # the float32 fast path
+    assert ours32.dtype == torch.float64 and torch.allclose(ours32, ours, atol=1e-5)
 
 
 def test_ssim_identical_and_same_padding():

@@ -57,6 +57,11 @@ def alex_files(tmp_path_factory):
     return _save_random_weights(tmp_path_factory.mktemp("lpips"), "alex")
 
 
+@pytest.fixture(scope="module")
+def vgg_files(tmp_path_factory):
+    return _save_random_weights(tmp_path_factory.mktemp("lpips_vgg"), "vgg")
+
+
 class TestAlexLPIPS:
     def test_matches_independent_reference(self, alex_files):
         bpath, lpath, sd, heads = alex_files
@@ -90,8 +95,8 @@ class TestAlexLPIPS:
         assert list(load_state_dict_file(path, "x")) == ["a"]
 
 
-def test_vgg_loads_and_runs(tmp_path):
-    bpath, lpath, sd, _ = _save_random_weights(tmp_path, "vgg")
+def test_vgg_loads_and_runs(vgg_files):
+    bpath, lpath, sd, _ = vgg_files
     model = load_lpips(bpath, lpath, net="vgg")
     assert torch.equal(model.features[28].weight, sd["28.weight"])
     x = torch.rand(1, 3, 32, 32)
@@ -105,8 +110,8 @@ class TestErrors:
         with pytest.raises(MissingWeightsError, match="LPIPS backbone weights not found"):
             load_lpips(tmp_path / "nope.pth", tmp_path / "nope2.pth")
 
-    def test_wrong_backbone(self, alex_files, tmp_path):
-        vgg_b, _, _, _ = _save_random_weights(tmp_path, "vgg")
+    def test_wrong_backbone(self, alex_files, vgg_files, tmp_path):
+        vgg_b = vgg_files[0]
         with pytest.raises(ConfigError, match="does not match torchvision's alex features"):
             load_lpips(vgg_b, alex_files[1], net="alex")
         junk = tmp_path / "junk.pth"
@@ -118,8 +123,8 @@ class TestErrors:
         with pytest.raises(ConfigError, match="does not hold a state dict"):
             load_lpips(notsd, alex_files[1])
 
-    def test_wrong_heads(self, alex_files, tmp_path):
-        _, vgg_l, _, _ = _save_random_weights(tmp_path, "vgg")
+    def test_wrong_heads(self, alex_files, vgg_files, tmp_path):
+        vgg_l = vgg_files[1]
         with pytest.raises(ConfigError, match="alex and vgg heads are not interchangeable"):
             load_lpips(alex_files[0], vgg_l, net="alex")
         bad = tmp_path / "bad_lin.pth"

@@ -67,7 +67,8 @@ def ssim(
             reflect padding (close to, not equal to, the zero-padded SSIM of the graphdeco 3DGS scripts).
 
     Returns:
-        ``(B,)`` float64 mean SSIM over channels and pixels.
+        ``(B,)`` float64 mean SSIM over channels and pixels (the map is computed in float32 unless the inputs
+        are float64).
 
     Raises:
         ShapeError: shapes differ, are not ``(B, 3, H, W)``, or the image is smaller than the window.
@@ -79,8 +80,11 @@ def ssim(
             expected=window_size,
             actual=tuple(pred.shape[-2:]),
         )
-    p, t = pred.detach().to(torch.float64), target.detach().to(torch.float64)
-    return kornia.metrics.ssim(p, t, window_size, max_val=1.0, padding=padding).mean(dim=(1, 2, 3))
+    # float32 unless the caller passed float64: 4x faster at 720 px, and SSIM differs by ~1e-7.
+    dt = torch.float64 if pred.dtype == torch.float64 else torch.float32
+    p, t = pred.detach().to(dt), target.detach().to(dt)
+    ssim_map = kornia.metrics.ssim(p, t, window_size, max_val=1.0, padding=padding)
+    return ssim_map.to(torch.float64).mean(dim=(1, 2, 3))
 
 
 def rendering_metrics(
