@@ -1,17 +1,20 @@
 """Pure-PyTorch tile rasterizer: front-to-back alpha compositing of projected Gaussians with gsplat's rules.
 
 The image is cut into square tiles of ``tile_size`` pixels. Every visible Gaussian is listed once per tile its
-ellipse of non-negligible alpha touches (an *entry*); entries are sorted by tile and, inside a tile, by camera depth
-(ties by input order, like gsplat's stable radix sort). Each entry is then evaluated densely on the tile's pixels,
-which turns the compositing into dense (entries, tile pixels) tensor operations: transmittance is a segmented
-cumulative sum of ``log(1 - alpha)`` down the entry axis (float64, so the global sum does not swamp one tile's
-terms), and the backward pass is written by hand (:class:`_Composite`), recomputing the per-pixel quantities chunk by
-chunk instead of storing them, so memory stays bounded by ``chunk_elems``.
+ellipse of non-negligible alpha (``alpha >= 1/255``) touches (an *entry*); entries are sorted by tile and, inside a
+tile, by camera depth (ties by input order, like gsplat's stable radix sort). Tiles with lists of similar length are
+then batched, their lists padded to the longest, and every entry is evaluated densely on its tile's pixels: the
+exponent is one batched GEMM against the monomials of the pixel offsets, the transmittance a cumulative sum of
+``log(1 - alpha)`` along each list, and the colour sum a batched GEMM of weights and features. The backward pass is
+written by hand (:class:`_Composite`) from the stored alphas and transmittances (8 bytes per evaluated pair in
+float32), with the suffix sums ``sum_{j > k} w_j (g . f_j)`` as reversed cumulative sums. Chunks of at most
+``chunk_elems`` evaluated pairs bound the temporaries.
 
 Rules (gsplat ``rasterize_to_pixels``, "classic" mode):
     - pixel (i, j) is sampled at its centre (j + 0.5, i + 0.5);
     - ``sigma = 0.5 (a dx^2 + c dy^2) + b dx dy`` with the conic (a, b, c); ``alpha = min(0.999, o exp(-sigma))``;
-    - a pair with ``sigma < 0`` or ``alpha < 1/255`` is skipped;
+    - a pair with ``alpha < 1/255`` is skipped (gsplat also skips ``sigma < 0``, which a positive-definite conic
+      cannot give; our polynomial evaluation clamps the rounding error at 0 instead);
     - a pixel stops before the Gaussian that would bring its transmittance to ``<= 1e-4`` (exclusive);
     - gradients treat the skip and stop decisions, and the 0.999 clamp, as constants (zero gradient where clamped).
 """
@@ -19,7 +22,6 @@ Rules (gsplat ``rasterize_to_pixels``, "classic" mode):
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 
 import torch
@@ -125,16 +127,18 @@ def build_tile_entries(
 
     vid = segment_ids(counts)
     starts = torch.cumsum(counts, 0) - counts
-    k = torch.arange(vid.shape[0], device=device) - starts[vid]
-    nxv = nx[vid]
-    tx = tx0[vid] + k % nxv
-    ty = ty0[vid] + torch.div(k, nxv, rounding_mode="floor")
+    # One row gather per entry of everything it needs (integers are exact in float64).
+    table = torch.stack([m[:, 0], m[:, 1], a, b, c, q_max, tx0.double(), ty0.double(), nx.double(), starts.double()])
+    mx, my, av, bv, cv, qv, tx0v, ty0v, nxv, stv = table.index_select(1, vid).unbind(0)
+    k = torch.arange(vid.shape[0], device=device, dtype=torch.float64) - stv
+    k_row = torch.div(k, nxv, rounding_mode="floor")
+    tx = tx0v + (k - k_row * nxv)
+    ty = ty0v + k_row
 
     # Drop entries whose tile (its rectangle of pixel centres) misses the ellipse q <= q_max: the minimum of the
     # convex quadratic over the rectangle is 0 inside it, otherwise on one of its four edges.
-    av, bv, cv, qv = a[vid], b[vid], c[vid], q_max[vid]
-    dx0 = tx * t + 0.5 - m[vid, 0]
-    dy0 = ty * t + 0.5 - m[vid, 1]
+    dx0 = tx * t + 0.5 - mx
+    dy0 = ty * t + 0.5 - my
     dx1, dy1 = dx0 + (t - 1), dy0 + (t - 1)
 
     def quad(dx: Tensor, dy: Tensor) -> Tensor:
@@ -150,9 +154,8 @@ def build_tile_entries(
     )
     inside = (dx0 <= 0) & (dx1 >= 0) & (dy0 <= 0) & (dy1 >= 0)
     keep = inside | (q_min <= qv)
-    vid, tx, ty = vid[keep], tx[keep], ty[keep]
-
-    tile = cams[vid] * (n_tx * n_ty) + ty * n_tx + tx
+    vid = vid[keep]
+    tile = cams[vid] * (n_tx * n_ty) + (ty[keep] * n_tx + tx[keep]).long()
     key = tile.to(torch.int32) if tile.numel() == 0 or int(tile.max()) < 2**31 - 1 else tile
     order = torch.sort(key, stable=True).indices  # stable: keeps the (camera, depth) order inside a tile
     tile, vid = tile[order], vid[order]
@@ -162,20 +165,33 @@ def build_tile_entries(
     return TileEntries(vid, tile, seg_tiles, seg_starts, t, n_tx, n_ty, n_box_pairs)
 
 
-def _chunks(entries: TileEntries, chunk_elems: int) -> list[tuple[int, int]]:
-    """Segment ranges [s0, s1) whose entries times tile pixels stay near ``chunk_elems`` (whole segments)."""
-    per = max(1, chunk_elems // (entries.tile_size**2))
-    starts = entries.seg_starts
-    n_seg = starts.shape[0] - 1
-    out: list[tuple[int, int]] = []
-    s0 = 0
-    while s0 < n_seg:
-        target = torch.tensor([int(starts[s0]) + per], dtype=starts.dtype, device=starts.device)
-        s1 = int(torch.searchsorted(starts, target, right=True)[0]) - 1
-        s1 = min(max(s1, s0 + 1), n_seg)
-        out.append((s0, s1))
-        s0 = s1
-    return out
+def _plan_chunks(entries: TileEntries, chunk_elems: int) -> list[Tensor]:
+    """Group the segments (tiles) into chunks of similar list length, each padded to its longest list.
+
+    Segments are taken in order of their entry count; a chunk grows while its padded size (segments x longest list
+    x tile pixels) stays within ``chunk_elems`` and its lists stay within 25 % (or 8 entries) of its shortest, which
+    bounds the padding waste. A single segment larger than the budget forms its own chunk.
+
+    Returns:
+        One (S_c,) int64 tensor of segment indices per chunk.
+    """
+    counts = entries.seg_starts[1:] - entries.seg_starts[:-1]
+    order = torch.sort(counts, stable=True).indices
+    sorted_counts = counts[order].tolist()
+    t2 = entries.tile_size**2
+    chunks: list[Tensor] = []
+    i, n = 0, len(sorted_counts)
+    while i < n:
+        lo = sorted_counts[i]
+        j = i + 1
+        while j < n:
+            c = sorted_counts[j]
+            if (j - i + 1) * c * t2 > chunk_elems or c > max(1.25 * lo, lo + 8):
+                break
+            j += 1
+        chunks.append(order[i:j])
+        i = j
+    return chunks
 
 
 def _offset_basis(t: int, dtype: torch.dtype, device: torch.device) -> Tensor:
@@ -187,108 +203,68 @@ def _offset_basis(t: int, dtype: torch.dtype, device: torch.device) -> Tensor:
 
 @dataclass
 class _ChunkState:
-    """What the backward pass needs from one chunk of segments (tensors are (t*t, E) slot-major unless noted)."""
+    """One chunk of S_c tiles, each with its depth-sorted list padded to L entries (tensors (S_c, t*t, L) unless
+    noted). Padding entries have opacity 0, hence alpha 0, and contribute nothing in either pass."""
 
-    s0: int
-    s1: int
-    e0: int
-    e1: int
-    a: Tensor  # alpha of included pairs, 0 for skipped or stopped ones
+    tiles: Tensor  # (S_c,) global tile ids
+    gauss: Tensor  # (S_c, L) visible-Gaussian index of each list entry (0 for padding)
+    mask: Tensor  # (S_c, L) real entries
+    a: Tensor  # alpha of composited pairs; 0 for skipped, stopped or padding ones
     T: Tensor  # transmittance in front of each pair
-    bx: Tensor  # (E,) tile-centre x minus Gaussian centre x, px
-    by: Tensor  # (E,)
-    seg_local: Tensor  # (E,) segment of each entry, 0..S-1
-    seg_last: Tensor  # (S,) local index of each segment's last entry
-    counts: Tensor  # (S,) entries per segment
-    feat_t: Tensor  # (E, S*D) sparse CSR: row e holds feats[e] at columns seg(e)*D + d
-
-
-def _csr(crow: Tensor, cols: Tensor, vals: Tensor, shape: tuple[int, int]) -> Tensor:
-    """A CSR tensor, without torch's one-time "beta state" warning (the products used here are stable)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        return torch.sparse_csr_tensor(crow, cols, vals, shape)
-
-
-def _seg_feature_matrices(seg_local: Tensor, starts: Tensor, counts: Tensor, f: Tensor) -> tuple[Tensor, Tensor]:
-    """Sparse (S*D, E) matrix ``M[s*D + d, e] = f[e, d]`` for entries e of segment s, and its transpose, both CSR."""
-    n_e, d = f.shape
-    n_s = counts.shape[0]
-    dev = f.device
-    e_idx = torch.arange(n_e, device=dev)
-    d_idx = torch.arange(d, device=dev)
-    # Row (s, d) of M holds the entries of segment s in order: position start_s * D + d * n_s + (e - start_s).
-    st = starts[seg_local]
-    pos = (st * d)[:, None] + d_idx[None, :] * counts[seg_local][:, None] + (e_idx - st)[:, None]
-    pos = pos.reshape(-1)
-    cols = torch.empty(n_e * d, dtype=torch.int64, device=dev)
-    vals = torch.empty(n_e * d, dtype=f.dtype, device=dev)
-    cols[pos] = e_idx.repeat_interleave(d)
-    vals[pos] = f.reshape(-1)
-    crow = torch.zeros(n_s * d + 1, dtype=torch.int64, device=dev)
-    crow[1:] = torch.cumsum(counts[:, None].expand(n_s, d).reshape(-1), 0)
-    m = _csr(crow, cols, vals, (n_s * d, n_e))
-    crow_t = torch.arange(0, n_e * d + 1, d, device=dev)
-    cols_t = (seg_local[:, None] * d + d_idx[None, :]).reshape(-1)
-    m_t = _csr(crow_t, cols_t, f.reshape(-1), (n_e, n_s * d))
-    return m, m_t
+    bx: Tensor  # (S_c, 1, L) tile-centre x minus Gaussian centre x, px
+    by: Tensor  # (S_c, 1, L)
 
 
 def _forward_chunk(
-    entries: TileEntries, s0: int, s1: int, params: Tensor, feats: Tensor, width: int, height: int, basis: Tensor
+    entries: TileEntries, segs: Tensor, params: Tensor, feats: Tensor, width: int, height: int, basis: Tensor
 ) -> tuple[Tensor, _ChunkState]:
-    """Composite one chunk; returns (S, D, t*t) per-tile sums of ``w f`` and the state for the backward pass."""
+    """Composite one chunk; returns the (S_c, D, t*t) per-tile sums of ``w f`` and the state for the backward."""
     t = entries.tile_size
     dev, dtype = params.device, params.dtype
-    e0, e1 = int(entries.seg_starts[s0]), int(entries.seg_starts[s1])
-    starts = entries.seg_starts[s0 : s1 + 1] - e0
-    counts = starts[1:] - starts[:-1]
-    seg_local = segment_ids(counts)
-    gauss = entries.gauss[e0:e1]
-    tile = entries.tile[e0:e1]
-    in_cam = tile % (entries.n_tx * entries.n_ty)
+    starts = entries.seg_starts[segs]
+    counts = entries.seg_starts[segs + 1] - starts
+    n_list = int(counts.max())
+    lane = torch.arange(n_list, device=dev)
+    mask = lane[None, :] < counts[:, None]  # (S_c, L)
+    idx = torch.where(mask, starts[:, None] + lane[None, :], torch.zeros_like(mask, dtype=torch.int64))
+    gauss = entries.gauss[idx]
+    tiles = entries.seg_tiles[segs]
+    in_cam = tiles % (entries.n_tx * entries.n_ty)
     tx, ty = in_cam % entries.n_tx, torch.div(in_cam, entries.n_tx, rounding_mode="floor")
-    p = params[gauss]  # (E, 6): mx, my, a, b, c, o
-    half = 0.5 * t  # tile centre offset: pixel centres at tx*t + 0.5 .. tx*t + t - 0.5
-    bx = (tx * t).to(dtype) + half - p[:, 0]
-    by = (ty * t).to(dtype) + half - p[:, 1]
-    ca, cb, cc, op = p[:, 2], p[:, 3], p[:, 4], p[:, 5]
-    # sigma(u, v) = 0.5 a (bx+u)^2 + b (bx+u)(by+v) + 0.5 c (by+v)^2 as a polynomial in the slot offsets: one GEMM.
+    p = params[gauss]  # (S_c, L, 6): mx, my, a, b, c, o
+    half = 0.5 * t  # tile centre: pixel centres run from tx*t + 0.5 to tx*t + t - 0.5
+    bx = ((tx * t).to(dtype) + half)[:, None] - p[..., 0]  # (S_c, L)
+    by = ((ty * t).to(dtype) + half)[:, None] - p[..., 1]
+    ca, cb, cc = p[..., 2], p[..., 3], p[..., 4]
+    op = p[..., 5] * mask
+    # sigma(u, v) = 0.5 a (bx+u)^2 + b (bx+u)(by+v) + 0.5 c (by+v)^2 as a polynomial in the slot offsets: one
+    # batched GEMM. The conic is positive definite for visible Gaussians, so sigma >= 0; the expansion can round an
+    # exact 0 (a centre on a pixel centre) to -1e-17, which gsplat's "skip sigma < 0" rule must not drop: clamp.
     coef = torch.stack(
-        [
-            0.5 * ca * bx * bx + cb * bx * by + 0.5 * cc * by * by,
-            ca * bx + cb * by,
-            cb * bx + cc * by,
-            0.5 * ca,
-            cb,
-            0.5 * cc,
-        ],
-        dim=0,
-    )  # (6, E)
-    # The conic is positive definite for visible Gaussians, so sigma >= 0; the expansion can round an exact 0 (a
-    # centre on a pixel centre) to -1e-17, which gsplat's "skip sigma < 0" rule must not drop: clamp instead.
-    sigma = (basis @ coef).clamp_min(0.0)  # (t*t, E)
-    raw = op[None, :] * torch.exp(-sigma)
+        [0.5 * ca * bx * bx + cb * bx * by + 0.5 * cc * by * by, ca * bx + cb * by, cb * bx + cc * by,
+         0.5 * ca, cb, 0.5 * cc],
+        dim=1,
+    )  # (S_c, 6, L)  # fmt: skip
+    sigma = torch.matmul(basis, coef).clamp_min_(0.0)  # (S_c, t*t, L)
+    raw = torch.exp(sigma.neg_()).mul_(op[:, None, :])
     valid = raw >= ALPHA_THRESHOLD
     if width % t or height % t:  # pixels of the padded border tiles do not exist
-        col = (tx * t)[None, :] + (basis[:, 1] + 0.5 * (t - 1)).round().long()[:, None]
-        row = (ty * t)[None, :] + (basis[:, 2] + 0.5 * (t - 1)).round().long()[:, None]
-        valid &= (col < width) & (row < height)
-    a = torch.where(valid, raw.clamp_max(MAX_ALPHA), torch.zeros_like(raw))
-    log1m = torch.log1p(-a).double()
-    cs = torch.cumsum(log1m, dim=1)
-    excl = cs - log1m
-    base = excl[:, starts[:-1]]  # (t*t, S) log transmittance accumulated before each segment
-    log_t = excl - base.index_select(1, seg_local)
-    included = valid & (log_t + log1m > _LOG_T_MIN)
-    a = torch.where(included, a, torch.zeros_like(a))
-    T = torch.exp(log_t).to(dtype)
+        col = (tx * t)[:, None] + (basis[:, 1] + 0.5 * (t - 1)).round().long()[None, :]
+        row = (ty * t)[:, None] + (basis[:, 2] + 0.5 * (t - 1)).round().long()[None, :]
+        valid &= ((col < width) & (row < height))[:, :, None]
+    a = raw.clamp_max_(MAX_ALPHA).mul_(valid)
+    log1m = torch.log1p(-a)
+    # Transmittance: a prefix sum of log(1 - alpha) down each pixel's list (lists are rows, so nothing leaks across
+    # tiles and the working dtype suffices).
+    log_next = torch.cumsum(log1m, dim=-1)  # log T after each pair
+    # gsplat stops a pixel before the pair that would bring T to <= 1e-4; T only falls, so this cuts a suffix.
+    a.mul_(log_next > _LOG_T_MIN)
+    T = torch.exp(log_next.sub_(log1m))  # T in front of each pair
     w = a * T
-    f = feats[gauss]
-    m, m_t = _seg_feature_matrices(seg_local, starts[:-1], counts, f)
-    acc = (m @ w.t().contiguous()).reshape(s1 - s0, f.shape[1], t * t)  # (S, D, t*t)
-    state = _ChunkState(s0, s1, e0, e1, a, T, bx, by, seg_local, starts[1:] - 1, counts, m_t)
-    return acc, state
+    f = feats[gauss]  # (S_c, L, D)
+    acc = torch.matmul(w, f)  # (S_c, t*t, D)
+    state = _ChunkState(tiles, gauss, mask, a, T, bx[:, None, :], by[:, None, :])
+    return acc.transpose(1, 2), state
 
 
 class _Composite(torch.autograd.Function):
@@ -311,67 +287,53 @@ class _Composite(torch.autograd.Function):
         basis = _offset_basis(entries.tile_size, params.dtype, params.device)
         buf = torch.zeros(n_cams * n_tiles, d, t2, dtype=feats.dtype, device=feats.device)
         states = []
-        for s0, s1 in _chunks(entries, chunk_elems):
-            acc, state = _forward_chunk(entries, s0, s1, params, feats, width, height, basis)
-            buf[entries.seg_tiles[s0:s1]] = acc
+        for segs in _plan_chunks(entries, chunk_elems):
+            acc, state = _forward_chunk(entries, segs, params, feats, width, height, basis)
+            buf[state.tiles] = acc
             states.append(state)
         ctx.save_for_backward(params, feats, basis)
-        ctx.entries, ctx.states, ctx.n_cams = entries, states, n_cams
+        ctx.entries, ctx.states = entries, states
         return _tiles_to_image(buf, n_cams, entries, width, height)  # (C, D, H, W)
 
     @staticmethod
     def backward(ctx, grad_img: Tensor):  # type: ignore[override]
         params, feats, basis = ctx.saved_tensors
         entries: TileEntries = ctx.entries
-        d = feats.shape[1]
-        t2 = entries.tile_size**2
         gbuf = _image_to_tiles(grad_img.to(feats.dtype), entries)  # (C * n_tiles, D, t*t)
-        grad_params = torch.zeros_like(params)
-        grad_feats = torch.zeros_like(feats)
+        # One spare row collects the (zero) gradients of padding entries, which all point at index 0 otherwise.
+        grad_params = torch.zeros(params.shape[0] + 1, params.shape[1], dtype=params.dtype, device=params.device)
+        grad_feats = torch.zeros(feats.shape[0] + 1, feats.shape[1], dtype=feats.dtype, device=feats.device)
+        spare = params.shape[0]
         for st in ctx.states:
-            g = gbuf[entries.seg_tiles[st.s0 : st.s1]].reshape(-1, t2)  # (S*D, t*t)
-            h = (st.feat_t @ g).t()  # (t*t, E): dL/d(out) . f for every pair
+            g = gbuf[st.tiles].transpose(1, 2)  # (S_c, t*t, D)
+            f = feats[st.gauss]  # (S_c, L, D)
+            h = torch.matmul(g, f.transpose(1, 2))  # (S_c, t*t, L): dL/d(out) . f for every pair
             w = st.a * st.T
-            # Suffix sums S_k = sum_{j > k} w_j h_j down each pixel's list (float64 for the global cumsum).
-            cs = torch.cumsum((w * h).double(), dim=1)
-            suffix = (cs[:, st.seg_last].index_select(1, st.seg_local) - cs).to(h.dtype)
-            # d out / d a_k = T_k f_k - (sum_{j > k} w_j f_j) / (1 - a_k); zero where skipped, stopped or clamped.
+            wh = w * h
+            # Suffix sums S_k = sum_{j > k} w_j h_j down each pixel's list.
+            suffix = wh.sum(-1, keepdim=True) - torch.cumsum(wh, dim=-1)
+            # d out / d a_k = T_k f_k - (sum_{j > k} w_j f_j) / (1 - a_k); a_k = 0 where skipped or stopped.
             dl_da = st.T * h - suffix / (1.0 - st.a)
-            live = (st.a > 0) & (st.a < MAX_ALPHA)
-            dl_dsig = torch.where(live, -st.a * dl_da, torch.zeros_like(dl_da))
-            dl_do = torch.where(live, st.a * dl_da, torch.zeros_like(dl_da)).sum(0)
-            mom = basis.t() @ dl_dsig  # (6, E): sums of dl_dsig * [1, u, v, u^2, u v, v^2]
-            s0_, su, sv, suu, suv, svv = mom.unbind(0)
-            bx, by = st.bx, st.by
-            sx, sy = bx * s0_ + su, by * s0_ + sv  # sum dl_dsig * dx, sum dl_dsig * dy (dx = bx + u)
+            # a = o exp(-sigma): d a / d sigma = -a and d a / d o = a / o, both 0 where a is clamped at 0.999.
+            ad = (st.a * dl_da).masked_fill_(st.a >= MAX_ALPHA, 0.0)
+            dl_do = ad.sum(1)  # (S_c, L), still to divide by o
+            mom = -torch.matmul(basis.t(), ad)  # (S_c, 6, L): sums of dL/dsigma * [1, u, v, u^2, u v, v^2]
+            s0_, su, sv, suu, suv, svv = mom.unbind(1)
+            bx, by = st.bx[:, 0], st.by[:, 0]
+            sx, sy = bx * s0_ + su, by * s0_ + sv  # sum dL/dsigma * dx, sum dL/dsigma * dy (dx = bx + u)
             sxx = bx * bx * s0_ + 2 * bx * su + suu
             syy = by * by * s0_ + 2 * by * sv + svv
             sxy = bx * by * s0_ + bx * sv + by * su + suv
-            p = params[entries.gauss[st.e0 : st.e1]]
-            ca, cb, cc, op = p[:, 2], p[:, 3], p[:, 4], p[:, 5]
+            p = params[st.gauss]
+            ca, cb, cc = p[..., 2], p[..., 3], p[..., 4]
+            op = torch.where(st.mask, p[..., 5], torch.ones_like(p[..., 5]))
             gp = torch.stack(
-                [
-                    -(ca * sx + cb * sy),  # d sigma / d mx = -(a dx + b dy)
-                    -(cb * sx + cc * sy),
-                    0.5 * sxx,
-                    sxy,
-                    0.5 * syy,
-                    dl_do / op,  # d a / d o = a / o where unclamped
-                ],
-                dim=1,
-            )
-            grad_params.index_add_(0, entries.gauss[st.e0 : st.e1], gp)
-            # dL/df[e, d] = sum over the tile's pixels of w * g[seg(e), d]: a sampled dense-dense product.
-            pattern = st.feat_t
-            zeros = torch.zeros_like(pattern.values())
-            gf = torch.sparse.sampled_addmm(
-                _csr(pattern.crow_indices(), pattern.col_indices(), zeros, pattern.shape),
-                w.t().contiguous(),
-                g.t().contiguous(),
-                beta=0.0,
-            )
-            grad_feats.index_add_(0, entries.gauss[st.e0 : st.e1], gf.values().reshape(-1, d))
-        return grad_params, grad_feats, None, None, None, None, None
+                [-(ca * sx + cb * sy), -(cb * sx + cc * sy), 0.5 * sxx, sxy, 0.5 * syy, dl_do / op], dim=-1
+            )  # (S_c, L, 6); d sigma / d mx = -(a dx + b dy), d sigma / d my = -(b dx + c dy)
+            target = torch.where(st.mask, st.gauss, torch.full_like(st.gauss, spare)).reshape(-1)
+            grad_params.index_add_(0, target, gp.reshape(-1, 6))
+            grad_feats.index_add_(0, target, torch.matmul(w.transpose(1, 2), g).reshape(-1, feats.shape[1]))
+        return grad_params[:-1], grad_feats[:-1], None, None, None, None, None
 
 
 def _tiles_to_image(buf: Tensor, n_cams: int, entries: TileEntries, width: int, height: int) -> Tensor:
