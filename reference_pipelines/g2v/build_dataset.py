@@ -11,7 +11,8 @@ Input: a folder of raw clip files ``<raw>/*.pt``, each a dict saved with ``torch
     scene, n_views  str, int        (optional labels)
 
 The reference pipeline produces these by reconstructing each DL3DV scene at 3/6/9 views (7,000 iterations)
-and rendering two non-overlapping 49-frame clips along the real camera path. This script turns each into the
+and rendering two non-overlapping 49-frame clips along the real camera path
+(:func:`raw_clips_from_reconstruction`; save each with ``torch.save``). This script turns each into the
 precomputed tensors of :mod:`.data` with the frozen models (VAE, DINOv2, monocular depth, flow teacher, T5).
 
 Usage::
@@ -29,13 +30,79 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from v2g.errors import MissingWeightsError, ShapeError
+from v2g.errors import ConfigError, MissingWeightsError, ShapeError
 
 from .conditions import latent_frame_indices
 from .data import write_clip, write_index
 from .pipeline import PROMPT_SUFFIX, G2VPipeline
 
-__all__ = ["build_clip", "build_dataset", "main"]
+__all__ = ["build_clip", "build_dataset", "clip_windows", "main", "raw_clips_from_reconstruction"]
+
+
+def clip_windows(num_images: int, num_frames: int = 49, num_clips: int = 2) -> list[list[int]]:
+    """Non-overlapping windows of ``num_frames`` image indices along an ordered capture (DL3DV's video order).
+
+    The capture is cut into ``num_clips`` equal spans; each window starts at its span's start and takes every
+    ``stride``-th image, with the largest stride that fits (dense videos are subsampled, as in GSFixer).
+
+    Raises:
+        ConfigError: fewer than ``num_clips * num_frames`` images.
+    """
+    span = num_images // max(num_clips, 1)
+    if num_clips < 1 or span < num_frames:
+        raise ConfigError(
+            f"clip_windows: {num_images} images cannot hold {num_clips} non-overlapping clips of {num_frames} "
+            "frames; use fewer clips or frames."
+        )
+    stride = max(1, (span - 1) // (num_frames - 1)) if num_frames > 1 else 1
+    return [[k * span + stride * t for t in range(num_frames)] for k in range(num_clips)]
+
+
+@torch.no_grad()
+def raw_clips_from_reconstruction(
+    trainer: Any, scene: Any, *, n_views: int, num_frames: int = 49, num_clips: int = 2, scene_name: str = ""
+) -> list[dict[str, Any]]:
+    """Raw clip pairs from a sparse-view reconstruction: renders along the real capture path + the real
+    frames.
+
+    Args:
+        trainer: the pipeline's ``SceneTrainer`` after optimising from ``n_views`` views (paper: 7,000
+            iterations at 3, 6 or 9 views); only ``trainer.render(K, w2c, width, height)`` is used, returning
+            ``.rgb``, ``.depth``, ``.alpha`` (C, ., H, W).
+        scene: the ``SceneData`` (``K``, ``w2c``, ``height``, ``width``, ``image(i)``), images in capture
+            order.
+        n_views: the number of training views (a label).
+        num_frames: T per clip (49).
+        num_clips: clips per scene (2, non-overlapping).
+
+    Returns:
+        Raw clip dicts in the format :func:`build_clip` reads.
+    """
+    out = []
+    for k, idx in enumerate(clip_windows(len(scene.K), num_frames, num_clips)):
+        K, w2c = scene.K[idx], scene.w2c[idx]
+        rgb, depth, alpha = [], [], []
+        for i in range(0, len(idx), 7):
+            r = trainer.render(K[i : i + 7], w2c[i : i + 7], scene.width, scene.height)
+            rgb.append(r.rgb.clamp(0, 1).cpu())
+            depth.append(r.depth.cpu())
+            alpha.append(r.alpha.cpu())
+        real = torch.stack([scene.image(i) for i in idx])
+        out.append(
+            {
+                "rendered": torch.cat(rgb),
+                "real": real,
+                "depths": torch.cat(depth),
+                "alphas": torch.cat(alpha),
+                "K": K.clone(),
+                "w2c": w2c.clone(),
+                "scene": scene_name,
+                "n_views": int(n_views),
+                "clip_index": k,
+                "frame_indices": idx,
+            }
+        )
+    return out
 
 
 @torch.no_grad()

@@ -6,10 +6,10 @@ A dataset is a folder::
                         "clips": [{"id", "file", "scene", "n_views", "caption"}, ...]}
     <root>/clips/<id>.safetensors  one clip: the tensors below (+ metadata "caption", "scene", "n_views")
 
-Per-clip tensors (precomputed with frozen models, so training touches only the transformer and the G2V modules):
+Per-clip tensors (precomputed with frozen models; training touches only the transformer and the G2V modules):
 
     target_latents   (F, C, h, w)       VAE latent (x scaling factor, ``.mode()``) of the real clip
-    control_latents  (F, C, h, w)       latent of the rendered clip, frames 0 and T-1 replaced by the real ones
+    control_latents  (F, C, h, w)       latent of the rendered clip, frames 0 and T-1 set to the real ones
     cond             (T, 4, H, W) f16   Q^F = [M^D, G^D, F_x, F_y] of the rendered clip
     dino             (2, M, C_dino)     DINOv2 patch tokens of the real endpoints
     coords           (2, F, gh, gw, 2)  endpoint correspondences (normalised)

@@ -37,6 +37,8 @@ __all__ = [
     "add_cli_args",
     "default_teacher",
     "load_components",
+    "make_g2v_restorer",
+    "register_g2v_restorer",
 ]
 
 _DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16, "fp32": torch.float32}
@@ -358,3 +360,25 @@ class G2VRestorer:
         )
         self.last_info = {"model_size": (Tm, Hm, Wm), "references_used": used, "prompt": prompt or ""}
         return res.clamp(0, 1).to(dev, clip.frames.dtype)
+
+
+def make_g2v_restorer(**options: Any) -> G2VRestorer:
+    """Registry factory: ``make_g2v_restorer(weights=..., base=..., dino=..., ...)`` with
+    :class:`G2VRestorerConfig` field names (also usable as ``--restorer
+    v2g.reference_pipelines.g2v.restorer:make_g2v_restorer``).
+
+    Raises:
+        ConfigError: an option is not a config field.
+    """
+    known = {f.name for f in fields(G2VRestorerConfig)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ConfigError(f"make_g2v_restorer: unknown options {unknown}; known: {sorted(known)}.")
+    return G2VRestorer(G2VRestorerConfig(**options))
+
+
+def register_g2v_restorer() -> None:
+    """Register ``make_g2v_restorer`` as ``"g2v"`` in the pipeline's restorer registry (idempotent)."""
+    from ..restorers.registry import register_restorer
+
+    register_restorer("g2v", make_g2v_restorer, replace=True)

@@ -1,11 +1,11 @@
 """Two-stage G2V fine-tuning on accelerate (appendix A).
 
 Stage 1 (2,000 optimiser steps): FlowEncoder, DINOv2 projector, multi-scale flow projectors, depth-gradient
-gates and fusion parameters; VAE and transformer frozen. Stage 2 (8,000 steps): also every block's self-attention and
-cross-normalisation. v-prediction MSE, AdamW (lr 2e-5; 1e-4 for scaling/gating parameters, no decay), 10
-warm-up steps then constant (the warm-up restarts with stage 2's fresh optimiser), BF16 autocast with FP32
-trainable weights (frozen weights kept in BF16), effective batch 8 by accumulation, gradient checkpointing,
-accelerate checkpoints + resume.
+gates and fusion parameters; VAE and transformer frozen. Stage 2 (8,000 steps): also every block's
+self-attention and cross-normalisation. v-prediction MSE, AdamW (lr 2e-5; 1e-4 for scaling/gating parameters,
+no decay), 10 warm-up steps then constant (the warm-up restarts with stage 2's fresh optimiser), BF16 autocast
+with FP32 trainable weights (frozen weights kept in BF16), effective batch 8 by accumulation, gradient
+checkpointing, accelerate checkpoints + resume.
 
 Launch (the engine is accelerate's; configs ship in ``v2g/reference_pipelines/g2v/configs/``)::
 

@@ -45,11 +45,11 @@ def batch(spec):
 
 @pytest.fixture(scope="module")
 def tiny_folders(tmp_path_factory):
-    """Local folders laid out like CogVideoX-5B-I2V (transformer/ vae/ scheduler/ text_encoder/ tokenizer/), a DINOv2
+    """Local folders laid out like CogVideoX-5B-I2V (transformer/ vae/ scheduler/ text_encoder/ tokenizer/), a
+    DINOv2
     folder and a G2V checkpoint, all tiny and random: the real loading code paths, offline."""
     import transformers
     from tokenizers import Tokenizer, models, pre_tokenizers
-
     from v2g.reference_pipelines.g2v.config import G2VConfig
     from v2g.reference_pipelines.g2v.model import G2VModel
     from v2g.reference_pipelines.g2v.tiny import (

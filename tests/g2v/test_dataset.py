@@ -53,3 +53,56 @@ def test_build_errors(spec) -> None:
     raw["real"] = raw["real"][:5]
     with pytest.raises(ShapeError, match="differ"):
         build_clip(pipe, raw)
+
+
+def test_clip_windows() -> None:
+    from v2g.reference_pipelines.g2v.build_dataset import clip_windows
+
+    from v2g.errors import ConfigError
+
+    w = clip_windows(300, 49, 2)
+    assert (
+        [len(x) for x in w] == [49, 49]
+        and w[0][1] - w[0][0] == 3
+        and max(w[0]) < min(w[1])
+        and max(w[1]) < 300
+    )
+    assert clip_windows(98, 49, 2) == [list(range(49)), list(range(49, 98))]
+    with pytest.raises(ConfigError, match="cannot hold 2 non-overlapping clips"):
+        clip_windows(97, 49, 2)
+
+
+def test_raw_clips_from_reconstruction(spec) -> None:
+    """With a stand-in trainer (a render function) and scene (cameras + images) of the pipeline's
+    interfaces."""
+    from types import SimpleNamespace
+
+    from v2g.reference_pipelines.g2v.build_dataset import raw_clips_from_reconstruction
+
+    N, H, W = 20, 16, 24
+    imgs = torch.rand(N, 3, H, W)
+    scene = SimpleNamespace(
+        K=torch.eye(3).expand(N, 3, 3),
+        w2c=torch.eye(4).expand(N, 4, 4),
+        height=H,
+        width=W,
+        image=lambda i: imgs[i],
+    )
+    calls = []
+
+    def render(K, w2c, width, height):
+        calls.append((K.shape[0], width, height))
+        c = K.shape[0]
+        return SimpleNamespace(
+            rgb=torch.full((c, 3, height, width), 2.0),
+            depth=torch.ones(c, 1, height, width),
+            alpha=torch.ones(c, 1, height, width),
+        )
+
+    clips = raw_clips_from_reconstruction(
+        SimpleNamespace(render=render), scene, n_views=3, num_frames=9, num_clips=2
+    )
+    assert len(clips) == 2 and clips[1]["frame_indices"] == list(range(10, 19))
+    assert clips[0]["rendered"].shape == (9, 3, H, W) and clips[0]["rendered"].max() == 1.0  # clamped
+    torch.testing.assert_close(clips[1]["real"], imgs[10:19])
+    assert clips[0]["n_views"] == 3 and sum(c[0] for c in calls) == 18 and calls[0][1:] == (W, H)

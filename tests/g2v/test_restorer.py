@@ -118,6 +118,27 @@ def test_config_from_cli_args_and_errors(tmp_path) -> None:
         G2VRestorerConfig(steps=0)
 
 
+def test_registry_factory(tiny_folders) -> None:
+    from v2g.reference_pipelines.g2v.restorer import make_g2v_restorer, register_g2v_restorer
+    from v2g.reference_pipelines.restorers.registry import available_restorers, make_restorer
+
+    register_g2v_restorer()
+    assert "g2v" in available_restorers()
+    d = tiny_folders
+    r = make_restorer(
+        "g2v",
+        weights=str(d / "g2v.safetensors"),
+        base=str(d / "base"),
+        dino=str(d / "dino"),
+        device="cpu",
+        dtype="fp32",
+        steps=1,
+    )
+    assert isinstance(r, G2VRestorer) and r.config.steps == 1
+    with pytest.raises(ConfigError, match="unknown options"):
+        make_g2v_restorer(weigths="x")
+
+
 def test_import_is_lazy() -> None:
     code = (
         "import sys, v2g, v2g.reference_pipelines, v2g.reference_pipelines.g2v, v2g.reference_pipelines.g2v.restorer;"
