@@ -107,6 +107,8 @@ def _train_run(args: argparse.Namespace) -> dict[str, Any]:
     from .corefine import CoRefinement, evaluate_views
 
     device = _device(args.device)
+    if getattr(args, "threads", None):
+        torch.set_num_threads(args.threads)
     if args.degrade < 0:
         raise ConfigError(f"--degrade: expected a level >= 0 (0 = none .. 1 = strong), got {args.degrade}.",
                           actual=args.degrade)
@@ -160,6 +162,7 @@ def _add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
 
 
 def _add_train(sub: Any) -> None:
@@ -246,34 +249,93 @@ def _add_demo(sub: Any) -> None:
     p.add_argument("--views", type=int, default=3)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sequential", action="store_true",
+                   help="run the two trainings one after the other in this process (default on CPU: in parallel, "
+                        "one thread each; always sequential with --device cuda)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_demo)
+
+
+def _demo_train_argv(args: argparse.Namespace, data: Path, out: Path, no_v2g: bool) -> list[str]:
+    argv = ["train", "--data", str(data), "--views", str(args.views), "--out", str(out), "--restorer", args.restorer,
+            "--degrade", str(args.degrade), "--downscale", str(args.downscale), "--device", args.device,
+            "--seed", str(args.seed)]
+    if args.iterations is not None:
+        argv += ["--iterations", str(args.iterations)]
+    if no_v2g:
+        argv.append("--no-v2g")
+    if (out / "checkpoint.pt").is_file():
+        argv.append("--resume")  # a finished or interrupted demo continues instead of failing
+    return argv
+
+
+def _run_parallel(jobs: dict[str, list[str]], outs: dict[str, Path], total: int, quiet: bool) -> None:
+    """Run ``bi-flowgs train`` jobs as child processes (one torch thread each); one progress bar over both logs."""
+    import subprocess
+
+    procs = {}
+    for name, argv in jobs.items():
+        outs[name].mkdir(parents=True, exist_ok=True)
+        log = open(outs[name] / "stdout.txt", "w", encoding="utf-8")
+        procs[name] = (subprocess.Popen([sys.executable, "-m", "v2g.reference_pipelines.cli", *argv, "--quiet",
+                                         "--threads", "1"], stdout=log, stderr=subprocess.STDOUT), log)
+    bar = None
+    if not quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total * len(jobs), desc="demo (" + " + ".join(jobs) + ")", dynamic_ncols=True)
+    try:
+        while any(p.poll() is None for p, _ in procs.values()):
+            time.sleep(2.0)
+            if bar is not None:
+                done = sum(_last_step(outs[n]) for n in jobs)
+                bar.update(max(0, done - bar.n))
+    finally:
+        if bar is not None:
+            bar.close()
+        for p, log in procs.values():
+            if p.poll() is None:
+                p.terminate()
+            log.close()
+    for name, (p, _) in procs.items():
+        if p.returncode != 0:
+            tail = (outs[name] / "stdout.txt").read_text(encoding="utf-8")[-2000:]
+            raise ConfigError(f"demo: the {name} run failed (exit status {p.returncode}); its output ends with:\n{tail}")
+
+
+def _last_step(run: Path) -> int:
+    log = run / "log.jsonl"
+    if not log.is_file():
+        return 0
+    lines = log.read_text(encoding="utf-8").strip().splitlines()
+    return int(json.loads(lines[-1]).get("step", 0)) + 1 if lines else 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo_scene.generate import ensure_demo_scene
 
+    _device(args.device)
     data = ensure_demo_scene()
-    rows = []
-    for name, no_v2g in (("baseline", True), ("+V2G", False)):
-        run_args = argparse.Namespace(
-            data=str(data), views=args.views, no_v2g=no_v2g, restorer=args.restorer, oracle=None,
-            degrade=args.degrade, iterations=args.iterations, downscale=args.downscale, device=args.device,
-            seed=args.seed, resume=False, quiet=args.quiet, out=str(Path(args.out) / ("v2g" if not no_v2g else "baseline")),
-        )
-        out = Path(run_args.out)
-        if (out / "checkpoint.pt").is_file():
-            run_args.resume = True  # a finished or interrupted demo continues instead of failing
-        rows.append((name, _train_run(run_args)))
+    outs = {"baseline": Path(args.out) / "baseline", "+V2G": Path(args.out) / "v2g"}
+    jobs = {name: _demo_train_argv(args, data, out, name == "baseline") for name, out in outs.items()}
+    start = time.perf_counter()
+    if args.sequential or args.device == "cuda":
+        for name, argv in jobs.items():
+            train_args = build_parser().parse_args(argv + (["--quiet"] if args.quiet else []))
+            _train_run(train_args)
+    else:
+        total = _pipeline_config(build_parser().parse_args(jobs["baseline"])).total_iterations
+        _run_parallel(jobs, outs, total, args.quiet)
+    rows = [(name, json.loads((out / "metrics.json").read_text())) for name, out in outs.items()]
     label = args.restorer + (f" + degrade {args.degrade:g}" if args.degrade > 0 else "")
     print(f"\nbi-flowgs demo: {args.views} views, restorer {label}"
-          + (" (ground-truth oracle: an upper bound, not a real restorer)" if args.restorer == "oracle" else ""))
-    print(f"{'method':<10} {'PSNR':>7} {'SSIM':>7} {'AbsRel':>8} {'coverage':>9} {'time s':>7}")
+          + (" (a ground-truth oracle: an upper bound, not a real restorer)" if args.restorer == "oracle" else ""))
+    print(f"{'method':<10} {'PSNR':>7} {'SSIM':>7} {'AbsRel':>8} {'coverage':>9} {'train s':>8}")
     for name, m in rows:
         print(f"{name:<10} {m['psnr']:7.2f} {m['ssim']:7.4f} {m.get('depth_abs_rel', float('nan')):8.4f} "
-              f"{m.get('depth_coverage', float('nan')):9.3f} {m['seconds']:7.0f}")
-    print(f"(test views of the demo scene; depth AbsRel against exact ground-truth depth where alpha > 0.05; runs in "
-          f"{args.out})")
+              f"{m.get('depth_coverage', float('nan')):9.3f} {m['seconds']:8.0f}")
+    print(f"(the demo scene's {int(rows[0][1]['views'])} test views; depth AbsRel against exact ground-truth depth "
+          f"where the render's alpha > 0.05; wall time {time.perf_counter() - start:.0f} s; runs in {args.out})")
     return 0
 
 

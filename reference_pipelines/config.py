@@ -144,6 +144,9 @@ class LoopConfig:
             pseudo-views for coverage, later the real views should dominate so restoration artefacts are not baked
             in).
         lambda_ssim: the SSIM weight of L_photo = (1 - l) L1 + l (1 - SSIM) (paper, 3DGS: 0.2).
+        v2g_target_depth: where V2G's target depth (it only masks occlusions) comes from: ``"render"`` (default: a
+            no-gradient render of the target frame at this step, the paper's D_j) or ``"cached"`` (the latest
+            render of that frame, refreshed whenever it is drawn as a pseudo view: no extra render).
         use_v2g: add the V2G term (``--no-v2g`` sets False: the same pipeline, seeds, trajectories and pseudo-view
             draws without it).
         checkpoint_every: also write a checkpoint every this many steps (0: only at phase and round ends).
@@ -161,6 +164,7 @@ class LoopConfig:
     lambda_pseudo_end: float = 0.1
     lambda_ssim: float = 0.2
     use_v2g: bool = True
+    v2g_target_depth: str = "render"
     checkpoint_every: int = 200
     log_every: int = 10
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -253,6 +257,8 @@ class PipelineConfig:
              ">= 1"),
             ("loop.trajectory", self.loop.trajectory, self.loop.trajectory in ("gsfixer", "ellipse", "pca_circle"),
              "'gsfixer', 'ellipse' or 'pca_circle'"),
+            ("loop.v2g_target_depth", self.loop.v2g_target_depth, self.loop.v2g_target_depth in ("render", "cached"),
+             "'render' or 'cached'"),
             ("loop.log_every", self.loop.log_every, self.loop.log_every >= 1, ">= 1"),
             ("loop.clips_per_round", self.loop.clips_per_round, self.loop.clips_per_round >= 1, ">= 1"),
             ("loop.clip_frames", self.loop.clip_frames, self.loop.clip_frames >= 3, ">= 3 (V2G pairs use stride 2)"),

@@ -17,7 +17,10 @@ the ``oracle`` (+ ``degrade``) brings knowledge from outside the model.
 
 Cost: V2G's source depth is the pseudo view's render, which the step makes anyway. A ``v2g_select_pair`` plugin
 makes the regularizer draw its pair among those starting at this step's pseudo frame (with the regularizer's own
-generator); only the target depth is rendered extra, without gradients (it only masks occlusions). The pair
+generator); only the target depth is rendered extra, without gradients (it only masks occlusions). With
+``loop.v2g_target_depth = "cached"`` not even that: the target depth is the latest render of that frame (from the
+round's clip render, refreshed whenever the frame is drawn as a pseudo view; each frame is redrawn every few dozen
+steps), which makes V2G nearly free at the price of a slightly stale occlusion mask. The pair
 distribution is uniform over source frames, then over that frame's pairs, instead of uniform over all pairs: end
 frames of a clip have fewer partners and are drawn a little more often per pair.
 
@@ -197,6 +200,7 @@ class CoRefinement:
         self.trainer = SceneTrainer(model, cfg, renderer, self.scene_extent, device)
         self.pseudo: PseudoViews | None = None
         self.restored_round = -1
+        self._depth_cache: dict[str, Tensor] = {}  # "clip/frame" -> latest detached depth (1, 1, H, W)
         self.reg: v2g.V2GRegularizer | None = None
         self._selector = _PairAtPseudoView()
         if cfg.loop.use_v2g:
@@ -255,6 +259,7 @@ class CoRefinement:
         labels: dict[str, Any] = {}
         if self.reg is not None:
             self.reg.clear()
+        self._depth_cache = {}
         for k, traj in enumerate(self.trajectories(round_index)):
             clip_id = f"r{round_index}c{k}"
             K, w2c = traj.K.float(), traj.w2c.float()
@@ -271,6 +276,8 @@ class CoRefinement:
             write_mp4(self.out_dir / "clips" / f"{clip_id}_restored.mp4", restored)
             if self.reg is not None:
                 self.reg.add_clip(restored, cams, clip_id=clip_id)
+                if self.cfg.loop.v2g_target_depth == "cached":
+                    self._depth_cache.update({f"{clip_id}/{t}": render.depth[t:t + 1] for t in range(len(traj))})
             frames.append(restored.cpu())
             Ks.append(K)
             w2cs.append(w2c)
@@ -315,6 +322,7 @@ class CoRefinement:
         pair = reg.sample_pair()
         self._selector.want = None
         h, w = self.height, self.width
+        cached = self.cfg.loop.v2g_target_depth == "cached"
 
         def term(out: RenderOutput, base: Tensor) -> tuple[Tensor, dict[str, Any]]:
             if pair is None:
@@ -325,8 +333,12 @@ class CoRefinement:
             else:
                 src = tr.render(pair.cameras_src.K, pair.cameras_src.w2c, w, h)
                 depth_src, alpha_src = src.depth, src.alpha
-            with torch.no_grad():
-                depth_dst = tr.render(pair.cameras_dst.K, pair.cameras_dst.w2c, w, h).depth
+            if cached:
+                self._depth_cache[f"{want[0]}/{want[1]}"] = out.depth[1:2].detach()
+                depth_dst = self._depth_cache[f"{pair.clip_id}/{pair.dst}"]
+            else:
+                with torch.no_grad():
+                    depth_dst = tr.render(pair.cameras_dst.K, pair.cameras_dst.w2c, w, h).depth
             res = reg.loss_from_depths(pair, depth_src, depth_dst, alpha_src=alpha_src, base_loss=base)
             return res.loss, {**res.info, "reused_render": reused}
 
@@ -409,6 +421,7 @@ class CoRefinement:
             "pseudo": None if self.pseudo is None else self.pseudo.state_dict(),
             "restored_round": self.restored_round,
             "reg": None if self.reg is None else self.reg.state_dict(),
+            "depth_cache": {k: v.cpu() for k, v in self._depth_cache.items()},
             "init_method": self.init_method,
         })
 
@@ -434,6 +447,7 @@ class CoRefinement:
         self.pseudo = None if ck["pseudo"] is None else PseudoViews.from_state_dict(ck["pseudo"])
         self.restored_round = int(ck["restored_round"])
         self.init_method = ck["init_method"]
+        self._depth_cache = {k: v.to(self.trainer.device) for k, v in ck["depth_cache"].items()}
         if self.reg is not None:
             self.reg.load_state_dict(ck["reg"])
         log = self.out_dir / "log.jsonl"
