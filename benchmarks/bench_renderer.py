@@ -24,7 +24,7 @@ import threading
 import time
 
 import torch
-
+from typing_extensions import Self
 from v2g.reference_pipelines.render import make_renderer
 from v2g.reference_pipelines.render.projection import project_gaussians, quat_scale_to_covar
 
@@ -76,7 +76,7 @@ def _rss_bytes() -> int:
 class _PeakRss:
     """Samples the resident set size in a thread; ``peak`` is the maximum growth over the start value, bytes."""
 
-    def __enter__(self) -> "_PeakRss":
+    def __enter__(self) -> Self:
         self.start = _rss_bytes()
         self.peak = 0
         self._stop = threading.Event()
@@ -116,7 +116,9 @@ def main() -> None:
     print(f"{'N':>7} {'pairs':>10} {'fwd s':>7} {'bwd s':>7} {'us/pair':>8} {'cpu s':>7} {'cpu us/pr':>9} "
           f"{'peak MB':>8} {'B/pair':>7}")  # fmt: skip
     for n in args.sizes:
-        means, quats, scales, opac, sh, viewmats, Ks = make_bench_scene(n, args.width, args.height, device=device)
+        means, quats, scales, opac, sh, viewmats, Ks = make_bench_scene(
+            n, args.width, args.height, device=device
+        )
         pairs = count_box_pairs(means, quats, scales, opac, viewmats, Ks, args.width, args.height)
         params = [means, quats, scales, opac, sh]
         for p in params:
@@ -130,7 +132,9 @@ def main() -> None:
             with _PeakRss() as mem:
                 c0 = time.process_time()
                 t0 = time.perf_counter()
-                out = render(means, quats, scales, opac, sh, viewmats, Ks, args.width, args.height, sh_degree=3)
+                out = render(
+                    means, quats, scales, opac, sh, viewmats, Ks, args.width, args.height, sh_degree=3
+                )
                 loss = out.rgb.mean() + out.depth.mean() + out.alpha.mean()
                 if device == "cuda":
                     torch.cuda.synchronize()
@@ -151,6 +155,7 @@ def main() -> None:
         cp = min(cpu[1:])
         print(f"{n:>7} {pairs:>10} {f:>7.3f} {b:>7.3f} {1e6 * (f + b) / pairs:>8.3f} {cp:>7.3f} "
               f"{1e6 * cp / pairs:>9.3f} {peak / 2**20:>8.0f} {peak / pairs:>7.0f}")  # fmt: skip
+
 
 if __name__ == "__main__":
     main()

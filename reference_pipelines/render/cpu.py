@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from torch import Tensor
 
 from .projection import project_gaussians, quat_scale_to_covar
 from .protocol import RenderCall, RendererBase, RenderOutput
@@ -40,7 +39,9 @@ def rasterize_cpu(call: RenderCall, tile_size: int = 4, chunk_elems: int = 1 << 
     viewmats, Ks, opacities = k.viewmats.to(dtype), k.Ks.to(dtype), k.opacities.to(dtype)
     width, height, c = k.width, k.height, k.n_cameras
     covars = quat_scale_to_covar(k.quats, k.scales)
-    proj = project_gaussians(k.means, covars, opacities, viewmats, Ks, width, height, k.near_plane, k.far_plane)
+    proj = project_gaussians(
+        k.means, covars, opacities, viewmats, Ks, width, height, k.near_plane, k.far_plane
+    )
     visible = (proj.radii > 0).all(dim=-1)  # (C, N)
     cam_v, gid_v = visible.nonzero(as_tuple=True)  # camera-major, Gaussian index ascending
     depth_v = proj.depths[cam_v, gid_v]

@@ -12,8 +12,9 @@ Settings passed to gsplat (the ones the CPU backend implements): ``render_mode="
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -36,7 +37,7 @@ def import_gsplat_rasterization() -> Callable[..., Any]:
         MissingDependencyError: gsplat (or its undeclared dependency ``packaging``) is not installed.
     """
     try:
-        from gsplat import rasterization
+        from gsplat import rasterization  # type: ignore[import-not-found]
     except ImportError as exc:  # ModuleNotFoundError for gsplat itself or for packaging
         missing = getattr(exc, "name", None) or "gsplat"
         raise MissingDependencyError(

@@ -16,9 +16,15 @@ def _shape(name: str, x: object, expected: tuple[int | str, ...], fn: str) -> No
         raise ShapeError(f"{fn}: expected {name} to be a torch.Tensor, got {type(x).__name__}.")
     want = "(" + ", ".join(str(e) for e in expected) + ")"
     if x.ndim != len(expected) or any(isinstance(e, int) and s != e for s, e in zip(x.shape, expected)):
-        raise ShapeError(f"{fn}: expected {name} of shape {want}, got {tuple(x.shape)}.", expected=want, actual=tuple(x.shape))
+        raise ShapeError(
+            f"{fn}: expected {name} of shape {want}, got {tuple(x.shape)}.",
+            expected=want,
+            actual=tuple(x.shape),
+        )
     if not x.is_floating_point():
-        raise ShapeError(f"{fn}: expected {name} to be floating point, got {x.dtype}.", expected="float", actual=x.dtype)
+        raise ShapeError(
+            f"{fn}: expected {name} to be floating point, got {x.dtype}.", expected="float", actual=x.dtype
+        )
 
 
 def check_render_inputs(fn: str, call: RenderCall) -> tuple[int, int]:
@@ -47,7 +53,9 @@ def check_render_inputs(fn: str, call: RenderCall) -> tuple[int, int]:
     _shape("Ks", k.Ks, (c, 3, 3), fn)
     for name, v in (("width", k.width), ("height", k.height)):
         if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
-            raise ConfigError(f"{fn}: expected {name} to be a positive int, got {v!r}.", expected="int > 0", actual=v)
+            raise ConfigError(
+                f"{fn}: expected {name} to be a positive int, got {v!r}.", expected="int > 0", actual=v
+            )
     if k.sh_degree is None:
         if not isinstance(k.colors, Tensor) or k.colors.ndim != 2:
             got = tuple(k.colors.shape) if isinstance(k.colors, Tensor) else type(k.colors).__name__
@@ -61,7 +69,9 @@ def check_render_inputs(fn: str, call: RenderCall) -> tuple[int, int]:
     else:
         deg = k.sh_degree
         if not isinstance(deg, int) or isinstance(deg, bool) or not 0 <= deg <= 3:
-            raise ConfigError(f"{fn}: expected sh_degree in 0..3 or None, got {deg!r}.", expected="0..3", actual=deg)
+            raise ConfigError(
+                f"{fn}: expected sh_degree in 0..3 or None, got {deg!r}.", expected="0..3", actual=deg
+            )
         _shape("colors", k.colors, (n, "K", 3), fn)
         need = (deg + 1) ** 2
         if k.colors.shape[1] < need:
@@ -83,5 +93,7 @@ def check_render_inputs(fn: str, call: RenderCall) -> tuple[int, int]:
     devices = {name: v.device for name, v in tensors.items() if v is not None}
     if len(set(devices.values())) > 1:
         listing = ", ".join(f"{name} on {v}" for name, v in devices.items())
-        raise DeviceError(f"{fn}: expected all tensors on one device, got {listing}; move them with .to(device).")
+        raise DeviceError(
+            f"{fn}: expected all tensors on one device, got {listing}; move them with .to(device)."
+        )
     return n, c

@@ -174,4 +174,3 @@ def project_gaussians(
         radii = torch.stack([radius_x, radius_y], dim=-1) * valid[..., None]
         radii = radii.to(torch.int32)
     return Projection(means2d=means2d, conics=conics, depths=tz, radii=radii, extend=extend)
-

@@ -204,8 +204,8 @@ def cuda_available() -> bool:
     if not torch.cuda.is_available():
         return False
     try:
-        import gsplat  # noqa: F401
-    except Exception:  # gsplat fails with ImportError, or with others when e.g. `packaging` is missing
+        import gsplat  # type: ignore[import-not-found]  # noqa: F401
+    except Exception:  # noqa: BLE001 - a broken gsplat install raises ImportError, OSError or RuntimeError
         return False
     return True
 

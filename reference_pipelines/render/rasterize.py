@@ -123,12 +123,16 @@ def build_tile_entries(
     nx = torch.where(ok, tx1 - tx0 + 1, torch.zeros_like(tx0))
     ny = torch.where(ok, ty1 - ty0 + 1, torch.zeros_like(ty0))
     counts = nx * ny
-    n_box_pairs = int(((2 * radii[:, 0].long() + 1).clamp_max(width) * (2 * radii[:, 1].long() + 1).clamp_max(height)).sum())
+    n_box_pairs = int(
+        ((2 * radii[:, 0].long() + 1).clamp_max(width) * (2 * radii[:, 1].long() + 1).clamp_max(height)).sum()
+    )
 
     vid = segment_ids(counts)
     starts = torch.cumsum(counts, 0) - counts
     # One row gather per entry of everything it needs (integers are exact in float64).
-    table = torch.stack([m[:, 0], m[:, 1], a, b, c, q_max, tx0.double(), ty0.double(), nx.double(), starts.double()])
+    table = torch.stack(
+        [m[:, 0], m[:, 1], a, b, c, q_max, tx0.double(), ty0.double(), nx.double(), starts.double()]
+    )
     mx, my, av, bv, cv, qv, tx0v, ty0v, nxv, stv = table.index_select(1, vid).unbind(0)
     k = torch.arange(vid.shape[0], device=device, dtype=torch.float64) - stv
     k_row = torch.div(k, nxv, rounding_mode="floor")
@@ -301,7 +305,9 @@ class _Composite(torch.autograd.Function):
         entries: TileEntries = ctx.entries
         gbuf = _image_to_tiles(grad_img.to(feats.dtype), entries)  # (C * n_tiles, D, t*t)
         # One spare row collects the (zero) gradients of padding entries, which all point at index 0 otherwise.
-        grad_params = torch.zeros(params.shape[0] + 1, params.shape[1], dtype=params.dtype, device=params.device)
+        grad_params = torch.zeros(
+            params.shape[0] + 1, params.shape[1], dtype=params.dtype, device=params.device
+        )
         grad_feats = torch.zeros(feats.shape[0] + 1, feats.shape[1], dtype=feats.dtype, device=feats.device)
         spare = params.shape[0]
         for st in ctx.states:

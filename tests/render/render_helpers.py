@@ -30,7 +30,9 @@ def make_cameras(n_cams: int, width: int, height: int, dtype=torch.float64, radi
         eye = torch.tensor([radius * math.sin(ang), -0.5, -radius * math.cos(ang)], dtype=dtype)
         vms.append(look_at_w2c(eye, torch.zeros(3, dtype=dtype), torch.tensor([0.0, -1.0, 0.0], dtype=dtype)))
         f = 1.1 * width
-        ks.append(torch.tensor([[f, 0, width / 2 + 0.3], [0, 0.9 * f, height / 2 - 0.2], [0, 0, 1]], dtype=dtype))
+        ks.append(
+            torch.tensor([[f, 0, width / 2 + 0.3], [0, 0.9 * f, height / 2 - 0.2], [0, 0, 1]], dtype=dtype)
+        )
     return torch.stack(vms), torch.stack(ks)
 
 
@@ -102,7 +104,9 @@ def reference_render(means, quats, scales, opac, rgb, viewmats, Ks, width, heigh
         cov2 = J @ R @ cov_w @ R.T @ J.transpose(1, 2) + 0.3 * torch.eye(2, dtype=means.dtype)
         prec = torch.linalg.inv(cov2)
         mu = means2d[ci]
-        jj, ii = torch.meshgrid(torch.arange(width, dtype=means.dtype), torch.arange(height, dtype=means.dtype), indexing="xy")
+        jj, ii = torch.meshgrid(
+            torch.arange(width, dtype=means.dtype), torch.arange(height, dtype=means.dtype), indexing="xy"
+        )
         pix = torch.stack([jj + 0.5, ii + 0.5], dim=-1)  # (H, W, 2)
         d = pix[:, :, None, :] - mu[None, None]  # (H, W, N, 2)
         sig = 0.5 * torch.einsum("hwni,nij,hwnj->hwn", d, prec, d)

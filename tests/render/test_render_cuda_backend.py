@@ -8,13 +8,13 @@ import sys
 import pytest
 import torch
 from render_helpers import make_cameras, make_scene
-
-from v2g.errors import DeviceError, MissingDependencyError, ShapeError
 from v2g.reference_pipelines.render import cuda as cuda_backend
 from v2g.reference_pipelines.render import make_renderer
 from v2g.reference_pipelines.render.cpu import CpuRenderer
 from v2g.reference_pipelines.render.cuda import GsplatRenderer, convert_gsplat_outputs
 from v2g.reference_pipelines.render.projection import project_gaussians, quat_scale_to_covar
+
+from v2g.errors import DeviceError, MissingDependencyError, ShapeError
 
 W, H = 19, 13
 
@@ -49,7 +49,9 @@ def test_wrapper_round_trip_equals_cpu_backend(per_axis: bool) -> None:
     vm, ks = make_cameras(2, W, H)
     bg = torch.rand(2, 3, dtype=torch.float64)
     fake = FakeRasterization(per_axis)
-    got = GsplatRenderer(rasterization=fake)(m, q, s, o, c, vm, ks, W, H, sh_degree=2, backgrounds=bg, far_plane=50.0)
+    got = GsplatRenderer(rasterization=fake)(
+        m, q, s, o, c, vm, ks, W, H, sh_degree=2, backgrounds=bg, far_plane=50.0
+    )
     want = CpuRenderer()(m, q, s, o, c, vm, ks, W, H, sh_degree=2, backgrounds=bg, far_plane=50.0)
     for name in ("rgb", "depth", "alpha", "means2d", "radii"):
         torch.testing.assert_close(getattr(got, name), getattr(want, name), atol=1e-12, rtol=0)
@@ -75,7 +77,9 @@ def test_depth_is_zeroed_where_alpha_is_tiny() -> None:
 
 def test_wrong_gsplat_layout_is_reported() -> None:
     meta = {"means2d": torch.zeros(1, 4, 2), "radii": torch.zeros(1, 4)}
-    with pytest.raises(ShapeError, match=r"expected render_colors \(C, 2, 3, 4\).*from render_mode 'RGB\+ED'"):
+    with pytest.raises(
+        ShapeError, match=r"expected render_colors \(C, 2, 3, 4\).*from render_mode 'RGB\+ED'"
+    ):
         convert_gsplat_outputs(torch.zeros(1, 2, 3, 3), torch.zeros(1, 2, 3, 1), meta, 3, 2)
 
 

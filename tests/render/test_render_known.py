@@ -8,14 +8,15 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from render_helpers import make_cameras, make_scene, reference_render
-
 from v2g.reference_pipelines.render import make_renderer
 from v2g.reference_pipelines.render.cpu import CpuRenderer
 from v2g.reference_pipelines.render.projection import MAX_EXTEND
 
 F64 = torch.float64
 W, H = 32, 24
-K1 = torch.tensor([[[50.0, 0, 16.5], [0, 50.0, 12.5], [0, 0, 1]]], dtype=F64)  # optical axis at pixel (12, 16) centre
+K1 = torch.tensor(
+    [[[50.0, 0, 16.5], [0, 50.0, 12.5], [0, 0, 1]]], dtype=F64
+)  # optical axis at pixel (12, 16) centre
 EYE = torch.eye(4, dtype=F64)[None]
 
 
@@ -42,7 +43,10 @@ def test_single_isotropic_gaussian_peak_footprint_depth_radius() -> None:
     torch.testing.assert_close(out.alpha[0, 0], want, atol=1e-12, rtol=0)
     assert 0 < (want > 0).sum() < W * H  # the 1/255 cut-off shapes the footprint
     torch.testing.assert_close(out.depth[0, 0], torch.where(want > 0, 2.0, 0.0).to(F64), atol=1e-12, rtol=0)
-    rgb_want = want[None] * torch.tensor([1.0, 0.5, 0.25], dtype=F64)[:, None, None] + (1 - want)[None] * bg[0, :, None, None]
+    rgb_want = (
+        want[None] * torch.tensor([1.0, 0.5, 0.25], dtype=F64)[:, None, None]
+        + (1 - want)[None] * bg[0, :, None, None]
+    )
     torch.testing.assert_close(out.rgb[0], rgb_want, atol=1e-12, rtol=0)
     torch.testing.assert_close(out.means2d[0, 0], torch.tensor([16.5, 12.5], dtype=F64))
     extend = min(MAX_EXTEND, math.sqrt(2 * math.log(0.8 * 255)))
@@ -106,7 +110,7 @@ def test_camera_inside_the_cloud_matches_reference() -> None:
     out = make_renderer("cpu")(m, q, s, o, c, vm, ks, w, h, near_plane=0.2)
     z = m[:, 2]
     assert (z < 0).any() and (out.radii[0][z < 0.2] == 0).all()
-    rgb, depth, alpha, _ = reference_render(m, q, s, o, c[None], vm, ks, w, h, near=0.2)
+    rgb, depth, _alpha, _ = reference_render(m, q, s, o, c[None], vm, ks, w, h, near=0.2)
     torch.testing.assert_close(out.rgb, rgb, atol=1e-10, rtol=0)
     torch.testing.assert_close(out.depth, depth, atol=1e-9, rtol=0)
 
@@ -118,7 +122,9 @@ def test_permutation_tile_and_chunk_invariance(seed: int, tile: int, chunk: int)
     vm, ks = make_cameras(2, 17, 11)
     base = CpuRenderer()(m, q, s, o, c, vm, ks, 17, 11)
     perm = torch.randperm(12, generator=torch.Generator().manual_seed(seed))
-    other = CpuRenderer(tile_size=tile, chunk_elems=chunk)(m[perm], q[perm], s[perm], o[perm], c[perm], vm, ks, 17, 11)
+    other = CpuRenderer(tile_size=tile, chunk_elems=chunk)(
+        m[perm], q[perm], s[perm], o[perm], c[perm], vm, ks, 17, 11
+    )
     torch.testing.assert_close(other.rgb, base.rgb, atol=1e-12, rtol=0)
     torch.testing.assert_close(other.depth, base.depth, atol=1e-11, rtol=0)
     torch.testing.assert_close(other.radii, base.radii[:, perm])

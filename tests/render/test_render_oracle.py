@@ -5,7 +5,6 @@ from __future__ import annotations
 import pytest
 import torch
 from render_helpers import make_cameras, make_scene, reference_render
-
 from v2g.reference_pipelines.render.cpu import CpuRenderer
 from v2g.reference_pipelines.render.sh import sh_to_color
 
@@ -28,16 +27,28 @@ def _ref(scene, vm, ks, bg=None, sh_degree=None):
 
 
 CASES = {
-    "sparse": dict(n=25, seed=0, scale=0.15, opaque=False),
-    "layered-opaque": dict(n=50, seed=1, scale=0.35, opaque=True),  # hits the T <= 1e-4 stop and the 0.999 clamp
-    "small": dict(n=40, seed=2, scale=0.03, opaque=False),  # footprints of about a pixel: the eps2d low-pass
+    "sparse": {"n": 25, "seed": 0, "scale": 0.15, "opaque": False},
+    "layered-opaque": {
+        "n": 50,
+        "seed": 1,
+        "scale": 0.35,
+        "opaque": True,
+    },  # hits the T <= 1e-4 stop and the 0.999 clamp
+    "small": {
+        "n": 40,
+        "seed": 2,
+        "scale": 0.03,
+        "opaque": False,
+    },  # footprints of about a pixel: the eps2d low-pass
 }
 
 
 def _scene(case):
     m, q, s, o, c = make_scene(case["n"], seed=case["seed"], scale=case["scale"])
     if case["opaque"]:
-        o = 0.97 + 0.0299 * torch.rand(case["n"], dtype=torch.float64, generator=torch.Generator().manual_seed(5))
+        o = 0.97 + 0.0299 * torch.rand(
+            case["n"], dtype=torch.float64, generator=torch.Generator().manual_seed(5)
+        )
     return m, q, s, o, c
 
 
@@ -70,7 +81,7 @@ def test_sh_scene_matches_reference() -> None:
     scene = [t.requires_grad_(True) for t in make_scene(20, seed=4, sh_k=16, scale=0.2)]
     vm, ks = make_cameras(3, W, H)
     out = _ours(scene, vm, ks, sh_degree=3)
-    rgb, depth, alpha, _ = _ref(scene, vm, ks, sh_degree=3)
+    rgb, depth, _alpha, _ = _ref(scene, vm, ks, sh_degree=3)
     torch.testing.assert_close(out.rgb, rgb, atol=1e-10, rtol=0)
     torch.testing.assert_close(out.depth, depth, atol=1e-9, rtol=0)
     ours = torch.autograd.grad(out.rgb.sum() + out.depth.mean(), scene)
@@ -118,7 +129,9 @@ def test_gradcheck_all_parameter_groups() -> None:
     def fn(m, q, s, o, c):
         # A few random projections of the images keep the Jacobian small (one backward per output in gradcheck).
         out = CpuRenderer()(m, q, s, o, c, vm, ks, w, h, sh_degree=1, backgrounds=bg)
-        return torch.stack([(out.rgb * wr).sum((1, 2, 3)), (out.depth * wd).sum((1, 2, 3)), (out.alpha * wa).sum((1, 2, 3))])
+        return torch.stack(
+            [(out.rgb * wr).sum((1, 2, 3)), (out.depth * wd).sum((1, 2, 3)), (out.alpha * wa).sum((1, 2, 3))]
+        )
 
     inputs = tuple(t.clone().requires_grad_(True) for t in (m, q, s, o, c))
     out = CpuRenderer()(*inputs, vm, ks, w, h, sh_degree=1, backgrounds=bg)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 import torch
+from v2g.reference_pipelines.render import RenderOutput, make_renderer
 
 from v2g.errors import ConfigError
-from v2g.reference_pipelines.render import RenderOutput, make_renderer
 
 
 def test_make_renderer_rejects_unknown_backend() -> None:

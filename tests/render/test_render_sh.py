@@ -7,7 +7,6 @@ import math
 
 import pytest
 import torch
-
 from v2g.reference_pipelines.render import make_renderer
 from v2g.reference_pipelines.render.sh import SH_C0, eval_sh_bases, rgb_to_sh, sh_to_color
 
@@ -72,7 +71,9 @@ def test_rgb_to_sh_round_trip() -> None:
     rgb = torch.tensor([[0.0, 0.25, 1.0]], dtype=torch.float64)
     dc = rgb_to_sh(rgb)
     assert torch.allclose(dc, (rgb - 0.5) / SH_C0)
-    torch.testing.assert_close(sh_to_color(0, torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64), dc[:, None]), rgb)
+    torch.testing.assert_close(
+        sh_to_color(0, torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64), dc[:, None]), rgb
+    )
 
 
 def _single_gaussian_colour(camera_z: float, coeff_z: float) -> torch.Tensor:
@@ -96,5 +97,9 @@ def _single_gaussian_colour(camera_z: float, coeff_z: float) -> torch.Tensor:
 def test_view_direction_points_from_camera_to_gaussian() -> None:
     c1 = 0.4886025119029199
     # Camera at z = -4 looking along +z: direction (0, 0, 1); camera at z = +4 looking along -z: (0, 0, -1).
-    torch.testing.assert_close(_single_gaussian_colour(-4.0, 0.3), torch.full((3,), 0.5 + 0.3 * c1, dtype=torch.float64))
-    torch.testing.assert_close(_single_gaussian_colour(4.0, 0.3), torch.full((3,), 0.5 - 0.3 * c1, dtype=torch.float64))
+    torch.testing.assert_close(
+        _single_gaussian_colour(-4.0, 0.3), torch.full((3,), 0.5 + 0.3 * c1, dtype=torch.float64)
+    )
+    torch.testing.assert_close(
+        _single_gaussian_colour(4.0, 0.3), torch.full((3,), 0.5 - 0.3 * c1, dtype=torch.float64)
+    )
