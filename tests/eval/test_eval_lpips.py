@@ -89,6 +89,15 @@ class TestAlexLPIPS:
         assert torch.equal(model.features[0].weight, sd["0.weight"])
         assert torch.equal(model.lins[4].weight, heads["lin4.model.1.weight"])
 
+    def test_safetensors_files(self, alex_files, tmp_path):
+        st = pytest.importorskip("safetensors.torch")
+        bpath, lpath, sd, heads = alex_files
+        b2, l2 = tmp_path / "alex.safetensors", tmp_path / "lin.safetensors"
+        st.save_file({f"features.{k}": v.contiguous() for k, v in sd.items()}, str(b2))
+        st.save_file(heads, str(l2))
+        x, y = torch.rand(1, 3, 64, 64), torch.rand(1, 3, 64, 64)
+        assert torch.equal(load_lpips(b2, l2)(x, y), load_lpips(bpath, lpath)(x, y))
+
     def test_state_dict_wrapper_is_unwrapped(self, tmp_path):
         path = tmp_path / "ckpt.pt"
         torch.save({"state_dict": {"a": torch.ones(1)}}, path)

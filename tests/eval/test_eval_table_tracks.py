@@ -86,3 +86,12 @@ def test_import_hygiene():
         "assert not heavy, heavy\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+@pytest.mark.parametrize("module", ["v2g.eval.table", "v2g.eval.projection"])
+def test_docstring_examples(module):
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module), globs={"torch": torch})
+    assert result.attempted > 0 and result.failed == 0

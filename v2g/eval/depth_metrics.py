@@ -13,9 +13,9 @@ Protocol (appendix C), in the order the functions apply it:
 3. :func:`geo_avg`: the mean relative improvement of the eight metrics against a named baseline.
 
 Convention:
-    depth maps ``(V, 1, H, W)`` camera z (not ray length); ``<= 0`` or non-finite = invalid. Alpha ``(V, 1, H,
-    W)`` in [0, 1]. ``K`` ``(V, 3, 3)`` px at the depth map's resolution (pixel centres at ``j + 0.5``),
-    ``w2c`` ``(V, 4, 4)`` OpenCV world-to-camera. All metric arithmetic is float64.
+    depth maps ``(V, 1, H, W)`` camera z (not ray length); ``<= 0`` or non-finite = invalid. Alpha
+    ``(V, 1, H, W)`` in [0, 1]. ``K`` ``(V, 3, 3)`` px at the depth map's resolution (pixel centres at
+    ``j + 0.5``), ``w2c`` ``(V, 4, 4)`` OpenCV world-to-camera. All metric arithmetic is float64.
 """
 
 from __future__ import annotations
@@ -244,8 +244,8 @@ def keep_nearest(
 ) -> torch.Tensor:
     """Keep, per view, the nearest ``fraction`` of the valid points by reference depth.
 
-    Per view ``v`` with ``n`` valid points, ``k = max(1, floor(fraction * n + 1e-9))`` points are kept (``k =
-    0`` when ``n = 0``); ties at the cut are broken by point index (stable sort), so the result is
+    Per view ``v`` with ``n`` valid points, ``k = max(1, floor(fraction * n + 1e-9))`` points are kept
+    (``k = 0`` when ``n = 0``); ties at the cut are broken by point index (stable sort), so the result is
     deterministic.
 
     Args:
@@ -401,8 +401,8 @@ def geo_avg(
         lower is better  (abs_rel, sq_rel, rmse, rmse_log, median_rel):  I = (b - m) / b
         higher is better (delta1, delta2, delta3):                        I = (m - b) / b
 
-    so a positive ``I`` is always an improvement. ``Geo. Avg = mean(I)`` over the eight metrics. When ``b =
-    0``: ``I = 0`` if ``m = 0`` too (no change); otherwise ``I`` is undefined (infinite), the metric is
+    so a positive ``I`` is always an improvement. ``Geo. Avg = mean(I)`` over the eight metrics. When
+    ``b = 0``: ``I = 0`` if ``m = 0`` too (no change); otherwise ``I`` is undefined (infinite), the metric is
     excluded from the mean and listed in :attr:`GeoAvg.excluded` (report it). Non-finite ``m`` or ``b`` are
     excluded the same way.
 

@@ -5,8 +5,8 @@ Protocol (the official T&T toolbox, which the paper follows):
 1. optional crop of both clouds to an axis-aligned box (the T&T crop files are polygons; crop before calling
    if you have one);
 2. alignment refinement by ICP in three point-to-point stages (the paper's "three iterations", the toolbox's
-   "registration refinement in 3 iterations"): voxel ``tau`` / max distance ``80 tau``, voxel ``tau/2`` / ``20
-   tau``, no down-sampling / ``2 tau``; 20 ICP iterations each, with scale estimation as in the toolbox
+   "registration refinement in 3 iterations"): voxel ``tau`` / max distance ``80 tau``, voxel ``tau/2`` /
+   ``20 tau``, no down-sampling / ``2 tau``; 20 ICP iterations each, with scale estimation as in the toolbox
    (:func:`refine_alignment`, needs open3d);
 3. voxel down-sampling of both clouds at ``tau / 2`` (:func:`voxel_downsample`, plain torch);
 4. ``P = mean_{x^ in X^} [min_x ||x^ - x|| < tau]``, ``R = mean_{x in X} [min_x^ ||x - x^|| < tau]``,

@@ -62,9 +62,10 @@ def ssim(
         target: ``(B, 3, H, W)`` in [0, 1].
         window_size: Gaussian window side (11 = the standard).
         padding: ``"valid"`` averages the SSIM map only where the window fits in the image (Wang et al.;
-            equals ``skimage.metrics.structural_similarity(gaussian_weights=True, sigma=1.5,
-            use_sample_covariance=False, data_range=1)``). ``"same"`` averages over every pixel with kornia's
-            reflect padding (close to, not equal to, the zero-padded SSIM of the graphdeco 3DGS scripts).
+            equals scikit-image's ``structural_similarity`` with ``gaussian_weights=True``, ``sigma=1.5``,
+            ``use_sample_covariance=False``, ``data_range=1``). ``"same"`` averages over every pixel with
+            kornia's reflect padding (close to, not equal to, the zero-padded SSIM of the graphdeco 3DGS
+            scripts).
 
     Returns:
         ``(B,)`` float64 mean SSIM over channels and pixels (the map is computed in float32 unless the inputs

@@ -102,11 +102,11 @@ def inside_image(uv: torch.Tensor, height: int, width: int) -> torch.Tensor:
 def sample_bilinear(maps: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """Bilinearly sample maps at continuous pixel coordinates.
 
-    Sampling is ``grid_sample(mode="bilinear", align_corners=False, padding_mode="border")`` with ``x_n = 2u/W
-    - 1``, ``y_n = 2v/H - 1``: a coordinate at a pixel centre ``j + 0.5`` returns that pixel exactly.
-    Coordinates in the outer half-pixel ring clamp to the border pixel (no blending with zeros); coordinates
-    off the image return the border value too, so test :func:`inside_image` separately. A NaN neighbour with a
-    non-zero weight makes the sample NaN (treated as invalid by the metrics).
+    Sampling is ``grid_sample(mode="bilinear", align_corners=False, padding_mode="border")`` with
+    ``x_n = 2u/W - 1``, ``y_n = 2v/H - 1``: a coordinate at a pixel centre ``j + 0.5`` returns that pixel
+    exactly. Coordinates in the outer half-pixel ring clamp to the border pixel (no blending with zeros);
+    coordinates off the image return the border value too, so test :func:`inside_image` separately. A NaN
+    neighbour with a non-zero weight makes the sample NaN (treated as invalid by the metrics).
 
     Args:
         maps: ``(V, C, H, W)`` maps (depth, alpha, ...).

@@ -3,13 +3,13 @@
 For a pair of views (source ``a``, target ``b``) and the SfM tracks observed in both, each source observation
 ``p_a`` is lifted with the source's rendered depth sampled at ``p_a``, moved into the target camera and
 projected: ``p_hat = pi_b(T_b T_a^-1 pi_a^-1(p_a, D_a(p_a)))``. The error is ``e = ||p_hat - p_b||_2`` in
-target pixels, with ``p_b`` the target's SfM observation of the same track. A perfect depth map gives ``e =
-0`` exactly (up to float rounding) whatever the cameras, so ``e`` measures the rendered geometry, not the
-appearance.
+target pixels, with ``p_b`` the target's SfM observation of the same track. A perfect depth map gives
+``e = 0`` exactly (up to float rounding) whatever the cameras, so ``e`` measures the rendered geometry, not
+the appearance.
 
-Heat maps draw each track at ``p_b`` (or any coordinates the caller picks) on an image, coloured by ``e /
-vmax`` with an OpenCV colour map. Use one ``vmax`` for every compared method (:func:`shared_error_scale`), as
-the paper does.
+Heat maps draw each track at ``p_b`` (or any coordinates the caller picks) on an image, coloured by
+``e / vmax`` with an OpenCV colour map. Use one ``vmax`` for every compared method
+(:func:`shared_error_scale`), as the paper does.
 
 Convention:
     pixel coordinates ``(N, 2)`` continuous ``(x, y)`` with pixel centres at ``j + 0.5`` (COLMAP keypoints);
@@ -48,8 +48,8 @@ class ReprojectionErrors:
 
     Attributes:
         error: ``(N,)`` float64 error in target pixels (NaN where not valid).
-        valid: ``(N,)`` bool: the source observation lies on the image, the sampled depth is finite and ``>
-            0``, the sampled opacity exceeds the threshold, and the lifted point is in front of the target
+        valid: ``(N,)`` bool: the source observation lies on the image, the sampled depth is finite and
+            ``> 0``, the sampled opacity exceeds the threshold, and the lifted point is in front of the target
             camera.
         uv_pred: ``(N, 2)`` float64 reprojected coordinates in the target view.
     """

@@ -6,10 +6,10 @@ volume (the maintained implementation; the ``eval`` extra); :func:`surface_fscor
 :func:`~v2g.eval.fscore.tnt_fscore`.
 
 Convention:
-    depth ``(V, 1, H, W)`` camera z; alpha ``(V, 1, H, W)``; ``K`` ``(V, 3, 3)`` px with pixel centres at ``j
-    + 0.5``; ``w2c`` ``(V, 4, 4)`` OpenCV. open3d puts pixel centres at integer coordinates, so its principal
-    point is ``cx - 0.5, cy - 0.5`` (:func:`open3d_intrinsic`). "Valid" depth: finite, ``> 0``, opacity ``>
-    min_opacity`` (the sparse-depth rule); invalid pixels are written as 0, which open3d skips.
+    depth ``(V, 1, H, W)`` camera z; alpha ``(V, 1, H, W)``; ``K`` ``(V, 3, 3)`` px with pixel centres at
+    ``j + 0.5``; ``w2c`` ``(V, 4, 4)`` OpenCV. open3d puts pixel centres at integer coordinates, so its
+    principal point is ``cx - 0.5, cy - 0.5`` (:func:`open3d_intrinsic`). "Valid" depth: finite, ``> 0``,
+    opacity ``> min_opacity`` (the sparse-depth rule); invalid pixels are written as 0, which open3d skips.
 """
 
 from __future__ import annotations
