@@ -136,8 +136,8 @@ class G2VTrainConfig:
             disables).
         mixed_precision: ``"bf16"`` (the paper), ``"no"`` for CPU tests.
         gradient_checkpointing: checkpoint every transformer block.
-        text_dropout: probability of replacing the prompt with the empty-prompt embedding (the paper states
-            none: 0).
+        text_dropout: probability of zeroing a clip's prompt states (classifier-free-guidance dropout; the paper
+            states none: 0).
         train_ref_attention: also train the shared cross-attention projections (the paper keeps them frozen).
         checkpoint_every: save an accelerate state (model, optimiser, scheduler, RNG) every this many steps.
         seed: the global seed.
