@@ -93,5 +93,5 @@ def test_docstring_examples(module):
     import doctest
     import importlib
 
-    result = doctest.testmod(importlib.import_module(module), globs={"torch": torch})
+    result = doctest.testmod(importlib.import_module(module), extraglobs={"torch": torch})
     assert result.attempted > 0 and result.failed == 0
