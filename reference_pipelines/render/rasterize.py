@@ -32,6 +32,8 @@ from .projection import ALPHA_THRESHOLD, MAX_ALPHA, TRANSMITTANCE_MIN
 __all__ = ["TileEntries", "build_tile_entries", "composite"]
 
 _LOG_T_MIN = math.log(TRANSMITTANCE_MIN)
+#: Chunks up to this many padded (pair, pixel) elements ignore the similar-length rule.
+_SMALL_CHUNK = 1 << 16
 
 
 @dataclass
@@ -112,54 +114,42 @@ def build_tile_entries(
     det = (a * c - b * b).clamp_min(1e-30)
     hw_x = torch.sqrt(q_max * c / det)
     hw_y = torch.sqrt(q_max * a / det)
-    # Pixel j is sampled at j + 0.5.
-    x0 = torch.ceil(m[:, 0] - hw_x - 0.5).clamp(0, width - 1).long()
-    x1 = torch.floor(m[:, 0] + hw_x - 0.5).clamp(-1, width - 1).long()
+    # Pixel j is sampled at j + 0.5: the pixel rows the ellipse can reach.
     y0 = torch.ceil(m[:, 1] - hw_y - 0.5).clamp(0, height - 1).long()
     y1 = torch.floor(m[:, 1] + hw_y - 0.5).clamp(-1, height - 1).long()
-    ok = (x1 >= x0) & (y1 >= y0)
-    tx0, tx1 = x0 // t, x1 // t
-    ty0, ty1 = y0 // t, y1 // t
-    nx = torch.where(ok, tx1 - tx0 + 1, torch.zeros_like(tx0))
-    ny = torch.where(ok, ty1 - ty0 + 1, torch.zeros_like(ty0))
-    counts = nx * ny
     n_box_pairs = int(
         ((2 * radii[:, 0].long() + 1).clamp_max(width) * (2 * radii[:, 1].long() + 1).clamp_max(height)).sum()
     )
+    ty0, ty1 = y0 // t, y1 // t
+    n_rows = torch.where(y1 >= y0, ty1 - ty0 + 1, torch.zeros_like(ty0))
 
-    vid = segment_ids(counts)
-    starts = torch.cumsum(counts, 0) - counts
-    # One row gather per entry of everything it needs (integers are exact in float64).
-    table = torch.stack(
-        [m[:, 0], m[:, 1], a, b, c, q_max, tx0.double(), ty0.double(), nx.double(), starts.double()]
-    )
-    mx, my, av, bv, cv, qv, tx0v, ty0v, nxv, stv = table.index_select(1, vid).unbind(0)
-    k = torch.arange(vid.shape[0], device=device, dtype=torch.float64) - stv
-    k_row = torch.div(k, nxv, rounding_mode="floor")
-    tx = tx0v + (k - k_row * nxv)
-    ty = ty0v + k_row
+    # One item per (Gaussian, tile row): the ellipse's x extent over the band of that row's pixel-centre rows gives
+    # the exact run of tiles it touches. For fixed dy the ellipse spans dx = (-b dy +- sqrt(a q_max - det dy^2)) / a;
+    # the right end is concave in dy and peaks at the ellipse's rightmost point dy = -b hw_x / c (the left end is
+    # convex with its minimum at +b hw_x / c), so over a band each end is taken at the clamped extreme point.
+    vr = segment_ids(n_rows)
+    table = torch.stack([m[:, 0], m[:, 1], a, b, c, q_max, det, hw_x, y0.double(), y1.double(), ty0.double()])
+    table = torch.cat([table, (torch.cumsum(n_rows, 0) - n_rows).double()[None]])
+    mx, my, av, bv, cv, qv, dv, hxv, y0v, y1v, ty0v, rst = table.index_select(1, vr).unbind(0)
+    ty = ty0v + (torch.arange(vr.shape[0], device=device, dtype=torch.float64) - rst)
+    dy0 = torch.maximum(ty * t, y0v) + 0.5 - my
+    dy1 = torch.minimum(ty * t + (t - 1), y1v) + 0.5 - my
+    dy_r = torch.minimum(torch.maximum(-bv * hxv / cv, dy0), dy1)
+    dy_l = torch.minimum(torch.maximum(bv * hxv / cv, dy0), dy1)
+    x_hi = mx + (-bv * dy_r + torch.sqrt((av * qv - dv * dy_r * dy_r).clamp_min(0.0))) / av
+    x_lo = mx + (-bv * dy_l - torch.sqrt((av * qv - dv * dy_l * dy_l).clamp_min(0.0))) / av
+    j0 = torch.ceil(x_lo - 0.5 - 1e-7).clamp_min(0.0)
+    j1 = torch.floor(x_hi - 0.5 + 1e-7).clamp_max(width - 1.0)
+    tx0 = torch.div(j0, t, rounding_mode="floor")
+    n_cols = torch.where(
+        j1 >= j0, torch.div(j1, t, rounding_mode="floor") - tx0 + 1, torch.zeros_like(j0)
+    ).long()
 
-    # Drop entries whose tile (its rectangle of pixel centres) misses the ellipse q <= q_max: the minimum of the
-    # convex quadratic over the rectangle is 0 inside it, otherwise on one of its four edges.
-    dx0 = tx * t + 0.5 - mx
-    dy0 = ty * t + 0.5 - my
-    dx1, dy1 = dx0 + (t - 1), dy0 + (t - 1)
-
-    def quad(dx: Tensor, dy: Tensor) -> Tensor:
-        return av * dx * dx + 2.0 * bv * dx * dy + cv * dy * dy
-
-    q_min = torch.minimum(
-        torch.minimum(
-            quad(dx0, torch.clamp(-bv * dx0 / cv, dy0, dy1)), quad(dx1, torch.clamp(-bv * dx1 / cv, dy0, dy1))
-        ),
-        torch.minimum(
-            quad(torch.clamp(-bv * dy0 / av, dx0, dx1), dy0), quad(torch.clamp(-bv * dy1 / av, dx0, dx1), dy1)
-        ),
-    )
-    inside = (dx0 <= 0) & (dx1 >= 0) & (dy0 <= 0) & (dy1 >= 0)
-    keep = inside | (q_min <= qv)
-    vid = vid[keep]
-    tile = cams[vid] * (n_tx * n_ty) + (ty[keep] * n_tx + tx[keep]).long()
+    er = segment_ids(n_cols)
+    starts = torch.cumsum(n_cols, 0) - n_cols
+    tx = tx0.long()[er] + (torch.arange(er.shape[0], device=device) - starts[er])
+    vid = vr[er]
+    tile = cams[vid] * (n_tx * n_ty) + ty.long()[er] * n_tx + tx
     key = tile.to(torch.int32) if tile.numel() == 0 or int(tile.max()) < 2**31 - 1 else tile
     order = torch.sort(key, stable=True).indices  # stable: keeps the (camera, depth) order inside a tile
     tile, vid = tile[order], vid[order]
@@ -174,7 +164,8 @@ def _plan_chunks(entries: TileEntries, chunk_elems: int) -> list[Tensor]:
 
     Segments are taken in order of their entry count; a chunk grows while its padded size (segments x longest list
     x tile pixels) stays within ``chunk_elems`` and its lists stay within 25 % (or 8 entries) of its shortest, which
-    bounds the padding waste. A single segment larger than the budget forms its own chunk.
+    bounds the padding waste, except while the chunk is still small (``_SMALL_CHUNK``), where the fixed cost per
+    chunk matters more than padding. A single segment larger than the budget forms its own chunk.
 
     Returns:
         One (S_c,) int64 tensor of segment indices per chunk.
@@ -190,7 +181,9 @@ def _plan_chunks(entries: TileEntries, chunk_elems: int) -> list[Tensor]:
         j = i + 1
         while j < n:
             c = sorted_counts[j]
-            if (j - i + 1) * c * t2 > chunk_elems or c > max(1.25 * lo, lo + 8):
+            padded = (j - i + 1) * c * t2
+            # Similar lengths bound the padding; tiny chunks are merged anyway (per-chunk overhead beats padding).
+            if padded > chunk_elems or (c > max(1.25 * lo, lo + 8) and padded > _SMALL_CHUNK):
                 break
             j += 1
         chunks.append(order[i:j])

@@ -28,6 +28,8 @@ def _ref(scene, vm, ks, bg=None, sh_degree=None):
 
 CASES = {
     "sparse": {"n": 25, "seed": 0, "scale": 0.15, "opaque": False},
+    # Thin rotated needles: the tile lists must follow the ellipse, not its bounding box.
+    "needles": {"n": 20, "seed": 6, "scale": 0.3, "opaque": False, "needle": True},
     "layered-opaque": {
         "n": 50,
         "seed": 1,
@@ -49,6 +51,8 @@ def _scene(case):
         o = 0.97 + 0.0299 * torch.rand(
             case["n"], dtype=torch.float64, generator=torch.Generator().manual_seed(5)
         )
+    if case.get("needle"):
+        s = s * torch.tensor([1.0, 0.03, 0.05], dtype=torch.float64)
     return m, q, s, o, c
 
 
