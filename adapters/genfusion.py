@@ -1,0 +1,105 @@
+"""GenFusion adapter (``Inception3D/GenFusion``, ``Reconstruction/``; 2DGS renderer), the GenFusion-family installer.
+
+Host loop (``docs/integration/genfusion.md``): ``TrainManager.run_with_repair`` alternates ``train(start, end)`` with
+``scene.regset.clear()`` and ``OutpaintSparse(...).run(i)``; each restored 16-frame clip goes through
+``OutpaintBase.add_trainset(novel_views, repaired_rgb [3, T, H, W], repaired_depth, start_add_index)`` into the
+shuffled ``RegSet``; each training iteration ends with one ``total_loss.backward()``.
+
+What the adapter does:
+    - capture: after ``add_trainset``, the whole clip (all T frames, overlap included) in frame order with its
+      ``CameraInfo`` cameras (``K`` already crop-shifted, at the frames' size) -> ``v2g_clip_restored``;
+    - reset: after ``RegSet.clear()`` -> ``v2g_pseudo_views_reset``;
+    - loss: while ``TrainManager.train`` runs, the host's ``total_loss.backward()`` back-propagates
+      ``total_loss + V2G`` (base loss for the cap: ``total_loss``);
+    - depth: the host's own ``render()`` at the pair's cameras, ``surf_depth`` (alpha-normalised z with the default
+      ``depth_ratio=0``) and ``rend_alpha``. The Gaussians, ``pipe`` and background are read from the host's latest
+      ``render(viewpoint_camera, pc, pipe, bg_color, ...)`` call.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pluggy
+import torch
+
+from v2g import V2GRegularizer
+from v2g.errors import ConfigError, ShapeError
+
+from .conventions import cameras_from_camera_info
+from .render_host import CameraFactory, RenderHostAdapter
+
+__all__ = ["GenFusionAdapter", "install"]
+
+
+class GenFusionAdapter(RenderHostAdapter):
+    """V2G for GenFusion-style loops (see the module docstring; arguments as
+    :class:`~v2g.adapters.render_host.RenderHostAdapter`)."""
+
+    host = "genfusion"
+
+    # -- capture -------------------------------------------------------------------------------------------------
+    def frames_from_host(self, repaired_rgb: Any) -> torch.Tensor:
+        """GenFusion's ``repaired_rgb`` [3, T, H, W] in [0, 1] -> (T, 3, H, W)."""
+        fn = f"{type(self).__name__}.capture"
+        if not isinstance(repaired_rgb, torch.Tensor) or repaired_rgb.ndim != 4 or repaired_rgb.shape[0] != 3:
+            shape = tuple(repaired_rgb.shape) if isinstance(repaired_rgb, torch.Tensor) else type(repaired_rgb)
+            raise ShapeError(f"{fn}: expected GenFusion's repaired_rgb of shape (3, T, H, W), got {shape}.",
+                             expected="(3, T, H, W)", actual=shape)
+        return repaired_rgb.permute(1, 0, 2, 3)
+
+    def capture(self, novel_views: Any, repaired_rgb: Any, **meta: Any) -> list[str]:
+        """One restored clip as ``add_trainset`` receives it: ``CameraInfo`` list and the host's frame tensor."""
+        frames = self.frames_from_host(repaired_rgb)
+        views = list(novel_views)
+        if len(views) != frames.shape[0]:
+            raise ShapeError(f"{type(self).__name__}.capture: {frames.shape[0]} frames but {len(views)} cameras.",
+                             expected=frames.shape[0], actual=len(views))
+        cameras = cameras_from_camera_info(views, size=(frames.shape[-2], frames.shape[-1]))
+        return self.clip_restored(frames, cameras, **meta)
+
+    # -- install -----------------------------------------------------------------------------------------------------
+    def _on_add_trainset(self, outpaint: Any, novel_views: Any, repaired_rgb: Any, *args: Any, **kwargs: Any) -> None:
+        self.capture(novel_views, repaired_rgb)
+
+    def install(self, *, train_module: Any, outpaint_base: Any, regset: Any, trainer: str = "TrainManager",
+                train_method: str = "train", render_name: str = "render") -> GenFusionAdapter:
+        """Wraps the host at run time; :meth:`uninstall` restores it exactly.
+
+        Args:
+            train_module: the host's ``train`` module (holds ``TrainManager`` and the imported ``render``).
+            outpaint_base: the class whose ``add_trainset`` receives each restored clip (``OutpaintBase``).
+            regset: the pseudo-view store class whose ``clear()`` drops the pseudo-views (``RegSet``).
+            trainer, train_method, render_name: names inside ``train_module``.
+
+        Returns:
+            self.
+        """
+        trainer_cls = getattr(train_module, trainer, None)
+        if trainer_cls is None:
+            raise ConfigError(f"{type(self).__name__}.install: train_module has no {trainer!r}; pass trainer=.")
+        inst = self._begin_install()
+        inst.wrap(train_module, render_name, self._spy_render)
+        inst.wrap(outpaint_base, "add_trainset", lambda orig: self._after(orig, self._on_add_trainset))
+        inst.wrap(regset, "clear", lambda orig: self._after(orig, lambda *a, **k: self.pseudo_views_reset()))
+        inst.wrap(trainer_cls, train_method, self._scoped)
+        return self
+
+
+def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, outpaint_base: Any, regset: Any,
+            plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
+            camera_factory: CameraFactory | None = None, **names: str) -> GenFusionAdapter:
+    """Adds V2G to a GenFusion run without editing its code; returns the adapter (``adapter.uninstall()`` undoes it).
+
+    Example:
+        >>> import train, v2g                                                  # doctest: +SKIP
+        >>> from extrapolation.outpaint.base import OutpaintBase               # doctest: +SKIP
+        >>> from datasets.regset import RegSet                                 # doctest: +SKIP
+        >>> from v2g.adapters import genfusion                                 # doctest: +SKIP
+        >>> adapter = genfusion.install(v2g.V2GRegularizer(), train_module=train, outpaint_base=OutpaintBase,
+        ...                             regset=RegSet)                         # doctest: +SKIP
+        >>> train.TrainManager(args).run()                                     # doctest: +SKIP
+    """
+    adapter = GenFusionAdapter(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
+                               camera_factory=camera_factory)
+    return adapter.install(train_module=train_module, outpaint_base=outpaint_base, regset=regset, **names)
