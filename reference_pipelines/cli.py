@@ -244,7 +244,8 @@ def _add_demo(sub: Any) -> None:
     p.add_argument("--restorer", default="oracle", help=RESTORER_HELP + " (default: oracle, labelled as such)")
     p.add_argument("--degrade", type=float, default=0.5, metavar="L",
                    help="simulated restoration artefacts (default 0.5): the situation V2G is designed for")
-    p.add_argument("--iterations", type=int, default=None, metavar="N", help="total steps per run")
+    p.add_argument("--iterations", type=int, default=600, metavar="N",
+                   help="total steps per run (default 600: the train schedule compressed to fit ~10 min on 2 cores)")
     p.add_argument("--downscale", type=float, default=2.0, metavar="F")
     p.add_argument("--views", type=int, default=3)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")

@@ -109,7 +109,8 @@ class DensifyConfig:
             the gradient statistics average over enough views).
         reset_every: reset opacities every this many steps while ``step < stop`` (3DGS: 3000); 0 disables.
         max_gaussians: growth stops at this many Gaussians (the highest gradients win); a CPU-budget bound, not in
-            3DGS.
+            3DGS (on the demo scene at 128 x 96 growth reaches 30k by step 550 and a step then takes ~2 s on a
+            core; raise it on a GPU).
     """
 
     grad_threshold: float = 2e-4
@@ -121,7 +122,7 @@ class DensifyConfig:
     stop: int = 1000
     every: int = 50
     reset_every: int = 500
-    max_gaussians: int = 30_000
+    max_gaussians: int = 10_000
 
 
 @dataclass

@@ -22,15 +22,22 @@ from v2g.reference_pipelines.trajectories import look_at
 WIDTH, HEIGHT, VIEWS = 32, 24, 8
 
 
-def build_tiny_scene(root: Path) -> Path:
+def tiny_gt_gaussians() -> dict[str, torch.Tensor]:
+    """The ground-truth Gaussians of the tiny scene (activated values, dataset frame, plain RGB colours)."""
     g = torch.Generator().manual_seed(0)
     n = 120
     means = torch.rand(n, 3, generator=g) * 2.0 - 1.0
     means[:, 1] *= 0.5
     quats = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1)
     scales = torch.full((n, 3), 0.12) * (0.5 + torch.rand(n, 3, generator=g))
-    opac = torch.full((n,), 0.9)
-    rgb = torch.rand(n, 3, generator=g)
+    return {"means": means, "quats": quats, "scales": scales, "opacities": torch.full((n,), 0.9),
+            "rgb": torch.rand(n, 3, generator=g)}
+
+
+def build_tiny_scene(root: Path) -> Path:
+    gt = tiny_gt_gaussians()
+    means, quats, scales, opac, rgb = gt["means"], gt["quats"], gt["scales"], gt["opacities"], gt["rgb"]
+    n = len(means)
     angles = torch.linspace(-0.6, 0.6, VIEWS, dtype=torch.float64)
     eyes = torch.stack([3.0 * torch.sin(angles), torch.full_like(angles, -0.4), -3.0 * torch.cos(angles)], -1)
     w2c = look_at(eyes, torch.zeros(3, dtype=torch.float64), torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64))

@@ -11,15 +11,16 @@ import pytest
 import torch
 
 from v2g.errors import ConfigError
-from v2g.reference_pipelines.corefine import CoRefinement
+from v2g.reference_pipelines.corefine import CoRefinement, evaluate_views
 from v2g.reference_pipelines.data.colmap import read_colmap
 from v2g.reference_pipelines.data.scene import normalize_scene
 from v2g.reference_pipelines.data.splits import load_split
 from v2g.reference_pipelines.photometric import photometric_loss
+from v2g.reference_pipelines.gaussians import GaussianModel, rgb_to_sh0
 from v2g.reference_pipelines.ply import read_ply
 from v2g.reference_pipelines.render import make_renderer
 
-from .conftest import tiny_config
+from .conftest import tiny_config, tiny_gt_gaussians
 
 
 class RenderedAsRestored:
@@ -132,3 +133,23 @@ def test_cached_target_depth_equals_the_render_right_after_restoration(runs: dic
     assert got["views"] == ref["views"] and got["v2g"]["pair"] == ref["v2g"]["pair"]
     assert got["v2g"]["raw_loss"] == pytest.approx(ref["v2g"]["raw_loss"], rel=1e-5)
     assert len(run._depth_cache) == tiny_config().loop.clip_frames
+
+
+def test_evaluate_views_known_answer(tiny_scene_dir: Path, tmp_path: Path) -> None:
+    """The ground-truth Gaussians (mapped into the run's normalised frame) score as ground truth."""
+    run = _make(tiny_scene_dir, tmp_path)
+    norm = run.scene.normalization
+    gt = tiny_gt_gaussians()
+    params = {"means": norm.points_from_dataset(gt["means"].double()).float(),
+              "scales": torch.log(gt["scales"] * norm.scale), "quats": gt["quats"],
+              "opacities": torch.logit(gt["opacities"]), "sh0": rgb_to_sh0(gt["rgb"])[:, None],
+              "shN": torch.zeros(len(gt["means"]), 0, 3)}
+    run.trainer.model = GaussianModel(params, sh_degree=0)
+    views = list(range(len(run.scene)))
+    res = evaluate_views(run.trainer, run.scene, views)
+    assert res["psnr"] > 40.0 and res["ssim"] > 0.99  # only the PNGs' 8-bit rounding differs
+    assert res["depth_abs_rel"] < 1e-4  # coverage < 1: depth_gt is defined down to alpha 1e-6, we need 0.05
+    assert 0.7 < res["depth_coverage"] <= 1.0
+    run.trainer.model.params["means"].data += 0.05  # a shifted scene is measurably worse
+    worse = evaluate_views(run.trainer, run.scene, views)
+    assert worse["psnr"] < res["psnr"] - 10 and worse["depth_abs_rel"] > 100 * res["depth_abs_rel"]
