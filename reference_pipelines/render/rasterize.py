@@ -277,6 +277,7 @@ class _Composite(torch.autograd.Function):
         width: int,
         height: int,
         chunk_elems: int,
+        keep_state: bool,
     ) -> Tensor:
         t2 = entries.tile_size**2
         n_tiles = entries.n_tx * entries.n_ty
@@ -287,7 +288,8 @@ class _Composite(torch.autograd.Function):
         for segs in _plan_chunks(entries, chunk_elems):
             acc, state = _forward_chunk(entries, segs, params, feats, width, height, basis)
             buf[state.tiles] = acc
-            states.append(state)
+            if keep_state:  # without gradients, each chunk's alphas are dropped as soon as it is composited
+                states.append(state)
         ctx.save_for_backward(params, feats, basis)
         ctx.entries, ctx.states = entries, states
         return _tiles_to_image(buf, n_cams, entries, width, height)  # (C, D, H, W)
@@ -332,7 +334,7 @@ class _Composite(torch.autograd.Function):
             target = torch.where(st.mask, st.gauss, torch.full_like(st.gauss, spare)).reshape(-1)
             grad_params.index_add_(0, target, gp.reshape(-1, 6))
             grad_feats.index_add_(0, target, torch.matmul(w.transpose(1, 2), g).reshape(-1, feats.shape[1]))
-        return grad_params[:-1], grad_feats[:-1], None, None, None, None, None
+        return grad_params[:-1], grad_feats[:-1], None, None, None, None, None, None
 
 
 def _tiles_to_image(buf: Tensor, n_cams: int, entries: TileEntries, width: int, height: int) -> Tensor:
@@ -376,4 +378,5 @@ def composite(
     Returns:
         (C, D, H, W) ``sum_i w_i f_i`` with ``w_i = alpha_i T_i``, differentiable in ``params`` and ``feats``.
     """
-    return _Composite.apply(params, feats, entries, n_cams, width, height, chunk_elems)
+    keep = torch.is_grad_enabled() and (params.requires_grad or feats.requires_grad)
+    return _Composite.apply(params, feats, entries, n_cams, width, height, chunk_elems, keep)

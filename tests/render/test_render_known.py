@@ -129,3 +129,14 @@ def test_permutation_tile_and_chunk_invariance(seed: int, tile: int, chunk: int)
     torch.testing.assert_close(other.depth, base.depth, atol=1e-11, rtol=0)
     torch.testing.assert_close(other.radii, base.radii[:, perm])
     assert torch.all((base.alpha >= 0) & (base.alpha <= 1))
+
+
+def test_no_grad_render_equals_grad_render() -> None:
+    m, q, s, o, c = make_scene(30, seed=2, scale=0.2, dtype=torch.float32)
+    vm, ks = make_cameras(2, 21, 13, dtype=torch.float32)
+    with_grad = CpuRenderer()(m.requires_grad_(True), q, s, o, c, vm, ks, 21, 13)
+    with torch.no_grad():
+        without = CpuRenderer()(m, q, s, o, c, vm, ks, 21, 13)
+    assert without.rgb.grad_fn is None and with_grad.rgb.grad_fn is not None
+    torch.testing.assert_close(without.rgb, with_grad.rgb.detach(), atol=0, rtol=0)
+    torch.testing.assert_close(without.depth, with_grad.depth.detach(), atol=0, rtol=0)
