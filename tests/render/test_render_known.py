@@ -140,3 +140,15 @@ def test_no_grad_render_equals_grad_render() -> None:
     assert without.rgb.grad_fn is None and with_grad.rgb.grad_fn is not None
     torch.testing.assert_close(without.rgb, with_grad.rgb.detach(), atol=0, rtol=0)
     torch.testing.assert_close(without.depth, with_grad.depth.detach(), atol=0, rtol=0)
+
+
+def test_zero_gaussians() -> None:
+    means = torch.zeros(0, 3, dtype=F64, requires_grad=True)
+    out = make_renderer("cpu")(
+        means, torch.zeros(0, 4, dtype=F64), torch.zeros(0, 3, dtype=F64), torch.zeros(0, dtype=F64),
+        torch.zeros(0, 3, dtype=F64), EYE, K1, W, H,
+    )  # fmt: skip
+    assert out.rgb.shape == (1, 3, H, W) and out.means2d.shape == (1, 0, 2) and out.radii.shape == (1, 0)
+    assert torch.all(out.alpha == 0)
+    out.rgb.sum().backward()
+    assert means.grad is not None and means.grad.shape == (0, 3)
