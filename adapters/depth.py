@@ -39,6 +39,7 @@ __all__ = [
     "depth_from_override",
     "gsplat_depth",
     "override_colours",
+    "override_pass",
     "surfel_depth",
 ]
 
@@ -184,6 +185,27 @@ def depth_from_override(image: torch.Tensor, scale: torch.Tensor | float, *, eps
     covered = alpha > eps
     depth = torch.where(covered, image[0:1][None] * scale / torch.where(covered, alpha, torch.ones_like(alpha)), 0.0)
     return depth, alpha
+
+
+def override_pass(render: Callable[..., Any], view: Any, gaussians: Any, pipe: Any, background: Any,
+                  means: torch.Tensor, **render_kwargs: Any) -> DepthAlpha:
+    """graphdeco dr_aa depth and alpha: the host's ``render()`` with :func:`override_colours` on a black background.
+
+    Args:
+        render: the host's ``render(viewpoint_camera, pc, pipe, bg_color, ..., override_color=...)``.
+        view: the host camera (its ``world_view_transform`` gives z).
+        gaussians, pipe: the host's.
+        background: the host's background tensor (only its shape, dtype and device are used: the pass is on black).
+        means: (N, 3) Gaussian centres (``gaussians.get_xyz``).
+        **render_kwargs: e.g. ``separate_sh=False`` (graphdeco: ``dc`` is undefined with override colours otherwise).
+
+    Returns:
+        depth, alpha: (1, 1, H, W) each.
+    """
+    colours, scale = override_colours(means, view.world_view_transform)
+    black = torch.zeros_like(background) if isinstance(background, torch.Tensor) else background
+    pkg = render(view, gaussians, pipe, black, override_color=colours, **render_kwargs)
+    return depth_from_override(pkg["render"] if isinstance(pkg, dict) else pkg[0], scale)
 
 
 class HostRenderDepth:

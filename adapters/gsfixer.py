@@ -14,43 +14,29 @@ Differences from :mod:`v2g.adapters.genfusion` (``docs/integration/gsfixer.md``)
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import pluggy
 import torch
 
-from v2g import Cameras, V2GRegularizer
+from v2g import V2GRegularizer
 from v2g.errors import ShapeError
 
-from .depth import depth_from_override, override_colours
 from .genfusion import GenFusionAdapter
+from .graphdeco import GraphdecoAdapter
 from .render_host import CameraFactory
 
 __all__ = ["GSFixerAdapter", "install"]
 
 
-def _means_of(gaussians: Any) -> torch.Tensor:
-    return gaussians.get_xyz
+class GSFixerAdapter(GenFusionAdapter, GraphdecoAdapter):
+    """V2G for GSFixer-style loops: GenFusion's capture, reset, loss and install; graphdeco's override-pass depth.
 
-
-class GSFixerAdapter(GenFusionAdapter):
-    """V2G for GSFixer-style loops (see the module docstring; arguments as :class:`GenFusionAdapter`).
-
-    Args:
-        means_of: ``fn(gaussians) -> (N, 3)`` centres used for the override colours (default ``gaussians.get_xyz``).
+    Arguments as :class:`~v2g.adapters.graphdeco.GraphdecoAdapter` (``means_of``, ``render_kwargs`` with
+    ``separate_sh=False`` by default).
     """
 
     host = "gsfixer"
-
-    def __init__(self, regularizer: V2GRegularizer | None = None, *,
-                 plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
-                 camera_factory: CameraFactory | None = None, render_kwargs: dict[str, Any] | None = None,
-                 means_of: Callable[[Any], torch.Tensor] = _means_of) -> None:
-        kwargs = {"separate_sh": False, **(render_kwargs or {})}
-        super().__init__(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
-                         camera_factory=camera_factory, render_kwargs=kwargs)
-        self.means_of = means_of
 
     def frames_from_host(self, repaired_rgb: Any) -> torch.Tensor:
         """GSFixer's ``repaired_rgb`` [T, H, W, 3] in [0, 1] (channels last) -> (T, 3, H, W)."""
@@ -63,18 +49,9 @@ class GSFixerAdapter(GenFusionAdapter):
 
     def capture(self, novel_views: Any, repaired_rgb: Any, **meta: Any) -> list[str]:
         """One 49-frame clip; frames 0 and T - 1 are recorded as the real reference images."""
-        count = len(list(novel_views))
-        meta.setdefault("reference_frames", (0, count - 1))
-        return super().capture(novel_views, repaired_rgb, **meta)
-
-    def _render_one(self, render: Callable[..., Any], gaussians: Any, pipe: Any, background: Any,
-                    cameras: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
-        view = self.camera_factory(cameras)
-        colours, scale = override_colours(self.means_of(gaussians), view.world_view_transform)
-        black = torch.zeros_like(background) if isinstance(background, torch.Tensor) else background
-        pkg = render(view, gaussians, pipe, black, override_color=colours, **self.render_kwargs)
-        image = pkg["render"] if isinstance(pkg, dict) else pkg[0]
-        return depth_from_override(image, scale)
+        views = list(novel_views)
+        meta.setdefault("reference_frames", (0, len(views) - 1))
+        return super().capture(views, repaired_rgb, **meta)
 
 
 def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, outpaint_base: Any, regset: Any,

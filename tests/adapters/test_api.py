@@ -269,7 +269,7 @@ def test_gsplat_adapter_and_runner() -> None:
     assert gsplat.GsplatAdapter().host == "gsplat"
 
 
-@pytest.mark.parametrize("module", ["genfusion", "gsfixer", "viewcrafter", "gsplat"])
+@pytest.mark.parametrize("module", ["genfusion", "gsfixer", "viewcrafter", "graphdeco", "gsplat"])
 def test_modules_are_plugins_without_pending_hooks(module: str) -> None:
     """What the `v2g` entry-point group registers: the adapter modules (importing them loads no host code)."""
     pm = v2g.get_plugin_manager(autoload=False)

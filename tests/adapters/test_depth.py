@@ -6,6 +6,7 @@ import pytest
 import torch
 from v2g.adapters import depth as dp
 from v2g.adapters.genfusion import GenFusionAdapter
+from v2g.adapters.graphdeco import GraphdecoAdapter
 from v2g.adapters.gsfixer import GSFixerAdapter
 from v2g.adapters.gsplat import render_depth_from_rasterize
 from v2g.adapters.viewcrafter import ViewCrafterAdapter
@@ -68,6 +69,24 @@ def test_override_pass_dr_aa_exact_where_inverse_depth_is_biased(setup) -> None:
     _, ed, _ = sc.render_truth(sc.two_planes(), cams)
     assert float(((naive - ed).abs() / ed)[rim].mean().detach()) > 0.4
     torch.testing.assert_close(depth[rim], ed[rim], atol=1e-4, rtol=1e-5)
+
+
+def test_graphdeco_adapter_capture_and_depth(setup) -> None:
+    model, cams, truth = setup
+    adapter = GraphdecoAdapter()
+    depth, alpha = adapter.depth_source(sc.render_dr_aa, model, None, torch.ones(3))(cams, True)
+    check_recovers(depth, alpha, truth)
+    views = [v2g.adapters.conventions.graphdeco_view(cams)] * 2
+    got = []
+
+    class Rec:
+        @v2g.hookimpl
+        def v2g_clip_restored(self, frames, cameras, clip_id):
+            got.append(cameras)
+
+    adapter.plugin_manager.register(Rec())
+    assert adapter.capture_views(torch.rand(2, 3, H // 2, W // 2), views) == ["r0/c0"]
+    torch.testing.assert_close(got[0].K[0], cams.resize(H // 2, W // 2).K[0], atol=1e-4, rtol=0)
 
 
 def test_override_pass_gradient_equals_expected_depth_gradient(setup) -> None:
