@@ -4,8 +4,9 @@ The image is cut into square tiles of ``tile_size`` pixels. Every visible Gaussi
 ellipse of non-negligible alpha (``alpha >= 1/255``) touches (an *entry*); entries are sorted by tile and, inside a
 tile, by camera depth (ties by input order, like gsplat's stable radix sort). Tiles with lists of similar length are
 then batched, their lists padded to the longest, and every entry is evaluated densely on its tile's pixels: the
-exponent is one batched GEMM against the monomials of the pixel offsets, the transmittance a cumulative sum of
-``log(1 - alpha)`` along each list, and the colour sum a batched GEMM of weights and features. The backward pass is
+exponent is one batched GEMM against the monomials of the pixel offsets, the transmittance a cumulative product of
+``1 - alpha`` along each list (as gsplat's loop computes it), and the colour sum a batched GEMM of weights and
+features. The backward pass is
 written by hand (:class:`_Composite`) from the stored alphas and transmittances (8 bytes per evaluated pair in
 float32), with the suffix sums ``sum_{j > k} w_j (g . f_j)`` as reversed cumulative sums. Chunks of at most
 ``chunk_elems`` evaluated pairs bound the temporaries.
@@ -21,7 +22,6 @@ Rules (gsplat ``rasterize_to_pixels``, "classic" mode):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -31,7 +31,6 @@ from .projection import ALPHA_THRESHOLD, MAX_ALPHA, TRANSMITTANCE_MIN
 
 __all__ = ["TileEntries", "build_tile_entries", "composite"]
 
-_LOG_T_MIN = math.log(TRANSMITTANCE_MIN)
 #: Chunks up to this many padded (pair, pixel) elements ignore the similar-length rule.
 _SMALL_CHUNK = 1 << 16
 
@@ -244,19 +243,19 @@ def _forward_chunk(
     )  # (S_c, 6, L)  # fmt: skip
     sigma = torch.matmul(basis, coef).clamp_min_(0.0)  # (S_c, t*t, L)
     raw = torch.exp(sigma.neg_()).mul_(op[:, None, :])
-    valid = raw >= ALPHA_THRESHOLD
+    skip = raw < ALPHA_THRESHOLD
     if width % t or height % t:  # pixels of the padded border tiles do not exist
         col = (tx * t)[:, None] + (basis[:, 1] + 0.5 * (t - 1)).round().long()[None, :]
         row = (ty * t)[:, None] + (basis[:, 2] + 0.5 * (t - 1)).round().long()[None, :]
-        valid &= ((col < width) & (row < height))[:, :, None]
-    a = raw.clamp_max_(MAX_ALPHA).mul_(valid)
-    log1m = torch.log1p(-a)
-    # Transmittance: a prefix sum of log(1 - alpha) down each pixel's list (lists are rows, so nothing leaks across
-    # tiles and the working dtype suffices).
-    log_next = torch.cumsum(log1m, dim=-1)  # log T after each pair
+        skip |= ((col >= width) | (row >= height))[:, :, None]
+    a = raw.clamp_max_(MAX_ALPHA).masked_fill_(skip, 0.0)
+    # Transmittance after each pair: a running product of (1 - alpha) down each pixel's list, in the working dtype,
+    # as gsplat's float32 loop computes it (lists are rows of one tile, so nothing leaks across tiles).
+    one_minus = 1.0 - a
+    t_next = torch.cumprod(one_minus, dim=-1)
     # gsplat stops a pixel before the pair that would bring T to <= 1e-4; T only falls, so this cuts a suffix.
-    a.mul_(log_next > _LOG_T_MIN)
-    T = torch.exp(log_next.sub_(log1m))  # T in front of each pair
+    a.masked_fill_(t_next <= TRANSMITTANCE_MIN, 0.0)
+    T = t_next.div_(one_minus)  # T in front of each pair (1 - alpha >= 0.001)
     w = a * T
     f = feats[gauss]  # (S_c, L, D)
     acc = torch.matmul(w, f)  # (S_c, t*t, D)
@@ -312,9 +311,9 @@ class _Composite(torch.autograd.Function):
             w = st.a * st.T
             wh = w * h
             # Suffix sums S_k = sum_{j > k} w_j h_j down each pixel's list.
-            suffix = wh.sum(-1, keepdim=True) - torch.cumsum(wh, dim=-1)
+            suffix = torch.cumsum(wh, dim=-1).neg_().add_(wh.sum(-1, keepdim=True))
             # d out / d a_k = T_k f_k - (sum_{j > k} w_j f_j) / (1 - a_k); a_k = 0 where skipped or stopped.
-            dl_da = st.T * h - suffix / (1.0 - st.a)
+            dl_da = torch.addcdiv(st.T * h, suffix, 1.0 - st.a, value=-1.0)
             # a = o exp(-sigma): d a / d sigma = -a and d a / d o = a / o, both 0 where a is clamped at 0.999.
             ad = (st.a * dl_da).masked_fill_(st.a >= MAX_ALPHA, 0.0)
             dl_do = ad.sum(1)  # (S_c, L), still to divide by o
