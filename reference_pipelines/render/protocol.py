@@ -48,9 +48,11 @@ class RenderOutput:
         alpha: (C, 1, H, W) accumulated opacity ``sum_i w_i`` in [0, 1].
         means2d: (C, N, 2) projected Gaussian centres in pixels (x, y). A non-leaf tensor in the autograd graph
             whenever any input requires grad: call ``out.means2d.retain_grad()`` before ``backward()`` and read
-            ``out.means2d.grad`` for densification. Zero-filled rows for culled Gaussians.
-        radii: (C, N) int32 screen-space radius in pixels (3 sigma of the dilated 2D covariance's largest
-            eigenvalue, rounded up); 0 means culled or not visible in that camera.
+            ``out.means2d.grad`` for densification (its rows are 0 for Gaussians culled in that camera; the values
+            of culled rows are whatever the projection gives and carry no meaning).
+        radii: (C, N) int32 screen-space radius in pixels, the larger of gsplat 1.5's per-axis radii
+            ``ceil(extend * sqrt(cov2d_aa))`` with ``extend = min(3.33, sqrt(2 ln(255 opacity)))`` on the
+            low-pass-dilated 2D covariance; 0 means culled or not visible in that camera.
         width: the rendered image width W in pixels (densification normalises means2d gradients by it).
         height: the rendered image height H in pixels.
     """
