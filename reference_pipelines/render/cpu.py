@@ -61,8 +61,7 @@ def rasterize_cpu(call: RenderCall, tile_size: int = 4, chunk_elems: int = 1 << 
     # Composited features: RGB, camera z, and a constant 1 whose composite is the accumulated alpha.
     feats = torch.cat([rgb_v.to(dtype), depth_v[:, None], torch.ones_like(depth_v[:, None])], dim=1)  # (V, 5)
     entries = build_tile_entries(
-        means2d_v.detach(), conics_v.detach(), opacities[gid_v].detach(), proj.radii[cam_v, gid_v], cam_v,
-        width, height, tile_size,
+        means2d_v.detach(), conics_v.detach(), opacities[gid_v].detach(), cam_v, width, height, tile_size,
     )  # fmt: skip
     acc = composite(params, feats, entries, c, width, height, chunk_elems)
     rgb, alpha = acc[:, :3], acc[:, 4:5]

@@ -47,7 +47,6 @@ class TileEntries:
         tile_size: tile edge in pixels.
         n_tx: tiles per image row.
         n_ty: tiles per image column.
-        n_box_pairs: (pixel, Gaussian) pairs inside the Gaussians' screen boxes (gsplat radii), for statistics.
     """
 
     gauss: Tensor
@@ -57,7 +56,6 @@ class TileEntries:
     tile_size: int
     n_tx: int
     n_ty: int
-    n_box_pairs: int
 
     @property
     def n_entries(self) -> int:
@@ -81,7 +79,6 @@ def build_tile_entries(
     means2d: Tensor,
     conics: Tensor,
     opacities: Tensor,
-    radii: Tensor,
     cams: Tensor,
     width: int,
     height: int,
@@ -93,7 +90,6 @@ def build_tile_entries(
         means2d: (V, 2) centres in pixels of the visible Gaussians, already sorted by (camera, depth).
         conics: (V, 3) inverse 2D covariances (a, b, c).
         opacities: (V,) opacities.
-        radii: (V, 2) per-axis screen radii (> 0), px (only counted for ``n_box_pairs``).
         cams: (V,) int64 camera index of each visible Gaussian.
         width: image width W.
         height: image height H.
@@ -116,9 +112,6 @@ def build_tile_entries(
     # Pixel j is sampled at j + 0.5: the pixel rows the ellipse can reach.
     y0 = torch.ceil(m[:, 1] - hw_y - 0.5).clamp(0, height - 1).long()
     y1 = torch.floor(m[:, 1] + hw_y - 0.5).clamp(-1, height - 1).long()
-    n_box_pairs = int(
-        ((2 * radii[:, 0].long() + 1).clamp_max(width) * (2 * radii[:, 1].long() + 1).clamp_max(height)).sum()
-    )
     ty0, ty1 = y0 // t, y1 // t
     n_rows = torch.where(y1 >= y0, ty1 - ty0 + 1, torch.zeros_like(ty0))
 
@@ -155,7 +148,7 @@ def build_tile_entries(
     seg_tiles, seg_counts = torch.unique_consecutive(tile, return_counts=True)
     seg_starts = torch.zeros(seg_tiles.shape[0] + 1, dtype=torch.int64, device=device)
     seg_starts[1:] = torch.cumsum(seg_counts, 0)
-    return TileEntries(vid, tile, seg_tiles, seg_starts, t, n_tx, n_ty, n_box_pairs)
+    return TileEntries(vid, tile, seg_tiles, seg_starts, t, n_tx, n_ty)
 
 
 def _plan_chunks(entries: TileEntries, chunk_elems: int) -> list[Tensor]:
