@@ -259,7 +259,17 @@ class TestTSDF:
         pts = fuse_tsdf(depth, Ks, w2c, voxel_length=0.01, alpha=alpha, bounds=box)
         n = torch.tensor(normal, dtype=D64)
         dist = (pts @ n - offset).abs() / n.norm()
-        assert pts.shape[0] > 2000 and dist.max().item() < 0.005
+        # open3d samples the depth at the nearest pixel (4 cm wide at 2 m here): points sit within a voxel.
+        assert pts.shape[0] > 2000 and dist.median().item() < 0.002 and dist.max().item() < 0.01
+        # Small tiles give the same surface as one big tile (one lattice, no seams, no doubles): compare inside
+        # a slightly smaller box (open3d's float32 TSDF moves points by ~1e-6, which decides the crop edge).
+        small = fuse_tsdf(depth, Ks, w2c, voxel_length=0.01, alpha=alpha, bounds=box, tile_voxels=9)
+        big = fuse_tsdf(depth, Ks, w2c, voxel_length=0.01, alpha=alpha, bounds=box, tile_voxels=200)
+        inner = ((-0.38, -0.28, 0.85), (0.38, 0.28, 1.15))
+        small, big = crop_to_box(small, *inner), crop_to_box(big, *inner)
+        assert abs(small.shape[0] - big.shape[0]) <= 2  # overlaps owned once: no doubling (would be ~+50 %)
+        assert nearest_neighbor_distance(small, big).max() < 1e-4
+        assert nearest_neighbor_distance(big, small).max() < 1e-4
         # Default bounds (all valid depth) at a coarser voxel; a single view with the masked stripe.
         one = fuse_tsdf(depth[:1], Ks[:1], w2c[:1], voxel_length=0.04, alpha=alpha[:1])
         u = project_points(one, K[None], w2c[:1])[0][0, :, 0]
@@ -294,5 +304,19 @@ class TestTSDF:
             )
         with pytest.raises(ConfigError, match="voxel_length must be > 0"):
             fuse_tsdf(torch.ones(1, 1, 4, 4), torch.eye(3)[None], torch.eye(4)[None], voxel_length=0.0)
-        with pytest.raises(ConfigError, match="more than max_resolution=320; pass bounds"):
-            fuse_tsdf(torch.ones(1, 1, 4, 4), torch.eye(3)[None], torch.eye(4)[None], voxel_length=1e-3)
+        with pytest.raises(ConfigError, match=r"more than max_voxels=1e\+03\); pass bounds"):
+            fuse_tsdf(
+                torch.ones(1, 1, 4, 4),
+                torch.eye(3)[None],
+                torch.eye(4)[None],
+                voxel_length=0.1,
+                max_voxels=1e3,
+            )
+        with pytest.raises(ConfigError, match="tile_voxels must be >= 8"):
+            fuse_tsdf(
+                torch.ones(1, 1, 4, 4),
+                torch.eye(3)[None],
+                torch.eye(4)[None],
+                voxel_length=0.1,
+                tile_voxels=4,
+            )

@@ -14,7 +14,6 @@ Convention:
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -22,7 +21,7 @@ import torch
 
 from v2g.errors import ConfigError, ShapeError
 from v2g.eval.depth_metrics import DEFAULT_MIN_OPACITY
-from v2g.eval.fscore import Backend, FScore, import_open3d, tnt_fscore
+from v2g.eval.fscore import Backend, FScore, crop_to_box, import_open3d, tnt_fscore
 from v2g.eval.projection import backproject_points
 
 __all__ = ["fuse_tsdf", "open3d_intrinsic", "surface_fscore"]
@@ -61,16 +60,21 @@ def fuse_tsdf(
     bounds: tuple[Any, Any] | None = None,
     trunc_voxels: float = 4.0,
     depth_trunc: float | None = None,
-    max_resolution: int = 320,
+    tile_voxels: int = 64,
+    max_voxels: float = 2e9,
 ) -> torch.Tensor:
-    """Fuse depth maps into a TSDF (open3d ``UniformTSDFVolume``) and return its zero-crossing points.
+    """Fuse depth maps into a TSDF (open3d ``UniformTSDFVolume`` tiles) and return its zero-crossing points.
 
-    The volume is a cube of side ``max(bounds extent) + 2 sdf_trunc`` starting at ``bounds[0] - sdf_trunc``,
-    divided into ``ceil(side / voxel_length)`` voxels per axis (memory about ``8 * resolution^3`` bytes).
-    open3d's ``extract_point_cloud`` returns the points where the TSDF crosses zero between neighbouring
-    voxels. (open3d 0.20's CPU wheel fused nothing with the hashed ``ScalableTSDFVolume`` and left holes with
-    ``t.geometry.VoxelBlockGrid`` when a pixel is wider than a voxel, in our tests; the uniform volume was
-    exact.)
+    The TSDF lives on one global voxel lattice, stored as cubic tiles of ``tile_voxels`` voxels per side that
+    overlap by three voxels; only tiles within the truncation distance of a valid back-projected pixel are
+    created (a sparse volume), each is fused from every view and its zero-crossing points (open3d's
+    ``extract_point_cloud``: points where the TSDF changes sign between neighbouring voxels) are kept where
+    the tile owns them, so the tiles add up to one seamless volume. Memory stays at one tile (about 48 bytes
+    per
+    voxel: 13 MB at 64^3). (open3d 0.20's CPU wheel fused nothing with the hashed ``ScalableTSDFVolume`` and
+        left
+    holes with ``t.geometry.VoxelBlockGrid`` when a pixel was wider than a voxel, in our tests; the uniform
+    volume was exact.)
 
     Args:
         depth: ``(V, 1, H, W)`` rendered camera z-depth.
@@ -79,12 +83,12 @@ def fuse_tsdf(
         voxel_length: TSDF voxel edge in world units (``tau / 2`` is a sensible default for the F-score).
         alpha: optional ``(V, 1, H, W)`` opacity; pixels with ``alpha <= min_opacity`` are dropped.
         min_opacity: opacity threshold.
-        bounds: ``(box_min, box_max)`` world box to reconstruct (e.g. the evaluation crop); default: the
-            bounding box of all valid back-projected depth pixels.
+        bounds: optional ``(box_min, box_max)``: only pixels whose back-projection falls in this world box
+            create tiles (e.g. the evaluation crop); points outside it may still appear near its faces.
         trunc_voxels: truncation distance in voxels (``sdf_trunc = trunc_voxels * voxel_length``).
         depth_trunc: depths beyond this are dropped (default: none).
-        max_resolution: refuse volumes with more voxels per axis than this (raise instead of exhausting
-            memory).
+        tile_voxels: tile side in voxels (>= 8).
+        max_voxels: refuse to fuse more voxels than this in total (a guard against runaway run time).
 
     Returns:
         ``(M, 3)`` float64 surface points (world units); empty when nothing valid was fused.
@@ -92,8 +96,8 @@ def fuse_tsdf(
     Raises:
         MissingDependencyError: open3d is not installed.
         ShapeError: inconsistent shapes.
-        ConfigError: ``voxel_length <= 0``, or the volume would exceed ``max_resolution`` (pass ``bounds`` or
-            a larger ``voxel_length``).
+        ConfigError: ``voxel_length <= 0``, ``tile_voxels < 8``, or more than ``max_voxels`` voxels needed
+            (pass ``bounds`` or a larger ``voxel_length``).
     """
     o3d = import_open3d()
     if depth.ndim != 4 or depth.shape[1] != 1:
@@ -111,6 +115,8 @@ def fuse_tsdf(
         raise ConfigError(
             f"voxel_length must be > 0, got {voxel_length}", expected="> 0", actual=voxel_length
         )
+    if tile_voxels < 8:
+        raise ConfigError(f"tile_voxels must be >= 8, got {tile_voxels}", expected=">= 8", actual=tile_voxels)
     d = depth.detach().to("cpu", torch.float32)
     valid = torch.isfinite(d) & (d > 0)
     if depth_trunc is not None:
@@ -118,32 +124,34 @@ def fuse_tsdf(
     if alpha is not None:
         valid &= alpha.detach().to("cpu") > min_opacity
     d = torch.where(valid, d, torch.zeros_like(d))  # open3d skips depth 0
-    if not valid.any():
+    points = _valid_points(d, valid, K, w2c)
+    if bounds is not None:
+        points = crop_to_box(points, *bounds)
+    if points.shape[0] == 0:
         return torch.zeros(0, 3, dtype=torch.float64)
-    sdf_trunc = float(trunc_voxels) * float(voxel_length)
-    if bounds is None:
-        lo, hi = _valid_point_bounds(d, valid, K, w2c)
-    else:
-        lo, hi = (torch.as_tensor(b, dtype=torch.float64) for b in bounds)
-    side = float((hi - lo).max()) + 2 * sdf_trunc
-    resolution = max(2, math.ceil(side / voxel_length))
-    if resolution > max_resolution:
+    vox, trunc = float(voxel_length), float(trunc_voxels) * float(voxel_length)
+    # open3d extracts points only between voxel centres 1 .. T-2 of a tile (not on its outer layers), so tiles
+    # overlap by 3 voxels: tile i holds global centres i S .. i S + T - 1 and owns the edges starting at
+    # i S + 1 .. i S + S, with S = T - 3; every lattice edge then has exactly one owner.
+    stride = tile_voxels - 3
+    origin = points.min(dim=0).values - trunc - 2 * vox  # corner of voxel 0 of tile (0, 0, 0)
+    # Tiles touched by a valid point or by the truncation band around it (the 8 corners of its band cube),
+    # collected offset by offset to keep memory at one (M, 3) index array.
+    tile_set: list[torch.Tensor] = []
+    for offset in [(0, 0, 0)] + [(i, j, k) for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]:
+        lattice = (points + trunc * torch.tensor(offset, dtype=torch.float64) - origin) / vox - 0.5
+        tile_set.append(torch.unique(torch.floor((lattice - 1) / stride).to(torch.long).clamp(min=0), dim=0))
+    tiles = torch.unique(torch.cat(tile_set), dim=0)
+    if tiles.shape[0] * tile_voxels**3 > max_voxels:
         raise ConfigError(
-            f"a TSDF of voxel_length {voxel_length} over a {side:.4g}-unit cube needs {resolution}^3 voxels, "
-            f"more than max_resolution={max_resolution}; pass bounds (the evaluation crop), a larger "
-            "voxel_length, or "
-            "raise max_resolution (memory about 8 * resolution^3 bytes)"
+            f"fusing at voxel_length {voxel_length} needs {tiles.shape[0]} tiles of {tile_voxels}^3 voxels "
+            f"(more than max_voxels={max_voxels:.3g}); pass bounds (the evaluation crop) or a larger "
+            "voxel_length"
         )
     integration = o3d.pipelines.integration
-    volume = integration.UniformTSDFVolume(
-        length=resolution * float(voxel_length),
-        resolution=resolution,
-        sdf_trunc=sdf_trunc,
-        color_type=integration.TSDFVolumeColorType.NoColor,
-        origin=(lo - sdf_trunc).numpy().reshape(3, 1),
-    )
     colour = o3d.geometry.Image(np.zeros((H, W, 3), dtype=np.uint8))  # required by the API, unused (NoColor)
     far = float(d.max()) * 1.001 + 1e-6
+    frames = []
     for v in range(V):
         rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
             colour,
@@ -154,15 +162,51 @@ def fuse_tsdf(
         )
         k = open3d_intrinsic(K[v])  # half-pixel shift of the principal point
         intrinsic = o3d.camera.PinholeCameraIntrinsic(W, H, k[0, 0], k[1, 1], k[0, 2], k[1, 2])
-        volume.integrate(rgbd, intrinsic, w2c[v].detach().to("cpu", torch.float64).numpy())
-    points = np.asarray(volume.extract_point_cloud().points, dtype=np.float64).reshape(-1, 3)
-    return torch.from_numpy(points)
+        frames.append((rgbd, intrinsic, w2c[v].detach().to("cpu", torch.float64).numpy()))
+    found = []
+    for tile in tiles:
+        tile_origin = origin + tile.to(torch.float64) * stride * vox
+        volume = integration.UniformTSDFVolume(
+            length=tile_voxels * vox,
+            resolution=tile_voxels,
+            sdf_trunc=trunc,
+            color_type=integration.TSDFVolumeColorType.NoColor,
+            origin=tile_origin.numpy().reshape(3, 1),
+        )
+        tile_corners = tile_origin + tile_voxels * vox * _UNIT_CUBE
+        for v, (rgbd, intrinsic, extrinsic) in enumerate(frames):
+            if _sees_box(tile_corners, K[v], w2c[v], H, W):
+                volume.integrate(rgbd, intrinsic, extrinsic)
+        p = torch.from_numpy(np.asarray(volume.extract_point_cloud().points, dtype=np.float64).reshape(-1, 3))
+        # Keep the points this tile owns (each lattice edge has one owner), so overlaps are not doubled; the
+        # 1e-6 absorbs rounding of points that sit on voxel centres.
+        node = torch.floor((p - origin) / vox - 0.5 + 1e-6)
+        owner = torch.floor((node - 1) / stride).to(torch.long)
+        found.append(p[(owner == tile).all(dim=1)])
+    return torch.cat(found) if found else torch.zeros(0, 3, dtype=torch.float64)
 
 
-def _valid_point_bounds(
+_UNIT_CUBE = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=torch.float64)
+
+
+def _sees_box(corners: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor, height: int, width: int) -> bool:
+    """Conservative frustum test: False only if the box is certainly invisible (behind or beside the view)."""
+    R, t = w2c[:3, :3].to(torch.float64), w2c[:3, 3].to(torch.float64)
+    cam = corners @ R.T + t
+    if (cam[:, 2] <= 0).all():
+        return False
+    if (cam[:, 2] <= 0).any():
+        return True  # straddles the camera plane: keep
+    k = K.to(torch.float64)
+    u = k[0, 0] * cam[:, 0] / cam[:, 2] + k[0, 1] * cam[:, 1] / cam[:, 2] + k[0, 2]
+    v = k[1, 1] * cam[:, 1] / cam[:, 2] + k[1, 2]
+    return not ((u < 0).all() or (u > width).all() or (v < 0).all() or (v > height).all())
+
+
+def _valid_points(
     depth: torch.Tensor, valid: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Axis-aligned bounds ``(3,), (3,)`` of all valid depth pixels lifted to world points."""
+) -> torch.Tensor:
+    """All valid depth pixels (pixel centres ``j + 0.5``) lifted to world points, ``(M, 3)`` float64."""
     V, _, H, W = depth.shape
     jj, ii = torch.meshgrid(
         torch.arange(W, dtype=torch.float64), torch.arange(H, dtype=torch.float64), indexing="xy"
@@ -171,8 +215,7 @@ def _valid_point_bounds(
     world = backproject_points(
         uv, depth.to(torch.float64).reshape(V, -1), K.to(torch.float64), w2c.to(torch.float64)
     )
-    pts = world[valid.reshape(V, -1)]
-    return pts.min(dim=0).values, pts.max(dim=0).values
+    return world[valid.reshape(V, -1)]
 
 
 def surface_fscore(
@@ -186,7 +229,6 @@ def surface_fscore(
     voxel_length: float | None = None,
     min_opacity: float = DEFAULT_MIN_OPACITY,
     bounds: tuple[Any, Any] | None = None,
-    max_resolution: int = 320,
     icp: bool = True,
     init: torch.Tensor | np.ndarray | None = None,
     with_scaling: bool = True,
@@ -204,8 +246,7 @@ def surface_fscore(
         alpha: optional ``(V, 1, H, W)`` opacity for the validity rule.
         voxel_length: TSDF voxel (default ``tau / 2``).
         min_opacity: opacity threshold.
-        bounds: world box to fuse (default: the bounds of the valid depth; see :func:`fuse_tsdf`).
-        max_resolution: voxel-count guard of :func:`fuse_tsdf`.
+        bounds: world box that limits the fusion (see :func:`fuse_tsdf`).
         icp: refine the alignment (open3d).
         init: initial alignment.
         with_scaling: similarity ICP as the toolbox.
@@ -217,7 +258,7 @@ def surface_fscore(
 
     Raises:
         MissingDependencyError: open3d is not installed (fusion needs it).
-        ConfigError: the TSDF would exceed ``max_resolution``.
+        ConfigError: the TSDF would exceed :func:`fuse_tsdf`'s voxel budget.
     """
     points = fuse_tsdf(
         depth,
@@ -227,7 +268,6 @@ def surface_fscore(
         alpha=alpha,
         min_opacity=min_opacity,
         bounds=bounds,
-        max_resolution=max_resolution,
     )
     return tnt_fscore(
         points, gt, tau, icp=icp, init=init, with_scaling=with_scaling, crop_box=crop_box, backend=backend
