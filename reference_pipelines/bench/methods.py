@@ -1,0 +1,214 @@
+"""The methods a bench compares, as short specs, and the restorer wrapper that applies one artefact set.
+
+Spec grammar (``--methods``)::
+
+    3dgs                                  3DGS on the real views only (no pseudo-views, no V2G)
+    pseudo:RESTORER[+FAMILIES]            pseudo-views from RESTORER, no V2G
+    v2g:RESTORER[+FAMILIES][@lam=L][@raw] pseudo-views + V2G (lambda L; @raw: V2GConfig(reference_width=None))
+
+``RESTORER`` is any name :func:`~..restorers.registry.make_restorer` knows (``none``, ``classical``,
+``oracle``, ``g2v``, ...). ``FAMILIES`` is a comma-separated list of :data:`~..restorers.degrade.FAMILIES` (or
+``motion``, ``all``) applied at the bench's ``--degrade`` level after the restorer. Every method of a bench
+shares the pipeline configuration, the seeds, the trajectories, the real/pseudo-view draws and the test views;
+``3dgs`` trains the same number of steps without restoration rounds.
+
+Oracle output is always labelled: :attr:`MethodSpec.oracle` is True and reports print "(oracle: ground truth,
+an upper bound)" next to it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+from torch import Tensor
+
+from v2g.errors import ConfigError
+
+from ..restorers.degrade import degrade, parse_families
+from ..restorers.protocol import ClipToRestore
+
+__all__ = ["DEFAULT_METHODS", "DegradingRestorer", "MethodSpec", "expand_methods", "parse_method"]
+
+DEFAULT_METHODS = ("3dgs", "pseudo:classical", "v2g:classical", "pseudo:oracle", "v2g:oracle")
+"""The paper's comparison: training views alone, pseudo-views without and with V2G, classical and oracle."""
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """One compared method.
+
+    Attributes:
+        kind: ``"3dgs"``, ``"pseudo"`` or ``"v2g"``.
+        restorer: restorer name (None for ``3dgs``).
+        families: artefact families applied at the bench's degrade level (empty: clean restorer output).
+        lambda_v2g: V2G weight (None: the core default, 0.014).
+        raw_pixels: ``V2GConfig(reference_width=None)`` (no resolution normalisation of the flows).
+    """
+
+    kind: str
+    restorer: str | None = None
+    families: tuple[str, ...] = ()
+    lambda_v2g: float | None = None
+    raw_pixels: bool = False
+
+    @property
+    def name(self) -> str:
+        """The canonical spec string (also the folder and table name)."""
+        if self.kind == "3dgs":
+            return "3dgs"
+        s = f"{self.kind}:{self.restorer}" + (f"+{','.join(self.families)}" if self.families else "")
+        if self.lambda_v2g is not None:
+            s += f"@lam={self.lambda_v2g:g}"
+        return s + ("@raw" if self.raw_pixels else "")
+
+    @property
+    def oracle(self) -> bool:
+        return self.restorer == "oracle"
+
+    @property
+    def use_v2g(self) -> bool:
+        return self.kind == "v2g"
+
+    @property
+    def label(self) -> str:
+        """The name with the oracle label reports must carry."""
+        return self.name + (" (oracle)" if self.oracle else "")
+
+    def counterpart(self) -> MethodSpec | None:
+        """The identical method without V2G (``pseudo:`` with the same restorer and families), or None."""
+        if self.kind != "v2g":
+            return None
+        return MethodSpec("pseudo", self.restorer, self.families)
+
+
+def parse_method(spec: str) -> MethodSpec:
+    """Parse a method spec (see the module docstring).
+
+    Raises:
+        ConfigError: an unknown kind, a missing restorer, an unknown family, options on a non-V2G method or a
+            malformed ``@lam=``.
+    """
+    text = spec.strip()
+    if text == "3dgs":
+        return MethodSpec("3dgs")
+    head, *opts = text.split("@")
+    kind, sep, rest = head.partition(":")
+    if kind not in ("pseudo", "v2g") or not sep or not rest.split("+")[0]:
+        raise ConfigError(
+            f"--methods: cannot parse {spec!r}; expected '3dgs', 'pseudo:RESTORER[+FAMILIES]' or "
+            "'v2g:RESTORER[+FAMILIES][@lam=L][@raw]' (e.g. v2g:oracle+texture@lam=0.028).",
+            actual=spec,
+        )
+    restorer, _, fams = rest.partition("+")
+    families = parse_families(fams) if fams else ()
+    lam, raw = None, False
+    for o in opts:
+        if kind != "v2g":
+            raise ConfigError(f"--methods: {spec!r}: @-options only apply to v2g: methods.", actual=spec)
+        if o == "raw":
+            raw = True
+        elif o.startswith("lam="):
+            try:
+                lam = float(o[4:])
+            except ValueError:
+                raise ConfigError(
+                    f"--methods: {spec!r}: expected @lam=<number>, got @{o}.", actual=spec
+                ) from None
+            if not lam >= 0:
+                raise ConfigError(f"--methods: {spec!r}: expected lambda >= 0, got {lam}.", actual=spec)
+        else:
+            raise ConfigError(f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw).", actual=spec)
+    return MethodSpec(kind, restorer, families, lam, raw)
+
+
+def expand_methods(
+    methods: Sequence[str],
+    *,
+    families: Sequence[str] = (),
+    family_restorer: str = "oracle",
+    lambdas: Sequence[float] = (),
+    lambda_families: str = "",
+    lambda_restorer: str = "oracle",
+) -> list[MethodSpec]:
+    """The full method list of a bench, in order, without duplicates.
+
+    Args:
+        methods: explicit specs.
+        families: for each family F, add ``pseudo:R+F`` and ``v2g:R+F`` (R = ``family_restorer``): V2G vs
+            no-V2G per artefact family.
+        family_restorer: the restorer the families are applied to.
+        lambdas: for each L, add ``v2g:R2[+LF]@lam=L`` and ``...@lam=L@raw`` (with and without the core's
+            resolution normalisation), and their no-V2G counterpart (R2 = ``lambda_restorer``, LF =
+            ``lambda_families``).
+        lambda_families: families of the lambda sweep (empty: clean).
+        lambda_restorer: the restorer of the lambda sweep.
+
+    Raises:
+        ConfigError: a spec does not parse.
+    """
+    out = [parse_method(m) for m in methods]
+    for f in families:
+        fam = parse_families(f)
+        out += [MethodSpec("pseudo", family_restorer, fam), MethodSpec("v2g", family_restorer, fam)]
+    lf = parse_families(lambda_families) if lambda_families else ()
+    if lambdas:
+        out.append(MethodSpec("pseudo", lambda_restorer, lf))
+    for lam in lambdas:
+        base = MethodSpec("v2g", lambda_restorer, lf, float(lam))
+        out += [base, replace(base, raw_pixels=True)]
+    seen: dict[str, MethodSpec] = {}
+    for m in out:
+        seen.setdefault(m.name, m)
+    return list(seen.values())
+
+
+class DegradingRestorer:
+    """A restorer followed by :func:`~..restorers.degrade.degrade` with a chosen family set.
+
+    The surface-attached families stick to the inner restorer's own depth when it has one (the oracle's true
+    depth), else to the rendered depth, exactly as :func:`~..restorers.registry.restore_clip` does. Each
+    restored clip is kept in :attr:`clips` (frames, cameras, the depth used, whether that depth is the truth)
+    for the bench's teacher diagnostics.
+
+    Args:
+        inner: the restorer.
+        families: artefact families (empty: none).
+        level: degrade level in [0, 1].
+        seed: the run's seed (the artefacts are deterministic per ``(seed, clip_id)``).
+    """
+
+    def __init__(self, inner: Any, families: Sequence[str], level: float, seed: int) -> None:
+        self.inner, self.families, self.level, self.seed = inner, tuple(families), float(level), int(seed)
+        self.name = getattr(inner, "name", type(inner).__name__)
+        self.is_oracle = bool(getattr(inner, "is_oracle", False))
+        self.clips: dict[str, dict[str, Any]] = {}
+
+    def restore_with_depth(self, clip: ClipToRestore) -> tuple[Tensor, Tensor]:
+        """Restored (and degraded) frames (T, 3, H, W) and the depth the artefacts were attached to."""
+        if hasattr(self.inner, "restore_with_depth"):
+            frames, depth = self.inner.restore_with_depth(clip)
+            true_depth = self.is_oracle
+        else:
+            frames, depth, true_depth = self.inner.restore(clip), clip.depths, False
+        if self.families and self.level > 0:
+            frames = degrade(
+                frames,
+                self.level,
+                self.families,
+                seed=self.seed,
+                clip_id=clip.clip_id,
+                depths=depth,
+                cameras=clip.cameras,
+            )
+        self.clips[clip.clip_id] = {
+            "frames": frames.detach().cpu(),
+            "cameras": clip.cameras,
+            "depth": depth.detach().cpu(),
+            "true_depth": true_depth,
+        }
+        return frames, depth
+
+    def restore(self, clip: ClipToRestore) -> Tensor:
+        return self.restore_with_depth(clip)[0]

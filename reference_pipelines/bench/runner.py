@@ -1,0 +1,397 @@
+"""The bench runner: every method x view setting x seed under identical settings, with an evaluation callback.
+
+Identical settings, by construction and checked afterwards (:func:`identity_checks`): for one view setting and
+seed every method gets the same pipeline configuration (``--no-v2g`` style: only ``loop.use_v2g`` differs;
+``3dgs`` sets ``loop.rounds = 0`` and trains the same number of steps on the real views), the same seed
+(initialisation, real- and pseudo-view draws, V2G pair sampler, artefacts), the same trajectories (they depend
+on the training cameras only) and the same test views. The runner fingerprints what each run actually used
+(test view names, trajectory poses, the per-step real/pseudo-view draws and the V2G pairs from ``log.jsonl``)
+so the report can show that they agree.
+
+Training curves: the trainer logs only training-view PSNR, so the runner drives :meth:`CoRefinement.run` in
+segments (``run(stop_at=s)`` continues exactly where it stopped: the loop is bitwise the same as one call) and
+evaluates the test views between segments (PSNR, and AbsRel on the method's own valid SfM points). ms/step is
+the wall time of the segments without the restoration rounds (clip rendering + restorer), divided by the
+steps; the evaluations are outside it.
+
+Each run's result is cached in its folder (``result.pt``, keyed by everything that determines it), so an
+interrupted bench continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import v2g
+from v2g.errors import ConfigError
+
+from ..config import PipelineConfig
+from ..data.scene import SceneData
+from ..evaluate import EvalScene, ViewRenders, render_views, sparse_abs_rel
+from .methods import DegradingRestorer, MethodSpec
+
+__all__ = ["RunResult", "identity_checks", "run_method", "teacher_diagnostics", "v2g_statistics"]
+
+Progress = Callable[[str], None]
+
+
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+@dataclass
+class RunResult:
+    """What one (method, view setting, seed) run produced.
+
+    Attributes:
+        method: the spec name; views: training views; seed: the seed.
+        renders: the final renders of the test views (dataset frame).
+        curve: ``[{"step", "psnr", "abs_rel"}]`` on the test views during training.
+        ms_per_step: training wall time per step without restoration, in ms.
+        seconds: total training wall time (restoration included); restore_seconds: restoration rounds alone.
+        steps: training steps.
+        v2g: V2G statistics from the log (:func:`v2g_statistics`; empty without V2G).
+        teacher: teacher / student flow errors against ground-truth flow (:func:`teacher_diagnostics`; empty
+            when the restorer has no true depth).
+        fingerprint: hashes of the test views, trajectories, view draws and V2G pairs.
+        gaussians: the final number of Gaussians.
+    """
+
+    method: str
+    views: int
+    seed: int
+    renders: ViewRenders
+    curve: list[dict[str, float]]
+    ms_per_step: float
+    seconds: float
+    restore_seconds: float
+    steps: int
+    v2g: dict[str, Any] = field(default_factory=dict)
+    teacher: dict[str, Any] = field(default_factory=dict)
+    fingerprint: dict[str, str] = field(default_factory=dict)
+    gaussians: int = 0
+
+    def to_state(self) -> dict[str, Any]:
+        d = dict(self.__dict__)
+        d["renders"] = dict(self.renders.__dict__)
+        return d
+
+    @classmethod
+    def from_state(cls, d: dict[str, Any]) -> RunResult:
+        d = dict(d)
+        d["renders"] = ViewRenders(**d["renders"])
+        return cls(**d)
+
+
+def _hash(obj: Any) -> str:
+    if isinstance(obj, torch.Tensor):
+        data = obj.detach().cpu().double().numpy().tobytes()
+    else:
+        data = json.dumps(obj, sort_keys=True, default=str).encode()
+    return hashlib.sha1(data).hexdigest()[:16]
+
+
+def method_config(base: PipelineConfig, spec: MethodSpec, seed: int) -> PipelineConfig:
+    """The pipeline configuration of ``spec``: ``base`` with the seed, V2G switch and (3dgs) no rounds."""
+    cfg = PipelineConfig.from_dict(copy.deepcopy(base.to_dict()))
+    cfg.seed = int(seed)
+    cfg.loop.use_v2g = spec.use_v2g
+    cfg.loop.log_every = 1  # the fingerprints need every step's draws
+    cfg.loop.checkpoint_every = 0  # phase-end checkpoints only: no effect on the training itself
+    if spec.kind == "3dgs":
+        total = cfg.total_iterations
+        cfg.loop.rounds, cfg.loop.iterations_initial = 0, total
+    cfg.validate()
+    return cfg
+
+
+def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
+    """The regularizer's config: the core defaults, the seed, and the spec's lambda / raw-pixel options."""
+    kw: dict[str, Any] = {"seed": int(seed)}
+    if spec.lambda_v2g is not None:
+        kw["lambda_v2g"] = float(spec.lambda_v2g)
+    if spec.raw_pixels:
+        kw["reference_width"] = None
+    return v2g.V2GConfig(**kw)
+
+
+def v2g_statistics(log: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Summarise the regularizer's per-step info from a run's ``log.jsonl`` records.
+
+    Returns:
+        ``{"steps", "active" (steps with a term), "skipped" ({reason: count}), "mean_share" (term / base loss
+        over active steps), "cap_bind_rate" (fraction of active steps where the cap scaled the term down),
+        "mean_valid_fraction", "mean_raw_loss", "final_weight"}``; empty without V2G records.
+    """
+    recs = [r["v2g"] for r in log if isinstance(r.get("v2g"), dict)]
+    if not recs:
+        return {}
+    active = [r for r in recs if not r.get("skipped")]
+    skipped: dict[str, int] = {}
+    for r in recs:
+        if r.get("skipped"):
+            skipped[str(r["skipped"])] = skipped.get(str(r["skipped"]), 0) + 1
+
+    def mean(key: str) -> float:
+        vals = [float(r[key]) for r in active if r.get(key) is not None]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    return {
+        "steps": len(recs),
+        "active": len(active),
+        "skipped": skipped,
+        "mean_share": mean("share"),
+        "cap_bind_rate": float(np.mean([float(r.get("cap_scale", 1.0)) < 1.0 for r in active]))
+        if active
+        else 0.0,
+        "mean_valid_fraction": mean("valid_fraction"),
+        "mean_raw_loss": mean("raw_loss"),
+        "final_weight": float(active[-1].get("weight", 0.0)) if active else 0.0,
+    }
+
+
+@torch.no_grad()
+def teacher_diagnostics(
+    restorer: DegradingRestorer, trainer: Any, *, last_round_only: bool = True, teacher: Any = None
+) -> dict[str, Any]:
+    """Flow errors against the ground-truth flow of the restored clips (restorers with true depth only).
+
+    For consecutive frames (stride 1) of each clip, the ground-truth flow is the flow induced by the **true**
+    depth between the clip's nominal cameras (occlusions masked with the true target depth). The teacher's
+    flow (DIS MEDIUM on the restored, possibly degraded, frames) and the final model's geometry-induced flow
+    (its rendered depth, where alpha > 0.05) are compared with it on the ground-truth-valid pixels. Under
+    ``swim`` and ``pose_drift`` the nominal cameras are what V2G uses, so this is the error of V2G's
+    supervision.
+
+    Returns:
+        ``{"teacher_epe", "teacher_bad1" (fraction > 1 px), "student_epe", "gt_flow_mean" (px), "pairs"}`` at
+        the training resolution, or ``{}`` when no clip has true depth.
+    """
+    clips = {k: c for k, c in restorer.clips.items() if c["true_depth"]}
+    if last_round_only and clips:
+        last = max(int(k[1:].split("c")[0]) for k in clips)
+        clips = {k: c for k, c in clips.items() if int(k[1:].split("c")[0]) == last}
+    if not clips:
+        return {}
+    teacher = teacher if teacher is not None else v2g.DISTeacher()
+    t_err, t_bad, s_err, mags, pairs = [], [], [], [], 0
+    for c in clips.values():
+        cams, frames, depth = c["cameras"], c["frames"].float(), c["depth"].float()
+        K, w2c = cams.K.float(), cams.w2c.float()
+        r = trainer.render_chunked(K, w2c, cams.width, cams.height)
+        a, b = torch.arange(len(frames) - 1), torch.arange(1, len(frames))
+        gt, valid = v2g.geometry_induced_flow(depth[a], cams[a], cams[b], depth_dst=depth[b])
+        pred = teacher(frames[a], frames[b]).float()
+        stud, _ = v2g.geometry_induced_flow(r.depth[a].float().cpu(), cams[a], cams[b])
+        ok_s = valid & (r.alpha[a].cpu() > 0.05) & (r.depth[a].cpu() > 0)
+        e_t = (pred - gt).norm(dim=1, keepdim=True)
+        e_s = (stud - gt).norm(dim=1, keepdim=True)
+        t_err.append(e_t[valid])
+        t_bad.append((e_t[valid] > 1.0).double())
+        s_err.append(e_s[ok_s])
+        mags.append(gt.norm(dim=1, keepdim=True)[valid])
+        pairs += len(a)
+    cat = lambda xs: torch.cat(xs).double()
+    return {
+        "teacher_epe": float(cat(t_err).mean()),
+        "teacher_bad1": float(cat(t_bad).mean()),
+        "student_epe": float(cat(s_err).mean()) if sum(x.numel() for x in s_err) else float("nan"),
+        "gt_flow_mean": float(cat(mags).mean()),
+        "pairs": pairs,
+    }
+
+
+def _fingerprint(run: Any, ev: EvalScene, log: Sequence[dict[str, Any]]) -> dict[str, str]:
+    cfg = run.cfg
+    trajs = [run.trajectories(r) for r in range(cfg.loop.rounds)]
+    poses = [t.w2c for ts in trajs for t in ts]
+    steps = [r for r in log if "views" in r and "event" not in r]
+    return {
+        "test_views": _hash(ev.names),
+        "trajectories": _hash(torch.cat(poses)) if poses else "none",
+        "real_draws": _hash([r["views"][0] for r in steps]),
+        "pseudo_draws": _hash([r["views"][1] for r in steps if r["views"][1] is not None])
+        if cfg.loop.rounds
+        else "none",
+        "v2g_pairs": _hash([r["v2g"].get("pair") for r in steps if isinstance(r.get("v2g"), dict)])
+        if cfg.loop.use_v2g
+        else "none",
+    }
+
+
+def _eval_marks(total: int, every: int) -> list[int]:
+    marks = list(range(every, total, every)) if every > 0 else []
+    return [*marks, total]
+
+
+def run_method(
+    spec: MethodSpec,
+    scene: SceneData,
+    train: Sequence[int],
+    ev: EvalScene,
+    test: Sequence[int],
+    base_config: PipelineConfig,
+    seed: int,
+    out_dir: Path,
+    *,
+    make_restorer: Callable[[str], Any],
+    degrade_level: float,
+    renderer: Any,
+    device: torch.device | str = "cpu",
+    eval_every: int = 0,
+    progress: Progress | None = _stderr,
+    tag: str = "",
+) -> RunResult:
+    """Train one method on one view setting with one seed; returns its :class:`RunResult` (cached).
+
+    Args:
+        spec: the method.
+        scene: the normalised scene (normalised by ``train``'s cameras).
+        train: training image indices; test: test image indices; ev: their :class:`EvalScene`.
+        base_config: the shared pipeline configuration (copied; only seed / V2G / rounds change per method).
+        seed: the seed.
+        out_dir: the run folder.
+        make_restorer: ``name -> Restorer`` (the bench resolves the scene's oracle).
+        degrade_level: the level of ``spec.families``.
+        renderer: a renderer.
+        eval_every: evaluate the test views every this many steps for the curves (0: start and end only).
+        progress: a line printer (None: silent).
+        tag: a prefix for the progress lines (method and scene).
+    """
+    from ..checkpoint import CHECKPOINT_NAME
+    from ..corefine import CoRefinement
+
+    cfg = method_config(base_config, spec, seed)
+    vcfg = v2g_config(spec, seed) if spec.use_v2g else None
+    key = {
+        "method": spec.name,
+        "seed": seed,
+        "config": cfg.to_dict(),
+        "v2g": vcfg.to_dict() if vcfg else None,
+        "degrade": degrade_level if spec.families else 0.0,
+        "train": list(train),
+        "test": list(test),
+        "scene": str(scene.root),
+        "hw": [scene.height, scene.width],
+        "eval_every": eval_every,
+    }
+    key = json.loads(json.dumps(key))  # the form it is stored and compared in (tuples become lists)
+    cache = out_dir / "result.pt"
+    if cache.is_file():
+        saved = torch.load(cache, weights_only=False)
+        if saved.get("key") == key:
+            if progress:
+                progress(f"{tag} cached ({out_dir})")
+            return RunResult.from_state(saved["result"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for stale in (out_dir / CHECKPOINT_NAME, out_dir / "log.jsonl"):
+        stale.unlink(missing_ok=True)  # a fresh run, never a resume of other settings
+    restorer = None
+    if spec.restorer is not None:
+        restorer = DegradingRestorer(make_restorer(spec.restorer), spec.families, degrade_level, seed)
+    if restorer is None:
+        restorer = DegradingRestorer(_NoRestorer(), (), 0.0, seed)  # never called: 3dgs has no rounds
+    run = CoRefinement(
+        scene,
+        list(train),
+        cfg,
+        renderer,
+        restorer,
+        out_dir,
+        device=device,
+        degrade=0.0,
+        v2g_config=vcfg,
+        progress=False,
+    )
+    restore_time = [0.0]
+    inner_restore = run.restore_round
+
+    def timed_restore(r: int) -> None:
+        t0 = time.perf_counter()
+        inner_restore(r)
+        restore_time[0] += time.perf_counter() - t0
+
+    run.restore_round = timed_restore  # type: ignore[method-assign]
+    total = cfg.total_iterations
+    curve: list[dict[str, float]] = []
+
+    def evaluate(step: int) -> None:
+        r = render_views(run.trainer, scene, test)
+        from v2g.eval import psnr
+
+        curve.append(
+            {"step": step, "psnr": float(psnr(r.rgb, ev.images).mean()), "abs_rel": sparse_abs_rel(r, ev)}
+        )
+
+    evaluate(0)
+    train_time = 0.0
+    for mark in _eval_marks(total, eval_every):
+        t0 = time.perf_counter()
+        run.run(stop_at=mark if mark < total else None)
+        train_time += time.perf_counter() - t0
+        evaluate(run.trainer.step)
+        if progress:
+            c = curve[-1]
+            progress(
+                f"{tag} step {run.trainer.step}/{total}: test PSNR {c['psnr']:.2f} dB, AbsRel "
+                f"{c['abs_rel']:.4f}, {len(run.trainer.model)} Gaussians"
+            )
+    log = [json.loads(ln) for ln in (out_dir / "log.jsonl").read_text().splitlines() if ln.strip()]
+    result = RunResult(
+        method=spec.name,
+        views=len(train),
+        seed=seed,
+        renders=render_views(run.trainer, scene, test),
+        curve=curve,
+        ms_per_step=1000.0 * (train_time - restore_time[0]) / max(total, 1),
+        seconds=train_time,
+        restore_seconds=restore_time[0],
+        steps=total,
+        v2g=v2g_statistics(log),
+        teacher=teacher_diagnostics(restorer, run.trainer) if spec.restorer is not None else {},
+        fingerprint=_fingerprint(run, ev, log),
+        gaussians=len(run.trainer.model),
+    )
+    torch.save({"key": key, "result": result.to_state()}, cache)
+    return result
+
+
+class _NoRestorer:
+    name = "none"
+
+    def restore(self, clip: Any) -> torch.Tensor:
+        raise ConfigError("3dgs has no restoration rounds; this restorer must never be called.")
+
+
+def identity_checks(results: Sequence[RunResult]) -> dict[str, bool]:
+    """Whether the runs of one view setting and seed used identical settings.
+
+    Returns:
+        ``{"test_views", "real_draws" (all methods), "trajectories", "pseudo_draws" (methods with
+        pseudo-views), "v2g_pairs" (V2G methods with the same lambda-independent sampler)}``: True when all
+        compared runs agree (vacuously True with fewer than two).
+    """
+
+    def same(key: str, runs: Sequence[RunResult]) -> bool:
+        return len({r.fingerprint[key] for r in runs}) <= 1
+
+    pseudo = [r for r in results if r.fingerprint.get("trajectories") != "none"]
+    v2g_runs = [r for r in results if r.fingerprint.get("v2g_pairs") != "none"]
+    return {
+        "test_views": same("test_views", results),
+        "real_draws": same("real_draws", results),
+        "trajectories": same("trajectories", pseudo),
+        "pseudo_draws": same("pseudo_draws", pseudo),
+        "v2g_pairs": same("v2g_pairs", v2g_runs),
+    }

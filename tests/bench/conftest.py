@@ -1,0 +1,81 @@
+"""Fixtures of the eval/bench tests: the pipeline tests' tiny scene (32 x 24, 8 views) with 3 test views, a
+tiny trained run, and one tiny bench (two seeds) shared by the bench tests."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+from pipeline.conftest import build_tiny_scene, tiny_config
+
+SPLIT = {"train_3": ["v01.png", "v03.png", "v06.png"], "test": ["v00.png", "v04.png", "v07.png"]}
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_thread() -> Any:
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="session")
+def bench_scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = build_tiny_scene(tmp_path_factory.mktemp("bench") / "scene")
+    (root / "split.json").write_text(json.dumps(SPLIT))
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_run(bench_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from v2g.reference_pipelines.cli import main
+
+    out = tmp_path_factory.mktemp("run") / "run"
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(bench_scene),
+                "--views",
+                "3",
+                "--out",
+                str(out),
+                "--restorer",
+                "classical",
+                "--iterations",
+                "12",
+                "--downscale",
+                "1",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_bench(bench_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    from v2g.reference_pipelines.bench.bench import BenchSettings, run_bench
+    from v2g.reference_pipelines.bench.methods import expand_methods
+    from v2g.reference_pipelines.bench.report import write_report
+
+    out = tmp_path_factory.mktemp("report")
+    settings = BenchSettings(
+        data=bench_scene,
+        out=out,
+        methods=expand_methods(["pseudo:classical", "v2g:classical", "v2g:classical@lam=0.028@raw"]),
+        views=[3],
+        seeds=[0, 1],
+        base_config=tiny_config(),
+        downscale=1.0,
+        eval_every=8,
+        progress=None,
+    )
+    result = run_bench(settings)
+    write_report(result, settings)
+    return {"settings": settings, "result": result, "out": out}
