@@ -94,6 +94,8 @@ def _pipeline_config(args: argparse.Namespace) -> Any:
 
     cfg = PipelineConfig(seed=args.seed)
     cfg.loop.use_v2g = not args.no_v2g
+    if getattr(args, "v2g_target_depth", None):
+        cfg.loop.v2g_target_depth = args.v2g_target_depth
     if args.iterations is not None:
         cfg.set_total_iterations(args.iterations)
     return cfg
@@ -160,6 +162,9 @@ def _add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True
     p.add_argument("--downscale", type=float, default=2.0, metavar="F", help="divide the image size by F (>= 1)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--v2g-target-depth", choices=("render", "cached"), default=None,
+                   help="V2G's occlusion-mask depth: a fresh no-grad render, or the frame's latest render (no extra "
+                        "render); default: the config's")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
