@@ -67,14 +67,12 @@ def fuse_tsdf(
 
     The TSDF lives on one global voxel lattice, stored as cubic tiles of ``tile_voxels`` voxels per side that
     overlap by three voxels; only tiles within the truncation distance of a valid back-projected pixel are
-    created (a sparse volume), each is fused from every view and its zero-crossing points (open3d's
-    ``extract_point_cloud``: points where the TSDF changes sign between neighbouring voxels) are kept where
-    the tile owns them, so the tiles add up to one seamless volume. Memory stays at one tile (about 48 bytes
-    per
-    voxel: 13 MB at 64^3). (open3d 0.20's CPU wheel fused nothing with the hashed ``ScalableTSDFVolume`` and
-        left
-    holes with ``t.geometry.VoxelBlockGrid`` when a pixel was wider than a voxel, in our tests; the uniform
-    volume was exact.)
+    created (a sparse volume), each is fused from every view whose frustum it touches, and its zero-crossing
+    points (open3d's ``extract_point_cloud``: points where the TSDF changes sign between neighbouring voxels)
+    are kept where the tile owns them, so the tiles add up to one seamless volume. Memory stays at one tile
+    (open3d uses about 48 bytes per voxel, 13 MB at 64^3). open3d 0.20's CPU wheel fused nothing with the
+    hashed ``ScalableTSDFVolume`` and left holes with ``t.geometry.VoxelBlockGrid`` when a pixel was wider
+    than a voxel, in our tests; the uniform volume was exact.
 
     Args:
         depth: ``(V, 1, H, W)`` rendered camera z-depth.
