@@ -23,6 +23,14 @@ __all__ = ["Installation", "Patch", "loss_scope"]
 _MARK = "__v2g_adapter_patch__"
 
 
+def _inherited(owner: Any, name: str) -> Any:
+    """The raw class-dict entry ``name`` resolves to (keeps staticmethod/classmethod descriptors), else getattr."""
+    for klass in getattr(owner, "__mro__", ())[1:]:
+        if name in vars(klass):
+            return vars(klass)[name]
+    return getattr(owner, name)
+
+
 class Patch:
     """Replaces ``owner.name`` by ``make_wrapper(original)`` until :meth:`undo`.
 
@@ -43,7 +51,7 @@ class Patch:
         own = vars(owner)
         self.owner, self.name = owner, name
         self._had_own = name in own
-        raw = own[name] if self._had_own else getattr(owner, name)
+        raw = own[name] if self._had_own else _inherited(owner, name)
         if getattr(raw, _MARK, False) or getattr(getattr(raw, "__func__", None), _MARK, False):
             raise ConfigError(f"install: {getattr(owner, '__name__', owner)}.{name} is already wrapped by a v2g "
                               "adapter; uninstall() the first adapter before installing another.")

@@ -119,13 +119,15 @@ class PoseDriftGuard:
         teacher_flow = torch.cat(flows) if flows else frames.new_zeros(0, 2, height, width)
         reports = []
         for i in range(count - 1):
-            src, dst = cameras[i].to(device=depths[i].device, dtype=torch.float32), cameras[i + 1].to(
-                device=depths[i].device, dtype=torch.float32)
+            device = depths[i].device
+            src = cameras[i].to(device=device, dtype=torch.float32)
+            dst = cameras[i + 1].to(device=device, dtype=torch.float32)
             geo, valid = geometry_induced_flow(depths[i], src, dst, depths[i + 1])
             tflow = teacher_flow[i:i + 1].to(geo.device)
             valid = valid & torch.isfinite(tflow).all(dim=1, keepdim=True)
-            if alphas[i] is not None:
-                valid = valid & (alphas[i] >= self.min_alpha)
+            alpha = alphas[i]
+            if alpha is not None:
+                valid = valid & (alpha >= self.min_alpha)
             fraction = float(valid.float().mean())
             if fraction < self.min_valid_fraction or int(valid.sum()) < 8:
                 reports.append(DriftReport(clip_id, (i, i + 1), 0.0, 0.0, fraction, False, False))

@@ -61,4 +61,5 @@ def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, out
     the ``train`` module, ``gsfixer.extrapolation.outpaint.base.OutpaintBase`` and ``RegSet``)."""
     adapter = GSFixerAdapter(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
                              camera_factory=camera_factory)
-    return adapter.install(train_module=train_module, outpaint_base=outpaint_base, regset=regset, **names)
+    adapter.install(train_module=train_module, outpaint_base=outpaint_base, regset=regset, **names)
+    return adapter

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-torch.set_num_threads(1)
+
+@pytest.fixture(scope="package", autouse=True)
+def _single_thread():
+    """Tiny tensors: one thread is faster on a shared 2-core machine; restored for the other test folders."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 def rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:

@@ -43,7 +43,7 @@ def add_ten(original):
 
 
 class TestPatch:
-    @pytest.mark.parametrize("owner, name", [(Host, "method"), (Host, "static"), (Host, "klass"), (Child, "method")])
+    @pytest.mark.parametrize("owner, name", [(Host, "method"), (Host, "static"), (Host, "klass"), (Child, "method"), (Child, "static"), (Child, "klass")])
     def test_wrap_and_restore_exactly(self, owner, name) -> None:
         before = dict(vars(owner))
         call = (lambda: getattr(owner(), name)(1))

@@ -96,7 +96,7 @@ class TestGraphdeco:
         from_info = v2g_pixels(cv.cameras_from_camera_info(make_info(pose, K, 64, 48)), points)
         torch.testing.assert_close(from_info, gd.rasterizer_pixels(cam, points), atol=TOL_PX, rtol=0)
 
-    @settings(max_examples=25, deadline=None)
+    @settings(max_examples=25, deadline=None, derandomize=True)
     @given(yaw=st.floats(-3.1, 3.1), pitch=st.floats(-1.2, 1.2), roll=st.floats(-3.1, 3.1),
            fov=st.floats(0.4, 1.8), dx=st.floats(-15, 15), dy=st.floats(-10, 10))
     def test_property_random_cameras(self, yaw: float, pitch: float, roll: float, fov: float, dx: float,
