@@ -18,6 +18,8 @@ What the adapter does:
 
 from __future__ import annotations
 
+from v2g.hookspecs import hookimpl
+
 from typing import Any
 
 import pluggy
@@ -103,3 +105,10 @@ def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, out
     adapter = GenFusionAdapter(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
                                camera_factory=camera_factory)
     return adapter.install(train_module=train_module, outpaint_base=outpaint_base, regset=regset, **names)
+
+
+@hookimpl
+def v2g_adapter_info() -> dict[str, str]:
+    """Entry-point discovery (group ``v2g``): what this adapter covers and where its guide is."""
+    return {"name": "genfusion", "host": "GenFusion (2DGS renderer)", "install": "v2g.adapters.genfusion:install",
+            "docs": "docs/integration/genfusion.md"}

@@ -12,6 +12,8 @@ main render's ``viewspace_points``, so V2G's renders never change densification 
 
 from __future__ import annotations
 
+from v2g.hookspecs import hookimpl
+
 from collections.abc import Callable
 from typing import Any
 
@@ -61,3 +63,10 @@ class GraphdecoAdapter(RenderHostAdapter):
                     cameras: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
         return override_pass(render, self.camera_factory(cameras), gaussians, pipe, background,
                              self.means_of(gaussians), **self.render_kwargs)
+
+
+@hookimpl
+def v2g_adapter_info() -> dict[str, str]:
+    """Entry-point discovery (group ``v2g``): what this adapter covers and where its guide is."""
+    return {"name": "graphdeco", "host": "graphdeco-inria gaussian-splatting (manual patch)", "install": "",
+            "docs": "docs/integration/graphdeco.md"}

@@ -14,6 +14,8 @@ Differences from :mod:`v2g.adapters.genfusion` (``docs/integration/gsfixer.md``)
 
 from __future__ import annotations
 
+from v2g.hookspecs import hookimpl
+
 from typing import Any
 
 import pluggy
@@ -63,3 +65,10 @@ def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, out
                              camera_factory=camera_factory)
     adapter.install(train_module=train_module, outpaint_base=outpaint_base, regset=regset, **names)
     return adapter
+
+
+@hookimpl
+def v2g_adapter_info() -> dict[str, str]:
+    """Entry-point discovery (group ``v2g``): what this adapter covers and where its guide is."""
+    return {"name": "gsfixer", "host": "GSFixer (graphdeco renderer, 49-frame clips)", "install": "v2g.adapters.gsfixer:install",
+            "docs": "docs/integration/gsfixer.md"}

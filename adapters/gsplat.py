@@ -12,6 +12,8 @@ change gradients, never densification statistics.
 
 from __future__ import annotations
 
+from v2g.hookspecs import hookimpl
+
 from collections.abc import Callable
 from typing import Any
 
@@ -59,3 +61,10 @@ class GsplatAdapter(HostAdapter):
     """V2G for gsplat trainers through the manual patch (``clip_restored``, ``pseudo_views_reset``, ``loss``)."""
 
     host = "gsplat"
+
+
+@hookimpl
+def v2g_adapter_info() -> dict[str, str]:
+    """Entry-point discovery (group ``v2g``): what this adapter covers and where its guide is."""
+    return {"name": "gsplat", "host": "gsplat simple_trainer (manual patch)", "install": "",
+            "docs": "docs/integration/gsplat.md"}

@@ -16,6 +16,8 @@ Two sources of ViewCrafter clips are supported:
 
 from __future__ import annotations
 
+from v2g.hookspecs import hookimpl
+
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -234,3 +236,10 @@ def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, wra
     adapter = ViewCrafterAdapter(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
                                  camera_factory=camera_factory)
     return adapter.install_guidedvd(train_module=train_module, wrapper_cls=wrapper_cls, **options)
+
+
+@hookimpl
+def v2g_adapter_info() -> dict[str, str]:
+    """Entry-point discovery (group ``v2g``): what this adapter covers and where its guide is."""
+    return {"name": "viewcrafter", "host": "ViewCrafter-style loops (guidedvd-3dgs, official ViewCrafter output)", "install": "v2g.adapters.viewcrafter:install",
+            "docs": "docs/integration/viewcrafter.md"}

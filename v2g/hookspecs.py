@@ -99,8 +99,19 @@ def v2g_render_depth(cameras: Cameras, requires_grad: bool) -> Any:
 
 
 # -------------------------------------------------------------------------------------------------------------------
-# reporting
+# discovery and reporting
 # -------------------------------------------------------------------------------------------------------------------
+@hookspec
+def v2g_adapter_info() -> dict[str, str] | None:
+    """Describe a host adapter published in the ``v2g`` entry-point group.
+
+    :return: ``{"name": ..., "host": ..., "install": "module:function", "docs": ...}``; collected from every plugin.
+
+    .. versionadded:: 0.1.0
+    """
+
+
+
 @hookspec
 def v2g_after_step(info: dict[str, Any]) -> None:
     """Called after every ``step()`` / ``loss_from_depths()`` with its info record (for logging).

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import venv
@@ -41,9 +42,13 @@ def test_non_editable_install_into_a_fresh_venv(tmp_path):
     environ = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
     # build a wheel from the source tree (offline, with this interpreter's setuptools), then install it alone into a
     # fresh venv that sees torch and the other requirements through the system site
+    # (from a copy, so the build leaves no egg-info or build/ folder in the working tree)
+    source = tmp_path / "src"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".git", ".venv", "build", "*.egg-info", "__pycache__",
+                                                                 ".hypothesis", ".pytest_cache", "runs"))
     wheels = tmp_path / "wheels"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index", "-q",
-                    "-w", str(wheels), str(ROOT)], check=True, env=environ, cwd=tmp_path, capture_output=True)
+                    "-w", str(wheels), str(source)], check=True, env=environ, cwd=tmp_path, capture_output=True)
     wheel = next(wheels.glob("v2g-*.whl"))
     env_dir = tmp_path / "venv"
     venv.create(env_dir, system_site_packages=True, with_pip=True)

@@ -22,7 +22,7 @@ def pm():
 def test_hook_names_are_prefixed():
     names = [n for n in dir(v2g.hookspecs) if n.startswith("v2g_")]
     assert set(names) == {"v2g_clip_restored", "v2g_pseudo_views_reset", "v2g_before_backward", "v2g_teacher_flow",
-                          "v2g_select_pair", "v2g_render_depth", "v2g_after_step"}
+                          "v2g_select_pair", "v2g_render_depth", "v2g_after_step", "v2g_adapter_info"}
 
 
 def test_host_lifecycle_through_hooks(pm):
