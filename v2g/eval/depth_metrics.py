@@ -152,12 +152,13 @@ def sample_sparse_depth(
             f"K must have V={V} views like depth, got {tuple(K.shape)}", expected=V, actual=K.shape
         )
     H, W = depth.shape[-2:]
-    uv, z = project_points(points.to(torch.float64), K.to(torch.float64), w2c.to(torch.float64))
+    dev, f64 = depth.device, torch.float64  # everything follows the depth map's device
+    uv, z = project_points(points.to(dev, f64), K.to(dev, f64), w2c.to(dev, f64))
     inside = inside_image(uv, H, W)
     pred = sample_bilinear(depth.to(torch.float64), uv)[:, 0]
     valid = inside & _valid_depth(z) & _valid_depth(pred)
     if alpha is not None:
-        valid &= sample_bilinear(alpha.to(torch.float64), uv)[:, 0] > min_opacity
+        valid &= sample_bilinear(alpha.to(dev, f64), uv)[:, 0] > min_opacity
     if visible is not None:
         if visible.shape != z.shape:
             raise ShapeError(
@@ -165,7 +166,7 @@ def sample_sparse_depth(
                 expected=tuple(z.shape),
                 actual=visible.shape,
             )
-        valid &= visible.to(torch.bool)
+        valid &= visible.to(dev, torch.bool)
     reference = torch.where(inside, z, torch.full_like(z, float("nan")))
     return DepthSamples(reference=reference, prediction=pred, valid=valid)
 

@@ -128,7 +128,9 @@ def track_reprojection_error(
         )
     )
     H, W = depth_src.shape[-2:]
-    uv_s = uv_src.to(torch.float64)[None]
+    dev = depth_src.device  # everything follows the depth map's device
+    Ks, Ts, Kd, Td = Ks.to(dev), Ts.to(dev), Kd.to(dev), Td.to(dev)
+    uv_s = uv_src.to(dev, torch.float64)[None]
     d = sample_bilinear(depth_src.to(torch.float64), uv_s)[0, 0]
     valid = inside_image(uv_s[0], H, W) & torch.isfinite(d) & (d > 0)
     if alpha_src is not None:
@@ -138,12 +140,12 @@ def track_reprojection_error(
                 f"{tuple(alpha_src.shape)}",
                 actual=alpha_src.shape,
             )
-        valid &= sample_bilinear(alpha_src.to(torch.float64), uv_s)[0, 0] > min_opacity
+        valid &= sample_bilinear(alpha_src.to(dev, torch.float64), uv_s)[0, 0] > min_opacity
     world = backproject_points(uv_s, torch.where(valid, d, torch.ones_like(d))[None], Ks, Ts)[0]
     uv_pred, z_dst = project_points(world, Kd, Td)
     uv_pred, z_dst = uv_pred[0], z_dst[0]
     valid &= z_dst > 0
-    err = (uv_pred - uv_dst.to(torch.float64)).norm(dim=-1)
+    err = (uv_pred - uv_dst.to(dev, torch.float64)).norm(dim=-1)
     valid &= torch.isfinite(err)
     err = torch.where(valid, err, torch.full_like(err, math.nan))
     return ReprojectionErrors(error=err, valid=valid, uv_pred=uv_pred)
