@@ -261,8 +261,8 @@ class TestTSDF:
         dist = (pts @ n - offset).abs() / n.norm()
         # open3d samples the depth at the nearest pixel (4 cm wide at 2 m here): points sit within a voxel.
         assert pts.shape[0] > 2000 and dist.median().item() < 0.002 and dist.max().item() < 0.01
-        # Small tiles give the same surface as one big tile (one lattice, no seams, no doubles): compare inside
-        # a slightly smaller box (open3d's float32 TSDF moves points by ~1e-6, which decides the crop edge).
+        # Small tiles give the same surface as one big tile (one lattice, no seams, no doubles): compare
+        # inside a smaller box (open3d's float32 TSDF moves points by ~1e-6, which decides the crop edge).
         small = fuse_tsdf(depth, Ks, w2c, voxel_length=0.01, alpha=alpha, bounds=box, tile_voxels=9)
         big = fuse_tsdf(depth, Ks, w2c, voxel_length=0.01, alpha=alpha, bounds=box, tile_voxels=200)
         inner = ((-0.38, -0.28, 0.85), (0.38, 0.28, 1.15))
