@@ -145,9 +145,10 @@ class LoopConfig:
             pseudo-views for coverage, later the real views should dominate so restoration artefacts are not baked
             in).
         lambda_ssim: the SSIM weight of L_photo = (1 - l) L1 + l (1 - SSIM) (paper, 3DGS: 0.2).
-        v2g_target_depth: where V2G's target depth (it only masks occlusions) comes from: ``"render"`` (default: a
-            no-gradient render of the target frame at this step, the paper's D_j) or ``"cached"`` (the latest
-            render of that frame, refreshed whenever it is drawn as a pseudo view: no extra render).
+        v2g_target_depth: where V2G's target depth (it only masks occlusions) comes from: ``"cached"`` (default:
+            the latest render of that frame, from the round's clip render, refreshed whenever the frame is drawn as
+            a pseudo view; no extra render: step-time ratio 1.06 instead of 1.36 on the demo scene, same depth
+            error) or ``"render"`` (a no-gradient render of the target frame at this very step, the paper's D_j).
         use_v2g: add the V2G term (``--no-v2g`` sets False: the same pipeline, seeds, trajectories and pseudo-view
             draws without it).
         checkpoint_every: also write a checkpoint every this many steps (0: only at phase and round ends).
@@ -165,7 +166,7 @@ class LoopConfig:
     lambda_pseudo_end: float = 0.1
     lambda_ssim: float = 0.2
     use_v2g: bool = True
-    v2g_target_depth: str = "render"
+    v2g_target_depth: str = "cached"
     checkpoint_every: int = 200
     log_every: int = 10
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)

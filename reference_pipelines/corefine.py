@@ -17,10 +17,10 @@ the ``oracle`` (+ ``degrade``) brings knowledge from outside the model.
 
 Cost: V2G's source depth is the pseudo view's render, which the step makes anyway. A ``v2g_select_pair`` plugin
 makes the regularizer draw its pair among those starting at this step's pseudo frame (with the regularizer's own
-generator); only the target depth is rendered extra, without gradients (it only masks occlusions). With
-``loop.v2g_target_depth = "cached"`` not even that: the target depth is the latest render of that frame (from the
-round's clip render, refreshed whenever the frame is drawn as a pseudo view; each frame is redrawn every few dozen
-steps), which makes V2G nearly free at the price of a slightly stale occlusion mask. The pair
+generator). The target depth only masks occlusions: by default (``loop.v2g_target_depth = "cached"``) it is the
+latest render of that frame (the round's clip render, refreshed whenever the frame is drawn as a pseudo view; each
+frame is redrawn every few dozen steps), so V2G needs no extra render at all, at the price of a slightly stale
+occlusion mask; ``"render"`` renders it afresh without gradients. The pair
 distribution is uniform over source frames, then over that frame's pairs, instead of uniform over all pairs: end
 frames of a clip have fewer partners and are drawn a little more often per pair.
 

@@ -123,16 +123,17 @@ def test_resume_errors(runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Pat
 
 def test_cached_target_depth_equals_the_render_right_after_restoration(runs: dict[str, Any], tiny_scene_dir: Path,
                                                                        tmp_path: Path) -> None:
-    """The cached target depth is the clip render of the model that is still current at the first co-refinement
-    step, so that step's V2G term equals the rendering mode's; later the two may drift apart (stale occlusions)."""
-    run = _make(tiny_scene_dir, tmp_path, v2g_target_depth="cached")
+    """The cached target depth (the default) is the clip render of the model that is still current at the first
+    co-refinement step, so that step's V2G term equals the fresh-render mode's; later the two may drift apart."""
+    assert tiny_config().loop.v2g_target_depth == "cached"
+    run = _make(tiny_scene_dir, tmp_path, v2g_target_depth="render")
     first = tiny_config().loop.iterations_initial
     run.run(stop_at=first + 1)
     got = [r for r in _log(tmp_path) if r.get("step") == first and "event" not in r][0]
     ref = [r for r in runs["v2g"]["log"] if r.get("step") == first and "event" not in r][0]
     assert got["views"] == ref["views"] and got["v2g"]["pair"] == ref["v2g"]["pair"]
     assert got["v2g"]["raw_loss"] == pytest.approx(ref["v2g"]["raw_loss"], rel=1e-5)
-    assert len(run._depth_cache) == tiny_config().loop.clip_frames
+    assert len(run._depth_cache) == 0 and len(runs["v2g"]["run"]._depth_cache) == tiny_config().loop.clip_frames
 
 
 def test_evaluate_views_known_answer(tiny_scene_dir: Path, tmp_path: Path) -> None:
