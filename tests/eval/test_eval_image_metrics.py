@@ -9,8 +9,8 @@ import pytest
 import torch
 from skimage.metrics import structural_similarity
 
-from v2g.errors import ShapeError
-from v2g.eval import LPIPS, psnr, rendering_metrics, ssim
+from v2g.errors import ConfigError, ShapeError
+from v2g.eval import LPIPS, load_lpips_or_reason, psnr, rendering_metrics, ssim
 
 
 def test_psnr_known_answer_per_image():
@@ -79,3 +79,17 @@ def test_rendering_metrics_with_lpips_model():
     out = rendering_metrics(x, y, lpips_model=model)
     assert out["lpips_unavailable"] is None
     assert out["lpips"] == pytest.approx(model(x, y).item()) and out["lpips"] > 0
+
+
+def test_lpips_unavailable_flow(tmp_path):
+    model, reason = load_lpips_or_reason(None, tmp_path / "lin.pth")
+    assert model is None and "missing: backbone_path" in reason
+    model, reason = load_lpips_or_reason(tmp_path / "none.pth", tmp_path / "lin.pth")
+    assert model is None and "not found" in reason
+    x = torch.rand(1, 3, 16, 16)
+    out = rendering_metrics(x, x, lpips_model=model, lpips_unavailable_reason=reason)
+    assert out["lpips"] is None and out["lpips_unavailable"] == reason
+    bad = tmp_path / "bad.pth"
+    torch.save({"x": torch.ones(1)}, bad)
+    with pytest.raises(ConfigError, match="has no 'features"):
+        load_lpips_or_reason(bad, bad)  # a wrong file is an error to fix, not "unavailable"

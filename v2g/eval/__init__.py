@@ -48,7 +48,7 @@ from v2g.eval.fscore import (
     voxel_downsample,
 )
 from v2g.eval.image_metrics import SSIM_WINDOW, psnr, rendering_metrics, ssim
-from v2g.eval.lpips import LPIPS, AlexNetFeatures, VGG16Features, load_lpips
+from v2g.eval.lpips import LPIPS, AlexNetFeatures, VGG16Features, load_lpips, load_lpips_or_reason
 from v2g.eval.projection import backproject_points, inside_image, project_points, sample_bilinear
 from v2g.eval.reprojection import (
     ReprojectionErrors,
@@ -90,6 +90,7 @@ __all__ = sorted(
         "intersect_valid",
         "keep_nearest",
         "load_lpips",
+        "load_lpips_or_reason",
         "metrics_table",
         "nearest_neighbor_distance",
         "open3d_intrinsic",

@@ -273,3 +273,33 @@ def load_lpips(
             )
         weight.copy_(w)
     return model.to(device)
+
+
+def load_lpips_or_reason(
+    backbone_path: str | os.PathLike[str] | None,
+    linear_path: str | os.PathLike[str] | None,
+    net: NetName = "alex",
+    device: torch.device | str = "cpu",
+) -> tuple[LPIPS | None, str | None]:
+    """:func:`load_lpips`, or ``(None, reason)`` when weights are missing (for reports that mark LPIPS n/a).
+
+    Only missing weights (no path, no file) become a reason; a file that exists but does not match still
+    raises, since that is a user error to fix, not an unavailable metric.
+
+    Args:
+        backbone_path: as :func:`load_lpips`, may be ``None``.
+        linear_path: as :func:`load_lpips`, may be ``None``.
+        net: ``"alex"`` or ``"vgg"``.
+        device: where the model lives.
+
+    Returns:
+        ``(model, None)`` or ``(None, message of the MissingWeightsError)``; pass both to
+        :func:`~v2g.eval.rendering_metrics`.
+
+    Raises:
+        ConfigError: a given file does not match the chosen ``net``.
+    """
+    try:
+        return load_lpips(backbone_path, linear_path, net=net, device=device), None
+    except MissingWeightsError as exc:
+        return None, str(exc)
