@@ -282,7 +282,7 @@ def _run_parallel(jobs: dict[str, list[str]], outs: dict[str, Path], total: int,
     procs = {}
     for name, argv in jobs.items():
         outs[name].mkdir(parents=True, exist_ok=True)
-        log = open(outs[name] / "stdout.txt", "w", encoding="utf-8")
+        log = open(outs[name] / "stdout.txt", "w", encoding="utf-8")  # noqa: SIM115 - closed in the finally below
         procs[name] = (subprocess.Popen([sys.executable, "-m", "v2g.reference_pipelines.cli", *argv, "--quiet",
                                          "--threads", "1"], stdout=log, stderr=subprocess.STDOUT), log)
     bar = None

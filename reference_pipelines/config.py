@@ -218,19 +218,19 @@ class PipelineConfig:
                 actual=n,
             )
         factor = n / self.total_iterations
-        per_round = max(1, int(round(self.loop.iterations_per_round * factor)))
+        per_round = max(1, round(self.loop.iterations_per_round * factor))
         self.loop.iterations_per_round = per_round
         self.loop.iterations_initial = max(1, n - self.loop.rounds * per_round)
         d = self.densify
-        d.start = int(round(d.start * factor))
-        d.stop = int(round(d.stop * factor))
+        d.start = round(d.start * factor)
+        d.stop = round(d.stop * factor)
         # growth every few steps makes the count explode before the statistics mean anything, and an opacity reset
         # takes ~100-200 steps to recover (opacity lr 0.05 in logit space): short schedules keep >= 10 steps
         # between growths and drop resets that would come more often than every 200 steps
-        d.every = max(min(d.every, MIN_REFINE_EVERY), int(round(d.every * factor)))
-        reset = int(round(d.reset_every * factor))
+        d.every = max(min(d.every, MIN_REFINE_EVERY), round(d.every * factor))
+        reset = round(d.reset_every * factor)
         d.reset_every = reset if reset >= MIN_RESET_EVERY else 0
-        self.optim.sh_degree_every = max(1, int(round(self.optim.sh_degree_every * factor)))
+        self.optim.sh_degree_every = max(1, round(self.optim.sh_degree_every * factor))
         self.validate()
 
     def validate(self) -> None:

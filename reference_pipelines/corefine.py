@@ -68,7 +68,7 @@ def write_mp4(path: Path, frames: Tensor, fps: int = 8) -> None:
     """Write (T, 3, H, W) frames in [0, 1] as an mp4 (OpenCV ``mp4v``), atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    t, _, h, w = frames.shape
+    _, _, h, w = frames.shape
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mp4", dir=path.parent)
     os.close(fd)
     writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))

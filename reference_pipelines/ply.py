@@ -75,7 +75,7 @@ def read_ply(path: str | Path) -> GaussianModel:
     if count is None or any(ln.split()[1] != "float" for ln in lines if ln.startswith("property ")):
         raise ShapeError(f"read_ply: {path}: expected one 'element vertex' with float properties.")
     n_rest = sum(1 for k in names if k.startswith("f_rest_"))
-    sh_degree = int(round(math.sqrt(n_rest / 3 + 1))) - 1
+    sh_degree = round(math.sqrt(n_rest / 3 + 1)) - 1
     if names != ply_property_names(sh_degree):
         raise ShapeError(
             f"read_ply: {path}: the properties are not the 3DGS layout; expected {ply_property_names(sh_degree)}, got "

@@ -119,7 +119,7 @@ class SceneTrainer:
     def render_chunked(self, K: Tensor, w2c: Tensor, width: int, height: int, chunk: int = 4) -> RenderOutput:
         """Render many cameras without gradients, ``chunk`` at a time (bounds memory); means2d/radii are empty."""
         outs = [self.render(K[i:i + chunk], w2c[i:i + chunk], width, height) for i in range(0, len(K), chunk)]
-        cat = lambda name: torch.cat([getattr(o, name) for o in outs])  # noqa: E731
+        cat = lambda name: torch.cat([getattr(o, name) for o in outs])
         return RenderOutput(cat("rgb"), cat("depth"), cat("alpha"), torch.empty(0), torch.empty(0), width, height)
 
     def train_step(

@@ -13,7 +13,6 @@ import cv2
 import numpy as np
 import pytest
 import torch
-
 from v2g.reference_pipelines.config import PipelineConfig
 from v2g.reference_pipelines.data.colmap import write_colmap
 from v2g.reference_pipelines.render import make_renderer

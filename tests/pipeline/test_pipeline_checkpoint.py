@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from v2g.reference_pipelines import checkpoint as ck
 
 from v2g.errors import ConfigError
-from v2g.reference_pipelines import checkpoint as ck
 
 
 def test_save_load_round_trip(tmp_path: Path) -> None:

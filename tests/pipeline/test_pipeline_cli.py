@@ -10,7 +10,6 @@ import cv2
 import numpy as np
 import pytest
 import torch
-
 from v2g.reference_pipelines.cli import build_parser, main
 
 

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
 import pytest
+from v2g.reference_pipelines.config import LoopConfig, PipelineConfig, lambda_pseudo
 
 from v2g.errors import ConfigError
-from v2g.reference_pipelines.config import LoopConfig, PipelineConfig, lambda_pseudo
 
 
 def test_json_round_trip_keeps_every_value() -> None:
@@ -69,5 +70,5 @@ def test_lambda_pseudo_cosine_from_start_to_end() -> None:
     assert lambda_pseudo(last // 2, loop) == pytest.approx(0.3)
     assert lambda_pseudo(10 * last, loop) == pytest.approx(0.1)
     values = [lambda_pseudo(t, loop) for t in range(last + 1)]
-    assert all(a >= b for a, b in zip(values, values[1:]))
+    assert all(a >= b for a, b in itertools.pairwise(values))
     assert math.isclose(values[25], 0.1 + 0.2 * (1 + math.cos(math.pi * 25 / last)))

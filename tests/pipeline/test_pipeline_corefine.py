@@ -9,16 +9,16 @@ from typing import Any
 
 import pytest
 import torch
-
-from v2g.errors import ConfigError
 from v2g.reference_pipelines.corefine import CoRefinement, evaluate_views
 from v2g.reference_pipelines.data.colmap import read_colmap
 from v2g.reference_pipelines.data.scene import normalize_scene
 from v2g.reference_pipelines.data.splits import load_split
-from v2g.reference_pipelines.photometric import photometric_loss
 from v2g.reference_pipelines.gaussians import GaussianModel, rgb_to_sh0
+from v2g.reference_pipelines.photometric import photometric_loss
 from v2g.reference_pipelines.ply import read_ply
 from v2g.reference_pipelines.render import make_renderer
+
+from v2g.errors import ConfigError
 
 from .conftest import tiny_config, tiny_gt_gaussians
 
@@ -129,8 +129,8 @@ def test_cached_target_depth_equals_the_render_right_after_restoration(runs: dic
     run = _make(tiny_scene_dir, tmp_path, v2g_target_depth="render")
     first = tiny_config().loop.iterations_initial
     run.run(stop_at=first + 1)
-    got = [r for r in _log(tmp_path) if r.get("step") == first and "event" not in r][0]
-    ref = [r for r in runs["v2g"]["log"] if r.get("step") == first and "event" not in r][0]
+    got = next(r for r in _log(tmp_path) if r.get("step") == first and "event" not in r)
+    ref = next(r for r in runs["v2g"]["log"] if r.get("step") == first and "event" not in r)
     assert got["views"] == ref["views"] and got["v2g"]["pair"] == ref["v2g"]["pair"]
     assert got["v2g"]["raw_loss"] == pytest.approx(ref["v2g"]["raw_loss"], rel=1e-5)
     assert len(run._depth_cache) == 0 and len(runs["v2g"]["run"]._depth_cache) == tiny_config().loop.clip_frames

@@ -6,8 +6,6 @@ import math
 
 import pytest
 import torch
-
-from v2g.errors import ShapeError
 from v2g.reference_pipelines.config import DensifyConfig, OptimConfig
 from v2g.reference_pipelines.densify import (
     DensifyState,
@@ -18,6 +16,8 @@ from v2g.reference_pipelines.densify import (
 )
 from v2g.reference_pipelines.gaussians import PARAM_NAMES, GaussianModel
 from v2g.reference_pipelines.optim import make_optimizer
+
+from v2g.errors import ShapeError
 
 HIGH, LOW = 1e-3, 1e-5  # mean NDC gradients above / below the 2e-4 threshold
 

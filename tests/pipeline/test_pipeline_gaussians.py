@@ -6,8 +6,6 @@ import math
 
 import pytest
 import torch
-
-from v2g.errors import ConfigError, ShapeError
 from v2g.reference_pipelines.config import InitConfig
 from v2g.reference_pipelines.gaussians import (
     GaussianModel,
@@ -16,6 +14,8 @@ from v2g.reference_pipelines.gaussians import (
     rgb_to_sh0,
     sh0_to_rgb,
 )
+
+from v2g.errors import ConfigError, ShapeError
 
 
 def _brute_knn(points: torch.Tensor, k: int) -> torch.Tensor:
@@ -71,14 +71,15 @@ def test_initial_points_methods_and_fallback() -> None:
     g = torch.Generator().manual_seed(0)
     pts, rgb = torch.randn(300, 3, generator=g), torch.rand(300, 3, generator=g)
     seen = torch.arange(300) % 3 == 0
-    common = dict(points=pts, rgb=rgb, seen_by_training_views=seen, center=torch.zeros(3), scene_extent=1.0)
-    p, c, used = initial_points(InitConfig(min_points=10), generator=torch.Generator().manual_seed(0), **common)
+    common = {"points": pts, "rgb": rgb, "seen_by_training_views": seen, "center": torch.zeros(3),
+              "scene_extent": 1.0}
+    p, _, used = initial_points(InitConfig(min_points=10), generator=torch.Generator().manual_seed(0), **common)
     assert used == "sfm-train" and len(p) == 100
     torch.testing.assert_close(p, pts[::3])
     p, _, used = initial_points(InitConfig(method="sfm-all", max_points=50), generator=g, **common)
     assert used == "sfm-all" and len(p) == 50
     with pytest.warns(UserWarning, match="only 100 SfM points .* falling back to 64 random points"):
-        p, c, used = initial_points(InitConfig(min_points=101, random_points=64), generator=g, **common)
+        p, _, used = initial_points(InitConfig(min_points=101, random_points=64), generator=g, **common)
     assert used == "random" and p.shape == (64, 3) and float(p.abs().max()) <= 3.0
     with pytest.raises(ConfigError, match="'sfm-train' needs a \\(P,\\) mask"):
         initial_points(InitConfig(), generator=g, **{**common, "seen_by_training_views": None})

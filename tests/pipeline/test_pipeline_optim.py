@@ -6,11 +6,11 @@ import math
 
 import pytest
 import torch
-
-from v2g.errors import ConfigError
 from v2g.reference_pipelines.config import OptimConfig
 from v2g.reference_pipelines.gaussians import PARAM_NAMES, GaussianModel
 from v2g.reference_pipelines.optim import make_optimizer, means_lr, set_means_lr
+
+from v2g.errors import ConfigError
 
 
 def _model(n: int = 5) -> GaussianModel:

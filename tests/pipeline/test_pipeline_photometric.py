@@ -8,9 +8,9 @@ import torch
 from kornia.losses import ssim_loss
 from kornia.metrics import ssim as kornia_ssim
 from skimage.metrics import structural_similarity
+from v2g.reference_pipelines.photometric import l1, photometric_loss, psnr, ssim
 
 from v2g.errors import ShapeError
-from v2g.reference_pipelines.photometric import l1, photometric_loss, psnr, ssim
 
 
 def _images() -> tuple[torch.Tensor, torch.Tensor]:

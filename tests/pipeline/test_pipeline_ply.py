@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from v2g.errors import ShapeError
 from v2g.reference_pipelines.gaussians import GaussianModel
 from v2g.reference_pipelines.ply import ply_property_names, read_ply, write_ply
+
+from v2g.errors import ShapeError
 
 
 def _model(sh_degree: int = 3, n: int = 7) -> GaussianModel:
