@@ -295,6 +295,7 @@ def evaluate_methods(
         for n in names
     }
     depth = ve.pooled_depth_metrics(sparse)
+    per_view = _per_view_depth({n: v[0] for n, v in sparse.items()}, ev.names)
     if baseline is not None:
         for n in names:
             g = ve.geo_avg(depth[n], depth[baseline])
@@ -317,8 +318,23 @@ def evaluate_methods(
             for (a, b), (_, e) in zip(ev.pairs, errs, strict=True)
         ]
         out[n]["visibility"] = "tracks"
+        out[n]["per_view"] = per_view[n]
         if dense is not None:
             out[n]["dense"] = dense[n]
+    return out
+
+
+def _per_view_depth(samples: Mapping[str, ve.DepthSamples], names: Sequence[str]) -> dict[str, list[dict]]:
+    """Per test view, the sparse-depth metrics of each method on the points the pooled metrics keep there
+    (intersection across methods, nearest 85 % of that view): where a method gains or loses."""
+    common = ve.intersect_valid(list(samples.values()))
+    out: dict[str, list[dict]] = {}
+    for n, s in samples.items():
+        kept = ve.keep_nearest(s.reference, common)
+        out[n] = [
+            {"view": names[v], **ve.depth_errors(s.reference[v][kept[v]], s.prediction[v][kept[v]])}
+            for v in range(len(names))
+        ]
     return out
 
 

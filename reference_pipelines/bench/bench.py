@@ -63,6 +63,7 @@ class BenchSettings:
         device: ``cpu`` or ``cuda``.
         lpips_backbone, lpips_linear, lpips_net: local LPIPS weights (else LPIPS is reported unavailable).
         progress: a line printer (None: silent).
+        report_only: build the report from the finished runs only (see :func:`~.runner.run_method`).
     """
 
     data: Path
@@ -80,6 +81,7 @@ class BenchSettings:
     lpips_linear: str | None = None
     lpips_net: str = "alex"
     progress: Progress | None = _stderr
+    report_only: bool = False
 
     def resolved_baseline(self) -> str:
         names = [m.name for m in self.methods]
@@ -158,6 +160,7 @@ def run_bench(settings: BenchSettings) -> dict[str, Any]:
                     eval_every=every,
                     progress=settings.progress,
                     tag=tag,
+                    report_only=settings.report_only,
                 )
             group = [runs[(views, seed, n)] for n in names]
             metrics = evaluate_methods(
@@ -326,6 +329,10 @@ def aggregate(
         for (v, s, n), r in runs.items()
     }
     out["per_seed"] = {f"{v}/{s}": p for (v, s), p in per_seed.items()}
+    out["per_view"] = {
+        v: {n: per_seed[(v, settings.seeds[0])]["metrics"][n]["per_view"] for n in names}
+        for v in settings.views
+    }
     out["_runs"] = runs
     return out
 

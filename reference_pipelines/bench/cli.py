@@ -68,6 +68,11 @@ def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (shared machines: 1 or 2)")
     add_lpips_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="never train: report from the finished runs in OUT/runs (also those of an older version)",
+    )
     p.set_defaults(func=_cmd_bench)
     return p
 
@@ -122,6 +127,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         lpips_linear=args.lpips_linear,
         lpips_net=args.lpips_net,
         progress=None if args.quiet else _stderr,
+        report_only=args.report_only,
     )
 
 

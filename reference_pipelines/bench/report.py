@@ -99,8 +99,19 @@ def _vs_table(result: dict[str, Any], views: int) -> str:
         [result["labels"][n]] + [_fmt(r["improvements"][k], 1, True) for k in ve.DEPTH_METRICS]
         for n, r in vs.items()
     ]
+    views_md = ""
+    per = result.get("per_view", {}).get(views)
+    if per:
+        names = [row["view"] for row in next(iter(per.values()))]
+        vheader = ["method (AbsRel per test view)"] + names
+        vrows = [[result["labels"][n]] + [_fmt(row["abs_rel"], 4) for row in per[n]] for n in per]
+        views_md = "\nSparse AbsRel per test view (pooled points of that view; first seed):\n\n" + _md_table(
+            vheader, vrows
+        )
     return (
-        _md_table(header, rows)
+        views_md
+        + "\n"
+        + _md_table(header, rows)
         + "\nPer-metric improvement of V2G over its no-V2G counterpart (sparse depth; "
         "positive = better):\n\n" + _md_table(per_metric, prow)
     )

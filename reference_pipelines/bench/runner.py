@@ -252,6 +252,7 @@ def run_method(
     eval_every: int = 0,
     progress: Progress | None = _stderr,
     tag: str = "",
+    report_only: bool = False,
 ) -> RunResult:
     """Train one method on one view setting with one seed; returns its :class:`RunResult` (cached).
 
@@ -268,6 +269,10 @@ def run_method(
         eval_every: evaluate the test views every this many steps for the curves (0: start and end only).
         progress: a line printer (None: silent).
         tag: a prefix for the progress lines (method and scene).
+        report_only: never train: load the run's ``result.pt`` even when its key differs from the current one
+            (e.g. written by an earlier code version whose configuration had other fields); the differing
+            top-level entries are printed. Raises :class:`ConfigError` when the run is missing or is not this
+            method, seed and split.
     """
     from ..checkpoint import CHECKPOINT_NAME
     from ..corefine import CoRefinement
@@ -294,6 +299,21 @@ def run_method(
             if progress:
                 progress(f"{tag} cached ({out_dir})")
             return RunResult.from_state(saved["result"])
+        if report_only:
+            old = saved.get("key", {})
+            for k in ("method", "seed", "train", "test"):
+                if old.get(k) != key[k]:
+                    raise ConfigError(
+                        f"--report-only: {cache} is a run of {k}={old.get(k)!r}, expected {key[k]!r}."
+                    )
+            if progress:
+                diff = sorted(k for k in key if old.get(k) != key[k])
+                progress(f"{tag} reused from {cache} (entries that differ from the current settings: {diff})")
+            return RunResult.from_state(saved["result"])
+    if report_only:
+        raise ConfigError(
+            f"--report-only: no finished run at {cache}; run the bench without --report-only first."
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     for stale in (out_dir / CHECKPOINT_NAME, out_dir / "log.jsonl"):
         stale.unlink(missing_ok=True)  # a fresh run, never a resume of other settings

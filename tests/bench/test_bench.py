@@ -309,3 +309,18 @@ def test_line_chart_and_grid() -> None:
     assert img.shape == (120, 200, 3) and img.dtype == np.uint8 and (img != 255).any()
     grid = tile_grid([[np.zeros((10, 20, 3), np.uint8)] * 2, [np.zeros((5, 5, 3), np.uint8)]], gap=2)
     assert grid.shape == (10 + 2 + 10, 20 + 2 + 20, 3)
+
+
+def test_report_only_reuses_runs_and_refuses_missing_ones(tiny_bench: dict[str, Any], tmp_path: Path) -> None:
+    import dataclasses
+
+    from v2g.reference_pipelines.bench.bench import run_bench
+
+    lines: list[str] = []
+    base = dataclasses.replace(tiny_bench["settings"], progress=lines.append, report_only=True)
+    changed = dataclasses.replace(base, base_config=tiny_config(lambda_ssim=0.3))  # another key: still reused
+    again = run_bench(changed)
+    assert again["table"] == tiny_bench["result"]["table"]
+    assert all("reused from" in ln and "'config'" in ln for ln in lines) and len(lines) == 6
+    with pytest.raises(ConfigError, match="--report-only: no finished run at"):
+        run_bench(dataclasses.replace(base, out=tmp_path))
