@@ -91,3 +91,15 @@ def test_train_then_render(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.
     assert (out / "trajectory.mp4").stat().st_size > 0
     assert main(["render", "--run", str(tmp_path / "none"), "--data", str(tiny_scene_dir), "--out", str(out)]) == 2
     assert "is not a run folder" in capsys.readouterr().err
+
+
+def test_classical_restorer_with_degrade_is_labelled(tiny_scene_dir: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    assert main(_train(tiny_scene_dir, run) + ["--restorer", "classical", "--degrade", "0.3"]) == 0
+    events = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines() if '"event"' in ln]
+    assert [e["round"] for e in events] == [0, 1]
+    for e in events:
+        assert e["restorer"] == "classical" and e["oracle"] is False and e["degrade"]["level"] == 0.3
+        assert e["clips"] == 2  # GSFixer-style clips between the 3 training views
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["restorer"] == "classical" and metrics["degrade"] == 0.3 and metrics["oracle"] is False
