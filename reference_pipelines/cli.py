@@ -70,11 +70,15 @@ def _load_scene(data: Path, views: int, downscale: float) -> tuple[Any, Any]:
     return normalize_scene(scene, indices=split.train), split
 
 
-def _restorer(name: str, oracle: str | None, scene: Any) -> Any:
+def _restorer(name: str, oracle: str | None, scene: Any, args: argparse.Namespace | None = None) -> Any:
     from .restorers.registry import make_restorer
 
     if oracle is not None and name != "oracle":
         raise ConfigError(f"--oracle is only used with --restorer oracle (got --restorer {name}).", actual=name)
+    if name == "g2v":
+        from .g2v.restorer import G2VRestorer
+
+        return G2VRestorer.from_cli_args(args if args is not None else argparse.Namespace())
     if name != "oracle":
         return make_restorer(name)
     if oracle is None:  # a scene may name its own oracle (the demo scene does)
@@ -120,7 +124,7 @@ def _train_run(args: argparse.Namespace) -> dict[str, Any]:
                           "a new folder.", actual=str(out))
     scene, split = _load_scene(Path(args.data), args.views, args.downscale)
     cfg = _pipeline_config(args)
-    restorer = _restorer(args.restorer, args.oracle, scene)
+    restorer = _restorer(args.restorer, args.oracle, scene, args)
     v2g_cfg = V2GConfig(seed=args.seed)
     settings = {k: getattr(args, k) for k in ("data", "views", "restorer", "oracle", "degrade", "downscale",
                                               "device", "seed", "no_v2g", "iterations")}
@@ -168,6 +172,9 @@ def _add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
+    from .g2v.restorer import add_cli_args as add_g2v_args  # light: diffusers is imported only when G2V runs
+
+    add_g2v_args(p)
 
 
 def _add_train(sub: Any) -> None:

@@ -103,3 +103,11 @@ def test_classical_restorer_with_degrade_is_labelled(tiny_scene_dir: Path, tmp_p
         assert e["clips"] == 2  # GSFixer-style clips between the 3 training views
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["restorer"] == "classical" and metrics["degrade"] == 0.3 and metrics["oracle"] is False
+
+
+def test_g2v_restorer_without_weights_names_the_flags(tiny_scene_dir: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(_train(tiny_scene_dir, tmp_path / "run") + ["--restorer", "g2v", "--g2v-weights",
+                                                            str(tmp_path / "missing.safetensors")]) == 2
+    err = capsys.readouterr().err
+    assert "missing local weights" in err and "--g2v-weights" in err
