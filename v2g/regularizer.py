@@ -297,7 +297,8 @@ class V2GRegularizer:
         base = None
         if base_loss is not None:
             base = float(base_loss.detach()) if isinstance(base_loss, torch.Tensor) else float(base_loss)
-        pair_info: dict[str, Any] = {"pair": (pair.clip_id, pair.src, pair.dst), "base_loss": base}
+        pair_info: dict[str, Any] = {"pair": (pair.clip_id, pair.src, pair.dst), "base_loss": base,
+                                     "nonfinite_teacher": self._clips[pair.clip_id].nonfinite_teacher}
         if depth_dst is not None:
             depth_dst = check_map(fn, "depth_dst", depth_dst, 1)
             if tuple(depth_dst.shape) != (1, 1, height, width):
@@ -320,8 +321,10 @@ class V2GRegularizer:
         valid_fraction = float(count) / (height * width)
         if valid_fraction == 0.0:
             _, valid_g = geometry_induced_flow(depth_src.detach(), cam_src, cam_dst)
-            behind = "" if bool(valid_g.any()) else " (no geometrically valid pixel: check that poses " \
-                "are world-to-camera in OpenCV axes and depth is camera z)"
+            behind = "" if bool(valid_g.any()) else (
+                " (no geometrically valid pixel: check that poses are world-to-camera in OpenCV axes, not "
+                "camera-to-world or OpenGL axes (use Cameras.from_c2w / from_opengl_c2w), and that depth is camera "
+                "z-depth, not inverse depth or ray length)")
             return self._skip("no valid pixel" + behind, raw, **pair_info)
         raw_value = float(raw.detach())
         if not math.isfinite(raw_value):

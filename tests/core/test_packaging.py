@@ -65,3 +65,10 @@ def test_non_editable_install_into_a_fresh_venv(tmp_path):
     assert (location / "reference_pipelines" / "__init__.py").exists()
     assert (location / "py.typed").exists()
     assert not (location.parent / "adapters").exists()  # no top-level `adapters` package
+
+
+def test_ci_runs_the_readme_test_command():
+    readme = (ROOT / "README.md").read_text()
+    commands = [line for line in readme.splitlines() if line.startswith("python -m venv") and "pytest" in line]
+    assert len(commands) == 1
+    assert commands[0] in (ROOT / ".ci" / "run").read_text()

@@ -112,6 +112,21 @@ class TestV2GRegularizer:
         out.loss.backward()
         assert torch.isfinite(depth.grad).all()
 
+    def test_nonfinite_teacher_values_are_invalid_and_counted(self):
+        cams = look_cameras(3, dtype=torch.float32)
+        exact = _ExactTeacher(cams, 3.0)
+
+        def broken(a, b):
+            flow = exact(a, b)
+            flow[:, :, 0, :4] = float("nan")
+            return flow
+
+        reg = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=broken)
+        reg.add_clip(_indexed_frames(3), cams, clip_id="n")
+        assert reg.clip_stats("n")["nonfinite_teacher"] == 2 * 4 * 2 * reg.num_pairs // 2
+        out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), 3.0), base_loss=1.0)
+        assert out.info["nonfinite_teacher"] > 0 and out.info["raw_loss"] < 1e-4 and torch.isfinite(out.loss)
+
     def test_zero_baseline_pairs_are_skipped(self):
         cams = look_cameras(3, dtype=torch.float32)
         same = v2g.Cameras(cams.K, torch.stack([cams.w2c[0], cams.w2c[0], cams.w2c[1]]), 12, 16)
@@ -181,7 +196,7 @@ class TestV2GRegularizer:
                               torch.diag(torch.tensor([1.0, -1.0, 1.0, 1.0])), 12, 16)  # rotated 180 deg: z < 0
         reg.add_clip(_indexed_frames(3), flipped)
         out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), -3.0))
-        assert "world-to-camera in OpenCV axes" in out.info["skipped"]
+        assert "world-to-camera in OpenCV axes" in out.info["skipped"] and "inverse depth" in out.info["skipped"]
 
 
 class TestConfig:
