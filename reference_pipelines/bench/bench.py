@@ -136,6 +136,10 @@ def run_bench(settings: BenchSettings) -> dict[str, Any]:
             "width": scene.width,
         }
         make = _restorer_factory(scene)
+        for name in dict.fromkeys(m.restorer for m in settings.methods if m.restorer is not None):
+            make(
+                name
+            )  # fail before any training when a restorer cannot be built (e.g. no oracle for the scene)
         total = settings.base_config.total_iterations
         every = settings.eval_every if settings.eval_every > 0 else max(1, total // 10)
         for seed in settings.seeds:

@@ -324,3 +324,19 @@ def test_report_only_reuses_runs_and_refuses_missing_ones(tiny_bench: dict[str, 
     assert all("reused from" in ln and "'config'" in ln for ln in lines) and len(lines) == 6
     with pytest.raises(ConfigError, match="--report-only: no finished run at"):
         run_bench(dataclasses.replace(base, out=tmp_path))
+
+
+def test_unavailable_restorer_fails_before_training(bench_scene: Path, tmp_path: Path) -> None:
+    from v2g.reference_pipelines.bench.bench import BenchSettings, run_bench
+
+    s = BenchSettings(
+        data=bench_scene,
+        out=tmp_path,
+        methods=expand_methods(["3dgs", "v2g:oracle"]),
+        base_config=tiny_config(),
+        downscale=1.0,
+        progress=None,
+    )
+    with pytest.raises(ConfigError, match="--restorer oracle needs --oracle"):
+        run_bench(s)
+    assert not (tmp_path / "runs").exists()
