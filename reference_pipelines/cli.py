@@ -357,10 +357,15 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``bi-flowgs`` argument parser (one subparser per subcommand)."""
     parser = argparse.ArgumentParser(prog="bi-flowgs", description="Reference Bi-FlowGS pipeline: sparse-view 3DGS "
                                      "+ restorer + V2G co-refinement.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{demo,train,render}")
+    from .bench import add_bench_parser
+    from .evaluate import add_eval_parser
+
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{demo,train,render,eval,bench}")
     _add_demo(sub)
     _add_train(sub)
     _add_render(sub)
+    add_eval_parser(sub)
+    add_bench_parser(sub)
     return parser
 
 

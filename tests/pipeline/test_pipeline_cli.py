@@ -111,3 +111,11 @@ def test_g2v_restorer_without_weights_names_the_flags(tiny_scene_dir: Path, tmp_
                                                             str(tmp_path / "missing.safetensors")]) == 2
     err = capsys.readouterr().err
     assert "missing local weights" in err and "--g2v-weights" in err
+
+
+def test_eval_and_bench_are_subcommands(tiny_scene_dir: Path, tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    args = build_parser().parse_args(["bench", "--views", "3", "--seeds", "2"])
+    assert args.command == "bench" and args.views == [3] and args.seeds == 2
+    assert main(["eval", "--run", str(tmp_path / "no-run"), "--data", str(tiny_scene_dir)]) == 2
+    assert "no-run" in capsys.readouterr().err
