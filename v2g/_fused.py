@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 
 __all__ = ["fused_v2g_loss"]
 
@@ -46,9 +47,8 @@ class _FusedV2GLoss(torch.autograd.Function):
         total = weight.sum()
         norm = total.clamp_min(eps)
         diff = (uv - target).mul_(scale)
-        absdiff = diff.abs()
-        rho = torch.where(absdiff < beta, diff * diff * (0.5 / beta), absdiff - 0.5 * beta)
-        loss = (rho.sum(1, keepdim=True) * weight).sum() * (0.5 / norm)
+        rho = F.smooth_l1_loss(diff, diff.new_zeros(()).expand_as(diff), beta=beta, reduction="none")
+        loss = (rho * weight).sum() * (0.5 / norm)
         g = diff.div_(beta).clamp_(-1.0, 1.0).mul_(weight * (0.5 * scale / norm))
         radial = (g * uv).sum(1, keepdim=True)
         grad_depth = ((g * rays[:, :2]).sum(1, keepdim=True) - radial * rays[:, 2:3]) * inv_z

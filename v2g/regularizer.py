@@ -145,12 +145,19 @@ class V2GRegularizer:
         """Bytes held by the teacher cache (CPU)."""
         return sum(r.nbytes for c in self._clips.values() for r in c.records.values())
 
-    def _teacher(self, images_a: torch.Tensor, images_b: torch.Tensor) -> torch.Tensor:
+    def _teacher(self, frames: torch.Tensor, index_a: list[int], index_b: list[int]) -> torch.Tensor:
+        """Flows frames[index_a[k]] -> frames[index_b[k]]: a plugin's, else the teacher's (``pairwise`` if it has
+        one, so that per-frame preprocessing is shared by the pairs)."""
+        ia = torch.tensor(index_a, device=frames.device)
+        ib = torch.tensor(index_b, device=frames.device)
         if self.plugin_manager is not None:
-            flow = self.plugin_manager.hook.v2g_teacher_flow(images_a=images_a, images_b=images_b)
+            flow = self.plugin_manager.hook.v2g_teacher_flow(images_a=frames[ia], images_b=frames[ib])
             if flow is not None:
                 return flow
-        return self.teacher(images_a, images_b)
+        pairwise = getattr(self.teacher, "pairwise", None)
+        if callable(pairwise):
+            return pairwise(frames, index_a, index_b)
+        return self.teacher(frames[ia], frames[ib])
 
     def add_clip(self, frames: torch.Tensor, cameras: Cameras, clip_id: str | None = None) -> str:
         """Stores one restored clip: computes its teacher flows (all pairs, both directions) and caches them on CPU.
@@ -192,13 +199,11 @@ class V2GRegularizer:
                 pairs.append((i, i + stride))
         records: dict[tuple[int, int], TeacherRecord] = {}
         nonfinite = 0
-        frames = frames.detach()
+        frames = frames.detach().float()
         for start in range(0, len(pairs), _TEACHER_CHUNK):
             chunk = pairs[start:start + _TEACHER_CHUNK]
-            idx_a = torch.tensor([p[0] for p in chunk], device=frames.device)
-            idx_b = torch.tensor([p[1] for p in chunk], device=frames.device)
-            a, b = frames[idx_a].float(), frames[idx_b].float()
-            flows = self._teacher(torch.cat([a, b]), torch.cat([b, a])).detach().float().cpu()
+            firsts, seconds = [p[0] for p in chunk], [p[1] for p in chunk]
+            flows = self._teacher(frames, firsts + seconds, seconds + firsts).detach().float().cpu()
             nonfinite += int((~torch.isfinite(flows)).sum())
             fw, bw = flows[: len(chunk)], flows[len(chunk):]
             rel_kwargs = dict(max_flow=cfg.max_flow_px / scale, cycle_ratio=cfg.cycle_ratio,
@@ -207,9 +212,9 @@ class V2GRegularizer:
             valid_f, conf_f = teacher_reliability(fw, bw, **rel_kwargs)
             valid_b, conf_b = (teacher_reliability(bw, fw, **rel_kwargs) if cfg.bidirectional else (None, None))
             for k, (i, j) in enumerate(chunk):
-                records[(i, j)] = TeacherRecord.pack(torch.nan_to_num(fw[k]), valid_f[k], conf_f[k])
+                records[(i, j)] = TeacherRecord.pack(fw[k], valid_f[k], conf_f[k])
                 if cfg.bidirectional:
-                    records[(j, i)] = TeacherRecord.pack(torch.nan_to_num(bw[k]), valid_b[k], conf_b[k])
+                    records[(j, i)] = TeacherRecord.pack(bw[k], valid_b[k], conf_b[k])
         self._clips[clip_id] = _Clip(cams, (cameras.device, cameras.dtype), records, nonfinite, zero_baseline)
         self._candidates.extend((clip_id, i, j) for (i, j) in records)
         return clip_id

@@ -81,6 +81,17 @@ class DISTeacher:
         with ThreadPoolExecutor(self.num_threads) as pool:
             return list(pool.map(self._estimate, pairs))
 
+    def pairwise(self, frames: torch.Tensor, index_a: list[int], index_b: list[int]) -> torch.Tensor:
+        """Flows ``frames[index_a[k]] -> frames[index_b[k]]`` (K, 2, H, W), converting each frame to grey once.
+
+        An optional teacher method: the regularizer uses it, when present, for the many pairs of one clip.
+        """
+        check_map("DISTeacher.pairwise", "frames", frames, 3)
+        used = sorted(set(index_a) | set(index_b))
+        gray = dict(zip(used, _to_gray_u8(frames[used])))
+        flows = self.estimate_gray([(gray[a], gray[b]) for a, b in zip(index_a, index_b)])
+        return torch.from_numpy(np.stack(flows)).permute(0, 3, 1, 2).contiguous().to(frames.device)
+
     def __call__(self, images_a: torch.Tensor, images_b: torch.Tensor) -> torch.Tensor:
         _check_pair("DISTeacher", images_a, images_b)
         flows = self.estimate_gray(list(zip(_to_gray_u8(images_a), _to_gray_u8(images_b))))
