@@ -93,6 +93,15 @@ def _restorer(name: str, oracle: str | None, scene: Any, args: argparse.Namespac
     return make_restorer("oracle", oracle=oracle, normalization=scene.normalization)
 
 
+def _families(names: list[str] | None) -> str | tuple[str, ...]:
+    """``--families`` as the degrade module takes it; unknown names raise here, before any training."""
+    from .restorers.degrade import parse_families
+
+    if not names:
+        return "motion"
+    return parse_families(names[0] if len(names) == 1 else names)
+
+
 def _pipeline_config(args: argparse.Namespace) -> Any:
     from .config import PipelineConfig
 
@@ -139,7 +148,8 @@ def _train_run(args: argparse.Namespace) -> dict[str, Any]:
                               "options or start a new --out folder.", expected=old.get("run"), actual=settings)
     atomic_write_text(out / "config.json", json.dumps(config, indent=1))
     run = CoRefinement(scene, split.train, cfg, _renderer(device), restorer, out, device=device,
-                       degrade=args.degrade, v2g_config=v2g_cfg, progress=not args.quiet)
+                       degrade=args.degrade, families=_families(args.families), v2g_config=v2g_cfg,
+                       progress=not args.quiet)
     if args.resume:
         run.resume()
     start = time.perf_counter()
@@ -161,6 +171,9 @@ def _add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True
                    help="scene oracle for --restorer oracle: fn(K, w2c, height, width) -> (rgb, depth)")
     p.add_argument("--degrade", type=float, default=0.0, metavar="L",
                    help="simulated restoration artefacts after the restorer, 0 = none .. 1 = strong")
+    p.add_argument("--families", nargs="+", default=None, metavar="F",
+                   help="artefact families of --degrade: texture hallucination swim pose_drift flicker blur, 'motion' "
+                        "(the motion-preserving ones, default) or 'all'")
     p.add_argument("--iterations", type=int, default=None, metavar="N",
                    help="total training steps (the schedule stretches to fit; default: the config's 1500)")
     p.add_argument("--downscale", type=float, default=2.0, metavar="F", help="divide the image size by F (>= 1)")

@@ -39,7 +39,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -152,6 +152,8 @@ class CoRefinement:
         device: where the Gaussians live.
         degrade: simulated-artefact level in [0, 1] applied after the restorer (0: none; see
             :func:`~.restorers.degrade.degrade`), seeded by ``cfg.seed`` and the clip id.
+        families: the artefact families of ``degrade`` (names, ``"motion"`` = those that keep motion true, the
+            default, or ``"all"``).
         v2g_config: the regularizer's settings (default: the paper's, seeded with ``cfg.seed``).
         teacher: the flow teacher (default :class:`v2g.DISTeacher`).
         scene_extent: the scene radius for the 3DGS thresholds (default: 1.1 x the largest distance of a training
@@ -170,6 +172,7 @@ class CoRefinement:
         *,
         device: torch.device | str = "cpu",
         degrade: float = 0.0,
+        families: str | Sequence[str] = "motion",
         v2g_config: v2g.V2GConfig | None = None,
         teacher: Any = None,
         scene_extent: float | None = None,
@@ -181,7 +184,7 @@ class CoRefinement:
             raise ConfigError(f"CoRefinement: expected degrade >= 0 (0 = none .. 1 = strong), got {degrade}.",
                               expected=">= 0", actual=degrade)
         self.scene, self.train, self.cfg = scene, list(train), cfg
-        self.restorer, self.degrade = restorer, float(degrade)
+        self.restorer, self.degrade, self.families = restorer, float(degrade), families
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
@@ -269,7 +272,8 @@ class CoRefinement:
             clip = ClipToRestore(frames=render.rgb.clamp(0, 1).cpu(), depths=render.depth.cpu(),
                                  alphas=render.alpha.cpu(), cameras=cams, references=refs, clip_id=clip_id,
                                  metadata={"round": round_index, "kind": traj.kind})
-            out = restore_clip(self.restorer, clip, degrade_level=self.degrade, seed=self.cfg.seed)
+            out = restore_clip(self.restorer, clip, degrade_level=self.degrade, families=self.families,
+                               seed=self.cfg.seed)
             restored = out.frames.float().clamp(0, 1)
             labels = out.metadata
             write_mp4(self.out_dir / "clips" / f"{clip_id}_rendered.mp4", clip.frames)

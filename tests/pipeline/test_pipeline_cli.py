@@ -119,3 +119,12 @@ def test_eval_and_bench_are_subcommands(tiny_scene_dir: Path, tmp_path: Path,
     assert args.command == "bench" and args.views == [3] and args.seeds == 2
     assert main(["eval", "--run", str(tmp_path / "no-run"), "--data", str(tiny_scene_dir)]) == 2
     assert "no-run" in capsys.readouterr().err
+
+
+def test_unknown_artefact_family(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(_train(tiny_scene_dir, tmp_path / "run") + ["--degrade", "0.5", "--families", "sparkle"]) == 2
+    assert "unknown artefact families ['sparkle']" in capsys.readouterr().err
+    from v2g.reference_pipelines.cli import _families
+
+    assert _families(None) == "motion" and _families(["all"])[0] == "texture"
+    assert _families(["texture", "blur"]) == ("texture", "blur")
