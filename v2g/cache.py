@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["TeacherRecord", "decode_confidence", "encode_confidence", "weight_table"]
+__all__ = ["TeacherRecord", "encode_confidence", "weight_table"]
 
 _LEVELS = 254  # code 0 = invalid, codes 1..255 = confidence 0..1
 
@@ -21,16 +21,10 @@ def encode_confidence(valid: torch.Tensor, confidence: torch.Tensor) -> torch.Te
     return torch.where(valid, code, torch.zeros_like(code)).to(torch.uint8)
 
 
-def decode_confidence(code: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Inverse of :func:`encode_confidence`: (valid bool, confidence float32, 0 where invalid)."""
-    valid = code > 0
-    conf = (code.float() - 1.0).clamp_min(0.0) / _LEVELS
-    return valid, torch.where(valid, conf, torch.zeros_like(conf))
-
-
 def weight_table(gamma: float, *, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
                  ) -> torch.Tensor:
-    """(256,) ``C^gamma`` for every confidence code, 0 for the invalid code 0 (one lookup replaces a pow per pixel)."""
+    """(256,) ``C^gamma`` for every confidence code, 0 for the invalid code 0: the decoder of
+    :func:`encode_confidence` (``gamma = 1`` gives C itself; one lookup replaces a pow per pixel)."""
     codes = torch.arange(256, dtype=torch.float64)
     table = torch.where(codes > 0, ((codes - 1).clamp_min(0) / _LEVELS) ** gamma, 0.0)
     return table.to(device=device, dtype=dtype)
@@ -66,13 +60,6 @@ class TeacherRecord:
         weight = lut[code.long()].unsqueeze(0)
         target = self.flow.to(grid.device, non_blocking=True).to(grid.dtype).unsqueeze(0) + grid
         return weight, target
-
-    def unpack(self, device: torch.device | str, dtype: torch.dtype = torch.float32
-               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(1, 2, H, W) flow, (1, 1, H, W) valid, (1, 1, H, W) confidence on ``device``."""
-        valid, conf = decode_confidence(self.code.to(device, non_blocking=True))
-        flow = self.flow.to(device, non_blocking=True).to(dtype)
-        return flow.unsqueeze(0), valid.unsqueeze(0), conf.unsqueeze(0)
 
     @property
     def nbytes(self) -> int:

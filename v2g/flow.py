@@ -130,8 +130,9 @@ def geometry_induced_flow(
     depth_ok = torch.isfinite(depth_src) & (depth_src > 0)
     depth = torch.where(depth_ok, depth_src, torch.ones_like(depth_src))  # safe values keep gradients finite
 
-    rays, offset = pair_rays(cameras_src.to(dtype=dtype), cameras_dst.to(dtype=dtype))
-    grid = pixel_grid(height, width, device=depth.device, dtype=dtype)
+    homog = homogeneous_grid(height, width, device=depth.device, dtype=dtype)
+    rays, offset = pair_rays(cameras_src.to(dtype=dtype), cameras_dst.to(dtype=dtype), homog=homog)
+    grid = homog[:, :2].view(1, 2, height, width)
     proj = depth * rays + offset
     z = proj[:, 2:3]
     in_front = z > min_depth

@@ -145,8 +145,21 @@ class TestV2GRegularizer:
         reg, _ = _make(5)
         per_pair = reg.cache_nbytes() / reg.num_pairs
         assert per_pair == 12 * 16 * 5
-        h, w = 480, 720
-        assert h * w * 5 / 1e6 < 2.0  # 1.73 MB per directed pair at the paper's resolution
+        h, w = 480, 720  # the paper's clips: fp16 flow + uint8 code must stay under 2 MB per directed pair
+        record = v2g.TeacherRecord.pack(torch.randn(2, h, w), torch.ones(1, h, w, dtype=torch.bool),
+                                        torch.rand(1, h, w))
+        assert record.nbytes < 2e6 and record.flow.device.type == "cpu"
+
+    def test_confidence_codes_round_trip(self):
+        from v2g.cache import encode_confidence, weight_table
+
+        conf = torch.rand(1000, dtype=torch.float64)
+        valid = conf > 0.3
+        code = encode_confidence(valid, conf)
+        decoded = weight_table(1.0, dtype=torch.float64)[code.long()]
+        assert torch.equal(decoded == 0, ~valid)
+        assert (decoded[valid] - conf[valid]).abs().max() <= 0.5 / 254 + 1e-12
+        assert torch.allclose(weight_table(1.5, dtype=torch.float64)[code.long()], decoded ** 1.5)
 
     def test_state_round_trip_gives_identical_next_steps(self):
         reg, _ = _make(5)
