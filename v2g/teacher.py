@@ -46,6 +46,29 @@ def _to_gray_u8(images: torch.Tensor) -> list[np.ndarray]:
 
 
 _DIS_PRESETS = {"ultrafast": 0, "fast": 1, "medium": 2}
+_DIS_FINEST_SCALE = {"ultrafast": 2, "fast": 2, "medium": 1}  # OpenCV's preset values
+
+
+def dis_finest_scale(preset: str, width: int, min_finest_width: int = 256) -> int:
+    """The finest pyramid level DIS refines to at this image width.
+
+    OpenCV's presets stop at a fixed level (MEDIUM: 1, i.e. half resolution), which suits their design size
+    (Sintel, 1024 px) and the paper's 720 px clips, but leaves 8 px patches on a 64 px wide level for a 128 px
+    clip. The preset's level is kept while that level is at least ``min_finest_width`` pixels wide, and lowered
+    (towards full resolution) otherwise.
+
+    Args:
+        preset: ``"ultrafast"``, ``"fast"`` or ``"medium"``.
+        width: image width in pixels.
+        min_finest_width: the narrowest finest level accepted, in pixels.
+
+    Returns:
+        The level s (the finest flow is estimated at ``width / 2**s``).
+    """
+    s = _DIS_FINEST_SCALE[preset]
+    while s > 0 and width / 2**s < min_finest_width:
+        s -= 1
+    return s
 
 
 class DISTeacher:
@@ -54,6 +77,10 @@ class DISTeacher:
     Args:
         preset: ``"ultrafast"``, ``"fast"`` or ``"medium"`` (default, the documented choice: 0.86 px EPE and
             about 50 ms at 480 x 720 on one core).
+        min_finest_width: resolution adaption (:func:`dis_finest_scale`): the preset's finest pyramid level is
+            lowered until it is at least this many pixels wide (default 256: the presets' own levels at 720 px,
+            full resolution below 512 px; at 128 x 96 this halves the median error of MEDIUM on the demo
+            scene's clips). ``None`` keeps OpenCV's preset level at every size.
         num_threads: pairs estimated concurrently (OpenCV releases the GIL); default: all cores.
 
     Example:
@@ -61,17 +88,25 @@ class DISTeacher:
         >>> flow = teacher(frames[:-1], frames[1:])   # (T-1, 2, H, W)
     """
 
-    def __init__(self, preset: str = "medium", *, num_threads: int | None = None) -> None:
-        if preset.lower() not in _DIS_PRESETS:
+    def __init__(
+        self, preset: str = "medium", *, min_finest_width: int | None = 256, num_threads: int | None = None
+    ) -> None:
+        if not isinstance(preset, str) or preset.lower() not in _DIS_PRESETS:
             raise ConfigError(f"DISTeacher: unknown preset {preset!r}; expected one of {sorted(_DIS_PRESETS)}.",
                               expected=sorted(_DIS_PRESETS), actual=preset)
+        if min_finest_width is not None and not (isinstance(min_finest_width, int) and min_finest_width >= 1):
+            raise ConfigError(f"DISTeacher: min_finest_width must be a positive int of pixels or None, got "
+                              f"{min_finest_width!r}.", expected="int >= 1 or None", actual=min_finest_width)
         self.preset = preset.lower()
+        self.min_finest_width = min_finest_width
         self.num_threads = max(1, num_threads or os.cpu_count() or 1)
 
     def _estimate(self, pair: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         import cv2  # imported here so that ``import v2g`` stays light
 
         dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[self.preset])
+        if self.min_finest_width is not None:
+            dis.setFinestScale(dis_finest_scale(self.preset, pair[0].shape[1], self.min_finest_width))
         return dis.calc(pair[0], pair[1], None)
 
     def estimate_gray(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:

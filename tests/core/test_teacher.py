@@ -10,7 +10,7 @@ import v2g
 def test_dis_on_middlebury_motorcycle():
     skimage_data = pytest.importorskip("skimage.data")
     left, right, disparity = skimage_data.stereo_motorcycle()
-    to_t = lambda im: torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1)[None].float() / 255.0  # noqa: E731
+    to_t = lambda im: torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1)[None].float() / 255.0
     flow = v2g.DISTeacher()(to_t(left), to_t(right))[0].numpy()
     valid = np.isfinite(disparity)
     # ground-truth flow left -> right is (-disparity, 0); invalid disparities are +inf
@@ -29,9 +29,63 @@ def test_dis_recovers_a_synthetic_shift():
     assert interior[1].abs().median().item() < 0.3
 
 
+def test_dis_finest_scale_known_levels():
+    from v2g.teacher import dis_finest_scale
+
+    assert dis_finest_scale("medium", 720) == 1  # the paper's clips keep OpenCV's MEDIUM level
+    assert dis_finest_scale("medium", 512) == 1
+    assert dis_finest_scale("medium", 511) == 0
+    assert dis_finest_scale("medium", 128) == 0
+    assert dis_finest_scale("ultrafast", 1024) == 2
+    assert dis_finest_scale("fast", 1023) == 1
+    assert dis_finest_scale("fast", 300) == 0
+    assert dis_finest_scale("medium", 720, min_finest_width=400) == 0
+
+
+def _smooth_flow_pair(seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A 128 x 96 texture and its warp by a smooth, non-uniform flow (2..3.5 px in x, +-1 px in y)."""
+    g = torch.Generator().manual_seed(seed)
+    H, W = 96, 128
+    a = torch.nn.functional.interpolate(torch.rand(1, 3, 48, 64, generator=g), size=(H, W), mode="bicubic")
+    a = a.clamp(0, 1)
+    ys, xs = torch.meshgrid(torch.arange(H).double(), torch.arange(W).double(), indexing="ij")
+    fx, fy = 2.0 + 1.5 * torch.sin(2 * np.pi * xs / W), torch.cos(2 * np.pi * ys / H)
+    # b(q) = a(q - f(q)): for a smooth f the forward flow of a at p is f(p) up to second order
+    grid = torch.stack([(xs - fx + 0.5) / W * 2 - 1, (ys - fy + 0.5) / H * 2 - 1], -1)[None].float()
+    b = torch.nn.functional.grid_sample(a, grid, mode="bicubic", padding_mode="border", align_corners=False)
+    return a, b.clamp(0, 1), torch.stack([fx, fy])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_dis_resolution_adaption_helps_small_frames(seed):
+    a, b, gt = _smooth_flow_pair(seed)
+    err = {}
+    for mfw in (256, None):
+        flow = v2g.DISTeacher(min_finest_width=mfw, num_threads=1)(a, b)[0].double()
+        err[mfw] = (flow - gt).norm(dim=0)[12:-12, 12:-12].mean().item()
+    assert err[256] < 0.15
+    assert err[256] < 0.7 * err[None]
+
+
+def test_dis_keeps_the_opencv_preset_at_720px():
+    cv2 = pytest.importorskip("cv2")
+    g = torch.Generator().manual_seed(3)
+    a = torch.nn.functional.interpolate(torch.rand(1, 3, 60, 90, generator=g), size=(480, 720), mode="bicubic")
+    b = torch.roll(a, shifts=(1, 2), dims=(2, 3))
+    a, b = a.clamp(0, 1), b.clamp(0, 1)
+    ours = v2g.DISTeacher(num_threads=1)(a, b)[0].permute(1, 2, 0).numpy()
+    from v2g.teacher import _to_gray_u8
+
+    ga, gb = _to_gray_u8(a)[0], _to_gray_u8(b)[0]
+    theirs = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM).calc(ga, gb, None)
+    np.testing.assert_array_equal(ours, theirs)
+
+
 def test_dis_errors():
     with pytest.raises(v2g.ConfigError, match="unknown preset"):
         v2g.DISTeacher("slow")
+    with pytest.raises(v2g.ConfigError, match="min_finest_width"):
+        v2g.DISTeacher(min_finest_width=0)
     with pytest.raises(v2g.ShapeError, match="differ"):
         v2g.DISTeacher()(torch.zeros(1, 3, 8, 8), torch.zeros(1, 3, 8, 9))
 
