@@ -27,6 +27,7 @@ from v2g.errors import ConfigError
 
 from ..config import PipelineConfig
 from ..evaluate import EvalScene, _slug, evaluate_methods, load_lpips_or_reason
+from .fscore import fscore_cells, fscore_reference, reference_summary
 from .methods import MethodSpec
 from .runner import Progress, RunResult, _stderr, identity_checks, run_method
 
@@ -41,6 +42,8 @@ SUMMARY_KEYS = (
     "ms_per_step",
     "reproj_mean",
     "num_points",
+    "fscore_gaussians",
+    "fscore_surface",
 )
 
 
@@ -62,6 +65,9 @@ class BenchSettings:
         eval_every: test-view evaluation interval for the curves (0: a tenth of the run).
         device: ``cpu`` or ``cuda``.
         lpips_backbone, lpips_linear, lpips_net: local LPIPS weights (else LPIPS is reported unavailable).
+        tau: the F-score threshold in dataset units (None: :func:`~.fscore.default_tau`).
+        gt_points: F-score reference points file (None: the scene's ``depth_gt``, else no F-scores).
+        fscore: compute the F-scores at all.
         progress: a line printer (None: silent).
         report_only: build the report from the finished runs only (see :func:`~.runner.run_method`).
     """
@@ -80,6 +86,9 @@ class BenchSettings:
     lpips_backbone: str | None = None
     lpips_linear: str | None = None
     lpips_net: str = "alex"
+    tau: float | None = None
+    gt_points: Path | None = None
+    fscore: bool = True
     progress: Progress | None = _stderr
     report_only: bool = False
 
@@ -135,6 +144,12 @@ def run_bench(settings: BenchSettings) -> dict[str, Any]:
             "height": scene.height,
             "width": scene.width,
         }
+        reference = (
+            fscore_reference(scene, gt_points=settings.gt_points, tau=settings.tau)
+            if settings.fscore
+            else "not computed (--no-fscore)"
+        )
+        scenes[views]["fscore_reference"] = reference
         make = _restorer_factory(scene)
         for name in dict.fromkeys(m.restorer for m in settings.methods if m.restorer is not None):
             make(
@@ -165,6 +180,7 @@ def run_bench(settings: BenchSettings) -> dict[str, Any]:
                     progress=settings.progress,
                     tag=tag,
                     report_only=settings.report_only,
+                    fscore_reference=None if isinstance(reference, str) else reference,
                 )
             group = [runs[(views, seed, n)] for n in names]
             metrics = evaluate_methods(
@@ -176,6 +192,8 @@ def run_bench(settings: BenchSettings) -> dict[str, Any]:
             )
             for r in group:
                 metrics[r.method]["ms_per_step"] = r.ms_per_step
+                metrics[r.method].update(fscore_cells(r.fscore))
+                metrics[r.method]["fscore"] = r.fscore
             per_seed[(views, seed)] = {
                 "metrics": metrics,
                 "vs_no_v2g": _vs_counterparts(settings.methods, metrics),
@@ -183,7 +201,11 @@ def run_bench(settings: BenchSettings) -> dict[str, Any]:
             }
     result = aggregate(settings, runs, per_seed)
     result["scenes"] = {
-        v: {k: s[k] for k in ("train_names", "test_names", "height", "width")} for v, s in scenes.items()
+        v: {
+            **{k: s[k] for k in ("train_names", "test_names", "height", "width")},
+            "fscore_reference": reference_summary(s["fscore_reference"]),
+        }
+        for v, s in scenes.items()
     }
     result["_eval_scenes"] = {v: s["ev"] for v, s in scenes.items()}
     result["lpips_unavailable"] = reason

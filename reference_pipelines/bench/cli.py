@@ -67,6 +67,19 @@ def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (shared machines: 1 or 2)")
     add_lpips_options(p)
+    p.add_argument(
+        "--tau",
+        type=float,
+        default=None,
+        help="F-score threshold in dataset units (default: two pixels' footprint at the median reference depth)",
+    )
+    p.add_argument(
+        "--gt-points",
+        default=None,
+        metavar="FILE",
+        help="F-score reference points (.npy (M, 3) or .ply, dataset frame; default: the scene's depth_gt)",
+    )
+    p.add_argument("--no-fscore", action="store_true", help="skip the F-scores (centres and TSDF surface)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument(
         "--report-only",
@@ -126,6 +139,9 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         lpips_backbone=args.lpips_backbone,
         lpips_linear=args.lpips_linear,
         lpips_net=args.lpips_net,
+        tau=args.tau,
+        gt_points=None if args.gt_points is None else Path(args.gt_points),
+        fscore=not args.no_fscore,
         progress=None if args.quiet else _stderr,
         report_only=args.report_only,
     )

@@ -217,7 +217,10 @@ def write_report(result: dict[str, Any], settings: BenchSettings, out: Path | No
         )
         lines.append("")
         table = {result["labels"][n]: row for n, row in result["table"][views].items()}
-        lines.append(ve.metrics_table(table, list(DEFAULT_COLUMNS) + ["reproj_mean", "num_points"]))
+        columns = [*DEFAULT_COLUMNS, "reproj_mean", "num_points", "fscore_gaussians", "fscore_surface"]
+        lines.append(ve.metrics_table(table, columns))
+        if sc.get("fscore_reference"):
+            lines += [sc["fscore_reference"], ""]
         if views in result["dense"]:
             dense = {result["labels"][n]: row for n, row in result["dense"][views].items()}
             caption = (

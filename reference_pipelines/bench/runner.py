@@ -39,6 +39,7 @@ from v2g.errors import ConfigError
 from ..config import PipelineConfig
 from ..data.scene import SceneData
 from ..evaluate import EvalScene, ViewRenders, render_views, sparse_abs_rel
+from .fscore import FScoreReference, model_fscores
 from .methods import DegradingRestorer, MethodSpec
 
 __all__ = ["RunResult", "identity_checks", "run_method", "teacher_diagnostics", "v2g_statistics"]
@@ -66,6 +67,8 @@ class RunResult:
             when the restorer has no true depth).
         fingerprint: hashes of the test views, trajectories, view draws and V2G pairs.
         gaussians: the final number of Gaussians.
+        fscore: the T&T F-scores of the final model (:func:`~.fscore.model_fscores`; empty without a
+            reference).
     """
 
     method: str
@@ -81,6 +84,7 @@ class RunResult:
     teacher: dict[str, Any] = field(default_factory=dict)
     fingerprint: dict[str, str] = field(default_factory=dict)
     gaussians: int = 0
+    fscore: dict[str, Any] = field(default_factory=dict)
 
     def to_state(self) -> dict[str, Any]:
         d = dict(self.__dict__)
@@ -253,6 +257,7 @@ def run_method(
     progress: Progress | None = _stderr,
     tag: str = "",
     report_only: bool = False,
+    fscore_reference: FScoreReference | None = None,
 ) -> RunResult:
     """Train one method on one view setting with one seed; returns its :class:`RunResult` (cached).
 
@@ -273,6 +278,7 @@ def run_method(
             (e.g. written by an earlier code version whose configuration had other fields); the differing
             top-level entries are printed. Raises :class:`ConfigError` when the run is missing or is not this
             method, seed and split.
+        fscore_reference: score the final model's F-scores against it (None: no F-scores).
     """
     from ..checkpoint import CHECKPOINT_NAME
     from ..corefine import CoRefinement
@@ -290,6 +296,7 @@ def run_method(
         "scene": str(scene.root),
         "hw": [scene.height, scene.width],
         "eval_every": eval_every,
+        "fscore": fscore_reference.key() if fscore_reference is not None else None,
     }
     key = json.loads(json.dumps(key))  # the form it is stored and compared in (tuples become lists)
     cache = out_dir / "result.pt"
@@ -382,6 +389,7 @@ def run_method(
         teacher=teacher_diagnostics(restorer, run.trainer) if spec.restorer is not None else {},
         fingerprint=_fingerprint(run, ev, log),
         gaussians=len(run.trainer.model),
+        fscore=model_fscores(run.trainer, scene, fscore_reference) if fscore_reference is not None else {},
     )
     torch.save({"key": key, "result": result.to_state()}, cache)
     return result

@@ -34,6 +34,8 @@ COLUMNS: dict[str, tuple[str, bool | None, int]] = {
     "fscore": ("F-score↑", True, 4),
     "precision": ("Precision↑", True, 4),
     "recall": ("Recall↑", True, 4),
+    "fscore_gaussians": ("F centres↑", True, 4),
+    "fscore_surface": ("F surface↑", True, 4),
     "reproj_mean": ("Reproj. err (px)↓", False, 3),
     "ms_per_step": ("ms/step↓", False, 1),
     "num_points": ("points", None, 0),
