@@ -68,6 +68,7 @@ class BenchSettings:
         tau: the F-score threshold in dataset units (None: :func:`~.fscore.default_tau`).
         gt_points: F-score reference points file (None: the scene's ``depth_gt``, else no F-scores).
         fscore: compute the F-scores at all.
+        fscore_icp: their alignment refinement (:data:`~.fscore.ICP_MODES`).
         progress: a line printer (None: silent).
         report_only: build the report from the finished runs only (see :func:`~.runner.run_method`).
     """
@@ -89,6 +90,7 @@ class BenchSettings:
     tau: float | None = None
     gt_points: Path | None = None
     fscore: bool = True
+    fscore_icp: str = "auto"
     progress: Progress | None = _stderr
     report_only: bool = False
 
@@ -145,7 +147,7 @@ def run_bench(settings: BenchSettings) -> dict[str, Any]:
             "width": scene.width,
         }
         reference = (
-            fscore_reference(scene, gt_points=settings.gt_points, tau=settings.tau)
+            fscore_reference(scene, gt_points=settings.gt_points, tau=settings.tau, icp=settings.fscore_icp)
             if settings.fscore
             else "not computed (--no-fscore)"
         )

@@ -79,6 +79,12 @@ def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="FILE",
         help="F-score reference points (.npy (M, 3) or .ply, dataset frame; default: the scene's depth_gt)",
     )
+    p.add_argument(
+        "--fscore-icp",
+        choices=("auto", "none", "rigid", "similarity"),
+        default="auto",
+        help="F-score alignment refinement (auto: none for depth_gt, similarity ICP as T&T for --gt-points)",
+    )
     p.add_argument("--no-fscore", action="store_true", help="skip the F-scores (centres and TSDF surface)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument(
@@ -142,6 +148,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         tau=args.tau,
         gt_points=None if args.gt_points is None else Path(args.gt_points),
         fscore=not args.no_fscore,
+        fscore_icp=args.fscore_icp,
         progress=None if args.quiet else _stderr,
         report_only=args.report_only,
     )

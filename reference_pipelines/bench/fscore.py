@@ -11,11 +11,19 @@ metric scenes; a sparse-view model trained at a few hundred pixels cannot resolv
 pixel-relative rule keeps the meaning at any scale and resolution. The paper's protocol then follows: three
 point-to-point ICP iterations (open3d), voxel down-sampling at tau / 2, precision / recall / F at tau.
 
-* **Gaussian centres** ("official" F-score): the model's centres in the dataset frame. Without open3d the
-  alignment is the identity (the cameras are already in the reference frame) and ``icp`` says so.
+**Alignment.** The T&T toolbox refines a given registration by staged ICP with scaling, because its reference
+clouds come from a laser scanner in another frame. A ``depth_gt`` reference is in the scene's own frame by
+construction, and so is the model (the bench maps it back to the dataset frame), so there is nothing to register:
+ICP could only fit the reconstruction's errors away (similarity ICP shrank a partial fused surface to 0.37 of its
+size on the demo scene, rigid ICP moved it by several tau). ``--fscore-icp`` chooses: ``auto`` (default: ``none``
+for ``depth_gt``, ``similarity`` as the toolbox for ``--gt-points`` files), ``none``, ``rigid`` or
+``similarity``. ICP needs open3d (the ``eval`` extra); without it the alignment stays the identity and the result
+says so.
+
+* **Gaussian centres** ("official" F-score): the model's centres in the dataset frame.
 * **Surface**: every view of the scene (the paper renders "from normalized COLMAP views") is rendered, its depth
-  where the opacity exceeds 0.05 fused into a TSDF at tau / 2 voxels (:func:`v2g.eval.surface_fscore`), the
-  zero-crossing points scored. Fusion needs open3d (the ``eval`` extra); without it: unavailable.
+  where the opacity exceeds 0.05 fused into a TSDF at tau / 2 voxels (:func:`v2g.eval.fuse_tsdf`), the
+  zero-crossing points scored. Fusion needs open3d; without it: unavailable.
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ from v2g.errors import ConfigError, MissingDependencyError
 from ..data.scene import SceneData
 
 __all__ = [
+    "ICP_MODES",
     "FScoreReference",
     "default_tau",
     "fscore_cells",
@@ -52,16 +61,23 @@ class FScoreReference:
         tau: the threshold in dataset units.
         source: where the points come from (``"depth_gt"`` or the file path), for reports.
         tau_rule: ``"given"`` or a description of the default rule with its inputs.
+        icp: ``"none"``, ``"rigid"`` or ``"similarity"`` (see the module docstring).
     """
 
     points: Tensor
     tau: float
     source: str
     tau_rule: str
+    icp: str = "none"
 
     def key(self) -> dict[str, Any]:
         """What determines the scores besides the model (for the bench's run cache)."""
-        return {"tau": self.tau, "source": self.source, "num_points": int(self.points.shape[0])}
+        return {
+            "tau": self.tau,
+            "source": self.source,
+            "num_points": int(self.points.shape[0]),
+            "icp": self.icp,
+        }
 
 
 def _dataset_cameras(scene: SceneData) -> tuple[Tensor, Tensor]:
@@ -99,8 +115,16 @@ def default_tau(scene: SceneData, points: Tensor) -> tuple[float, str]:
     return tau, f"2 x median depth {median_z:.4g} / median fx {median_fx:.4g} px"
 
 
+ICP_MODES = ("auto", "none", "rigid", "similarity")
+
+
 def fscore_reference(
-    scene: SceneData, *, gt_points: str | Path | None = None, tau: float | None = None, stride: int = 2
+    scene: SceneData,
+    *,
+    gt_points: str | Path | None = None,
+    tau: float | None = None,
+    icp: str = "auto",
+    stride: int = 2,
 ) -> FScoreReference | str:
     """The F-score reference of a bench scene, or the reason there is none.
 
@@ -109,18 +133,23 @@ def fscore_reference(
         gt_points: reference points file (``.npy`` (M, 3) or ``.ply``, dataset frame); default: the scene's
             ``depth_gt`` back-projected (every ``stride``-th pixel of every view).
         tau: the threshold in dataset units; default :func:`default_tau`.
+        icp: one of :data:`ICP_MODES` (``auto``: ``none`` for ``depth_gt``, ``similarity`` for a file).
         stride: pixel stride of the ``depth_gt`` points.
 
     Returns:
         :class:`FScoreReference`, or a sentence saying why no F-score can be computed.
 
     Raises:
-        ConfigError: ``tau <= 0``, an unreadable or empty points file.
+        ConfigError: ``tau <= 0``, an unknown ``icp``, an unreadable or empty points file.
     """
     from ..evaluate import _read_points, gt_points_from_depth
 
     if tau is not None and not tau > 0:
         raise ConfigError(f"--tau: expected a positive threshold in dataset units, got {tau}.", actual=tau)
+    if icp not in ICP_MODES:
+        raise ConfigError(
+            f"--fscore-icp: expected one of {ICP_MODES}, got {icp!r}.", expected=ICP_MODES, actual=icp
+        )
     if gt_points is not None:
         path = Path(gt_points)
         if not path.is_file():
@@ -135,7 +164,9 @@ def fscore_reference(
     rule = "given"
     if tau is None:
         tau, rule = default_tau(scene, points)
-    return FScoreReference(points.double(), float(tau), source, rule)
+    if icp == "auto":
+        icp = "none" if source == "depth_gt" else "similarity"
+    return FScoreReference(points.double(), float(tau), source, rule, icp)
 
 
 def model_fscores(trainer: Any, scene: SceneData, reference: FScoreReference) -> dict[str, Any]:
@@ -147,28 +178,35 @@ def model_fscores(trainer: Any, scene: SceneData, reference: FScoreReference) ->
         reference: :func:`fscore_reference`.
 
     Returns:
-        ``{"gaussians": {precision, recall, fscore, tau, num_pred, num_gt, icp[, icp_unavailable]},
-        "surface": the same, or {"unavailable": reason}}``.
+        ``{"gaussians": {precision, recall, fscore, tau, num_pred, num_gt, icp (the alignment used)[,
+        icp_unavailable]}, "surface": the same, or {"unavailable": reason}}``.
     """
     from ..corefine import dataset_frame_model
     from ..evaluate import render_views
 
+    if reference.icp == "none":
+        icp, note = False, {"icp": "none (the reference is in the model's frame)"}
+    else:
+        try:
+            ve.import_open3d()
+            icp, note = True, {"icp": reference.icp}
+        except MissingDependencyError as e:
+            icp, note = False, {"icp": "none", "icp_unavailable": str(e)}
+    scaling = reference.icp == "similarity"
+    means = dataset_frame_model(trainer.model, scene).means.detach().double().cpu()
+    centres = ve.tnt_fscore(means, reference.points, reference.tau, icp=icp, with_scaling=scaling)
+    out: dict[str, Any] = {"gaussians": {**centres.as_dict(), **note}}
     try:
         ve.import_open3d()
-        icp, why = True, None
     except MissingDependencyError as e:
-        icp, why = False, str(e)
-    means = dataset_frame_model(trainer.model, scene).means.detach().double().cpu()
-    centres = ve.tnt_fscore(means, reference.points, reference.tau, icp=icp).as_dict()
-    out: dict[str, Any] = {"gaussians": {**centres, "icp": icp, **({"icp_unavailable": why} if why else {})}}
-    if not icp:
-        out["surface"] = {"unavailable": f"TSDF fusion needs open3d: {why}"}
+        out["surface"] = {"unavailable": f"TSDF fusion needs open3d: {e}"}
         return out
     views = list(range(len(scene)))
     r = render_views(trainer, scene, views)
     K, w2c = _dataset_cameras(scene)
-    surface = ve.surface_fscore(r.depth, K, w2c, reference.points, reference.tau, alpha=r.alpha, icp=True)
-    out["surface"] = {**surface.as_dict(), "icp": True}
+    points = ve.fuse_tsdf(r.depth, K, w2c, voxel_length=0.5 * reference.tau, alpha=r.alpha)
+    surface = ve.tnt_fscore(points, reference.points, reference.tau, icp=icp, with_scaling=scaling)
+    out["surface"] = {**surface.as_dict(), **note}
     return out
 
 
@@ -187,5 +225,6 @@ def reference_summary(reference: FScoreReference | str) -> str:
         return f"F-scores n/a: {reference}."
     return (
         f"F-scores (T&T, appendix D) at tau = {reference.tau:.4g} dataset units ({reference.tau_rule}) against "
-        f"{reference.points.shape[0]} reference points from {reference.source}; voxels tau / 2; ICP needs open3d."
+        f"{reference.points.shape[0]} reference points from {reference.source}; voxels tau / 2; alignment: "
+        f"{'as given (same frame)' if reference.icp == 'none' else reference.icp + ' ICP (T&T stages)'}."
     )

@@ -99,14 +99,29 @@ def test_centres_on_the_reference_score_one_and_far_centres_zero(monkeypatch: py
     pts = torch.rand(400, 3, generator=g, dtype=torch.float64) * 2 + torch.tensor(
         [-1.0, -1.0, 2.0], dtype=torch.float64
     )
-    ref = FScoreReference(pts, 0.05, "test", "given")
+    ref = FScoreReference(pts, 0.05, "test", "given", icp="rigid")
     scene = _one_camera_scene()
     on = model_fscores(SimpleNamespace(model=_model_at(pts)), scene, ref)  # type: ignore[arg-type]
-    assert on["gaussians"]["fscore"] == pytest.approx(1.0) and on["gaussians"]["icp"] is False
+    assert on["gaussians"]["fscore"] == pytest.approx(1.0) and on["gaussians"]["icp"] == "none"
     assert "open3d" in on["gaussians"]["icp_unavailable"] and "open3d" in on["surface"]["unavailable"]
     far = model_fscores(SimpleNamespace(model=_model_at(pts + 10.0)), scene, ref)  # type: ignore[arg-type]
     assert far["gaussians"]["fscore"] == 0.0
     assert fscore_cells(on) == {"fscore_gaussians": pytest.approx(1.0), "fscore_surface": None}
+    same_frame = FScoreReference(
+        pts, 0.05, "depth_gt", "given"
+    )  # icp "none": no open3d needed, none asked for
+    res = model_fscores(SimpleNamespace(model=_model_at(pts)), scene, same_frame)  # type: ignore[arg-type]
+    assert res["gaussians"]["icp"].startswith("none") and "icp_unavailable" not in res["gaussians"]
+
+
+def test_icp_modes(tmp_path: Path) -> None:
+    path = tmp_path / "pts.npy"
+    np.save(path, np.array([[0.0, 0.0, 2.0]]))
+    scene = _one_camera_scene()
+    assert fscore_reference(scene, gt_points=path, tau=0.1).icp == "similarity"  # type: ignore[union-attr, arg-type]
+    assert fscore_reference(scene, gt_points=path, tau=0.1, icp="rigid").icp == "rigid"  # type: ignore[union-attr, arg-type]
+    with pytest.raises(ConfigError, match="--fscore-icp"):
+        fscore_reference(scene, gt_points=path, tau=0.1, icp="affine")  # type: ignore[arg-type]
 
 
 def test_the_tiny_bench_reports_fscores(tiny_bench: dict[str, Any]) -> None:
@@ -115,7 +130,13 @@ def test_the_tiny_bench_reports_fscores(tiny_bench: dict[str, Any]) -> None:
         f = r.fscore["gaussians"]
         assert 0.0 <= f["precision"] <= 1.0 and 0.0 <= f["recall"] <= 1.0 and 0.0 <= f["fscore"] <= 1.0
         assert f["tau"] > 0 and f["num_gt"] > 0
-        assert ("fscore" in r.fscore["surface"]) == f["icp"]  # the surface needs open3d, as ICP does
+        assert f["icp"].startswith("none")  # depth_gt is in the model's frame: nothing to register
+        try:
+            ve.import_open3d()
+            fused = True
+        except MissingDependencyError:
+            fused = False
+        assert ("fscore" in r.fscore["surface"]) == fused  # the fusion needs open3d
     row = result["table"][3]["v2g:classical"]
     assert row["fscore_gaussians"] is not None
     text = (tiny_bench["out"] / "report.md").read_text()
