@@ -23,7 +23,7 @@ from torch import Tensor
 from v2g.errors import ShapeError
 
 from .config import PipelineConfig
-from .densify import DensifyState, accumulate, density_control
+from .densify import DensifyState, accumulate, density_control, remove
 from .gaussians import GaussianModel
 from .optim import make_optimizer, means_lr, set_means_lr
 from .photometric import photometric_loss, psnr
@@ -46,7 +46,9 @@ class StepResult:
         base_loss: ``sum_c w_c L_photo`` (float).
         view_losses: each view's L_photo (floats).
         psnr: PSNR of the first view of the batch (dB).
-        densify: the counts returned by :func:`~.densify.density_control`.
+        densify: the counts returned by :func:`~.densify.density_control`, plus ``nonfinite_grad`` (Gaussians
+            whose non-finite gradient was zeroed for this step) and ``nonfinite_removed`` (Gaussians removed
+            because a parameter was non-finite); both are logged when non-zero.
         extra: the extra term's info record (empty without one).
         num_gaussians: N after density control.
     """
@@ -164,13 +166,17 @@ class SceneTrainer:
             term, info = extra(out, base)
             loss = loss + term
         loss.backward()
+        bad_grad = self._zero_nonfinite_gradients()
         if out.means2d.grad is not None:
-            accumulate(self.densify_state, out.means2d.grad, out.radii, width, height)
+            g = out.means2d.grad
+            accumulate(self.densify_state, torch.where(torch.isfinite(g), g, 0.0), out.radii, width, height)
         self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
+        bad_params = self._remove_nonfinite_gaussians()
         counts = density_control(
             self.model, self.optimizer, self.densify_state, self.step, cfg.densify, self.scene_extent, self.generator
         )
+        counts["nonfinite_grad"], counts["nonfinite_removed"] = bad_grad, bad_params
         result = StepResult(
             step=self.step,
             loss=float(loss.detach()),
@@ -183,6 +189,36 @@ class SceneTrainer:
         )
         self.step += 1
         return result
+
+    @torch.no_grad()
+    def _zero_nonfinite_gradients(self) -> int:
+        """Zero every gradient of the Gaussians whose gradient has a non-finite entry; returns how many.
+
+        One degenerate Gaussian (or a non-finite extra term reaching it) must not write NaN into its parameters
+        and Adam moments; the rest of the step stays valid.
+        """
+        params = [p for p in self.model.params.values() if p.grad is not None]
+        if not params:
+            return 0
+        bad = torch.zeros(len(self.model), dtype=torch.bool, device=params[0].device)
+        for p in params:
+            bad |= ~torch.isfinite(p.grad).reshape(p.shape[0], -1).all(dim=1)
+        n = int(bad.sum())
+        if n:
+            for p in params:
+                p.grad[bad] = 0.0
+        return n
+
+    def _remove_nonfinite_gaussians(self) -> int:
+        """Remove the Gaussians with a non-finite parameter (with their Adam moments); returns how many."""
+        with torch.no_grad():
+            bad = torch.zeros(len(self.model), dtype=torch.bool, device=self.device)
+            for p in self.model.params.values():
+                bad |= ~torch.isfinite(p).reshape(p.shape[0], -1).all(dim=1)
+            n = int(bad.sum())
+        if n:
+            remove(self.model, self.optimizer, self.densify_state, bad)
+        return n
 
     # -- checkpoints ------------------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -194,8 +194,11 @@ def model_fscores(trainer: Any, scene: SceneData, reference: FScoreReference) ->
             icp, note = False, {"icp": "none", "icp_unavailable": str(e)}
     scaling = reference.icp == "similarity"
     means = dataset_frame_model(trainer.model, scene).means.detach().double().cpu()
-    centres = ve.tnt_fscore(means, reference.points, reference.tau, icp=icp, with_scaling=scaling)
-    out: dict[str, Any] = {"gaussians": {**centres.as_dict(), **note}}
+    finite = torch.isfinite(means).all(dim=1)  # a non-finite centre renders nothing; count it, score the rest
+    centres = ve.tnt_fscore(means[finite], reference.points, reference.tau, icp=icp, with_scaling=scaling)
+    out: dict[str, Any] = {
+        "gaussians": {**centres.as_dict(), **note, "nonfinite_centres": int((~finite).sum())}
+    }
     try:
         ve.import_open3d()
     except MissingDependencyError as e:

@@ -21,7 +21,7 @@ from v2g.reference_pipelines.bench.fscore import (
 from v2g.reference_pipelines.gaussians import GaussianModel
 
 import v2g.eval as ve
-from v2g.errors import ConfigError, MissingDependencyError
+from v2g.errors import ConfigError, MissingDependencyError, ShapeError
 
 
 def _one_camera_scene(**kw: Any) -> SimpleNamespace:
@@ -107,6 +107,12 @@ def test_centres_on_the_reference_score_one_and_far_centres_zero(monkeypatch: py
     far = model_fscores(SimpleNamespace(model=_model_at(pts + 10.0)), scene, ref)  # type: ignore[arg-type]
     assert far["gaussians"]["fscore"] == 0.0
     assert fscore_cells(on) == {"fscore_gaussians": pytest.approx(1.0), "fscore_surface": None}
+    with_nan = pts.clone()
+    with_nan[0, 1] = float("nan")  # a diverged Gaussian: scored without it, and counted
+    res = model_fscores(SimpleNamespace(model=_model_at(with_nan)), scene, ref)  # type: ignore[arg-type]
+    assert res["gaussians"]["nonfinite_centres"] == 1 and res["gaussians"]["fscore"] > 0.99
+    with pytest.raises(ShapeError, match="non-finite"):
+        ve.tnt_fscore(with_nan, pts, 0.05, icp=False)
     same_frame = FScoreReference(
         pts, 0.05, "depth_gt", "given"
     )  # icp "none": no open3d needed, none asked for

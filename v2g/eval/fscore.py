@@ -86,7 +86,15 @@ def _check_points(name: str, p: torch.Tensor, allow_empty: bool = True) -> torch
         )
     if not allow_empty and p.shape[0] == 0:
         raise ShapeError(f"{name} is empty; the reference cloud needs at least one point", actual=p.shape)
-    return p.detach().to("cpu", torch.float64)
+    p = p.detach().to("cpu", torch.float64)
+    finite = torch.isfinite(p).all(dim=1)
+    if not bool(finite.all()):
+        raise ShapeError(
+            f"{name} has {int((~finite).sum())} of {p.shape[0]} points with a non-finite coordinate; drop them "
+            f"first (e.g. points[torch.isfinite(points).all(1)]) and report how many.",
+            actual=int((~finite).sum()),
+        )
+    return p
 
 
 def transform_points(points: torch.Tensor, transform: torch.Tensor | np.ndarray) -> torch.Tensor:
