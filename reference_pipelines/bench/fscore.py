@@ -4,21 +4,21 @@ Reference points come from ``--gt-points`` (a ``.npy`` (M, 3) or ``.ply`` file i
 scenes with ``depth_gt/`` (the demo scene), from the ground-truth depth of every view. Without either the
 F-scores are reported unavailable, with that reason.
 
-The threshold tau (``--tau``, dataset units) defaults to **two pixels' footprint at the median reference
-depth**: ``tau = 2 * median_z / median_fx`` over all the scene's cameras, z the camera depth of the reference
-points each camera sees. T&T's thresholds (3 mm to 1 cm) are set for dense, full-resolution reconstructions of
-metric scenes; a sparse-view model trained at a few hundred pixels cannot resolve finer than its pixels, and a
-pixel-relative rule keeps the meaning at any scale and resolution. The paper's protocol then follows: three
-point-to-point ICP iterations (open3d), voxel down-sampling at tau / 2, precision / recall / F at tau.
+The threshold tau (``--tau``, dataset units) defaults to **two pixels' footprint at the median reference depth**:
+``tau = 2 * median_z / median_fx`` over all the scene's cameras, z the camera depth of the reference points each
+camera sees. T&T's thresholds (3 mm to 1 cm) are set for dense, full-resolution reconstructions of metric scenes; a
+sparse-view model trained at a few hundred pixels cannot resolve finer than its pixels, and a pixel-relative rule
+keeps the meaning at any scale and resolution. The paper's protocol then follows: the alignment (below), voxel
+down-sampling at tau / 2, precision / recall / F at tau.
 
 **Alignment.** The T&T toolbox refines a given registration by staged ICP with scaling, because its reference
 clouds come from a laser scanner in another frame. A ``depth_gt`` reference is in the scene's own frame by
 construction, and so is the model (the bench maps it back to the dataset frame), so there is nothing to register:
 ICP could only fit the reconstruction's errors away (similarity ICP shrank a partial fused surface to 0.37 of its
-size on the demo scene, rigid ICP moved it by several tau). ``--fscore-icp`` chooses: ``auto`` (default: ``none``
-for ``depth_gt``, ``similarity`` as the toolbox for ``--gt-points`` files), ``none``, ``rigid`` or
-``similarity``. ICP needs open3d (the ``eval`` extra); without it the alignment stays the identity and the result
-says so.
+size on the demo scene, and rigid ICP lowered a fused surface's F from 0.24 to 0.17). ``--fscore-icp`` chooses:
+``auto`` (default: ``none`` for ``depth_gt``, ``similarity`` as the toolbox for ``--gt-points`` files), ``none``,
+``rigid`` or ``similarity``. ICP needs open3d (the ``eval`` extra); without it the alignment stays the identity and
+the result says so.
 
 * **Gaussian centres** ("official" F-score): the model's centres in the dataset frame.
 * **Surface**: every view of the scene (the paper renders "from normalized COLMAP views") is rendered, its depth
