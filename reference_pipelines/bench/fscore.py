@@ -184,14 +184,17 @@ def model_fscores(trainer: Any, scene: SceneData, reference: FScoreReference) ->
     from ..corefine import dataset_frame_model
     from ..evaluate import render_views
 
+    try:
+        ve.import_open3d()
+        missing = None
+    except MissingDependencyError as e:
+        missing = str(e)
     if reference.icp == "none":
         icp, note = False, {"icp": "none (the reference is in the model's frame)"}
+    elif missing is None:
+        icp, note = True, {"icp": reference.icp}
     else:
-        try:
-            ve.import_open3d()
-            icp, note = True, {"icp": reference.icp}
-        except MissingDependencyError as e:
-            icp, note = False, {"icp": "none", "icp_unavailable": str(e)}
+        icp, note = False, {"icp": "none", "icp_unavailable": missing}
     scaling = reference.icp == "similarity"
     means = dataset_frame_model(trainer.model, scene).means.detach().double().cpu()
     finite = torch.isfinite(means).all(dim=1)  # a non-finite centre renders nothing; count it, score the rest
@@ -199,10 +202,8 @@ def model_fscores(trainer: Any, scene: SceneData, reference: FScoreReference) ->
     out: dict[str, Any] = {
         "gaussians": {**centres.as_dict(), **note, "nonfinite_centres": int((~finite).sum())}
     }
-    try:
-        ve.import_open3d()
-    except MissingDependencyError as e:
-        out["surface"] = {"unavailable": f"TSDF fusion needs open3d: {e}"}
+    if missing is not None:
+        out["surface"] = {"unavailable": f"TSDF fusion needs open3d: {missing}"}
         return out
     views = list(range(len(scene)))
     r = render_views(trainer, scene, views)

@@ -24,7 +24,7 @@ import v2g.eval as ve
 from v2g.errors import ConfigError, MissingDependencyError, ShapeError
 
 
-def _one_camera_scene(**kw: Any) -> SimpleNamespace:
+def _one_camera_scene() -> SimpleNamespace:
     K = torch.tensor([[[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]]], dtype=torch.float64)
     return SimpleNamespace(
         K=K,
@@ -34,7 +34,6 @@ def _one_camera_scene(**kw: Any) -> SimpleNamespace:
         normalization=None,
         depth_gt=None,
         root=Path("nowhere"),
-        **kw,
     )
 
 

@@ -68,7 +68,8 @@ def test_dis_resolution_adaption_helps_small_frames(seed):
 
 
 def test_dis_keeps_the_opencv_preset_at_720px():
-    cv2 = pytest.importorskip("cv2")
+    import cv2  # a core dependency: no skip
+
     g = torch.Generator().manual_seed(3)
     a = torch.nn.functional.interpolate(torch.rand(1, 3, 60, 90, generator=g), size=(480, 720), mode="bicubic")
     b = torch.roll(a, shifts=(1, 2), dims=(2, 3))
