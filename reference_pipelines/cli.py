@@ -303,8 +303,8 @@ def _run_parallel(jobs: dict[str, list[str]], outs: dict[str, Path], total: int,
     for name, argv in jobs.items():
         outs[name].mkdir(parents=True, exist_ok=True)
         log = open(outs[name] / "stdout.txt", "w", encoding="utf-8")  # noqa: SIM115 - closed in the finally below
-        procs[name] = (subprocess.Popen([sys.executable, "-m", "v2g.reference_pipelines.cli", *argv, "--quiet",
-                                         "--threads", "1"], stdout=log, stderr=subprocess.STDOUT), log)
+        procs[name] = (subprocess.Popen([*child_command(), *argv, "--quiet", "--threads", "1"],
+                                        stdout=log, stderr=subprocess.STDOUT), log)
     bar = None
     if not quiet:
         from tqdm import tqdm
@@ -329,6 +329,17 @@ def _run_parallel(jobs: dict[str, list[str]], outs: dict[str, Path], total: int,
             raise ConfigError(f"demo: the {name} run failed (exit status {p.returncode}); its output ends with:\n{tail}")
 
 
+def child_command() -> list[str]:
+    """The command line that starts ``bi-flowgs`` in a child process, immune to its working directory.
+
+    ``python -m`` and ``python -c`` put the working directory first on ``sys.path``, so a folder named ``v2g`` there
+    (a run folder, a checkout) would shadow the installed package. The child drops that entry before importing.
+    """
+    code = ("import sys; sys.path[:] = [p for p in sys.path if p not in ('', '.')]; "
+            "from v2g.reference_pipelines.cli import main; raise SystemExit(main(sys.argv[1:]))")
+    return [sys.executable, "-c", code]
+
+
 def _last_step(run: Path) -> int:
     log = run / "log.jsonl"
     if not log.is_file():
@@ -342,7 +353,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     _device(args.device)
     data = ensure_demo_scene()
-    outs = {"baseline": Path(args.out) / "baseline", "+V2G": Path(args.out) / "v2g"}
+    outs = {"baseline": Path(args.out) / "baseline", "+V2G": Path(args.out) / "with_flow_distillation"}
     jobs = {name: _demo_train_argv(args, data, out, name == "baseline") for name, out in outs.items()}
     start = time.perf_counter()
     if args.sequential or args.device == "cuda":

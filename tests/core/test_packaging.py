@@ -38,11 +38,15 @@ def test_public_names_exist():
 
 
 @pytest.mark.slow
-def test_non_editable_install_into_a_fresh_venv(tmp_path):
+def test_non_editable_install_into_a_fresh_target(tmp_path):
+    """A built wheel installs the three folders into the ``v2g`` namespace and nothing at top level.
+
+    The wheel goes into a target folder of its own; the test's own interpreter then imports it from there, with its
+    dependencies (torch, ...) from this environment. No environment is borrowed from the machine's base Python, which on
+    a fresh machine has none of them.
+    """
     environ = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
-    # build a wheel from the source tree (offline, with this interpreter's setuptools), then install it alone into a
-    # fresh venv that sees torch and the other requirements through the system site
-    # (from a copy, so the build leaves no egg-info or build/ folder in the working tree)
+    # from a copy, so the build leaves no egg-info or build/ folder in the working tree
     source = tmp_path / "src"
     shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".git", ".venv", "build", "*.egg-info", "__pycache__",
                                                                  ".hypothesis", ".pytest_cache", "runs"))
@@ -50,21 +54,34 @@ def test_non_editable_install_into_a_fresh_venv(tmp_path):
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index", "-q",
                     "-w", str(wheels), str(source)], check=True, env=environ, cwd=tmp_path, capture_output=True)
     wheel = next(wheels.glob("v2g-*.whl"))
-    env_dir = tmp_path / "venv"
-    venv.create(env_dir, system_site_packages=True, with_pip=True)
-    python = env_dir / "bin" / "python"
-    subprocess.run([str(python), "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(wheel)], check=True,
-                   env=environ, cwd=tmp_path, capture_output=True)
-    code = ("import v2g, v2g.adapters, v2g.reference_pipelines, pathlib; "
-            "print(pathlib.Path(v2g.__file__).parent)")
-    out = subprocess.run([str(python), "-I", "-c", code], check=True, capture_output=True, text=True,
-                         cwd=tmp_path, env=environ)
-    location = Path(out.stdout.strip())
-    assert location.is_relative_to(env_dir), location  # the installed copy, not the source tree
-    assert (location / "adapters" / "__init__.py").exists()
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target", str(target),
+                    str(wheel)], check=True, env=environ, cwd=tmp_path, capture_output=True)
+    # the target first on sys.path: it shadows the editable install of the source tree
+    code = (f"import sys; sys.path.insert(0, {str(target)!r}); "
+            "import v2g, v2g.adapters, v2g.reference_pipelines, v2g.reference_pipelines.cli, pathlib; "
+            "print(pathlib.Path(v2g.__file__).parent); print(pathlib.Path(v2g.adapters.__file__).parent)")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, cwd=tmp_path,
+                         env=environ)
+    location, adapters = (Path(line) for line in out.stdout.split())
+    assert location == target / "v2g", location  # the installed copy, not the source tree
+    assert adapters == target / "v2g" / "adapters", adapters
     assert (location / "reference_pipelines" / "__init__.py").exists()
+    assert (location / "reference_pipelines" / "g2v" / "configs" / "deepspeed_zero2.json").exists()
     assert (location / "py.typed").exists()
-    assert not (location.parent / "adapters").exists()  # no top-level `adapters` package
+    assert not (target / "adapters").exists()  # no top-level `adapters` package
+    assert not (target / "reference_pipelines").exists()
+
+
+def test_child_processes_ignore_a_v2g_folder_in_the_working_directory(tmp_path):
+    """A folder named ``v2g`` in the working directory (a run folder, say) must not shadow the installed package."""
+    from v2g.reference_pipelines.cli import child_command
+
+    (tmp_path / "v2g").mkdir()
+    out = subprocess.run([*child_command(), "train", "--help"], capture_output=True, text=True, cwd=tmp_path,
+                         check=False, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "--data" in out.stdout
 
 
 def test_ci_runs_the_readme_test_command():
