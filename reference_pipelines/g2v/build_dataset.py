@@ -33,7 +33,7 @@ from torch import Tensor
 from v2g.errors import ConfigError, MissingWeightsError, ShapeError
 
 from .conditions import latent_frame_indices
-from .data import write_clip, write_index
+from .data import ShardWriter
 from .pipeline import PROMPT_SUFFIX, G2VPipeline
 
 __all__ = ["build_clip", "build_dataset", "clip_windows", "main", "raw_clips_from_reconstruction"]
@@ -137,24 +137,30 @@ def build_clip(pipe: G2VPipeline, raw: dict[str, Any]) -> dict[str, Tensor]:
     }
 
 
-def build_dataset(pipe: G2VPipeline, raw_files: list[Path], out: str | Path) -> Path:
-    """Build the dataset folder ``out`` from raw clip files; returns the index path."""
-    entries, size, frames = [], None, None
-    for f in sorted(raw_files):
-        raw = torch.load(f, map_location="cpu", weights_only=False)
-        tensors = build_clip(pipe, raw)
-        size, frames = tuple(raw["rendered"].shape[-2:]), raw["rendered"].shape[0]
-        meta = {
-            "caption": raw.get("caption", ""),
-            "scene": raw.get("scene", f.stem),
-            "n_views": raw.get("n_views", 0),
-        }
-        entries.append(write_clip(out, f.stem, tensors, meta))
-    if not entries:
-        raise MissingWeightsError(
-            f"build_dataset: no raw clips (*.pt) given; nothing to build in {str(out)!r}."
-        )
-    return write_index(out, entries, ref_grid=pipe.dino.grid_hw, frames=int(frames), size=size)  # type: ignore[arg-type]
+def build_dataset(
+    pipe: G2VPipeline, raw_files: list[Path], out: str | Path, *, clips_per_shard: int = 16
+) -> Path:
+    """Build the sharded dataset folder ``out`` (:mod:`.data`) from raw clip files; returns the index path.
+
+    Also stores the text-encoder states of the empty prompt, which training substitutes for a dropped caption
+    (classifier-free-guidance dropout).
+    """
+    if not raw_files:
+        raise MissingWeightsError(f"build_dataset: no raw clips (*.pt) given; nothing to build in {str(out)!r}.")
+    size, frames = None, None
+    with ShardWriter(out, clips_per_shard=clips_per_shard) as writer:
+        for f in sorted(raw_files):
+            raw = torch.load(f, map_location="cpu", weights_only=False)
+            tensors = build_clip(pipe, raw)
+            size, frames = tuple(raw["rendered"].shape[-2:]), raw["rendered"].shape[0]
+            meta = {
+                "caption": raw.get("caption", ""),
+                "scene": raw.get("scene", f.stem),
+                "n_views": raw.get("n_views", 0),
+            }
+            writer.add(f.stem, tensors, meta)
+        null = pipe.encode_prompt([""])[0] if pipe.encode_prompt is not None else None
+        return writer.close(ref_grid=pipe.dino.grid_hw, frames=int(frames), size=size, null_prompt=null)  # type: ignore[arg-type]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--g2v-init", default=None, help="a G2V checkpoint whose config fixes DINO size (optional)"
     )
+    p.add_argument("--clips-per-shard", type=int, default=16, help="clips per tar shard")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     a = p.parse_args(argv)
     from .restorer import default_teacher, load_components
@@ -174,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     pipe = load_components(
         a.base, a.dino, a.depth_model, a.g2v_init, teacher=default_teacher(), device=a.device
     )
-    print(build_dataset(pipe, list(a.raw.glob("*.pt")), a.out))
+    print(build_dataset(pipe, list(a.raw.glob("*.pt")), a.out, clips_per_shard=a.clips_per_shard))
     return 0
 
 

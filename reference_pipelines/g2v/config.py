@@ -14,7 +14,37 @@ from typing import Any
 
 from v2g.errors import ConfigError
 
-__all__ = ["G2VConfig", "G2VTrainConfig"]
+__all__ = ["COGVIDEOX_5B_I2V_TRANSFORMER", "G2VConfig", "G2VTrainConfig"]
+
+# diffusers' ``CogVideoXTransformer3DModel`` configuration of CogVideoX-5B-I2V (its ``transformer/config.json``),
+# for building the real architecture without weights (on the meta device) and for size estimates.
+COGVIDEOX_5B_I2V_TRANSFORMER: dict[str, Any] = {
+    "activation_fn": "gelu-approximate",
+    "attention_bias": True,
+    "attention_head_dim": 64,
+    "dropout": 0.0,
+    "flip_sin_to_cos": True,
+    "freq_shift": 0,
+    "in_channels": 32,
+    "max_text_seq_length": 226,
+    "norm_elementwise_affine": True,
+    "norm_eps": 1e-05,
+    "num_attention_heads": 48,
+    "num_layers": 42,
+    "out_channels": 16,
+    "patch_size": 2,
+    "sample_frames": 49,
+    "sample_height": 60,
+    "sample_width": 90,
+    "spatial_interpolation_scale": 1.875,
+    "temporal_compression_ratio": 4,
+    "temporal_interpolation_scale": 1.0,
+    "text_embed_dim": 4096,
+    "time_embed_dim": 512,
+    "timestep_activation_fn": "silu",
+    "use_learned_positional_embeddings": True,
+    "use_rotary_positional_embeddings": True,
+}
 
 
 @dataclass
@@ -136,8 +166,9 @@ class G2VTrainConfig:
             disables).
         mixed_precision: ``"bf16"`` (the paper), ``"no"`` for CPU tests.
         gradient_checkpointing: checkpoint every transformer block.
-        text_dropout: probability of zeroing a clip's prompt states (classifier-free-guidance dropout; the paper
-            states none: 0).
+        text_dropout: probability of replacing a clip's prompt states by the empty prompt's (classifier-free
+            guidance dropout, so that the guidance scale 6.0 used at inference has an unconditional branch to
+            contrast with; the paper gives no value: 0.1, the common choice).
         train_ref_attention: also train the shared cross-attention projections (the paper keeps them frozen).
         checkpoint_every: save an accelerate state (model, optimiser, scheduler, RNG) every this many steps.
         seed: the global seed.
@@ -155,7 +186,7 @@ class G2VTrainConfig:
     max_grad_norm: float = 1.0
     mixed_precision: str = "bf16"
     gradient_checkpointing: bool = True
-    text_dropout: float = 0.0
+    text_dropout: float = 0.1
     train_ref_attention: bool = False
     checkpoint_every: int = 500
     seed: int = 0

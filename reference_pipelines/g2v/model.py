@@ -124,7 +124,9 @@ class G2VModel(nn.Module):
         if coords is not None:
             if valid is None:
                 raise ShapeError("G2VModel.build_context: coords given without valid.")
-            ctx.ref_bias = flow_attention_bias(coords.to(cond), valid, ref_grid_hw, self.config.ref_sigma)
+            # One precision in training and inference: the bias is computed in FP32 from FP32 coordinates
+            # whatever the compute dtype, and cast to the query's dtype only at the attention call.
+            ctx.ref_bias = flow_attention_bias(coords.float(), valid, ref_grid_hw, self.config.ref_sigma)
         return ctx
 
     def forward(

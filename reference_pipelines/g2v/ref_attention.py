@@ -205,15 +205,17 @@ class RefCrossAttention(nn.Module):
             (B, N, D) ``to_out(A_glob + alpha_local (A_loc - A_glob))``.
         """
         B, R, M, _ = refs.shape
-        q = self.norm_q(self._heads(self.to_q(x)))  # (B, h, N, d)
-        k = self.norm_k(self._heads(self.to_k(refs)))  # (B, R, h, M, d)
         v = self._heads(self.to_v(refs))
+        # One compute dtype for q, k, v and the bias, the projections' output dtype: bf16 both under training's
+        # autocast (which would run the q/k LayerNorms in FP32) and in bf16 inference.
+        q = self.norm_q(self._heads(self.to_q(x))).to(v.dtype)  # (B, h, N, d)
+        k = self.norm_k(self._heads(self.to_k(refs))).to(v.dtype)  # (B, R, h, M, d)
         kg = k.permute(0, 2, 1, 3, 4).reshape(B, self.heads, R * M, self.head_dim)
         vg = v.permute(0, 2, 1, 3, 4).reshape(B, self.heads, R * M, self.head_dim)
         a_glob = F.scaled_dot_product_attention(q, kg, vg)
         a_loc = torch.zeros_like(a_glob)
         for r in range(R):
-            mask = None if bias is None else bias[:, r, None].to(q.dtype)
+            mask = None if bias is None else bias[:, r, None].to(v.dtype)
             a_r = F.scaled_dot_product_attention(q, k[:, r], v[:, r], attn_mask=mask)
             a_loc = a_loc + ref_weights[:, None, :, r, None].to(q.dtype) * a_r
         a = a_glob + alpha_local.to(q.dtype) * (a_loc - a_glob)

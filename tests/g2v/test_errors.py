@@ -103,7 +103,7 @@ def test_loading_errors(spec, tmp_path, tiny_folders, monkeypatch) -> None:
     monkeypatch.undo()
     args = argparse.Namespace(tiny=False, base=str(tmp_path), init_g2v=None, seed=0)
     with pytest.raises(MissingWeightsError, match="not a local CogVideoX-5B-I2V diffusers folder"):
-        _build(args)
+        _build(args, torch.bfloat16)
     # a DINOv2 of another width than the checkpoint expects
     import transformers
 
@@ -141,12 +141,27 @@ def test_loading_errors(spec, tmp_path, tiny_folders, monkeypatch) -> None:
 def test_dataset_errors(tmp_path) -> None:
     import json
 
-    from v2g.reference_pipelines.g2v.data import G2VClipDataset, write_clip
+    from v2g.reference_pipelines.g2v.data import G2VClipDataset, ShardWriter
 
     (tmp_path / "index.json").write_text(json.dumps({"format": "other"}))
     with pytest.raises(ConfigError, match="has format 'other'"):
         G2VClipDataset(tmp_path)
+    with pytest.raises(MissingWeightsError, match="no index.json"):
+        G2VClipDataset(tmp_path / "empty")
     t = {k: torch.zeros(2) for k in ("cond", "dino", "coords", "valid", "prompt_embeds")}
     t["target_latents"], t["control_latents"] = torch.zeros(3, 4, 2, 2), torch.zeros(2, 4, 2, 2)
+    w = ShardWriter(tmp_path / "w")
     with pytest.raises(ShapeError, match="target_latents .* and control_latents .* differ"):
-        write_clip(tmp_path, "c", t, {})
+        w.add("c", t, {})
+    with pytest.raises(ShapeError, match="lacks"):
+        w.add("c", {"cond": torch.zeros(1)}, {})
+    t["control_latents"] = torch.full((3, 4, 2, 2), float("inf"))
+    with pytest.raises(ShapeError, match="non-finite values in \\['control_latents'\\]"):
+        w.add("c", t, {})
+    t["control_latents"] = torch.zeros(3, 4, 2, 2)
+    with pytest.raises(ConfigError, match="clip id 'a/b'"):
+        w.add("a/b", t, {})
+    with pytest.raises(MissingWeightsError, match="no clips were added"):
+        w.close(ref_grid=(1, 1), frames=1, size=(2, 2))
+    with pytest.raises(ConfigError, match="clips_per_shard must be >= 1"):
+        ShardWriter(tmp_path / "w", clips_per_shard=0)
