@@ -122,11 +122,15 @@ def save_optimizer(optimizer: torch.optim.Optimizer, names: dict[int, str], path
     tensors: dict[str, Tensor] = {}
     groups = []
     for g in optimizer.param_groups:
-        groups.append({**{k: v for k, v in g.items() if k != "params"}, "params": [names[id(p)] for p in g["params"]]})
+        groups.append(
+            {**{k: v for k, v in g.items() if k != "params"}, "params": [names[id(p)] for p in g["params"]]}
+        )
         for p in g["params"]:
             for k, v in optimizer.state.get(p, {}).items():
                 if not isinstance(v, Tensor):
-                    raise ConfigError(f"save_optimizer: state {k!r} of {names[id(p)]} is not a tensor ({type(v)}).")
+                    raise ConfigError(
+                        f"save_optimizer: state {k!r} of {names[id(p)]} is not a tensor ({type(v)})."
+                    )
                 tensors[f"{names[id(p)]}::{k}"] = v.detach().contiguous().cpu()
     st.save_file(tensors, str(path), metadata={"format": CKPT_FORMAT, "param_groups": json.dumps(groups)})
 

@@ -76,7 +76,9 @@ def _check_clip(clip_id: str, tensors: dict[str, Tensor]) -> None:
         )
     bad = [k for k in CLIP_KEYS if k != "valid" and not torch.isfinite(tensors[k].float()).all()]
     if bad:
-        raise ShapeError(f"ShardWriter.add: clip {clip_id!r} has non-finite values in {bad}; fix the builder's inputs.")
+        raise ShapeError(
+            f"ShardWriter.add: clip {clip_id!r} has non-finite values in {bad}; fix the builder's inputs."
+        )
     if any(s in clip_id for s in ("/", "\\")) or clip_id.endswith(_EXTS) or not clip_id:
         raise ConfigError(f"ShardWriter.add: clip id {clip_id!r} must be a non-empty file name without '/'.")
 
@@ -125,7 +127,11 @@ class ShardWriter:
         rest = {k: tensors[k].detach().cpu().contiguous() for k in CLIP_KEYS if k != "cond"}
         rest["valid"] = rest["valid"].to(torch.uint8)
         index = self._count
-        info = {"id": clip_id, "index": index, **{k: meta[k] for k in ("scene", "n_views", "caption") if k in meta}}
+        info = {
+            "id": clip_id,
+            "index": index,
+            **{k: meta[k] for k in ("scene", "n_views", "caption") if k in meta},
+        }
         _add_member(self._tar, f"{clip_id}.json", json.dumps(info).encode())
         _add_member(self._tar, f"{clip_id}.tensors.safetensors", st.save(rest))
         _add_member(self._tar, f"{clip_id}.cond.npz", encode_cond(tensors["cond"]))
@@ -165,7 +171,9 @@ class ShardWriter:
         if null_prompt is not None:
             st = require("safetensors.torch", what="the G2V dataset")
             null_name = "null_prompt.safetensors"
-            st.save_file({"prompt_embeds": null_prompt.detach().cpu().contiguous()}, str(self.root / null_name))
+            st.save_file(
+                {"prompt_embeds": null_prompt.detach().cpu().contiguous()}, str(self.root / null_name)
+            )
         path = self.root / "index.json"
         path.write_text(
             json.dumps(
@@ -283,7 +291,9 @@ def read_shard(path: str | Path, positions: list[int] | None = None) -> Iterator
             key, members = keys[p]
             missing = [e for e in _EXTS if e not in members]
             if missing:
-                raise MissingWeightsError(f"G2V dataset: clip {key!r} in {str(path)!r} lacks members {missing}.")
+                raise MissingWeightsError(
+                    f"G2V dataset: clip {key!r} in {str(path)!r} lacks members {missing}."
+                )
             yield _decode({e: tar.extractfile(members[e]).read() for e in _EXTS})  # type: ignore[union-attr]
 
 

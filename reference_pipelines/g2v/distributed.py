@@ -18,7 +18,12 @@ from v2g.errors import ConfigError
 
 __all__ = ["AUTO_KEYS", "config_path", "resolve_deepspeed_config", "using_deepspeed"]
 
-AUTO_KEYS = ("train_micro_batch_size_per_gpu", "gradient_accumulation_steps", "gradient_clipping", "train_batch_size")
+AUTO_KEYS = (
+    "train_micro_batch_size_per_gpu",
+    "gradient_accumulation_steps",
+    "gradient_clipping",
+    "train_batch_size",
+)
 
 
 def config_path(name: str) -> Path:

@@ -84,5 +84,14 @@ def memory_plan(
         trainable_bytes = 2 * trainable + 4 * trainable // world_size
         grad_bytes, opt_bytes = 4 * trainable // world_size, 8 * trainable // world_size
     return MemoryPlan(
-        stage, world_size, zero_stage, frozen, trainable, groups, fb * frozen, trainable_bytes, grad_bytes, opt_bytes
+        stage,
+        world_size,
+        zero_stage,
+        frozen,
+        trainable,
+        groups,
+        fb * frozen,
+        trainable_bytes,
+        grad_bytes,
+        opt_bytes,
     )

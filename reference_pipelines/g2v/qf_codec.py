@@ -40,7 +40,9 @@ def quantization_step(channel: int) -> float:
 
 def _grid(channels: int) -> tuple[Tensor, Tensor, Tensor]:
     if channels != len(CHANNEL_RANGES):
-        raise ShapeError(f"Q^F codec: expected {len(CHANNEL_RANGES)} channels [M^D, G^D, F_x, F_y], got {channels}.")
+        raise ShapeError(
+            f"Q^F codec: expected {len(CHANNEL_RANGES)} channels [M^D, G^D, F_x, F_y], got {channels}."
+        )
     lo = torch.tensor([r[0] for r in CHANNEL_RANGES], dtype=torch.float64).view(1, -1, 1, 1)
     hi = torch.tensor([r[1] for r in CHANNEL_RANGES], dtype=torch.float64).view(1, -1, 1, 1)
     lv = torch.tensor([r[2] for r in CHANNEL_RANGES], dtype=torch.float64).view(1, -1, 1, 1)
@@ -71,4 +73,5 @@ def decode_cond(data: bytes, dtype: torch.dtype = torch.float32) -> Tensor:
     with np.load(io.BytesIO(data)) as z:
         codes = torch.from_numpy(z["codes"])
     lo, hi, lv = _grid(codes.shape[1])
-    return (lo + codes.double() * (hi - lo) / lv).to(dtype)
+    step = ((hi - lo) / lv).float()  # FP32 arithmetic: every grid value round-trips to its code
+    return codes.float().mul_(step).add_(lo.float()).to(dtype)

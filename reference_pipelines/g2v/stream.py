@@ -131,7 +131,11 @@ class G2VShardStream(IterableDataset):
         self.manifest: Manifest = read_manifest(root)
         self.streams, self.seed = int(streams), int(seed)
         self.world_size, self.rank = int(world_size), int(rank)
-        self.batch_size, self.accumulation, self.num_workers = int(batch_size), int(accumulation), int(num_workers)
+        self.batch_size, self.accumulation, self.num_workers = (
+            int(batch_size),
+            int(accumulation),
+            int(num_workers),
+        )
         self.epoch, self.start_batch = 0, 0
 
     @property
@@ -159,7 +163,9 @@ class G2VShardStream(IterableDataset):
         self.epoch, self.start_batch = int(epoch), int(start_batch)
 
     def __len__(self) -> int:
-        return (self._plan(self.epoch)[1] // (self.world_size * self.batch_size) - self.start_batch) * self.batch_size
+        return (
+            self._plan(self.epoch)[1] // (self.world_size * self.batch_size) - self.start_batch
+        ) * self.batch_size
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         info = get_worker_info()

@@ -147,7 +147,9 @@ def load_base(path: str | Path, dtype: torch.dtype) -> tuple[Any, Any]:
     transformer = diffusers.CogVideoXTransformer3DModel.from_pretrained(
         str(root), subfolder="transformer", torch_dtype=dtype, local_files_only=True
     )
-    scheduler = diffusers.CogVideoXDDIMScheduler.from_pretrained(str(root), subfolder="scheduler", local_files_only=True)
+    scheduler = diffusers.CogVideoXDDIMScheduler.from_pretrained(
+        str(root), subfolder="scheduler", local_files_only=True
+    )
     return transformer, scheduler
 
 
@@ -158,7 +160,9 @@ def _g2v_config(spec: str | None, tiny: bool) -> G2VConfig:
         return G2VConfig.tiny() if spec == "tiny" else G2VConfig()
     p = Path(spec)
     if not p.is_file():
-        raise ConfigError(f"train: --g2v-config must be 'tiny', 'full' or a G2VConfig JSON file, got {spec!r}.")
+        raise ConfigError(
+            f"train: --g2v-config must be 'tiny', 'full' or a G2VConfig JSON file, got {spec!r}."
+        )
     return G2VConfig.from_json(p.read_text())
 
 
@@ -199,7 +203,13 @@ def _train_config(args: argparse.Namespace) -> G2VTrainConfig:
 
 def _accelerator(args: argparse.Namespace, tc: G2VTrainConfig, deepspeed: bool) -> tuple[Any, int]:
     accelerate = require("accelerate", what="G2V training")
-    state = accelerate.PartialState(cpu=args.tiny)
+    if deepspeed and not torch.cuda.is_available():
+        raise ConfigError(
+            "train: DeepSpeed was requested (--deepspeed or an accelerate DeepSpeed config) but no CUDA GPU is visible; "
+            "accelerate ignores DeepSpeed on CPU. Launch on GPUs, or drop --deepspeed for DDP."
+        )
+    cpu = args.tiny and not deepspeed
+    state = accelerate.PartialState(cpu=cpu)
     world = state.num_processes
     acc_steps = tc.accumulation_steps(world)
     plugin = None
@@ -218,7 +228,7 @@ def _accelerator(args: argparse.Namespace, tc: G2VTrainConfig, deepspeed: bool) 
     accelerator = accelerate.Accelerator(
         gradient_accumulation_steps=acc_steps,
         mixed_precision=tc.mixed_precision,
-        cpu=args.tiny,
+        cpu=cpu,
         deepspeed_plugin=plugin,
     )
     return accelerator, acc_steps
@@ -229,11 +239,15 @@ def _resume_dir(args: argparse.Namespace, out: Path) -> Path | None:
         return None
     ck = latest_checkpoint(out) if args.resume == "latest" else Path(args.resume)
     if ck is None:
-        raise MissingWeightsError(f"train: no resumable checkpoint at {args.resume!r} (looked in {out / 'checkpoints'}).")
+        raise MissingWeightsError(
+            f"train: no resumable checkpoint at {args.resume!r} (looked in {out / 'checkpoints'})."
+        )
     return ck
 
 
-def _check_resume(ck_state: dict[str, Any], identity: dict[str, Any], tc: G2VTrainConfig, streams: int) -> None:
+def _check_resume(
+    ck_state: dict[str, Any], identity: dict[str, Any], tc: G2VTrainConfig, streams: int
+) -> None:
     """Refuse a resume that could not continue the same run."""
     for key, now in (("seed", tc.seed), ("global_batch", tc.effective_batch), ("data_streams", streams)):
         if ck_state.get(key) != now:
@@ -281,7 +295,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
     ref_grid, null_prompt = stream.manifest.ref_grid, stream.manifest.null_prompt
     resume = _resume_dir(args, out)
-    ck_state = read_trainer_state(resume) if resume else {"step": 0, "stage": 0, "epoch": 0, "step_in_epoch": 0}
+    ck_state = (
+        read_trainer_state(resume) if resume else {"step": 0, "stage": 0, "epoch": 0, "step_in_epoch": 0}
+    )
     if resume:
         _check_resume(ck_state, identity, tc, args.data_streams)
     step, epoch, step_in_epoch = int(ck_state["step"]), int(ck_state["epoch"]), int(ck_state["step_in_epoch"])
@@ -313,7 +329,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         accelerator.free_memory()  # drop the previous stage's prepared objects before re-preparing
         prepared = True
         groups = core.set_stage(
-            stage, lr=tc.lr, lr_gate=tc.lr_gate, weight_decay=tc.weight_decay, train_ref_attention=tc.train_ref_attention
+            stage,
+            lr=tc.lr,
+            lr_gate=tc.lr_gate,
+            weight_decay=tc.weight_decay,
+            train_ref_attention=tc.train_ref_attention,
         )
         _cast_for_training(core, frozen_dtype)
         if tc.gradient_checkpointing:
@@ -323,24 +343,43 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             g["base_lr"] = g["lr"]
         opt = torch.optim.AdamW(groups, betas=tc.betas)
         names = {id(p): n for n, p in core.named_parameters()}
-        mid_stage = resume is not None and int(ck_state["stage"]) == stage and first[stage] <= step < last[stage]
+        mid_stage = (
+            resume is not None and int(ck_state["stage"]) == stage and first[stage] <= step < last[stage]
+        )
         if resume is not None:
-            load_trainable(core, resume / "trainable.safetensors")  # a previous stage's end, or this stage's state
+            load_trainable(
+                core, resume / "trainable.safetensors"
+            )  # a previous stage's end, or this stage's state
             if mid_stage and not ds:
                 load_optimizer(opt, names, resume / "optimizer.safetensors")
         model, opt = accelerator.prepare(core, opt)
         if mid_stage and ds:
             accelerator.load_state(str(resume / "deepspeed"), load_module_strict=False)
         resume = None
-        plan = memory_plan(core, stage, train_ref_attention=tc.train_ref_attention, frozen_dtype=frozen_dtype,
-                           world_size=world, zero_stage=2 if ds else 0)
-        summary["stages"].append({"stage": stage, "groups": {g["name"]: len(g["params"]) for g in groups},
-                                  "memory_plan": plan.as_dict()})
+        plan = memory_plan(
+            core,
+            stage,
+            train_ref_attention=tc.train_ref_attention,
+            frozen_dtype=frozen_dtype,
+            world_size=world,
+            zero_stage=2 if ds else 0,
+        )
+        summary["stages"].append(
+            {
+                "stage": stage,
+                "groups": {g["name"]: len(g["params"]) for g in groups},
+                "memory_plan": plan.as_dict(),
+            }
+        )
         trainable = [p for g in groups for p in g["params"]]
         while step < last[stage]:
             stream.set_epoch(epoch, start_batch=step_in_epoch * acc_steps)
             loader = torch.utils.data.DataLoader(
-                stream, batch_size=tc.batch_per_device, num_workers=args.num_workers, collate_fn=collate_clips
+                stream,
+                batch_size=tc.batch_per_device,
+                num_workers=args.num_workers,
+                collate_fn=collate_clips,
+                pin_memory=accelerator.device.type == "cuda",
             )
             step_loss = torch.zeros((), device=accelerator.device)
             for batch in loader:
@@ -351,17 +390,25 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 with accelerator.accumulate(model):
                     with accelerator.autocast():
                         loss = diffusion_loss(
-                            model, scheduler, batch, ref_grid, seed=tc.seed, step=step,
-                            text_dropout=tc.text_dropout, null_prompt=null_prompt,
+                            model,
+                            scheduler,
+                            batch,
+                            ref_grid,
+                            seed=tc.seed,
+                            step=step,
+                            text_dropout=tc.text_dropout,
+                            null_prompt=null_prompt,
                         )
-                    accelerator.backward(loss)
-                    step_loss += loss.detach() / acc_steps
-                    if accelerator.sync_gradients:
-                        norm = accelerator.clip_grad_norm_(trainable, tc.max_grad_norm if tc.max_grad_norm > 0 else float("inf"))
-                        grad_norms.append(float(norm) if norm is not None else float("nan"))
+                    # the rate is set before backward: under DeepSpeed the engine steps inside backward
                     factor = tc.lr_factor(step - first[stage])
                     for g in opt.param_groups:
                         g["lr"] = g["base_lr"] * factor
+                    accelerator.backward(loss)
+                    step_loss += loss.detach() / acc_steps
+                    if accelerator.sync_gradients:
+                        max_norm = tc.max_grad_norm if tc.max_grad_norm > 0 else float("inf")
+                        norm = accelerator.clip_grad_norm_(trainable, max_norm)
+                        grad_norms.append(float(norm) if norm is not None else float("nan"))
                     opt.step()
                     opt.zero_grad()
                 if not accelerator.sync_gradients:
@@ -371,11 +418,26 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 step += 1
                 step_in_epoch += 1
                 if accelerator.is_main_process and (step % args.log_every == 0 or step == last[stage]):
-                    print(f"stage {stage} step {step}/{tc.total_steps} loss {losses[-1]:.5f} lr {factor * tc.lr:.3g}",
-                          flush=True)
+                    print(
+                        f"stage {stage} step {step}/{tc.total_steps} loss {losses[-1]:.5f} lr {factor * tc.lr:.3g}",
+                        flush=True,
+                    )
                 if step % tc.checkpoint_every == 0 or step == last[stage]:
-                    ck = _save_checkpoint(accelerator, model, opt, names, out, step, stage, epoch, step_in_epoch,
-                                          tc, args, identity, ds)
+                    ck = _save_checkpoint(
+                        accelerator,
+                        model,
+                        opt,
+                        names,
+                        out,
+                        step,
+                        stage,
+                        epoch,
+                        step_in_epoch,
+                        tc,
+                        args,
+                        identity,
+                        ds,
+                    )
                     summary["checkpoints"].append(str(ck))
                 if step >= last[stage]:
                     break
@@ -391,8 +453,14 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 metadata={"stage": str(stage), "step": str(step), "base_sha256": identity["sha256"]},
             )
             summary[f"stage{stage}_weights"] = str(out / name)
-    summary.update(step=step, epoch=epoch, step_in_epoch=step_in_epoch, losses=losses, grad_norms=grad_norms,
-                   gradient_checkpointing=tc.gradient_checkpointing)
+    summary.update(
+        step=step,
+        epoch=epoch,
+        step_in_epoch=step_in_epoch,
+        losses=losses,
+        grad_norms=grad_norms,
+        gradient_checkpointing=tc.gradient_checkpointing,
+    )
     return summary
 
 
@@ -416,8 +484,13 @@ def _save_checkpoint(
     core = accelerator.unwrap_model(model)
     if accelerator.is_main_process:
         ck.mkdir(parents=True, exist_ok=True)
-        meta = {"stage": str(stage), "step": str(step), "g2v_config": core.config.to_json(),
-                "base_path": str(identity["path"]), "base_sha256": identity["sha256"]}
+        meta = {
+            "stage": str(stage),
+            "step": str(step),
+            "g2v_config": core.config.to_json(),
+            "base_path": str(identity["path"]),
+            "base_sha256": identity["sha256"],
+        }
         save_trainable(core, ck / "trainable.safetensors", meta)
         if not ds:  # under DDP every rank holds the same optimiser state
             save_optimizer(getattr(opt, "optimizer", opt), names, ck / "optimizer.safetensors")
@@ -425,11 +498,20 @@ def _save_checkpoint(
         accelerator.save_state(str(ck / "deepspeed"), exclude_frozen_parameters=True)
     accelerator.wait_for_everyone()
     if accelerator.is_main_process:
-        write_trainer_state(ck, {
-            "step": step, "stage": stage, "epoch": epoch, "step_in_epoch": step_in_epoch, "seed": tc.seed,
-            "global_batch": tc.effective_batch, "data_streams": args.data_streams,
-            "world_size": accelerator.num_processes, "base": identity,
-        })
+        write_trainer_state(
+            ck,
+            {
+                "step": step,
+                "stage": stage,
+                "epoch": epoch,
+                "step_in_epoch": step_in_epoch,
+                "seed": tc.seed,
+                "global_batch": tc.effective_batch,
+                "data_streams": args.data_streams,
+                "world_size": accelerator.num_processes,
+                "base": identity,
+            },
+        )
         rotate(out, args.keep_last)
     accelerator.wait_for_everyone()
     return ck
@@ -437,7 +519,9 @@ def _save_checkpoint(
 
 def _parser() -> argparse.ArgumentParser:
     d = G2VTrainConfig()
-    p = argparse.ArgumentParser(description="Two-stage G2V fine-tuning (run under `accelerate launch` or torchrun).")
+    p = argparse.ArgumentParser(
+        description="Two-stage G2V fine-tuning (run under `accelerate launch` or torchrun)."
+    )
     p.add_argument("--data", default=None, help="G2V dataset folder (index.json + shards/)")
     p.add_argument("--base", default=None, help="local CogVideoX-5B-I2V diffusers folder")
     p.add_argument("--output-dir", required=True)
@@ -447,8 +531,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", default=None, help="'latest' or a checkpoint folder")
     p.add_argument("--keep-last", type=int, default=3, help="checkpoints to keep (0 keeps all)")
     p.add_argument("--tiny", action="store_true", help="tiny random models and data on CPU (a smoke run)")
-    p.add_argument("--deepspeed", action="store_true", help="DeepSpeed ZeRO-2 (implied by an accelerate DeepSpeed config)")
-    p.add_argument("--deepspeed-config", default=None, help="DeepSpeed JSON (default: the packaged deepspeed_zero2.json)")
+    p.add_argument(
+        "--deepspeed",
+        action="store_true",
+        help="DeepSpeed ZeRO-2 (implied by an accelerate DeepSpeed config)",
+    )
+    p.add_argument(
+        "--deepspeed-config", default=None, help="DeepSpeed JSON (default: the packaged deepspeed_zero2.json)"
+    )
     p.add_argument("--stage1-steps", type=int, default=d.stage1_steps)
     p.add_argument("--stage2-steps", type=int, default=d.stage2_steps)
     p.add_argument("--effective-batch", type=int, default=d.effective_batch)
@@ -461,7 +551,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-grad-norm", type=float, default=d.max_grad_norm)
     p.add_argument("--num-workers", type=int, default=4, help="data-loader worker processes per rank")
     p.add_argument("--data-streams", type=int, default=8, help="streams of the epoch order (see stream.py)")
-    p.add_argument("--log-clips", action="store_true", help="write each rank's clip indices per step to logs/")
+    p.add_argument(
+        "--log-clips", action="store_true", help="write each rank's clip indices per step to logs/"
+    )
     p.add_argument("--log-every", type=int, default=10)
     p.add_argument("--seed", type=int, default=d.seed)
     return p
@@ -489,8 +581,11 @@ def main(argv: list[str] | None = None) -> int:
         print(
             json.dumps(
                 {k: v for k, v in summary.items() if k not in ("losses", "grad_norms")}
-                | {"final_loss": summary["losses"][-1] if summary["losses"] else None,
-                   "losses": summary["losses"], "grad_norms": summary["grad_norms"]}
+                | {
+                    "final_loss": summary["losses"][-1] if summary["losses"] else None,
+                    "losses": summary["losses"],
+                    "grad_norms": summary["grad_norms"],
+                }
             ),
             flush=True,
         )

@@ -38,14 +38,19 @@ def test_build_and_read(spec, tmp_path) -> None:
     ds = G2VClipDataset(tmp_path / "data")
     assert len(ds) == 2 and ds.ref_grid == (4, 6) and ds.frames == spec.frames
     assert ds.manifest.counts == [1, 1] and min((tmp_path / "data" / "shards").iterdir()).suffix == ".tar"
-    assert ds.manifest.null_prompt.shape == (spec.text_len, spec.text_dim)  # the empty prompt, for text dropout
+    assert ds.manifest.null_prompt.shape == (
+        spec.text_len,
+        spec.text_dim,
+    )  # the empty prompt, for text dropout
     b = collate_clips([ds[1], ds[0]])
     assert set(b) == set(CLIP_KEYS) | {"index"} and b["index"].tolist() == [1, 0]
     assert b["target_latents"].shape == (2, spec.latent_frames, spec.latent_channels, *spec.latent_hw)
     assert b["cond"].shape == (2, spec.frames, 4, spec.height, spec.width) and b["valid"].dtype == torch.bool
     assert not torch.equal(b["control_latents"], b["target_latents"])
     assert ds[1]["meta"]["caption"] == "a desk" and ds[1]["meta"]["n_views"] == 3
-    assert torch.equal(decode_cond(encode_cond(b["cond"][0])), b["cond"][0])  # Q^F went through the uint8 codec
+    assert torch.equal(
+        decode_cond(encode_cond(b["cond"][0])), b["cond"][0]
+    )  # Q^F went through the uint8 codec
 
 
 def test_build_errors(spec) -> None:

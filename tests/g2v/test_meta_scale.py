@@ -1,5 +1,5 @@
 """CogVideoX-5B-I2V at its real size, without weights: built on the meta device from diffusers' configuration,
-G2V injected, one forward and backward at the real shapes, parameter counts per stage and the memory plan."""
+G2V injected, a forward (and a backward) at the real shapes, parameter counts per stage and the memory plan."""
 
 from __future__ import annotations
 
@@ -44,14 +44,21 @@ def test_config_matches_the_diffusers_defaults_it_overrides() -> None:
     assert set(COGVIDEOX_5B_I2V_TRANSFORMER) <= set(params)
     # the values that make it 5B-I2V rather than the class defaults (2B, text-to-video)
     c = COGVIDEOX_5B_I2V_TRANSFORMER
-    assert (c["num_attention_heads"], c["num_layers"], c["in_channels"], c["out_channels"]) == (48, 42, 32, 16)
+    assert (c["num_attention_heads"], c["num_layers"], c["in_channels"], c["out_channels"]) == (
+        48,
+        42,
+        32,
+        16,
+    )
     assert c["use_learned_positional_embeddings"] and c["use_rotary_positional_embeddings"]
 
 
-def test_real_shapes_forward_backward_and_counts_on_meta() -> None:
+def test_real_shapes_forward_and_counts_on_meta() -> None:
     model = _meta_model()
     cfg = model.config
-    base = sum(p.numel() for n, p in model.transformer.named_parameters() if not model._is_new("transformer." + n))
+    base = sum(
+        p.numel() for n, p in model.transformer.named_parameters() if not model._is_new("transformer." + n)
+    )
     attn1 = 4 * (D * D + D) + 2 * 2 * HEAD  # q, k, v, out (with bias) + per-head q/k LayerNorms
     gates = 2 * D + 2  # flow_gamma, ref_gate (per channel), alpha_local, alpha_conf
     ref_proj = cfg.dino_dim * D + D + 2 * D
@@ -66,7 +73,11 @@ def test_real_shapes_forward_backward_and_counts_on_meta() -> None:
     assert plans[1].trainable_params == stage1 and plans[2].trainable_params == stage2
     assert plans[1].frozen_params + stage1 == base + new == plans[2].frozen_params + stage2
     assert abs(stage1 / 1e6 - 209.5) < 0.1 and abs(stage2 / 1e9 - 1.80) < 0.01 and ref_copies > 1.5e9
-    # the forward at 49 frames, 480x720 (latents 13x60x90, a 30x45 token grid, DINOv2-L references)
+    _real_shapes_forward(model)
+
+
+def _real_shapes_forward(model: G2VModel) -> torch.Tensor:
+    """Stage 2 and one forward at 49 frames, 480x720 (latents 13x60x90, a 30x45 token grid, DINOv2-L refs)."""
     groups = model.set_stage(2)
     assert sum(len(g["params"]) for g in groups) == sum(p.requires_grad for p in model.parameters())
     with torch.device("meta"):
@@ -79,6 +90,13 @@ def test_real_shapes_forward_backward_and_counts_on_meta() -> None:
     rope = rotary_embedding(model.transformer.config, 13, (60, 90), device="meta")
     out = model(noisy, control, text, t, ctx, rope)
     assert out.shape == (1, 13, 16, 60, 90) and out.device.type == "meta"
+    return out
+
+
+@pytest.mark.slow
+def test_every_trainable_parameter_gets_a_gradient_on_meta() -> None:
+    model = _meta_model()
+    out = _real_shapes_forward(model)
     out.float().square().mean().backward()
     missing = [n for n, p in model.named_parameters() if p.requires_grad and p.grad is None]
-    assert not missing
+    assert not missing and sum(p.requires_grad for p in model.parameters()) > 0

@@ -36,7 +36,9 @@ def test_memory_plan_matches_the_tensors_of_a_training_step(tmp_path, stage) -> 
     opt = torch.optim.AdamW(groups)
     ds = G2VClipDataset(make_tiny_dataset(tmp_path, n_clips=2).parent)
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        loss = diffusion_loss(model, tiny_scheduler(), collate_clips([ds[0], ds[1]]), ds.ref_grid, seed=0, step=0)
+        loss = diffusion_loss(
+            model, tiny_scheduler(), collate_clips([ds[0], ds[1]]), ds.ref_grid, seed=0, step=0
+        )
     loss.backward()
     opt.step()
     plan = memory_plan(model, stage, frozen_dtype=torch.bfloat16)
@@ -79,12 +81,22 @@ def test_attention_bias_one_precision_in_training_and_inference(spec, batch, mon
     x = torch.randn(2, 48, 32)
     blk = model.transformer.transformer_blocks[0]
     with torch.autocast("cpu", dtype=torch.bfloat16):  # training: FP32 weights under autocast
-        blk.ref_attn(blk.norm_cross(x), model.ref_proj(batch["dino"]), ctx_train.ref_weights, blk.alpha_local,
-                     ctx_train.ref_bias)
+        blk.ref_attn(
+            blk.norm_cross(x),
+            model.ref_proj(batch["dino"]),
+            ctx_train.ref_weights,
+            blk.alpha_local,
+            ctx_train.ref_bias,
+        )
     train_seen, seen[:] = list(seen), []
     bblk = bf16.transformer.transformer_blocks[0]  # inference: bf16 weights
-    bblk.ref_attn(bblk.norm_cross(x.bfloat16()), bf16.ref_proj(batch["dino"].bfloat16()), ctx_infer.ref_weights,
-                  bblk.alpha_local, ctx_infer.ref_bias)
+    bblk.ref_attn(
+        bblk.norm_cross(x.bfloat16()),
+        bf16.ref_proj(batch["dino"].bfloat16()),
+        ctx_infer.ref_weights,
+        bblk.alpha_local,
+        ctx_infer.ref_bias,
+    )
     assert train_seen == seen and {m for _, m in seen if m is not None} == {torch.bfloat16}
     assert {q for q, _ in seen} == {torch.bfloat16}
 
@@ -96,19 +108,38 @@ def test_deepspeed_config_is_packaged_and_auto() -> None:
     tc = G2VTrainConfig()
     for world, micro in ((2, 1), (4, 2), (8, 1)):
         acc = tc.accumulation_steps(world) if micro == 1 else tc.effective_batch // (world * micro)
-        cfg = resolve_deepspeed_config(path, micro_batch=micro, accumulation=acc, world_size=world,
-                                       max_grad_norm=tc.max_grad_norm, mixed_precision="bf16")
-        assert cfg["train_batch_size"] == tc.effective_batch == world * micro * cfg["gradient_accumulation_steps"]
+        cfg = resolve_deepspeed_config(
+            path,
+            micro_batch=micro,
+            accumulation=acc,
+            world_size=world,
+            max_grad_norm=tc.max_grad_norm,
+            mixed_precision="bf16",
+        )
+        assert (
+            cfg["train_batch_size"]
+            == tc.effective_batch
+            == world * micro * cfg["gradient_accumulation_steps"]
+        )
         assert cfg["gradient_clipping"] == 1.0 and cfg["bf16"]["enabled"] is True
     with pytest.raises(ConfigError, match='write "auto" there'):
-        resolve_deepspeed_config(raw | {"gradient_accumulation_steps": 4}, micro_batch=1, accumulation=2,
-                                 world_size=4, max_grad_norm=1.0, mixed_precision="bf16")
+        resolve_deepspeed_config(
+            raw | {"gradient_accumulation_steps": 4},
+            micro_batch=1,
+            accumulation=2,
+            world_size=4,
+            max_grad_norm=1.0,
+            mixed_precision="bf16",
+        )
     with pytest.raises(ConfigError, match="no packaged configuration"):
         config_path("zero3.json")
     import yaml
 
     ds_yaml = yaml.safe_load(config_path("accelerate_deepspeed_zero2.yaml").read_text())
-    assert ds_yaml["distributed_type"] == "DEEPSPEED" and "deepspeed_config_file" not in ds_yaml["deepspeed_config"]
+    assert (
+        ds_yaml["distributed_type"] == "DEEPSPEED"
+        and "deepspeed_config_file" not in ds_yaml["deepspeed_config"]
+    )
     ddp = yaml.safe_load(config_path("accelerate_ddp.yaml").read_text())
     assert ddp["distributed_type"] == "MULTI_GPU" and ddp["mixed_precision"] == "bf16"
 
@@ -121,11 +152,25 @@ def test_deepspeed_accepts_the_resolved_config(world, monkeypatch) -> None:
     monkeypatch.setattr(ds_config.dist, "get_rank", lambda *a, **k: 0)
     monkeypatch.setattr(ds_config.dist, "get_world_size", lambda *a, **k: world)
     acc = G2VTrainConfig().accumulation_steps(world)
-    cfg = resolve_deepspeed_config(config_path("deepspeed_zero2.json"), micro_batch=1, accumulation=acc,
-                                   world_size=world, max_grad_norm=1.0, mixed_precision="bf16")
+    cfg = resolve_deepspeed_config(
+        config_path("deepspeed_zero2.json"),
+        micro_batch=1,
+        accumulation=acc,
+        world_size=world,
+        max_grad_norm=1.0,
+        mixed_precision="bf16",
+    )
     parsed = ds_config.DeepSpeedConfig(cfg)
-    assert parsed.world_size == world and parsed.train_batch_size == 8 and parsed.gradient_accumulation_steps == acc
-    assert parsed.zero_optimization_stage == 2 and parsed.gradient_clipping == 1.0 and parsed.bfloat16_config.enabled
+    assert (
+        parsed.world_size == world
+        and parsed.train_batch_size == 8
+        and parsed.gradient_accumulation_steps == acc
+    )
+    assert (
+        parsed.zero_optimization_stage == 2
+        and parsed.gradient_clipping == 1.0
+        and parsed.bfloat16_config.enabled
+    )
     bad = cfg | {"train_batch_size": 16}  # what a hard-coded file would have done on another GPU count
     with pytest.raises(AssertionError, match="train_batch_size is not equal"):
         ds_config.DeepSpeedConfig(bad)

@@ -20,8 +20,16 @@ def data16(tmp_path_factory):
 
 
 def _read(root, *, rank, world, workers, batch=1, acc=1, epoch=0, start=0, streams=4):
-    s = G2VShardStream(root, streams=streams, seed=3, world_size=world, rank=rank, batch_size=batch,
-                       accumulation=acc, num_workers=workers)
+    s = G2VShardStream(
+        root,
+        streams=streams,
+        seed=3,
+        world_size=world,
+        rank=rank,
+        batch_size=batch,
+        accumulation=acc,
+        num_workers=workers,
+    )
     s.set_epoch(epoch, start)
     dl = DataLoader(s, batch_size=batch, num_workers=workers, collate_fn=collate_clips)
     return [b["index"].tolist() for b in dl]
@@ -49,7 +57,9 @@ def test_uneven_dataset_no_duplicates_equal_counts(tmp_path) -> None:
     flat = [i for r in per_rank for b in r for i in b]
     steps = G2VShardStream(root, streams=2, seed=3, world_size=2, num_workers=2).steps_per_epoch()
     # 2 streams x the shorter stream (3 or 4 clips, as the shards fall), floored to global batch x workers
-    assert len(flat) == len(set(flat)) == 2 * steps and steps in (2, 4) and len(per_rank[0]) == len(per_rank[1])
+    assert (
+        len(flat) == len(set(flat)) == 2 * steps and steps in (2, 4) and len(per_rank[0]) == len(per_rank[1])
+    )
 
 
 def test_mid_epoch_resume_continues_the_same_sequence(data16) -> None:
@@ -77,7 +87,9 @@ def test_random_access_matches_the_stream(data16) -> None:
 
 def test_qf_codec_error_bound_and_zero_flow() -> None:
     g = torch.Generator().manual_seed(0)
-    cond = torch.cat([torch.rand(5, 2, 16, 24, generator=g), torch.rand(5, 2, 16, 24, generator=g) * 2 - 1], 1)
+    cond = torch.cat(
+        [torch.rand(5, 2, 16, 24, generator=g), torch.rand(5, 2, 16, 24, generator=g) * 2 - 1], 1
+    )
     cond[-1, 2:] = 0  # the last frame's flow is zero by construction
     back = decode_cond(encode_cond(cond))
     for c in range(4):

@@ -24,9 +24,30 @@ safetensors = pytest.importorskip("safetensors")
 
 
 def _args(out: Path, data: Path, *extra: str):
-    a = ["--tiny", "--output-dir", str(out), "--data", str(data), "--stage1-steps", "2", "--stage2-steps", "2",
-         "--effective-batch", "2", "--checkpoint-every", "1", "--mixed-precision", "no", "--num-workers", "0",
-         "--data-streams", "2", "--keep-last", "0", *extra]
+    a = [
+        "--tiny",
+        "--output-dir",
+        str(out),
+        "--data",
+        str(data),
+        "--stage1-steps",
+        "2",
+        "--stage2-steps",
+        "2",
+        "--effective-batch",
+        "2",
+        "--checkpoint-every",
+        "1",
+        "--mixed-precision",
+        "no",
+        "--num-workers",
+        "0",
+        "--data-streams",
+        "2",
+        "--keep-last",
+        "0",
+        *extra,
+    ]
     return _parser().parse_args(a)
 
 
@@ -72,14 +93,30 @@ def test_checkpoints_hold_only_trainable_state(tmp_path) -> None:
     assert state["base"]["sha256"] == s["base"]["sha256"] and len(state["base"]["sha256"]) == 64
     total = sum(f.stat().st_size for f in ck.iterdir())
     base = sum(p.numel() for p in tiny_transformer(seed=0).parameters())
-    print(f"tiny checkpoint: {total} bytes for {n} trainable parameters (frozen base: {base} parameters, not written)")
+    print(
+        f"tiny checkpoint: {total} bytes for {n} trainable parameters (frozen base: {base} parameters, not written)"
+    )
 
 
 def test_faithful_resume_and_rotation(tmp_path, open_init) -> None:
     data = make_tiny_dataset(tmp_path / "data", n_clips=4).parent  # 2 steps per epoch: resumes cross epochs
-    extra = ("--init-g2v", str(open_init), "--effective-batch", "2", "--batch-per-device", "1", "--text-dropout", "0.5")
+    extra = (
+        "--init-g2v",
+        str(open_init),
+        "--effective-batch",
+        "2",
+        "--batch-per-device",
+        "1",
+        "--text-dropout",
+        "0.5",
+    )
     ref = train(_args(tmp_path / "a", data, *extra))
-    assert ref["step"] == 4 and len(ref["losses"]) == 4 and (ref["epoch"], ref["step_in_epoch"]) == (1, 2) and ref["gradient_checkpointing"]
+    assert (
+        ref["step"] == 4
+        and len(ref["losses"]) == 4
+        and (ref["epoch"], ref["step_in_epoch"]) == (1, 2)
+        and ref["gradient_checkpointing"]
+    )
     final = _tensors(tmp_path / "a" / "checkpoints" / "step-000004" / "trainable.safetensors")
     for k in (1, 2, 3):  # mid stage 1 and epoch 0, the stage boundary, mid stage 2 and epoch 1
         b = tmp_path / f"b{k}"
@@ -108,22 +145,66 @@ def test_resume_refuses_a_different_run(tmp_path) -> None:
 def test_two_processes_step_equals_one_process(tmp_path, open_init) -> None:
     """torchrun with gloo, two real ranks of one clip each, against one process with both clips."""
     data = make_tiny_dataset(tmp_path / "data", n_clips=4).parent
-    common = ["--tiny", "--data", str(data), "--stage", "2", "--stage1-steps", "0", "--stage2-steps", "2",
-              "--effective-batch", "2", "--checkpoint-every", "2", "--init-g2v", str(open_init), "--data-streams",
-              "2", "--mixed-precision", "no", "--num-workers", "0", "--text-dropout", "0.5", "--log-clips"]
+    common = [
+        "--tiny",
+        "--data",
+        str(data),
+        "--stage",
+        "2",
+        "--stage1-steps",
+        "0",
+        "--stage2-steps",
+        "2",
+        "--effective-batch",
+        "2",
+        "--checkpoint-every",
+        "2",
+        "--init-g2v",
+        str(open_init),
+        "--data-streams",
+        "2",
+        "--mixed-precision",
+        "no",
+        "--num-workers",
+        "0",
+        "--text-dropout",
+        "0.5",
+        "--log-clips",
+    ]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     r = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m",
-         "v2g.reference_pipelines.g2v.train", *common, "--batch-per-device", "1", "--output-dir", str(tmp_path / "ddp")],
-        capture_output=True, text=True, timeout=300, env=env, check=False,
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            "-m",
+            "v2g.reference_pipelines.g2v.train",
+            *common,
+            "--batch-per-device",
+            "1",
+            "--output-dir",
+            str(tmp_path / "ddp"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+        check=False,
     )
     assert r.returncode == 0, r.stderr[-4000:]
     ddp = json.loads([ln for ln in r.stdout.splitlines() if ln.startswith('{"checkpoints"')][-1])
     assert ddp["num_processes"] == 2 and "MULTI_CPU" in ddp["distributed_type"] and ddp["accumulation"] == 1
-    logs = [[json.loads(ln) for ln in (tmp_path / "ddp" / "logs" / f"rank-{k}.jsonl").read_text().splitlines()]
-            for k in (0, 1)]
+    logs = [
+        [json.loads(ln) for ln in (tmp_path / "ddp" / "logs" / f"rank-{k}.jsonl").read_text().splitlines()]
+        for k in (0, 1)
+    ]
     assert all(len(lg) == 2 for lg in logs)  # both ranks ran, one clip per step each
-    single = train(_parser().parse_args([*common, "--batch-per-device", "2", "--output-dir", str(tmp_path / "one")]))
+    single = train(
+        _parser().parse_args([*common, "--batch-per-device", "2", "--output-dir", str(tmp_path / "one")])
+    )
     assert single["num_processes"] == 1
     one_log = [json.loads(ln) for ln in (tmp_path / "one" / "logs" / "rank-0.jsonl").read_text().splitlines()]
     for s in range(2):  # the same clips at each step
@@ -152,15 +233,38 @@ def test_train_errors(tmp_path) -> None:
         train(_parser().parse_args(["--output-dir", str(tmp_path / "q")]))
     with pytest.raises(ConfigError, match="--stage both switches optimisers"):
         train(_args(tmp_path / "ds", data, "--deepspeed"))
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="no CUDA GPU is visible"):
+            train(_args(tmp_path / "ds", data, "--deepspeed", "--stage", "1"))
     with pytest.raises(ConfigError, match="G2VConfig JSON file"):
-        train(_parser().parse_args(["--output-dir", str(tmp_path / "x"), "--data", str(data), "--base",
-                                    str(tmp_path), "--g2v-config", "nope", "--mixed-precision", "no"]))
+        train(
+            _parser().parse_args(
+                [
+                    "--output-dir",
+                    str(tmp_path / "x"),
+                    "--data",
+                    str(data),
+                    "--base",
+                    str(tmp_path),
+                    "--g2v-config",
+                    "nope",
+                    "--mixed-precision",
+                    "no",
+                ]
+            )
+        )
 
 
 def test_recipe_numbers() -> None:
     c = G2VTrainConfig()
     assert (c.stage1_steps, c.stage2_steps, c.lr, c.lr_gate, c.warmup_steps, c.effective_batch) == (
-        2000, 8000, 2e-5, 1e-4, 10, 8)
+        2000,
+        8000,
+        2e-5,
+        1e-4,
+        10,
+        8,
+    )
     assert c.text_dropout == 0.1 and c.gradient_checkpointing and c.mixed_precision == "bf16"
     assert [c.lr_factor(s) for s in (0, 4, 9, 10, 5000)] == [0.1, 0.5, 1.0, 1.0, 1.0]
     assert c.accumulation_steps(2) == 4 and c.stage_of_step(1999) == 1 and c.stage_of_step(2000) == 2
@@ -171,10 +275,35 @@ def test_accelerate_launch_tiny(tmp_path) -> None:
     if not exe.exists():
         pytest.skip("the accelerate CLI is not installed beside this Python")
     r = subprocess.run(
-        [str(exe), "launch", "--cpu", "--num_processes", "1", "--num_machines", "1", "--mixed_precision", "no",
-         "--dynamo_backend", "no", "-m", "v2g.reference_pipelines.g2v.train", "--tiny", "--output-dir",
-         str(tmp_path / "run"), "--stage1-steps", "1", "--stage2-steps", "1", "--mixed-precision", "bf16"],
-        capture_output=True, text=True, timeout=300, env=dict(os.environ, OMP_NUM_THREADS="1"), check=False,
+        [
+            str(exe),
+            "launch",
+            "--cpu",
+            "--num_processes",
+            "1",
+            "--num_machines",
+            "1",
+            "--mixed_precision",
+            "no",
+            "--dynamo_backend",
+            "no",
+            "-m",
+            "v2g.reference_pipelines.g2v.train",
+            "--tiny",
+            "--output-dir",
+            str(tmp_path / "run"),
+            "--stage1-steps",
+            "1",
+            "--stage2-steps",
+            "1",
+            "--mixed-precision",
+            "bf16",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+        check=False,
     )
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads(r.stdout.strip().splitlines()[-1])
