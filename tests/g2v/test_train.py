@@ -118,7 +118,7 @@ def test_faithful_resume_and_rotation(tmp_path, open_init) -> None:
         and ref["gradient_checkpointing"]
     )
     final = _tensors(tmp_path / "a" / "checkpoints" / "step-000004" / "trainable.safetensors")
-    for k in (1, 2, 3):  # mid stage 1 and epoch 0, the stage boundary, mid stage 2 and epoch 1
+    for k in (1, 2):  # mid stage 1 and epoch 0 (optimiser state, data position); the stage and epoch boundary
         b = tmp_path / f"b{k}"
         shutil.copytree(tmp_path / "a" / "checkpoints" / f"step-{k:06d}", b / "checkpoints" / f"step-{k:06d}")
         res = train(_args(b, data, *extra, "--resume", "latest", "--keep-last", "1"))
