@@ -11,6 +11,7 @@ from typing import Any
 __all__ = [
     "ConfigError",
     "DeviceError",
+    "InputError",
     "MissingDependencyError",
     "MissingWeightsError",
     "ShapeError",
@@ -39,6 +40,10 @@ class ShapeError(V2GError, ValueError):
 
 class ConfigError(V2GError, ValueError):
     """A configuration value or argument is out of its documented range."""
+
+
+class InputError(V2GError, ValueError):
+    """Input data (restored frames, depth, weights) has invalid values: non-finite, out of range or degenerate."""
 
 
 class DeviceError(V2GError, RuntimeError):
