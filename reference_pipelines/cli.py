@@ -54,10 +54,16 @@ def _renderer(device: torch.device) -> Any:
 
 
 def _load_scene(data: Path, views: int, downscale: float) -> tuple[Any, Any]:
-    """Read the COLMAP scene, its split, and normalise it by the training cameras (sparse-view honest)."""
+    """Read the COLMAP scene, its split, and normalise it by the training cameras (sparse-view honest).
+
+    ``data`` is a folder or the name of a generated scene (``demo``, ``orbit``, ``forward``; generated on first use).
+    """
     from .data.colmap import read_colmap
     from .data.scene import normalize_scene
     from .data.splits import load_split
+    from .demo_scene.scenes import resolve_data
+
+    data = resolve_data(data)
 
     if not data.is_dir():
         raise ConfigError(f"--data: the scene folder {data} does not exist.", actual=str(data))
@@ -163,7 +169,7 @@ def _train_run(args: argparse.Namespace) -> dict[str, Any]:
 
 # -- train --------------------------------------------------------------------------------------------------------
 def _add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True) -> None:
-    p.add_argument("--data", required=data_required, help="scene folder in the COLMAP layout (images/, sparse/0)")
+    p.add_argument("--data", required=data_required, help="scene folder in the COLMAP layout (images/, sparse/0) or a generated scene: demo, orbit, forward")
     p.add_argument("--views", type=int, default=3, help="training views (split.json train_<views>, else default)")
     p.add_argument("--no-v2g", action="store_true", help="the identical pipeline without the V2G term (ablation)")
     p.add_argument("--restorer", default="classical", help=RESTORER_HELP + " (default: classical)")

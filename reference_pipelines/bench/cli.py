@@ -26,7 +26,9 @@ def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
         "Results from the oracle restorer are ground truth (an upper bound) and labelled as such.",
     )
     p.add_argument(
-        "--data", default=None, help="scene folder in the COLMAP layout (default: the embedded demo scene)"
+        "--data",
+        default=None,
+        help="scene folder in the COLMAP layout, or a generated scene: demo, orbit, forward (default: demo)",
     )
     p.add_argument("--out", default="bi-flowgs-bench", help="report folder (runs under OUT/runs)")
     p.add_argument("--views", type=int, nargs="+", default=[3], help="training-view settings (e.g. 3 6 9)")
@@ -124,12 +126,9 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     cfg = PipelineConfig()
     if args.iterations is not None:
         cfg.set_total_iterations(args.iterations)
-    if args.data is None:
-        from ..demo_scene.generate import ensure_demo_scene
+    from ..demo_scene.scenes import resolve_data
 
-        data = Path(ensure_demo_scene())
-    else:
-        data = Path(args.data)
+    data = resolve_data(args.data)  # a folder, a generated scene's name, or None: the demo scene
     return BenchSettings(
         data=data,
         out=Path(args.out),

@@ -30,6 +30,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -40,7 +41,15 @@ from ..data.splits import default_split
 from ..trajectories import look_at
 from .geometry import demo_geometry, render_views
 
-__all__ = ["DEMO_VERSION", "demo_cameras", "demo_scene_dir", "ensure_demo_scene", "generate_demo_scene"]
+__all__ = [
+    "DEMO_VERSION",
+    "demo_cameras",
+    "demo_scene_dir",
+    "ensure_demo_scene",
+    "ensure_generated",
+    "generate_demo_scene",
+    "write_scene",
+]
 
 DEMO_VERSION = 1
 ORACLE_SPEC = "v2g.reference_pipelines.demo_scene.oracle:demo_oracle"
@@ -124,11 +133,36 @@ def generate_demo_scene(
     Returns:
         ``out_dir``.
     """
-    out = Path(out_dir)
-    (out / "images").mkdir(parents=True, exist_ok=True)
-    (out / "depth_gt").mkdir(exist_ok=True)
     K, w2c = demo_cameras(num_views, width, height)
     rgb, depth = render_views(K, w2c, height, width, supersample=1)
+    return write_scene(Path(out_dir), K, w2c, rgb, depth, version=DEMO_VERSION, oracle=ORACLE_SPEC,
+                       point_stride=point_stride)
+
+
+def write_scene(
+    out: Path,
+    K: np.ndarray,
+    w2c: np.ndarray,
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    *,
+    version: int,
+    oracle: str,
+    point_stride: int = 12,
+    extra: dict | None = None,
+    train_views: Callable[[int, int, list[int]], list[int]] | None = None,
+) -> Path:
+    """Write rendered views in the demo's layout (module docstring): images, exact depth, COLMAP model with
+    SfM-like points, the default split and ``scene.json`` (``extra`` entries appended).
+
+    Args:
+        out: the folder (created).
+        K: (N, 3, 3), w2c: (N, 4, 4) float64 cameras; rgb (N, H, W, 3) in [0, 1]; depth (N, H, W), 0 = empty.
+        train_views: ``fn(num_views, views, test) -> training indices`` (default: the default split's rule).
+    """
+    num_views, height, width = depth.shape
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    (out / "depth_gt").mkdir(exist_ok=True)
     names = [f"view_{i:03d}.png" for i in range(num_views)]
     for i, name in enumerate(names):
         img = np.round(rgb[i] * 255.0).astype(np.uint8)[..., ::-1]
@@ -136,21 +170,24 @@ def generate_demo_scene(
         np.save(out / "depth_gt" / f"view_{i:03d}.npy", depth[i])
     X, C, tracks = _sfm_points(K, w2c, rgb, depth, stride=point_stride)
     write_colmap(out, names, K, w2c, height, width, X, C, tracks)
-    split = {"test": [names[i] for i in default_split(num_views, 3).test]}
+    test = default_split(num_views, 3).test
+    split = {"test": [names[i] for i in test]}
     for views in (3, 6, 9):
-        if views > num_views - len(split["test"]):  # tiny test scenes only
+        if views > num_views - len(test):  # tiny test scenes only
             continue
-        split[f"train_{views}"] = [names[i] for i in default_split(num_views, views).train]
+        train = default_split(num_views, views).train if train_views is None else train_views(num_views, views, test)
+        split[f"train_{views}"] = [names[i] for i in train]
     (out / "split.json").write_text(json.dumps(split, indent=1))
     meta = {
-        "version": DEMO_VERSION,
+        "version": version,
         "num_views": num_views,
         "width": width,
         "height": height,
         "num_points": len(X),
         "world_up": _UP.tolist(),
-        "oracle": ORACLE_SPEC,
+        "oracle": oracle,
         "depth": "depth_gt/<stem>.npy: exact camera z-depth from the analytic ray caster, 0 = empty",
+        **(extra or {}),
     }
     (out / "scene.json").write_text(json.dumps(meta, indent=1))
     return out
@@ -162,24 +199,29 @@ def ensure_demo_scene(cache_dir: str | os.PathLike | None = None, *, force: bool
     Generation writes into a temporary sibling folder and renames it into place, so an interrupted run never
     leaves a half-written scene behind (and two processes generating at once both end with a complete one).
     """
-    target = demo_scene_dir(cache_dir)
+    return ensure_generated(demo_scene_dir(cache_dir), DEMO_VERSION, generate_demo_scene, force=force)
+
+
+def ensure_generated(target: Path, version: int, generate: Callable[[Path], object], *, force: bool = False
+                     ) -> Path:
+    """``target`` when its ``scene.json`` has ``version``, else ``generate(tmp)`` renamed atomically into place."""
     marker = target / "scene.json"
     if marker.is_file() and not force:
         try:
-            if json.loads(marker.read_text()).get("version") == DEMO_VERSION:
+            if json.loads(marker.read_text()).get("version") == version:
                 return target
         except json.JSONDecodeError:
             pass
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
     try:
-        generate_demo_scene(tmp)
+        generate(tmp)
         if target.exists():
             shutil.rmtree(target, ignore_errors=True)
         try:
             os.replace(tmp, target)
         except OSError:  # another process won the race: its scene is identical
-            if not (target / "scene.json").is_file():
+            if not marker.is_file():
                 raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -242,6 +242,10 @@ def render_rays(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cast rays ``o + t d`` (R, 3 each); return ``t`` (R,) (inf = miss), colour (R, 3), hit index (R,).
 
+    A miss is black, or ``geometry.sky(unit directions)`` when the geometry has a ``sky`` (a scene with sky: its
+    colour depends on the direction only, as for a surface at infinity). A primitive with an ``albedo(uv)`` method
+    uses it instead of its texture lookup.
+
     When ``d`` is the camera-frame ray ``K^-1 [u, v, 1]`` rotated to the world, ``t`` is the camera z-depth.
     """
     best_t = np.full(len(o), np.inf)
@@ -268,9 +272,18 @@ def render_rays(
         if not sel.any():
             continue
         n, uv = results[i]
-        albedo = _sample(_cached_texture(prim.texture, prim.tint), uv[sel, 0], 1 - uv[sel, 1])
+        custom = getattr(prim, "albedo", None)  # a primitive may define its own (view-independent) albedo
+        if callable(custom):
+            albedo = custom(uv[sel])
+        else:
+            albedo = _sample(_cached_texture(prim.texture, prim.tint), uv[sel, 0], 1 - uv[sel, 1])
         shade = 0.45 + 0.55 * np.clip(n[sel] @ LIGHT_DIR, 0.0, None)
         rgb[sel] = albedo * shade[:, None]
+    sky = getattr(geometry, "sky", None)  # colour of rays that hit nothing, by direction only (infinitely far)
+    if callable(sky):
+        miss = best_i < 0
+        if miss.any():
+            rgb[miss] = sky(d[miss] / np.linalg.norm(d[miss], axis=1, keepdims=True))
     return best_t, np.clip(rgb, 0.0, 1.0), best_i
 
 
