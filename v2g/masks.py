@@ -18,7 +18,9 @@ __all__ = ["forward_backward_cycle_error", "teacher_reliability"]
 def forward_backward_cycle_error(flow_fw: torch.Tensor, flow_bw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Cycle error of a flow pair and whether each forward warp lands inside the image.
 
-    ``e(p) = | F_fw(p) + F_bw(p + F_fw(p)) |`` with ``F_bw`` sampled bilinearly at the continuous target p'.
+    ``e(p) = | F_fw(p) + F_bw(p + F_fw(p)) |`` with ``F_bw`` sampled bilinearly at the continuous target p', with
+    border padding: a p' inside the image but within half a pixel of its edge reads the edge pixel's backward flow,
+    not a blend with zero (which would reject consistent pixels along the border).
 
     Args:
         flow_fw: (B, 2, H, W) flow from image a to image b.
@@ -31,7 +33,7 @@ def forward_backward_cycle_error(flow_fw: torch.Tensor, flow_bw: torch.Tensor) -
     _, _, height, width = flow_fw.shape
     target = pixel_grid(height, width, device=flow_fw.device, dtype=flow_fw.dtype) + flow_fw
     inside = ((target[:, :1] >= 0) & (target[:, :1] < width) & (target[:, 1:] >= 0) & (target[:, 1:] < height))
-    back = sample_at(flow_bw, target)
+    back = sample_at(flow_bw, target, padding="border")
     cycle = flow_fw + back
     error = torch.hypot(cycle[:, :1], cycle[:, 1:])  # vector_norm over dim 1 is ~50x slower on CPU
     return torch.where(inside, error, torch.zeros_like(error)), inside

@@ -1,30 +1,43 @@
 """``V2GRegularizer``: the one stateful object of the core.
 
-It stores restored clips as compact teacher records, draws one frame pair per step (inside one clip, stride 1 or 2),
-computes the reliability-weighted V2G loss from rendered depths, and applies the warm-up and the cap. It never calls
+It stores restored clips as compact teacher records, draws frame pairs (inside one clip, stride 1 or 2), computes the
+reliability-weighted V2G loss from rendered depths, and applies the warm-up and the cap. It never calls
 ``backward()`` or an optimizer.
+
+Inside a GPU trainer:
+    - *precision*: the geometry and the loss run in float32 with autocast disabled, whatever the host's autocast state
+      and depth dtype; a bf16 / fp16 depth gets its gradient in its own dtype;
+    - *syncs*: the warm-up, the cap and every counter live on the device; a step reads back one small vector (its
+      ``info``), and none with ``sync=False`` until the host reads ``out.info``;
+    - *DDP*: each rank owns a disjoint shard of every clip's pairs (teacher computed once across ranks) and draws with
+      a seed of (seed, rank, draw), so there is no collective anywhere and resume is reproducible per rank;
+    - *memory*: the teacher cache is held to a RAM budget (default 1 GiB) and spills to memory-mapped files.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+import os
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Union
 
 import pluggy
 import torch
 
-from v2g._checks import check_map
-from v2g.cache import TeacherRecord, weight_table
+from v2g._fused import fused_v2g_terms
+from v2g.cache import DEFAULT_CACHE_BUDGET, TeacherCache, TeacherRecord, weight_table
 from v2g.cameras import Cameras
 from v2g.config import V2GConfig
 from v2g.errors import ConfigError, ShapeError
-from v2g._fused import fused_v2g_loss
-from v2g.flow import geometry_induced_flow, homogeneous_grid, pair_rays, pixel_grid
+from v2g.flow import (_pair_projection, compute_dtype, full_precision, geometry_induced_flow, homogeneous_grid,
+                      pixel_grid)
+from v2g.frames import check_restored_frames
 from v2g.hookspecs import hookimpl
 from v2g.masks import teacher_reliability
-from v2g.schedule import cap_scale, warmup_weight
+from v2g.pairs import distributed_rank, drawable_pairs, shard_owner, step_seed
+from v2g.schedule import scheduled_term
 from v2g.teacher import DISTeacher, FlowTeacher
 
 __all__ = ["RenderDepthFn", "V2GOutput", "V2GPair", "V2GRegularizer"]
@@ -33,8 +46,12 @@ RenderDepthFn = Callable[[Cameras, bool], Any]
 """``fn(cameras, requires_grad) -> depth (B,1,H,W)`` or ``(depth, alpha)``: camera z-depth (and alpha) at the clip's
 resolution; with ``requires_grad=False`` it may run under ``torch.no_grad``."""
 
-_STATE_VERSION = 1
+DepthArg = Union[torch.Tensor, Sequence[torch.Tensor]]
+
+_STATE_VERSION = 2
 _TEACHER_CHUNK = 8  # pairs per teacher / reliability call: bounds memory at 480 x 720
+DEFAULT_CHECKPOINT_CACHE = 64 << 20
+"""``state_dict()`` includes the teacher cache by default only up to this size (64 MiB)."""
 
 
 @dataclass
@@ -52,37 +69,58 @@ class V2GPair:
         return abs(self.dst - self.src)
 
 
-@dataclass
 class V2GOutput:
     """Result of one V2G update.
 
     Attributes:
         loss: scalar tensor to add to the host's loss: ``cap_scale * weight * raw_loss`` (a differentiable zero when
             the update was skipped).
-        info: record for logging: ``skipped`` (None or the reason), ``pair`` (clip_id, src, dst), ``raw_loss``,
-            ``weight`` (lambda after warm-up), ``cap_scale``, ``capped``, ``term``, ``base_loss``, ``share`` (term /
-            base loss), ``valid_fraction``, ``valid_updates``, ``nonfinite_depth``, ``cap_bind_rate`` and
-            ``mean_share`` (over all valid updates so far).
+        info: record for logging: ``skipped`` (None or the reason), ``pair`` (clip_id, src, dst; ``pairs`` lists all
+            of a multi-pair step), ``num_pairs``, ``raw_loss``, ``weight`` (lambda after warm-up), ``cap_scale``,
+            ``capped``, ``term``, ``base_loss``, ``share`` (term / base loss), ``valid_fraction``, ``valid_updates``,
+            ``nonfinite_depth``, ``nonfinite_teacher``, ``cap_bind_rate`` and ``mean_share`` (over all valid updates
+            so far). Built on first access when the step ran with ``sync=False``: reading it is the step's one
+            device-to-host sync.
     """
 
-    loss: torch.Tensor
-    info: dict[str, Any] = field(default_factory=dict)
+    def __init__(self, loss: torch.Tensor, info: dict[str, Any] | None = None, *,
+                 pending: Callable[[], dict[str, Any]] | None = None) -> None:
+        self.loss = loss
+        self._info = info if pending is None else None
+        self._pending = pending
+
+    @property
+    def info(self) -> dict[str, Any]:
+        if self._info is None and self._pending is not None:
+            self._info, self._pending = self._pending(), None
+        return self._info if self._info is not None else {}
+
+    def __repr__(self) -> str:
+        return f"V2GOutput(loss={self.loss!r}, info={'<not read yet>' if self._info is None else self._info!r})"
 
 
 @dataclass
 class _Clip:
     cameras: Cameras  # on the CPU, float64
-    given: tuple[torch.device, torch.dtype]  # device and dtype the host gave; drawn pairs come back in them
+    given: Cameras  # as the host gave them (device, dtype): drawn pairs come back in these
     records: dict[tuple[int, int], TeacherRecord]
+    rows: dict[tuple[int, int], int]  # directed pair -> row of projection / offset
+    projection: torch.Tensor  # (P, 3, 3) float64 M = K_dst R K_src^-1 per directed pair
+    offset: torch.Tensor  # (P, 3) float64 b = K_dst t
     nonfinite_teacher: int
     zero_baseline_pairs: int
+    rotation_only_pairs: int
+    on_device: dict[tuple[str, torch.dtype], tuple[torch.Tensor, torch.Tensor]]
 
-
-def _relative_motion(cameras: Cameras, i: int, j: int) -> tuple[float, float]:
-    """(centre distance, rotation angle in rad) between cameras i and j."""
-    rel = cameras.w2c[j] @ cameras.c2w[i]
-    cos = ((torch.trace(rel[:3, :3]) - 1.0) / 2.0).clamp(-1.0, 1.0)
-    return float(torch.linalg.vector_norm(cameras.centers[i] - cameras.centers[j])), float(torch.arccos(cos))
+    def geometry(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        """M and b of every pair on ``device`` in ``dtype``, copied there once (asynchronously from pinned memory)."""
+        key = (str(device), dtype)
+        if key not in self.on_device:
+            m, b = self.projection.to(dtype), self.offset.to(dtype)
+            if device.type == "cuda":
+                m, b = m.pin_memory(), b.pin_memory()
+            self.on_device[key] = (m.to(device, non_blocking=True), b.to(device, non_blocking=True))
+        return self.on_device[key]
 
 
 def _split_render(result: Any, name: str) -> tuple[torch.Tensor | None, torch.Tensor | None]:
@@ -91,6 +129,22 @@ def _split_render(result: Any, name: str) -> tuple[torch.Tensor | None, torch.Te
     if isinstance(result, (tuple, list)) and 1 <= len(result) <= 2:
         return result[0], (result[1] if len(result) == 2 else None)
     raise ShapeError(f"V2GRegularizer.step: {name} must return depth or (depth, alpha), got {type(result).__name__}.")
+
+
+def _resolve_device(name: str, map_location: torch.device | str | None) -> torch.device:
+    """The device a checkpoint's clip is used on: ``map_location``, else the saved one if this machine has it."""
+    if map_location is not None:
+        return torch.device(map_location)
+    device = torch.device(name)
+    if device.type == "cuda" and (not torch.cuda.is_available() or (device.index or 0) >= torch.cuda.device_count()):
+        return torch.device("cpu")
+    if device.type == "mps" and not (hasattr(torch.backends, "mps") and torch.backends.mps.is_available()):
+        return torch.device("cpu")
+    return device
+
+
+def _tally_dtype(device: torch.device) -> torch.dtype:
+    return torch.float32 if device.type == "mps" else torch.float64  # MPS has no float64
 
 
 class V2GRegularizer:
@@ -102,6 +156,17 @@ class V2GRegularizer:
         plugin_manager: optional pluggy manager whose first-result hooks may replace the teacher, the pair
             selection or the depth source, and whose ``v2g_after_step`` receives every info record. The regularizer
             is itself a plugin: ``pm.register(reg)`` makes it answer the host's lifecycle hooks.
+        cache_budget_bytes: RAM budget of the teacher cache (default 1 GiB; a 49-frame 480 x 720 clip needs 328 MB).
+            Clips past it are memory-mapped from ``spill_dir``. ``None``: no budget.
+        spill_dir: folder for the memory-mapped teacher files (default: a private temporary folder, created on the
+            first spill with one warning).
+        rank, world_size: this process's place in a data-parallel group (default: from ``torch.distributed`` when it
+            is initialised, else 0 and 1).
+        shard_pairs: under ``world_size > 1``, each rank owns a disjoint shard of every clip's pairs: it computes only
+            their teacher flows and draws only among them (default True; pass False when each rank adds its own,
+            different clips).
+        checkpoint_cache_bytes: :meth:`state_dict` includes the teacher cache by default only while it is at most
+            this large (default 64 MiB); larger caches are re-added by the host on resume.
 
     Example:
         >>> reg = V2GRegularizer()
@@ -111,142 +176,247 @@ class V2GRegularizer:
     """
 
     def __init__(self, config: V2GConfig | None = None, *, teacher: FlowTeacher | None = None,
-                 plugin_manager: pluggy.PluginManager | None = None) -> None:
+                 plugin_manager: pluggy.PluginManager | None = None,
+                 cache_budget_bytes: int | None = DEFAULT_CACHE_BUDGET,
+                 spill_dir: str | os.PathLike[str] | None = None, rank: int | None = None,
+                 world_size: int | None = None, shard_pairs: bool = True,
+                 checkpoint_cache_bytes: int = DEFAULT_CHECKPOINT_CACHE) -> None:
         if config is not None and not isinstance(config, V2GConfig):
             raise ConfigError(f"V2GRegularizer: expected config to be a V2GConfig, got {type(config).__name__}.")
         self.config = config or V2GConfig()
         self.teacher: FlowTeacher = teacher if teacher is not None else DISTeacher()
         self.plugin_manager = plugin_manager
+        found_rank, found_world = distributed_rank()
+        self.rank = found_rank if rank is None else int(rank)
+        self.world_size = found_world if world_size is None else int(world_size)
+        if not 0 <= self.rank < self.world_size:
+            raise ConfigError(f"V2GRegularizer: expected 0 <= rank < world_size, got rank={self.rank}, "
+                              f"world_size={self.world_size}.", expected="0 <= rank < world_size",
+                              actual=(self.rank, self.world_size))
+        self.shard_pairs = bool(shard_pairs) and self.world_size > 1
+        self.checkpoint_cache_bytes = int(checkpoint_cache_bytes)
+        self._cache = TeacherCache(cache_budget_bytes, spill_dir)
         self._clips: dict[str, _Clip] = {}
         self._candidates: list[tuple[str, int, int]] = []
+        self._by_source: dict[tuple[str, int], list[int]] | None = None
+        self._pending: dict[str, list[tuple[int, int]]] = {}
         self._generator = torch.Generator().manual_seed(self.config.seed)
+        self._draws = 0
         self.steps = 0
-        self.valid_updates = 0
-        self._cap_binds = 0
-        self._share_sum = 0.0
+        self._tally = torch.zeros(3, dtype=torch.float64)  # valid updates, cap binds, sum of shares
         self._grid_cache: dict[tuple[Any, ...], tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+        self._warned: set[str] = set()
+
+    # -- counters ------------------------------------------------------------------------------------------------
+    @property
+    def valid_updates(self) -> int:
+        """Valid updates so far (reads the device counter: a sync on an accelerator)."""
+        return int(self._tally[0].item())
+
+    def _warn_once(self, key: str, message: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            warnings.warn(message, RuntimeWarning, stacklevel=4)
 
     # -- clips ---------------------------------------------------------------------------------------------------
     def clear(self) -> None:
         """Drops every stored clip (the host replaced its pseudo-views). Counters and the RNG continue."""
         self._clips.clear()
+        self._cache.clear()
         self._candidates.clear()
+        self._pending.clear()
+        self._by_source = None
 
     @property
     def clip_ids(self) -> list[str]:
         return list(self._clips)
 
     @property
+    def pending_clips(self) -> list[str]:
+        """Clips a loaded checkpoint listed without their teacher cache: re-add them with :meth:`add_clip`."""
+        return list(self._pending)
+
+    @property
     def num_pairs(self) -> int:
-        """Number of drawable directed pairs."""
+        """Number of drawable directed pairs (on this rank)."""
         return len(self._candidates)
 
     def cache_nbytes(self) -> int:
-        """Bytes held by the teacher cache (CPU)."""
-        return sum(r.nbytes for c in self._clips.values() for r in c.records.values())
+        """Bytes held by the teacher cache (RAM and memory-mapped files)."""
+        return self._cache.ram_nbytes() + self._cache.spilled_nbytes()
 
-    def _teacher(self, frames: torch.Tensor, index_a: list[int], index_b: list[int]) -> torch.Tensor:
+    def cache_memory(self) -> dict[str, Any]:
+        """``ram_bytes``, ``spilled_bytes`` and ``budget_bytes`` of the teacher cache."""
+        return {"ram_bytes": self._cache.ram_nbytes(), "spilled_bytes": self._cache.spilled_nbytes(),
+                "budget_bytes": self._cache.budget_bytes}
+
+    def _teacher(self, frames: torch.Tensor, index_a: list[int], index_b: list[int], clip_id: str,
+                 cameras: Cameras) -> torch.Tensor:
         """Flows frames[index_a[k]] -> frames[index_b[k]]: a plugin's, else the teacher's (``pairwise`` if it has
         one, so that per-frame preprocessing is shared by the pairs)."""
-        ia = torch.tensor(index_a, device=frames.device)
-        ib = torch.tensor(index_b, device=frames.device)
+        flow = None
         if self.plugin_manager is not None:
-            flow = self.plugin_manager.hook.v2g_teacher_flow(images_a=frames[ia], images_b=frames[ib])
-            if flow is not None:
-                return flow
-        pairwise = getattr(self.teacher, "pairwise", None)
-        if callable(pairwise):
-            return pairwise(frames, index_a, index_b)
-        return self.teacher(frames[ia], frames[ib])
+            ia = torch.tensor(index_a, device=frames.device)
+            ib = torch.tensor(index_b, device=frames.device)
+            flow = self.plugin_manager.hook.v2g_teacher_flow(
+                images_a=frames[ia], images_b=frames[ib], clip_id=clip_id, index_a=list(index_a),
+                index_b=list(index_b), cameras_a=cameras[list(index_a)], cameras_b=cameras[list(index_b)])
+        if flow is None:
+            pairwise = getattr(self.teacher, "pairwise", None)
+            if callable(pairwise):
+                flow = pairwise(frames, index_a, index_b)
+            else:
+                ia = torch.tensor(index_a, device=frames.device)
+                ib = torch.tensor(index_b, device=frames.device)
+                flow = self.teacher(frames[ia], frames[ib])
+        expected = (len(index_a), 2, frames.shape[-2], frames.shape[-1])
+        if not isinstance(flow, torch.Tensor) or tuple(flow.shape) != expected:
+            got = tuple(flow.shape) if isinstance(flow, torch.Tensor) else type(flow).__name__
+            raise ShapeError(f"V2GRegularizer.add_clip: the teacher returned {got} for {len(index_a)} pairs, expected "
+                             f"flow of shape {expected} in pixels.", expected=expected, actual=got)
+        return flow
 
     def add_clip(self, frames: torch.Tensor, cameras: Cameras, clip_id: str | None = None) -> str:
-        """Stores one restored clip: computes its teacher flows (all pairs, both directions) and caches them on CPU.
+        """Stores one restored clip: computes its teacher flows (all pairs this rank owns, both directions) and caches
+        them on the CPU (in RAM within the budget, else memory-mapped).
 
         Args:
-            frames: (T, 3, H, W) restored frames in [0, 1], in trajectory order (any device; they are not kept).
+            frames: (T, 3, H, W) restored frames, float in [0, 1], T >= 2, in trajectory order (any device; they are
+                not kept). Checked by :func:`v2g.frames.check_restored_frames`.
             cameras: T cameras at H x W.
-            clip_id: identifier; default ``"clip<k>"``. Adding an existing id replaces that clip.
+            clip_id: identifier; default ``"clip<k>"``. Adding an existing id replaces that clip; re-adding a clip a
+                checkpoint listed (:attr:`pending_clips`) restores it in place.
 
         Returns:
             The clip id.
+
+        Raises:
+            ShapeError, InputError: frames that are not a float (T >= 2, 3, H, W) clip in [0, 1] matching the cameras,
+                or that are non-finite or constant (the message names the frame and the fix).
         """
         fn = "V2GRegularizer.add_clip"
-        frames = check_map(fn, "frames", frames, 3)
         if not isinstance(cameras, Cameras):
             raise ConfigError(f"{fn}: expected cameras to be v2g.Cameras, got {type(cameras).__name__}.")
+        frames = check_restored_frames(frames, source=fn, cameras=cameras, min_frames=2)
         count, _, height, width = frames.shape
-        if len(cameras) != count:
-            raise ShapeError(f"{fn}: {count} frames but {len(cameras)} cameras.", expected=count,
-                             actual=len(cameras))
-        if (cameras.height, cameras.width) != (height, width):
-            raise ShapeError(f"{fn}: frames are {height}x{width} but cameras are for {cameras.height}x"
-                             f"{cameras.width}; use cameras.resize({height}, {width}).",
-                             expected=(height, width), actual=(cameras.height, cameras.width))
         clip_id = clip_id if clip_id is not None else f"clip{len(self._clips)}"
-        if clip_id in self._clips:
-            self._candidates = [c for c in self._candidates if c[0] != clip_id]
         cams = cameras.to(device="cpu", dtype=torch.float64)
         cfg = self.config
-        scale = cfg.flow_scale(width)
-        pairs: list[tuple[int, int]] = []
-        zero_baseline = 0
-        for stride in cfg.strides:
-            for i in range(count - stride):
-                dist, angle = _relative_motion(cams, i, i + stride)
-                if dist < cfg.min_baseline and angle < 1e-6:
-                    zero_baseline += 1
-                    continue
-                pairs.append((i, i + stride))
-        records: dict[tuple[int, int], TeacherRecord] = {}
+        pairs, zero_baseline, rotation_only = drawable_pairs(cams, cfg.strides, cfg.min_baseline)
+        if self.shard_pairs:
+            pairs = [p for k, p in enumerate(pairs) if shard_owner(clip_id, k, self.world_size) == self.rank]
+        directed = len(pairs) * (2 if cfg.bidirectional else 1)
+        pin = torch.cuda.is_available() and "cuda" in (cameras.device.type, frames.device.type)
+        store = self._cache.open_clip(clip_id, directed, height, width, pin=pin)
         nonfinite = 0
         frames = frames.detach().float()
+        scale = cfg.flow_scale(width)
+        rel_kwargs = dict(max_flow=cfg.max_flow_px / scale, cycle_ratio=cfg.cycle_ratio,
+                          min_confidence=cfg.min_confidence, cycle_sigma_ratio=cfg.cycle_sigma_ratio,
+                          magnitude_sigma=cfg.magnitude_sigma_px / scale)
         for start in range(0, len(pairs), _TEACHER_CHUNK):
             chunk = pairs[start:start + _TEACHER_CHUNK]
             firsts, seconds = [p[0] for p in chunk], [p[1] for p in chunk]
-            flows = self._teacher(frames, firsts + seconds, seconds + firsts).detach().float().cpu()
+            flows = self._teacher(frames, firsts + seconds, seconds + firsts, clip_id, cameras).detach().float().cpu()
             nonfinite += int((~torch.isfinite(flows)).sum())
             fw, bw = flows[: len(chunk)], flows[len(chunk):]
-            rel_kwargs = dict(max_flow=cfg.max_flow_px / scale, cycle_ratio=cfg.cycle_ratio,
-                              min_confidence=cfg.min_confidence, cycle_sigma_ratio=cfg.cycle_sigma_ratio,
-                              magnitude_sigma=cfg.magnitude_sigma_px / scale)
             valid_f, conf_f = teacher_reliability(fw, bw, **rel_kwargs)
             valid_b, conf_b = (teacher_reliability(bw, fw, **rel_kwargs) if cfg.bidirectional else (None, None))
             for k, (i, j) in enumerate(chunk):
-                records[(i, j)] = TeacherRecord.pack(fw[k], valid_f[k], conf_f[k])
+                store.put((i, j), TeacherRecord.pack(fw[k], valid_f[k], conf_f[k]))
                 if cfg.bidirectional:
-                    records[(j, i)] = TeacherRecord.pack(bw[k], valid_b[k], conf_b[k])
-        self._clips[clip_id] = _Clip(cams, (cameras.device, cameras.dtype), records, nonfinite, zero_baseline)
-        self._candidates.extend((clip_id, i, j) for (i, j) in records)
+                    store.put((j, i), TeacherRecord.pack(bw[k], valid_b[k], conf_b[k]))
+        keys = list(store.records)
+        rows = {key: r for r, key in enumerate(keys)}
+        if keys:
+            projection, offset = _pair_projection(cams[[i for i, _ in keys]], cams[[j for _, j in keys]])
+        else:
+            projection, offset = torch.zeros(0, 3, 3, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64)
+        given = cams.to(device=cameras.device, dtype=cameras.dtype)
+        self._clips[clip_id] = _Clip(cams, given, store.records, rows, projection, offset, nonfinite, zero_baseline,
+                                     rotation_only, {})
+        restoring = self._pending.pop(clip_id, None)
+        if restoring is None or restoring != keys:
+            if restoring is not None:
+                self._warn_once(f"changed:{clip_id}", f"{fn}: clip {clip_id!r} was re-added with other pairs than "
+                                "the checkpoint listed; its draws after resume differ from the uninterrupted run.")
+            self._candidates = [c for c in self._candidates if c[0] != clip_id]
+            self._candidates.extend((clip_id, i, j) for (i, j) in keys)
+        self._by_source = None
         return clip_id
 
     def clip_stats(self, clip_id: str) -> dict[str, Any]:
-        """Per-clip facts: number of directed pairs, mean teacher coverage, non-finite teacher values, skipped pairs."""
+        """Per-clip facts: directed pairs (on this rank), mean teacher coverage, non-finite teacher values, pairs left
+        out for zero baseline or pure rotation, and whether the clip is memory-mapped."""
         clip = self._clips[clip_id]
         coverage = [float((r.code > 0).float().mean()) for r in clip.records.values()]
         return {"pairs": len(clip.records), "teacher_coverage": sum(coverage) / max(len(coverage), 1),
-                "nonfinite_teacher": clip.nonfinite_teacher, "zero_baseline_pairs": clip.zero_baseline_pairs}
+                "nonfinite_teacher": clip.nonfinite_teacher, "zero_baseline_pairs": clip.zero_baseline_pairs,
+                "rotation_only_pairs": clip.rotation_only_pairs, "spilled": self._cache.is_spilled(clip_id)}
 
     # -- pairs ---------------------------------------------------------------------------------------------------
-    def sample_pair(self) -> V2GPair | None:
-        """Draws this step's directed pair (uniform over all stored pairs, or by the ``v2g_select_pair`` hook).
+    def _draw_generator(self) -> torch.Generator:
+        """The sampler: one stateful generator in one process; under DDP one seeded per (seed, rank, draw), so that
+        any rank's checkpoint resumes every rank exactly."""
+        if self.world_size > 1:
+            self._generator.manual_seed(step_seed(self.config.seed, self.rank, self._draws))
+        self._draws += 1
+        return self._generator
 
-        Returns None when no clip is stored. Each call advances the sampler, so call it once per step.
+    def _steered(self, source: tuple[str, int], generator: torch.Generator) -> tuple[str, int, int] | None:
+        if self._by_source is None:
+            self._by_source = {}
+            for k, (cid, i, _) in enumerate(self._candidates):
+                self._by_source.setdefault((cid, i), []).append(k)
+        matches = self._by_source.get((str(source[0]), int(source[1])))
+        if not matches:
+            return None  # e.g. only zero-baseline partners or another rank's shard: the uniform draw decides
+        return self._candidates[matches[int(torch.randint(len(matches), (1,), generator=generator))]]
+
+    def sample_pairs(self, count: int = 1, *, source: tuple[str, int] | None = None) -> list[V2GPair]:
+        """Draws ``count`` directed pairs (uniform over the stored pairs, or by the ``v2g_select_pair`` hook).
+
+        Args:
+            count: pairs to draw (with replacement).
+            source: ``(clip_id, t)``: the first pair starts at frame t of that clip (uniform among such pairs), e.g.
+                the pseudo-view the host renders this step anyway; when there is none, the usual draw decides.
+                This explicit argument takes precedence over a ``v2g_select_pair`` plugin.
+
+        Returns:
+            The pairs; empty when no clip is stored. Each call advances the sampler.
         """
+        if self._pending:
+            raise ConfigError(f"V2GRegularizer: the loaded checkpoint listed clips {sorted(self._pending)} without "
+                              "their teacher cache; re-add them with reg.add_clip(frames, cameras, clip_id=...) after "
+                              "load_state_dict (see reg.pending_clips), or call reg.clear() to drop them.")
+        if count < 1:
+            raise ConfigError(f"V2GRegularizer.sample_pairs: expected count >= 1, got {count}.")
         if not self._candidates:
-            return None
-        choice = None
-        if self.plugin_manager is not None:
-            choice = self.plugin_manager.hook.v2g_select_pair(candidates=list(self._candidates),
-                                                              generator=self._generator, step=self.steps)
-        if choice is None:
-            k = int(torch.randint(len(self._candidates), (1,), generator=self._generator))
-            choice = self._candidates[k]
-        clip_id, i, j = choice
-        if clip_id not in self._clips or (i, j) not in self._clips[clip_id].records:
-            raise ConfigError(f"V2GRegularizer.sample_pair: the selected pair {choice!r} is not a stored pair.")
-        clip = self._clips[clip_id]
-        device, dtype = clip.given
-        return V2GPair(clip_id, i, j, clip.cameras[i].to(device, dtype), clip.cameras[j].to(device, dtype))
+            return []
+        generator = self._draw_generator()
+        pairs = []
+        for k in range(count):
+            choice = self._steered(source, generator) if (k == 0 and source is not None) else None
+            if choice is None and self.plugin_manager is not None:
+                choice = self.plugin_manager.hook.v2g_select_pair(candidates=list(self._candidates),
+                                                                  generator=generator, step=self.steps)
+            if choice is None:
+                choice = self._candidates[int(torch.randint(len(self._candidates), (1,), generator=generator))]
+            clip_id, i, j = choice
+            if clip_id not in self._clips or (i, j) not in self._clips[clip_id].records:
+                raise ConfigError(f"V2GRegularizer.sample_pair: the selected pair {choice!r} is not a stored pair.")
+            given = self._clips[clip_id].given
+            pairs.append(V2GPair(clip_id, i, j, given[i], given[j]))
+        return pairs
+
+    def sample_pair(self, source: tuple[str, int] | None = None) -> V2GPair | None:
+        """Draws this step's directed pair (see :meth:`sample_pairs`); None when no clip is stored.
+
+        ``source=(clip_id, t)`` asks for a pair starting at frame t of that clip (the explicit replacement of a
+        ``v2g_select_pair`` plugin with a flag). Each call advances the sampler, so call it once per step.
+        """
+        pairs = self.sample_pairs(1, source=source)
+        return pairs[0] if pairs else None
 
     # -- losses --------------------------------------------------------------------------------------------------
     def _grids(self, height: int, width: int, device: torch.device, dtype: torch.dtype
@@ -259,114 +429,271 @@ class V2GRegularizer:
                                      weight_table(self.config.gamma, device=device, dtype=dtype))
         return self._grid_cache[key]
 
-    def _finish(self, loss: torch.Tensor, info: dict[str, Any]) -> V2GOutput:
+    def _finish(self, out: V2GOutput, sync: bool) -> V2GOutput:
         self.steps += 1
-        info["valid_updates"] = self.valid_updates
-        info["cap_bind_rate"] = self._cap_binds / self.valid_updates if self.valid_updates else 0.0
-        info["mean_share"] = self._share_sum / self.valid_updates if self.valid_updates else 0.0
-        if self.plugin_manager is not None:
-            self.plugin_manager.hook.v2g_after_step(info=info)
-        return V2GOutput(loss, info)
+        hook = self.plugin_manager.hook.v2g_after_step if self.plugin_manager is not None else None
+        if sync or (hook is not None and hook.get_hookimpls()):
+            info = out.info  # the step's one device-to-host read
+            if hook is not None:
+                hook(info=info)
+        return out
 
-    def _skip(self, reason: str, like: torch.Tensor | None = None, **extra: Any) -> V2GOutput:
-        zero = (like * 0.0).sum() if like is not None else torch.zeros(())
-        info = {"skipped": reason, "raw_loss": 0.0, "weight": 0.0, "cap_scale": 1.0, "capped": False, "term": 0.0,
-                "share": 0.0, "valid_fraction": 0.0, **extra}
-        return self._finish(zero, info)
+    def _skip(self, reason: str, *, sync: bool = True, **extra: Any) -> V2GOutput:
+        tally = self._tally
 
-    def loss_from_depths(self, pair: V2GPair, depth_src: torch.Tensor, depth_dst: torch.Tensor | None = None, *,
-                         alpha_src: torch.Tensor | None = None, base_loss: torch.Tensor | float | None = None
-                         ) -> V2GOutput:
-        """The V2G update for a drawn pair from depths the host already rendered (the lower layer of :meth:`step`).
+        def build() -> dict[str, Any]:
+            valid_updates, binds, shares = tally.tolist()
+            return {"skipped": reason, "raw_loss": 0.0, "weight": 0.0, "cap_scale": 1.0, "capped": False,
+                    "term": 0.0, "share": 0.0, "valid_fraction": 0.0, "num_pairs": 0,
+                    "valid_updates": int(valid_updates), "cap_bind_rate": binds / valid_updates if valid_updates
+                    else 0.0, "mean_share": shares / valid_updates if valid_updates else 0.0, **extra}
+
+        return self._finish(V2GOutput(torch.zeros((), device=tally.device), pending=build), sync)
+
+    def loss_from_depths(self, pair: V2GPair | Sequence[V2GPair], depth_src: DepthArg,
+                         depth_dst: DepthArg | None = None, *, alpha_src: DepthArg | None = None,
+                         base_loss: torch.Tensor | float | None = None, sync: bool = True) -> V2GOutput:
+        """The V2G update for drawn pairs from depths the host already rendered (the lower layer of :meth:`step`).
+
+        Several pairs make one update: their losses are pooled (``sum W rho / sum W`` over all pairs, as
+        :func:`v2g.v2g_loss` pools a batch), with one cap and one warm-up tick.
 
         Args:
-            pair: from :meth:`sample_pair`.
-            depth_src: (1, 1, H, W) differentiable camera z-depth of ``pair.cameras_src`` at the clip's resolution.
-            depth_dst: (1, 1, H, W) z-depth of ``pair.cameras_dst`` (detached; masks occlusions), optional.
-            alpha_src: (1, 1, H, W) rendered alpha of the source view; pixels below ``config.min_alpha`` are masked.
-            base_loss: the host's base reconstruction loss this step, for the cap (None: no cap).
+            pair: from :meth:`sample_pair`, or a list from :meth:`sample_pairs`.
+            depth_src: (K, 1, H, W) differentiable camera z-depth of the pairs' source cameras at the clip's
+                resolution, or a list of K (1, 1, H_k, W_k) (pairs of clips of different sizes). Any float dtype
+                (bf16 / fp16 too); the loss is computed in float32.
+            depth_dst: the same for the target cameras (detached; masks occlusions), optional.
+            alpha_src: the same shape as ``depth_src``: rendered alpha of the source views; pixels below
+                ``config.min_alpha`` are masked.
+            base_loss: the host's base reconstruction loss this step, for the cap (None: no cap). A non-finite or
+                non-positive base loss skips the update (it admits no V2G term).
+            sync: build ``info`` now (one device-to-host read); False defers it to the first access of
+                ``out.info``, so that a step reads nothing back.
 
         Returns:
             :class:`V2GOutput`; NaN/inf depths are masked out and counted in ``info["nonfinite_depth"]``.
         """
         fn = "V2GRegularizer.loss_from_depths"
-        cfg = self.config
-        depth_src = check_map(fn, "depth_src", depth_src, 1)
-        device = depth_src.device
-        record = self._clips[pair.clip_id].records[(pair.src, pair.dst)]
-        height, width = record.flow.shape[-2:]
-        if tuple(depth_src.shape) != (1, 1, height, width):
-            raise ShapeError(f"{fn}: expected depth_src of shape (1, 1, {height}, {width}) (the clip's frames), got "
-                             f"{tuple(depth_src.shape)}; render at pair.cameras_src's resolution.",
-                             expected=(1, 1, height, width), actual=tuple(depth_src.shape))
+        pairs = [pair] if isinstance(pair, V2GPair) else list(pair)
+        if not pairs:
+            raise ConfigError(f"{fn}: expected at least one pair.")
+        srcs = self._per_pair(fn, "depth_src", depth_src, pairs)
+        dsts = self._per_pair(fn, "depth_dst", depth_dst, pairs) if depth_dst is not None else [None] * len(pairs)
+        alphas = self._per_pair(fn, "alpha_src", alpha_src, pairs) if alpha_src is not None else [None] * len(pairs)
+        device = srcs[0].device
+        work = compute_dtype(srcs[0].dtype)
+        counted = torch.is_grad_enabled() and all(d.requires_grad for d in srcs)
+        if not counted:
+            self._warn_once("no-grad", f"{fn}: depth_src does not require grad, so the V2G term cannot change the "
+                            "model; such updates are reported but not counted (the warm-up does not advance). "
+                            "Render the source view with gradients (render_depth(cameras, True)).")
         base = None
         if base_loss is not None:
-            base = float(base_loss.detach()) if isinstance(base_loss, torch.Tensor) else float(base_loss)
-        pair_info: dict[str, Any] = {"pair": (pair.clip_id, pair.src, pair.dst), "base_loss": base,
-                                     "nonfinite_teacher": self._clips[pair.clip_id].nonfinite_teacher}
-        if depth_dst is not None:
-            depth_dst = check_map(fn, "depth_dst", depth_dst, 1)
-            if tuple(depth_dst.shape) != (1, 1, height, width):
-                raise ShapeError(f"{fn}: expected depth_dst of shape (1, 1, {height}, {width}), got "
-                                 f"{tuple(depth_dst.shape)}.", expected=(1, 1, height, width),
-                                 actual=tuple(depth_dst.shape))
-            depth_dst = depth_dst.detach().to(depth_src.dtype)
-        cam_src = pair.cameras_src.to(device=device, dtype=depth_src.dtype)
-        cam_dst = pair.cameras_dst.to(device=device, dtype=depth_src.dtype)
-        grid, homog, lut = self._grids(height, width, device, depth_src.dtype)
-        teacher_weight, target = record.weights_and_target(grid, lut)
-        if alpha_src is not None:
-            alpha_src = check_map(fn, "alpha_src", alpha_src, 1)
-            teacher_weight = torch.where(alpha_src.detach() >= cfg.min_alpha, teacher_weight, 0.0)
-        rays, offset = pair_rays(cam_src, cam_dst, homog=homog)
-        raw, count, nonfinite = fused_v2g_loss(depth_src, rays, offset, target, teacher_weight, (height, width), depth_dst,
-                                    scale=cfg.flow_scale(width), beta=cfg.beta, eps=cfg.eps,
-                                    occlusion_rtol=cfg.occlusion_rtol)
-        pair_info["nonfinite_depth"] = int(nonfinite)
-        valid_fraction = float(count) / (height * width)
-        if valid_fraction == 0.0:
-            _, valid_g = geometry_induced_flow(depth_src.detach(), cam_src, cam_dst)
-            behind = "" if bool(valid_g.any()) else (
-                " (no geometrically valid pixel: check that poses are world-to-camera in OpenCV axes, not "
-                "camera-to-world or OpenGL axes (use Cameras.from_c2w / from_opengl_c2w), and that depth is camera "
-                "z-depth, not inverse depth or ray length)")
-            return self._skip("no valid pixel" + behind, raw, **pair_info)
-        raw_value = float(raw.detach())
-        if not math.isfinite(raw_value):
-            return self._skip("non-finite loss", None, **pair_info)
-        self.valid_updates += 1
-        lam = warmup_weight(self.valid_updates, lambda_v2g=cfg.lambda_v2g, warmup_updates=cfg.warmup_updates)
-        term_value = lam * raw_value
-        factor = cap_scale(term_value, base, cap_ratio=cfg.cap_ratio)
-        capped = factor < 1.0
-        self._cap_binds += int(capped)
-        share = term_value * factor / base if base else 0.0
-        self._share_sum += share
-        info = {"skipped": None, "raw_loss": raw_value, "weight": lam, "cap_scale": factor, "capped": capped,
-                "term": term_value * factor, "share": share, "valid_fraction": valid_fraction, **pair_info}
-        return self._finish(raw * (lam * factor), info)
+            base = (base_loss.detach().to(device=device, dtype=_tally_dtype(device)).reshape(())
+                    if isinstance(base_loss, torch.Tensor)
+                    else torch.full((), float(base_loss), device=device, dtype=_tally_dtype(device)))
+        if self._tally.device != device:
+            self._tally = self._tally.to(device=device, dtype=_tally_dtype(device))
+        with full_precision(device):
+            numerator, total, count, nonfinite = self._pooled_terms(pairs, srcs, dsts, alphas, work)
+            raw = numerator / total.clamp_min(self.config.eps)
+            valid = (count > 0) & torch.isfinite(raw)
+            if not counted:
+                valid = torch.zeros_like(valid)
+            if base is not None:
+                valid = valid & torch.isfinite(base) & (base > 0)
+            cfg = self.config
+            loss, weight, factor, self._tally = scheduled_term(
+                raw, valid, self._tally, base, lambda_v2g=cfg.lambda_v2g, warmup_updates=cfg.warmup_updates,
+                cap_ratio=cfg.cap_ratio)
+            dt = self._tally.dtype
+            stats = torch.cat([torch.stack([raw.detach().to(dt), count.to(dt), nonfinite.to(dt), weight, factor,
+                                            valid.to(dt), base if base is not None else torch.zeros_like(weight)]),
+                               self._tally])
+        pixels = sum(d.shape[0] * d.shape[-2] * d.shape[-1] for d in srcs)
+        source_views = [d.detach() for d in srcs]
 
-    def step(self, render_depth: RenderDepthFn | None = None, base_loss: torch.Tensor | float | None = None
-             ) -> V2GOutput:
-        """One V2G update: draw a pair, render its depths, return the weighted loss (never calls backward()).
+        def build() -> dict[str, Any]:
+            return self._info(pairs, stats, pixels, counted, base is not None, source_views)
+
+        return self._finish(V2GOutput(loss, None, pending=build), sync)
+
+    def _per_pair(self, fn: str, name: str, value: DepthArg, pairs: list[V2GPair]) -> list[torch.Tensor]:
+        """Splits a (K, 1, H, W) tensor or a list of K maps into K (1, 1, H_k, W_k) maps and checks each."""
+        if isinstance(value, torch.Tensor):
+            if value.ndim != 4 or value.shape[0] != len(pairs) or value.shape[1] != 1:
+                height, width = pairs[0].cameras_src.height, pairs[0].cameras_src.width
+                raise ShapeError(f"{fn}: expected {name} of shape ({len(pairs)}, 1, {height}, {width}) (one map per "
+                                 f"pair at the clip's resolution), got {tuple(value.shape)}.",
+                                 expected=(len(pairs), 1, height, width), actual=tuple(value.shape))
+            maps = list(value.split(1))
+        else:
+            maps = list(value)
+            if len(maps) != len(pairs):
+                raise ShapeError(f"{fn}: expected {len(pairs)} {name} maps (one per pair), got {len(maps)}.",
+                                 expected=len(pairs), actual=len(maps))
+        for k, (m, p) in enumerate(zip(maps, pairs)):
+            height, width = self._clips[p.clip_id].given.height, self._clips[p.clip_id].given.width
+            if not isinstance(m, torch.Tensor) or tuple(m.shape) != (1, 1, height, width):
+                got = tuple(m.shape) if isinstance(m, torch.Tensor) else type(m).__name__
+                raise ShapeError(f"{fn}: expected {name} of shape (1, 1, {height}, {width}) (the clip's frames) for "
+                                 f"pair {k}, got {got}; render at pair.cameras_src's resolution, one channel.",
+                                 expected=(1, 1, height, width), actual=got)
+            if not m.is_floating_point():
+                raise ShapeError(f"{fn}: expected a floating {name}, got {m.dtype}.", expected="floating",
+                                 actual=str(m.dtype))
+            if m.device != maps[0].device:
+                raise ShapeError(f"{fn}: {name} maps are on {maps[0].device} and {m.device}; use one device.")
+        return maps
+
+    def _pooled_terms(self, pairs: list[V2GPair], srcs: list[torch.Tensor], dsts: list[torch.Tensor | None],
+                      alphas: list[torch.Tensor | None], work: torch.dtype
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Sums of ``W rho``, ``W``, weighted pixels and non-finite depths over all pairs: one fused call per size."""
+        cfg = self.config
+        device = srcs[0].device
+        groups: dict[tuple[int, int], list[int]] = {}
+        for k, p in enumerate(pairs):
+            groups.setdefault((self._clips[p.clip_id].given.height, self._clips[p.clip_id].given.width), []).append(k)
+        sums = None
+        for (height, width), members in groups.items():
+            grid, homog, lut = self._grids(height, width, device, work)
+            weights, targets, ms, bs = [], [], [], []
+            for k in members:
+                p = pairs[k]
+                clip = self._clips[p.clip_id]
+                weight, target = clip.records[(p.src, p.dst)].weights_and_target(grid, lut)
+                if alphas[k] is not None:
+                    weight = torch.where(alphas[k].detach() >= cfg.min_alpha, weight, 0.0)
+                m_all, b_all = clip.geometry(device, work)
+                row = clip.rows[(p.src, p.dst)]
+                weights.append(weight)
+                targets.append(target)
+                ms.append(m_all[row])
+                bs.append(b_all[row])
+            cat = (lambda xs: xs[0]) if len(members) == 1 else torch.cat  # noqa: E731
+            stack = (lambda xs: xs[0].unsqueeze(0)) if len(members) == 1 else torch.stack  # noqa: E731
+            depth = cat([srcs[k] for k in members]).to(work)
+            rays = (stack(ms) @ homog).view(len(members), 3, height, width)
+            offset = stack(bs).view(len(members), 3, 1, 1)
+            if all(dsts[k] is None for k in members):
+                target_depth = None
+            else:
+                target_depth = cat([dsts[k].detach().to(work) if dsts[k] is not None
+                                    else torch.zeros_like(srcs[k], dtype=work) for k in members])
+            terms = fused_v2g_terms(depth, rays, offset, cat(targets), cat(weights), (height, width), target_depth,
+                                    scale=cfg.flow_scale(width), beta=cfg.beta, occlusion_rtol=cfg.occlusion_rtol)
+            sums = terms if sums is None else tuple(a + b for a, b in zip(sums, terms))
+        assert sums is not None  # at least one pair
+        return sums  # type: ignore[return-value]
+
+    def _info(self, pairs: list[V2GPair], stats: torch.Tensor, pixels: int, counted: bool, has_base: bool,
+              source_views: list[torch.Tensor]) -> dict[str, Any]:
+        """The info record of one update from its stats vector (the one device-to-host read)."""
+        raw, count, nonfinite, weight, factor, valid, base, n_valid, n_binds, shares = stats.tolist()
+        clips = {p.clip_id for p in pairs}
+        info: dict[str, Any] = {
+            "pair": (pairs[0].clip_id, pairs[0].src, pairs[0].dst), "num_pairs": len(pairs),
+            "base_loss": base if has_base else None, "nonfinite_depth": int(nonfinite),
+            "nonfinite_teacher": sum(self._clips[c].nonfinite_teacher for c in clips if c in self._clips),
+            "valid_fraction": count / pixels, "valid_updates": int(n_valid),
+            "cap_bind_rate": n_binds / n_valid if n_valid else 0.0, "mean_share": shares / n_valid if n_valid else 0.0,
+        }
+        if len(pairs) > 1:
+            info["pairs"] = [(p.clip_id, p.src, p.dst) for p in pairs]
+        reason = None
+        if count == 0:
+            reason = self._no_pixel_reason(pairs[0], source_views[0])
+        elif not math.isfinite(raw):
+            reason = "non-finite loss"
+        elif has_base and not math.isfinite(base):
+            reason = "non-finite base loss: the cap is undefined, so the update is skipped"
+            self._warn_once("nan-base", f"V2GRegularizer: base_loss is {base}; V2G updates are skipped while it is "
+                            "not finite (check the host's loss for NaN/inf).")
+        elif has_base and base <= 0:
+            reason = "base loss <= 0: the cap (0.9 x base) admits no V2G term"
+        elif not counted:
+            reason = "depth_src does not require grad: reported, not counted"
+        if reason is not None or not valid:
+            info.update({"skipped": reason or "not counted", "raw_loss": raw if math.isfinite(raw) else 0.0,
+                         "weight": 0.0, "cap_scale": 1.0, "capped": False, "term": 0.0, "share": 0.0})
+            return info
+        term = weight * raw * factor
+        info.update({"skipped": None, "raw_loss": raw, "weight": weight, "cap_scale": factor,
+                     "capped": factor < 1.0, "term": term, "share": term / base if has_base and base > 0 else 0.0})
+        return info
+
+    def _no_pixel_reason(self, pair: V2GPair, depth: torch.Tensor) -> str:
+        """Why a pair had no pixel of positive weight: no depth, poses that put it behind or outside, or the masks."""
+        positive = torch.isfinite(depth) & (depth > 0)
+        if not bool(positive.any()):
+            if bool((depth < 0).any()):
+                return ("no valid pixel: depth_src is negative; V2G needs camera z-depth > 0 (a renderer with OpenGL "
+                        "axes gives -z: pass its negation), not inverse depth or disparity")
+            return ("no valid pixel: depth_src has no finite positive value (the renderer saw nothing from "
+                    "pair.cameras_src; check that poses are world-to-camera in OpenCV axes (Cameras.from_c2w / "
+                    "from_opengl_c2w))")
+        clip = self._clips[pair.clip_id]
+        _, valid_g = geometry_induced_flow(depth.to("cpu", torch.float64), clip.cameras[pair.src],
+                                           clip.cameras[pair.dst])
+        if not bool(valid_g.any()):
+            return ("no valid pixel (no geometrically valid pixel: check that poses are world-to-camera in OpenCV "
+                    "axes, not camera-to-world or OpenGL axes (use Cameras.from_c2w / from_opengl_c2w), and that "
+                    "depth is camera z-depth, not inverse depth or ray length)")
+        return "no valid pixel (the teacher, alpha and occlusion masks leave none)"
+
+    def step(self, render_depth: RenderDepthFn | None = None, base_loss: torch.Tensor | float | None = None, *,
+             num_pairs: int = 1, source: tuple[str, int] | None = None, sync: bool = True,
+             batched_render: bool = False) -> V2GOutput:
+        """One V2G update: draw pairs, render their depths, return the weighted loss (never calls backward()).
 
         Args:
-            render_depth: ``fn(cameras, requires_grad) -> depth`` or ``(depth, alpha)`` (B = 1, camera z-depth at
-                the clip's resolution). The source view is rendered with gradients, the target under ``no_grad``.
-                When None, the ``v2g_render_depth`` hook provides the depth.
+            render_depth: ``fn(cameras, requires_grad) -> depth`` or ``(depth, alpha)`` (camera z-depth at the clip's
+                resolution). The source views are rendered with gradients, the targets under ``no_grad``. When
+                None, the ``v2g_render_depth`` hook provides the depth.
             base_loss: the host's base reconstruction loss (for the 0.9 cap).
+            num_pairs: pairs in this update: their losses are pooled into one term with one cap and one warm-up
+                tick (calling ``step`` K times instead would apply K caps and advance the warm-up K times).
+            source: ``(clip_id, t)``: the first pair starts at frame t of that clip (see :meth:`sample_pairs`).
+            sync: False defers building ``info`` to its first access (no device-to-host read in the step).
+            batched_render: call ``render_depth`` once with all K source cameras (and once with the targets),
+                expecting (K, 1, H, W); needs the pairs to share one image size. Default: one call per view.
         """
-        pair = self.sample_pair()
-        if pair is None:
-            return self._skip("no clips")
+        pairs = self.sample_pairs(num_pairs, source=source)
+        if not pairs:
+            empty = "no pairs on this rank" if self.shard_pairs else "no drawable pairs (all zero baseline)"
+            return self._skip("no clips" if not self._clips else empty, sync=sync)
         render = render_depth if render_depth is not None else self._hook_render
-        depth_src, alpha_src = _split_render(render(pair.cameras_src, True), "render_depth")
-        if depth_src is None:
-            raise ShapeError("V2GRegularizer.step: render_depth returned None for the source view; it must return "
-                             "the (1, 1, H, W) depth of the given cameras.")
-        with torch.no_grad():
-            depth_dst, _ = _split_render(render(pair.cameras_dst, False), "render_depth")
-        return self.loss_from_depths(pair, depth_src, depth_dst, alpha_src=alpha_src, base_loss=base_loss)
+        if batched_render and len({(p.cameras_src.height, p.cameras_src.width) for p in pairs}) == 1:
+            src_cams = Cameras.cat([p.cameras_src for p in pairs])
+            dst_cams = Cameras.cat([p.cameras_dst for p in pairs])
+            depth_src, alpha_src = _split_render(render(src_cams, True), "render_depth")
+            if depth_src is None:
+                raise ShapeError("V2GRegularizer.step: render_depth returned None for the source views; it must "
+                                 f"return the ({len(pairs)}, 1, H, W) depth of the given cameras.")
+            with torch.no_grad():
+                depth_dst, _ = _split_render(render(dst_cams, False), "render_depth")
+            return self.loss_from_depths(pairs, depth_src, depth_dst, alpha_src=alpha_src, base_loss=base_loss,
+                                         sync=sync)
+        sources, alphas, targets = [], [], []
+        for p in pairs:
+            depth, alpha = _split_render(render(p.cameras_src, True), "render_depth")
+            if depth is None:
+                raise ShapeError("V2GRegularizer.step: render_depth returned None for the source view; it must "
+                                 "return the (1, 1, H, W) depth of the given cameras.")
+            with torch.no_grad():
+                target, _ = _split_render(render(p.cameras_dst, False), "render_depth")
+            sources.append(depth)
+            alphas.append(alpha)
+            targets.append(target)
+        have_alpha = [a is not None for a in alphas]
+        alpha_arg = None if not any(have_alpha) else [a if a is not None else torch.ones_like(s)
+                                                      for a, s in zip(alphas, sources)]
+        target_arg = None if all(t is None for t in targets) else [
+            t if t is not None else torch.zeros_like(s).detach() for t, s in zip(targets, sources)]
+        return self.loss_from_depths(pairs, sources, target_arg, alpha_src=alpha_arg, base_loss=base_loss,
+                                     sync=sync)
 
     def _hook_render(self, cameras: Cameras, requires_grad: bool) -> Any:
         result = None
@@ -391,42 +718,84 @@ class V2GRegularizer:
         return self.step(render_depth=render_depth, base_loss=base_loss).loss
 
     # -- checkpoints ----------------------------------------------------------------------------------------------
-    def state_dict(self, *, include_cache: bool = True) -> dict[str, Any]:
-        """Counters, sampler RNG and (by default) the stored clips with their teacher cache, as plain tensors."""
+    def state_dict(self, *, include_cache: bool | None = None) -> dict[str, Any]:
+        """Counters, sampler state, the drawable pairs and each clip's pair list; the teacher cache on request.
+
+        Args:
+            include_cache: True: every clip's cameras and teacher records (large: 328 MB per 49-frame 480 x 720
+                clip); False: none (the host re-adds the clips after :meth:`load_state_dict`, see
+                :attr:`pending_clips`); None (default): included while the cache is at most
+                ``checkpoint_cache_bytes`` (64 MiB).
+
+        Returns:
+            Plain tensors and Python values, safe for ``torch.load(weights_only=True)``; no device is baked in.
+        """
+        if include_cache is None:
+            include_cache = self.cache_nbytes() <= self.checkpoint_cache_bytes
+        tally = self._tally.tolist()
         state: dict[str, Any] = {
             "version": _STATE_VERSION, "config": self.config.to_dict(), "steps": self.steps,
-            "valid_updates": self.valid_updates, "cap_binds": self._cap_binds, "share_sum": self._share_sum,
-            "generator": self._generator.get_state(), "candidates": list(self._candidates),
+            "valid_updates": int(tally[0]), "cap_binds": int(tally[1]), "share_sum": float(tally[2]),
+            "generator": self._generator.get_state(), "draws": self._draws, "rank": self.rank,
+            "world_size": self.world_size, "candidates": list(self._candidates),
+            "clip_pairs": {cid: [[i, j] for (i, j) in c.records] for cid, c in self._clips.items()},
         }
+        state["clip_pairs"].update({cid: [[i, j] for (i, j) in keys] for cid, keys in self._pending.items()})
         if include_cache:
             state["clips"] = {
                 cid: {"K": c.cameras.K, "w2c": c.cameras.w2c, "height": c.cameras.height, "width": c.cameras.width,
-                      "device": str(c.given[0]), "dtype": str(c.given[1]).removeprefix("torch."),
+                      "device": str(c.given.device), "dtype": str(c.given.dtype).removeprefix("torch."),
                       "pairs": [[i, j] for (i, j) in c.records],
                       "flows": [r.flow for r in c.records.values()], "codes": [r.code for r in c.records.values()],
-                      "nonfinite_teacher": c.nonfinite_teacher, "zero_baseline_pairs": c.zero_baseline_pairs}
+                      "nonfinite_teacher": c.nonfinite_teacher, "zero_baseline_pairs": c.zero_baseline_pairs,
+                      "rotation_only_pairs": c.rotation_only_pairs}
                 for cid, c in self._clips.items()}
         return state
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restores :meth:`state_dict`; without a cache in ``state`` the stored clips are kept as they are."""
-        if state.get("version") != _STATE_VERSION:
-            raise ConfigError(f"V2GRegularizer.load_state_dict: unsupported state version {state.get('version')!r} "
+    def load_state_dict(self, state: dict[str, Any], *, map_location: torch.device | str | None = None) -> None:
+        """Restores :meth:`state_dict`, on any machine.
+
+        Args:
+            state: from :meth:`state_dict` (version 1 or 2).
+            map_location: device for the restored clips' cameras (default: the saved device if this machine has it,
+                else the CPU), so a CUDA checkpoint loads on a CPU machine.
+
+        Without a cache in ``state``, the clips it lists become :attr:`pending_clips` (clips already re-added with the
+        same pairs are kept): re-add each with :meth:`add_clip` (same frames, cameras and id) before the next step.
+        """
+        version = state.get("version")
+        if version not in (1, _STATE_VERSION):
+            raise ConfigError(f"V2GRegularizer.load_state_dict: unsupported state version {version!r} "
                               f"(expected {_STATE_VERSION}).")
         if V2GConfig.from_dict(state["config"]) != self.config:
             raise ConfigError("V2GRegularizer.load_state_dict: the checkpoint was made with another V2GConfig; "
-                              f"build the regularizer with V2GConfig.from_dict(state['config']).")
+                              "build the regularizer with V2GConfig.from_dict(state['config']).")
         self.steps = int(state["steps"])
-        self.valid_updates = int(state["valid_updates"])
-        self._cap_binds = int(state["cap_binds"])
-        self._share_sum = float(state["share_sum"])
-        self._generator.set_state(state["generator"])
+        self._tally = torch.tensor([float(state["valid_updates"]), float(state["cap_binds"]),
+                                    float(state["share_sum"])], dtype=torch.float64)
+        self._generator.set_state(state["generator"].cpu())
+        self._draws = int(state.get("draws", 0))
         if "clips" in state:
-            self._clips = {}
+            self.clear()
             for cid, c in state["clips"].items():
-                cams = Cameras(c["K"], c["w2c"], c["height"], c["width"])
-                records = {(int(i), int(j)): TeacherRecord(f, k)
-                           for (i, j), f, k in zip(c["pairs"], c["flows"], c["codes"])}
-                given = (torch.device(c["device"]), getattr(torch, c["dtype"]))
-                self._clips[cid] = _Clip(cams, given, records, int(c["nonfinite_teacher"]), int(c["zero_baseline_pairs"]))
+                cams = Cameras(c["K"].cpu(), c["w2c"].cpu(), c["height"], c["width"])
+                keys = [(int(i), int(j)) for i, j in c["pairs"]]
+                store = self._cache.open_clip(cid, len(keys), c["height"], c["width"])
+                for key, flow, code in zip(keys, c["flows"], c["codes"]):
+                    store.put(key, TeacherRecord(flow.cpu(), code.cpu()))
+                projection, offset = (_pair_projection(cams[[i for i, _ in keys]], cams[[j for _, j in keys]]) if keys
+                                      else (torch.zeros(0, 3, 3, dtype=torch.float64),
+                                            torch.zeros(0, 3, dtype=torch.float64)))
+                given = cams.to(_resolve_device(c["device"], map_location), getattr(torch, c["dtype"]))
+                self._clips[cid] = _Clip(cams, given, store.records, {k: r for r, k in enumerate(keys)}, projection,
+                                         offset, int(c["nonfinite_teacher"]), int(c["zero_baseline_pairs"]),
+                                         int(c.get("rotation_only_pairs", 0)), {})
             self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
+        elif "clip_pairs" in state:
+            listed = {cid: [(int(i), int(j)) for i, j in pairs] for cid, pairs in state["clip_pairs"].items()}
+            for cid in [c for c in self._clips if listed.get(c) != list(self._clips[c].records)]:
+                del self._clips[cid]
+                self._cache.drop(cid)
+            self._pending = {cid: keys for cid, keys in listed.items() if cid not in self._clips}
+            self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
+        self._by_source = None

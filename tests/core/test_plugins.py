@@ -8,8 +8,9 @@ import pytest
 import torch
 
 import v2g
+from tests.core.conftest import ExactTeacher as _ExactTeacher
+from tests.core.conftest import indexed_frames as _indexed_frames
 from tests.core.conftest import look_cameras
-from tests.core.test_regularizer import _ExactTeacher, _indexed_frames
 
 
 @pytest.fixture

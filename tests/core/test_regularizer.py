@@ -6,27 +6,9 @@ import pytest
 import torch
 
 import v2g
+from tests.core.conftest import ExactTeacher as _ExactTeacher
+from tests.core.conftest import indexed_frames as _indexed_frames
 from tests.core.conftest import look_cameras
-
-
-class _ExactTeacher:
-    """Teacher that returns the true flow of a constant-depth scene (a stand-in for a perfect flow network)."""
-
-    def __init__(self, cameras: v2g.Cameras, depth: float) -> None:
-        self.cameras, self.depth, self.calls = cameras, depth, 0
-
-    def __call__(self, images_a, images_b):
-        self.calls += 1
-        flows = []
-        for a, b in zip(images_a, images_b):
-            i, j = int(a[0, 0, 0].round()), int(b[0, 0, 0].round())  # frames carry their index
-            d = torch.full((1, 1, self.cameras.height, self.cameras.width), self.depth, dtype=torch.float64)
-            flows.append(v2g.geometry_induced_flow(d, self.cameras[i], self.cameras[j])[0].float())
-        return torch.cat(flows)
-
-
-def _indexed_frames(n: int, h: int = 12, w: int = 16) -> torch.Tensor:
-    return torch.arange(n, dtype=torch.float32).view(n, 1, 1, 1).expand(n, 3, h, w).clone() / 255.0 * 255.0
 
 
 def _make(n: int = 5, *, config: v2g.V2GConfig | None = None, depth: float = 3.0):
@@ -77,7 +59,7 @@ class TestV2GRegularizer:
         empty = torch.zeros(1, 1, 12, 16)
         out = reg.step(render_depth=lambda c, g: empty, base_loss=1.0)
         assert out.info["skipped"].startswith("no valid pixel") and reg.valid_updates == 0 and out.loss.item() == 0
-        good = lambda c, g: torch.full((1, 1, 12, 16), 2.0)  # noqa: E731
+        good = lambda c, g: torch.full((1, 1, 12, 16), 2.0, requires_grad=g)  # noqa: E731
         weights = [reg.step(render_depth=good, base_loss=100.0).info["weight"] for _ in range(3)]
         assert weights == pytest.approx([0.014 / 100, 0.014 * 2 / 100, 0.014 * 3 / 100])
 
@@ -124,8 +106,8 @@ class TestV2GRegularizer:
         reg = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=broken)
         reg.add_clip(_indexed_frames(3), cams, clip_id="n")
         assert reg.clip_stats("n")["nonfinite_teacher"] == 2 * 4 * 2 * reg.num_pairs // 2
-        out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), 3.0), base_loss=1.0)
-        assert out.info["nonfinite_teacher"] > 0 and out.info["raw_loss"] < 1e-4 and torch.isfinite(out.loss)
+        out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), 3.0, requires_grad=g), base_loss=1.0)
+        assert out.info["skipped"] is None and out.info["nonfinite_teacher"] > 0 and out.info["raw_loss"] < 1e-4 and torch.isfinite(out.loss)
 
     def test_zero_baseline_pairs_are_skipped(self):
         cams = look_cameras(3, dtype=torch.float32)
@@ -163,7 +145,7 @@ class TestV2GRegularizer:
 
     def test_state_round_trip_gives_identical_next_steps(self):
         reg, _ = _make(5)
-        depth = lambda c, g: torch.full((1, 1, 12, 16), 2.2)  # noqa: E731
+        depth = lambda c, g: torch.full((1, 1, 12, 16), 2.2, requires_grad=g)  # noqa: E731
         for _ in range(7):
             reg.step(render_depth=depth, base_loss=1.0)
         buffer = io.BytesIO()
@@ -174,8 +156,8 @@ class TestV2GRegularizer:
         for _ in range(5):
             a = reg.step(render_depth=depth, base_loss=1.0)
             b = restored.step(render_depth=depth, base_loss=1.0)
-            assert a.info["pair"] == b.info["pair"] and a.info["weight"] == b.info["weight"]
-            assert a.loss.item() == b.loss.item()
+            assert a.info["pair"] == b.info["pair"] and a.info["weight"] == b.info["weight"] > 0
+            assert a.loss.item() == b.loss.item() > 0
 
     def test_load_state_rejects_other_config(self):
         reg, _ = _make(3)
@@ -202,13 +184,24 @@ class TestV2GRegularizer:
         with pytest.raises(v2g.ConfigError, match="V2GConfig"):
             v2g.V2GRegularizer(config={"lambda_v2g": 1})
 
-    def test_wrong_pose_convention_is_explained(self):
+    def test_no_valid_pixel_names_the_cause(self):
         cams = look_cameras(3, dtype=torch.float32)
         reg = v2g.V2GRegularizer(teacher=_ExactTeacher(cams, 3.0))
-        flipped = v2g.Cameras(cams.K, cams.w2c @ torch.diag(torch.tensor([1.0, 1.0, -1.0, 1.0])) @
-                              torch.diag(torch.tensor([1.0, -1.0, 1.0, 1.0])), 12, 16)  # rotated 180 deg: z < 0
-        reg.add_clip(_indexed_frames(3), flipped)
-        out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), -3.0))
+        reg.add_clip(_indexed_frames(3), cams)
+
+        def reason(value):
+            out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), value, requires_grad=g))
+            assert reg.valid_updates == 0 and out.loss.item() == 0.0
+            return out.info["skipped"]
+
+        assert "depth_src is negative" in reason(-3.0) and "OpenGL" in reason(-3.0)
+        assert "no finite positive value" in reason(0.0) and "world-to-camera" in reason(0.0)
+        # poses that put every point behind the target camera: the message blames the poses, not the depth
+        behind = v2g.Cameras(cams.K[:2], torch.stack([torch.eye(4), torch.eye(4)]), 12, 16)
+        behind.w2c[1, 2, 3] = -10.0
+        reg = v2g.V2GRegularizer(teacher=_ExactTeacher(behind, 3.0))
+        reg.add_clip(_indexed_frames(2), behind)
+        out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), 2.0, requires_grad=g))
         assert "world-to-camera in OpenCV axes" in out.info["skipped"] and "inverse depth" in out.info["skipped"]
 
 
