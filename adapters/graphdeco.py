@@ -42,6 +42,8 @@ class GraphdecoAdapter(RenderHostAdapter):
             :class:`~v2g.adapters.render_host.RenderHostAdapter`.
         render_kwargs: extra ``render()`` arguments (default ``separate_sh=False``, needed with override colours).
         means_of: ``fn(gaussians) -> (N, 3)`` centres (default ``gaussians.get_xyz``).
+        **watch: ``start_iteration``, ``no_clip_warn_steps``, ``no_update_warn_steps``
+            (:class:`~v2g.adapters.base.HostAdapter`).
     """
 
     host = "graphdeco"
@@ -49,9 +51,10 @@ class GraphdecoAdapter(RenderHostAdapter):
     def __init__(self, regularizer: V2GRegularizer | None = None, *,
                  plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
                  camera_factory: CameraFactory | None = None, render_kwargs: dict[str, Any] | None = None,
-                 means_of: Callable[[Any], torch.Tensor] = means_of_graphdeco) -> None:
+                 means_of: Callable[[Any], torch.Tensor] = means_of_graphdeco, **watch: Any) -> None:
         super().__init__(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
-                         camera_factory=camera_factory, render_kwargs={"separate_sh": False, **(render_kwargs or {})})
+                         camera_factory=camera_factory, render_kwargs={"separate_sh": False, **(render_kwargs or {})},
+                         **watch)
         self.means_of = means_of
 
     def capture_views(self, frames: torch.Tensor, views: Any, **meta: Any) -> list[str]:

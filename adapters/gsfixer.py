@@ -14,8 +14,6 @@ Differences from :mod:`v2g.adapters.genfusion` (``docs/integration/gsfixer.md``)
 
 from __future__ import annotations
 
-from v2g.hookspecs import hookimpl
-
 from typing import Any
 
 import pluggy
@@ -23,6 +21,7 @@ import torch
 
 from v2g import V2GRegularizer
 from v2g.errors import ShapeError
+from v2g.hookspecs import hookimpl
 
 from .genfusion import GenFusionAdapter
 from .graphdeco import GraphdecoAdapter
@@ -39,15 +38,23 @@ class GSFixerAdapter(GenFusionAdapter, GraphdecoAdapter):
     """
 
     host = "gsfixer"
+    default_start_iteration = 1000  # args.py --start_diffusion_iter (the per-scene script passes 7000)
+    capture_point = "gsfixer.extrapolation.outpaint.base.OutpaintBase.add_trainset"
 
     def frames_from_host(self, repaired_rgb: Any) -> torch.Tensor:
-        """GSFixer's ``repaired_rgb`` [T, H, W, 3] in [0, 1] (channels last) -> (T, 3, H, W)."""
+        """GSFixer's ``repaired_rgb`` [T, H, W, 3] in [0, 1] (channels last, ``sparse`` mode) -> (T, 3, H, W).
+
+        GenFusion's [3, T, H, W] layout (the signature GSFixer's own ``OutpaintRotation.add_trainset`` kept) is
+        accepted too when the last axis is not 3.
+        """
         fn = f"{type(self).__name__}.capture"
-        if not isinstance(repaired_rgb, torch.Tensor) or repaired_rgb.ndim != 4 or repaired_rgb.shape[-1] != 3:
-            shape = tuple(repaired_rgb.shape) if isinstance(repaired_rgb, torch.Tensor) else type(repaired_rgb)
-            raise ShapeError(f"{fn}: expected GSFixer's repaired_rgb of shape (T, H, W, 3), got {shape}.",
-                             expected="(T, H, W, 3)", actual=shape)
-        return repaired_rgb.permute(0, 3, 1, 2)
+        if isinstance(repaired_rgb, torch.Tensor) and repaired_rgb.ndim == 4 and repaired_rgb.shape[-1] == 3:
+            return repaired_rgb.permute(0, 3, 1, 2)
+        if isinstance(repaired_rgb, torch.Tensor) and repaired_rgb.ndim == 4 and repaired_rgb.shape[0] == 3:
+            return repaired_rgb.permute(1, 0, 2, 3)
+        shape = tuple(repaired_rgb.shape) if isinstance(repaired_rgb, torch.Tensor) else type(repaired_rgb)
+        raise ShapeError(f"{fn}: expected GSFixer's repaired_rgb of shape (T, H, W, 3) (or GenFusion's (3, T, H, "
+                         f"W)), got {shape}.", expected="(T, H, W, 3)", actual=shape)
 
     def capture(self, novel_views: Any, repaired_rgb: Any, **meta: Any) -> list[str]:
         """One 49-frame clip; frames 0 and T - 1 are recorded as the real reference images."""
@@ -58,11 +65,14 @@ class GSFixerAdapter(GenFusionAdapter, GraphdecoAdapter):
 
 def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, outpaint_base: Any, regset: Any,
             plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
-            camera_factory: CameraFactory | None = None, **names: str) -> GSFixerAdapter:
-    """Adds V2G to a GSFixer run without editing its code (same targets as :func:`v2g.adapters.genfusion.install`:
-    the ``train`` module, ``gsfixer.extrapolation.outpaint.base.OutpaintBase`` and ``RegSet``)."""
+            camera_factory: CameraFactory | None = None, start_iteration: int | None = None,
+            no_clip_warn_steps: int = 50, no_update_warn_steps: int = 200, **names: Any) -> GSFixerAdapter:
+    """Adds V2G to a GSFixer run without editing its code (same targets and options as
+    :func:`v2g.adapters.genfusion.install`: the ``train`` module, ``gsfixer.extrapolation.outpaint.base.OutpaintBase``
+    and ``RegSet``; V2G starts after the host's ``args.start_diffusion_iter``)."""
     adapter = GSFixerAdapter(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
-                             camera_factory=camera_factory)
+                             camera_factory=camera_factory, start_iteration=start_iteration,
+                             no_clip_warn_steps=no_clip_warn_steps, no_update_warn_steps=no_update_warn_steps)
     adapter.install(train_module=train_module, outpaint_base=outpaint_base, regset=regset, **names)
     return adapter
 

@@ -6,7 +6,9 @@ bg_color, ...)`` (GenFusion's 2DGS, GSFixer's dr_aa, guidedvd's confidence raste
   (unwrapped) ``render`` at cameras built by ``camera_factory`` and converts the output with the host's depth
   convention (:meth:`_render_one`, one per host).
 - Loss: the host's training function runs inside :func:`~v2g.adapters._install.loss_scope`, so its single
-  ``loss.backward()`` back-propagates ``loss + V2G``.
+  ``loss.backward()`` back-propagates ``loss + V2G``. Each scalar backward is one host iteration: the count starts
+  from :meth:`RenderHostAdapter.iteration_base` of the call (GenFusion's ``train(start_iter, end_iter)``), and the
+  host's own pseudo-view start is read by :meth:`RenderHostAdapter.host_start` from the call's arguments.
 """
 
 from __future__ import annotations
@@ -47,12 +49,15 @@ class RenderHostAdapter(HostAdapter):
             shifted projection for an off-centre K). Pass e.g. ``lambda c: SampleCamera(CameraInfo(uid=0,
             colmapid=0, image_name="", image_path="", **camera_info_kwargs(c)))`` to use the host's own class.
         render_kwargs: extra keyword arguments for the host's ``render()`` in V2G's renders.
+        **watch: ``start_iteration``, ``no_clip_warn_steps``, ``no_update_warn_steps`` of
+            :class:`~v2g.adapters.base.HostAdapter`.
     """
 
     def __init__(self, regularizer: V2GRegularizer | None = None, *,
                  plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
-                 camera_factory: CameraFactory | None = None, render_kwargs: dict[str, Any] | None = None) -> None:
-        super().__init__(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard)
+                 camera_factory: CameraFactory | None = None, render_kwargs: dict[str, Any] | None = None,
+                 **watch: Any) -> None:
+        super().__init__(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard, **watch)
         self.camera_factory: CameraFactory = camera_factory if camera_factory is not None else graphdeco_view
         self.render_kwargs = dict(render_kwargs or {})
         self._context: tuple[Any, ...] | None = None
@@ -98,10 +103,23 @@ class RenderHostAdapter(HostAdapter):
         return render
 
     def _extra_term(self, loss: torch.Tensor) -> torch.Tensor | None:
-        return None if self.render_depth is None else self.loss(loss)
+        return self.step_term(loss)
+
+    def iteration_base(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> int | None:
+        """The host iteration before the first step of a training call (None: continue the count)."""
+        return None
+
+    def host_start(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> int | None:
+        """The host's own pseudo-view start, read from a training call's arguments (None: unknown)."""
+        return None
 
     def _scoped(self, original: Callable[..., Any]) -> Callable[..., Any]:
         def run(*args: Any, **kwargs: Any) -> Any:
+            base, start = self.iteration_base(args, kwargs), self.host_start(args, kwargs)
+            if base is not None:
+                self.iteration = int(base)
+            if start is not None:
+                self.host_start_iteration = int(start)
             with loss_scope(self._extra_term):
                 return original(*args, **kwargs)
 

@@ -55,7 +55,7 @@ MODES = ("off", "install", "manual")
 
 
 def _attach(run: Run, mode: str, module: Any, adapter_cls: Any, install: Any, plugins: tuple[Any, ...],
-            drift_guard: Any) -> None:
+            drift_guard: Any, start_iteration: int) -> None:
     """Adds V2G the way ``mode`` says: not at all, ``install()`` (run-time wrapping) or the manual patch."""
     if mode not in MODES:
         raise ValueError(mode)
@@ -65,7 +65,8 @@ def _attach(run: Run, mode: str, module: Any, adapter_cls: Any, install: Any, pl
     if mode == "install":
         run.adapter = install(run.regularizer, drift_guard=drift_guard)
     else:
-        run.adapter = adapter_cls(run.regularizer, drift_guard=drift_guard)
+        # the manual patch passes the host's own start (the guide: start_iteration=args.start_...)
+        run.adapter = adapter_cls(run.regularizer, drift_guard=drift_guard, start_iteration=start_iteration)
         module.V2G = run.adapter
     for plugin in plugins:
         run.adapter.plugin_manager.register(plugin)
@@ -78,7 +79,7 @@ def _detach(run: Run, module: Any) -> None:
 
 
 def genfusion_family(host: str, mode: str = "off", *, iterations: int = 24, every: int = 6, seed: int = 1,
-                     drift_guard: Any = None, plugins: tuple[Any, ...] = ()) -> Run:
+                     drift_guard: Any = None, plugins: tuple[Any, ...] = (), outpaint_type: str = "sparse") -> Run:
     """GenFusion (2DGS, 16-frame overlapping clips at the camera size) or GSFixer (dr_aa, 49-frame clips at a
     lower resolution than the full-resolution cameras)."""
     module, adapter_module = (gl, genfusion) if host == "genfusion" else (gx, gsfixer)
@@ -92,18 +93,21 @@ def genfusion_family(host: str, mode: str = "off", *, iterations: int = 24, ever
     args = SimpleNamespace(iterations=iterations, start_diffusion_iter=every, diffusion_every=every,
                            diffusion_until=iterations, num_frames=16, overlap=4, lambda_reg=1.0, path_extent=0.8,
                            path_poses=28 if host == "genfusion" else 17, height=full[0], width=full[1],
-                           cx_shift=CX_SHIFT, clips_per_round=1)
+                           cx_shift=CX_SHIFT, clips_per_round=1, outpaint_type=outpaint_type)
     tm = module.TrainManager(module.Scene(model, items), args, restorer)
     run = Run(model, truth, tm, teacher)
     adapter_cls = genfusion.GenFusionAdapter if host == "genfusion" else gsfixer.GSFixerAdapter
     _attach(run, mode, module, adapter_cls, lambda reg, **kw: adapter_module.install(
         reg, train_module=module, outpaint_base=module.OutpaintBase, regset=module.RegSet, **kw), plugins,
-        drift_guard)
+        drift_guard, args.start_diffusion_iter)
     try:
         tm.run_with_repair()
     finally:
         _detach(run, module)
     return run
+
+
+GUIDEDVD_START = 3  # start_sample_pseudo of the miniature guidedvd loop (the host's default is 2000)
 
 
 def guidedvd(mode: str = "off", *, iterations: int = 24, every: int = 8, seed: int = 1,
@@ -112,14 +116,16 @@ def guidedvd(mode: str = "off", *, iterations: int = 24, every: int = 8, seed: i
     truth, train, rgb = world(centred=True)
     fov_x, fov_y = v2g.adapters.conventions.fov_from_K(train.K[0], H, W)
     train_cams = [gv.pseudo_camera(train.w2c[i], fov_x, fov_y, W, H) for i in range(len(train))]
+    infos = [gv.TrainCameraInfo(i, c.R, c.T, fov_y, fov_x, W, H) for i, c in enumerate(train_cams)]
     model = sc.GaussianModel(sc.perturb_depth(truth, torch.zeros(3), 0.25, seed=seed), lr_means=0.01)
     teacher = sc.OracleTeacher()
-    wrapper = gv.ViewCrafterWrapper(gl.OracleRestorer(truth, teacher), video_size=VIDEO_SIZE)
+    wrapper = gv.ViewCrafterWrapper(infos, gl.OracleRestorer(truth, teacher), video_size=VIDEO_SIZE)
     args = SimpleNamespace(iterations=iterations, guidance_vd_iter=every, end_sample_pseudo=iterations,
-                           sample_pseudo_interval=1, pseudo_cam_weight=0.5, traj=1.0, seed=0)
+                           start_sample_pseudo=GUIDEDVD_START, sample_pseudo_interval=1, pseudo_cam_weight=0.5,
+                           seed=0)
     run = Run(model, truth, None, teacher)
     _attach(run, mode, gv, viewcrafter.ViewCrafterAdapter, lambda reg, **kw: viewcrafter.install(
-        reg, train_module=gv, wrapper_cls=gv.ViewCrafterWrapper, **kw), plugins, None)
+        reg, train_module=gv, wrapper_cls=gv.ViewCrafterWrapper, **kw), plugins, None, GUIDEDVD_START)
     try:
         run.counts = gv.training(model, train_cams, list(rgb), wrapper, args)
     finally:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import math
 import types
 
 import numpy as np
@@ -172,7 +173,11 @@ class TestHostAdapter:
         with pytest.raises(ShapeError, match="3 frames but 2 cameras"):
             adapter.capture(views, torch.zeros(3, 3, 4, 6))
         with pytest.raises(ShapeError, match=r"repaired_rgb of shape \(T, H, W, 3\)"):
-            gsfixer.GSFixerAdapter().capture(views, torch.zeros(3, 2, 4, 6))
+            gsfixer.GSFixerAdapter().capture(views, torch.zeros(2, 2, 4, 6))
+        # GSFixer's own OutpaintRotation.add_trainset kept GenFusion's (3, T, H, W) layout: same frames either way
+        frames = torch.rand(2, 3, 4, 6)
+        a, b = gsfixer.GSFixerAdapter(), gsfixer.GSFixerAdapter()
+        assert a.frames_from_host(frames.permute(0, 2, 3, 1)).equal(b.frames_from_host(frames.permute(1, 0, 2, 3)))
 
 
 class TestViewCrafter:
@@ -239,16 +244,33 @@ class TestViewCrafter:
             viewcrafter._default_c2ws((torch.zeros(3, 4, 4), torch.zeros(3, 4, 4)))
         with pytest.raises(ConfigError, match="cannot tell the restored frames"):
             viewcrafter._default_frames(("x",))
-        with pytest.raises(ConfigError, match="pass intrinsics="):
-            viewcrafter._default_intrinsics(3)
+        with pytest.raises(ConfigError, match="neither a training-view index nor a camera.*pass intrinsics="):
+            viewcrafter._default_intrinsics(types.SimpleNamespace(train_cams=[]), "view3")
+        with pytest.raises(ConfigError, match=r"no train_cams\[5\].*pass intrinsics="):
+            viewcrafter._default_intrinsics(types.SimpleNamespace(train_cams=[]), 5)
         adapter = viewcrafter.install(None, train_module=gv, wrapper_cls=gv.ViewCrafterWrapper)
         try:
             with pytest.raises(ConfigError, match="ran before preprocess_video_diffusion"):
-                K = torch.tensor([[4.0, 0, 2], [0, 4.0, 2], [0, 0, 1]], dtype=torch.float64)
-                wrapper = gv.ViewCrafterWrapper(lambda cams: torch.zeros(1, 3, 4, 4), (4, 4))
-                wrapper.run_video_diffusion(None, torch.eye(4, dtype=torch.float64)[None], K)
+                wrapper = gv.ViewCrafterWrapper([], lambda cams: torch.zeros(1, 3, 4, 4), (4, 4))
+                wrapper._trajectory, wrapper._fov = torch.eye(4, dtype=torch.float64).expand(25, 4, 4), (1.0, 1.0)
+                wrapper.run_video_diffusion(None, torch.zeros(25, 3, 4, 4))
         finally:
             adapter.uninstall()
+
+    def test_default_intrinsics_from_which_train_view(self) -> None:
+        """guidedvd passes an int index into wrapper.train_cams (CameraInfo: FovX, FovY, width, height); a camera
+        object works too. K is centred with the view's FoV at its size, as the host's PseudoCamera."""
+        fov_x, fov_y, h, w = 1.1, 0.8, 30, 41
+        expected = torch.tensor([[w / (2 * math.tan(fov_x / 2)), 0, w / 2], [0, h / (2 * math.tan(fov_y / 2)), h / 2],
+                                 [0, 0, 1]], dtype=torch.float64)
+        wrapper = types.SimpleNamespace(train_cams=[None, gv.TrainCameraInfo(1, np.eye(3), np.zeros(3), fov_y, fov_x,
+                                                                             w, h)])
+        camera = gv.pseudo_camera(torch.eye(4, dtype=torch.float64), fov_x, fov_y, w, h)
+        for args, kwargs in [((1,), {}), ((np.int64(1),), {}), ((torch.tensor(1),), {}),
+                             ((), {"which_train_view": 1}), ((camera,), {})]:
+            K, got_h, got_w = viewcrafter._default_intrinsics(wrapper, *args, **kwargs)
+            assert (got_h, got_w) == (h, w)
+            torch.testing.assert_close(K, expected, rtol=0, atol=1e-12)
 
 
 def test_gsplat_adapter_and_runner() -> None:

@@ -80,10 +80,20 @@ def test_v2g_reduces_depth_error(runs: dict[str, Any]) -> None:
     assert on.depth_error() < 0.9 * off.depth_error(), (runs["host"], on.depth_error(), off.depth_error())
 
 
-def test_one_v2g_step_per_backward(runs: dict[str, Any]) -> None:
-    on, rec = runs["install"], runs["recorder"]
-    assert backward_calls(on) == backward_calls(runs["off"])  # the host still calls backward once per step
-    assert on.regularizer.steps == len(rec.base_losses) == backward_calls(on)
+def host_start(host: str) -> int:
+    """The miniature hosts' own pseudo-view start (GenFusion/GSFixer start_diffusion_iter, guidedvd
+    start_sample_pseudo)."""
+    return loops.GUIDEDVD_START if host == "guidedvd" else 6
+
+
+def test_one_v2g_step_per_backward_from_the_host_start(runs: dict[str, Any]) -> None:
+    """install() counts the host's iterations and reads its pseudo-view start from the host's arguments: one V2G step
+    per backward() after that start, none before."""
+    on, rec, host = runs["install"], runs["recorder"], runs["host"]
+    calls = backward_calls(on)
+    assert calls == backward_calls(runs["off"])  # the host still calls backward once per step
+    assert on.adapter.active_start == host_start(host) and on.adapter.iteration == calls
+    assert on.regularizer.steps == len(rec.base_losses) == calls - host_start(host)
     assert all(math.isfinite(b) and b > 0 for b in rec.base_losses)
 
 
@@ -140,10 +150,11 @@ def test_capture_in_frame_order_with_cameras(runs: dict[str, Any]) -> None:
     else:
         assert ids == ["r1/c0", "r2/c0", "r3/c0"]
         _, frames, cams = rec.clips[1]
-        assert frames.shape == (25, 3, *loops.VIDEO_SIZE)
+        assert frames.shape == (25, 3, loops.H, loops.W)  # resized to the training size, as the host's pseudo-views
         _truth, train, _ = loops.world(centred=True)
-        torch.testing.assert_close(cams.w2c[0], train.w2c[1], atol=1e-6, rtol=0)  # second restoration: view 1
-        torch.testing.assert_close(cams.K[0], train.resize(*loops.VIDEO_SIZE).K[0], atol=1e-5, rtol=0)
+        # which_train_view is an int (second restoration: view 1); c2ws came back as numpy float32
+        torch.testing.assert_close(cams.w2c[0], train.w2c[1], atol=1e-5, rtol=0)
+        torch.testing.assert_close(cams.K[0], train.K[0], atol=1e-9, rtol=0)  # centred K, the view's FoV
         assert run.adapter.clip_meta["r3/c0"] == {"train_view_frame": 0}
 
 

@@ -1,11 +1,13 @@
 """GenFusion-style host double (hosts.md 2.1-2.5), built from the documented loop structure, not from host code.
 
-``TrainManager.run_with_repair`` alternates ``train(start, end)`` with ``scene.regset.clear()`` and
-``OutpaintSparse(...).run(i)``; ``run`` restores overlapping 16-frame clips along a path and hands each to
-``OutpaintBase.add_trainset(novel_views, repaired_rgb [3, T, H, W], repaired_depth, start_add_index)``, which skips
-the overlap frames and feeds a shuffled ``RegSet``. One iteration: main-view L1 + (while the diffusion window is open)
-``reg_weight(it) * L1`` on one random pseudo-view, then exactly one ``total_loss.backward()`` and the Adam step.
-``train`` looks ``render`` up in its module at call time, as a ``from ... import render`` does.
+``TrainManager.run_with_repair`` alternates ``train(start, end)`` (iterations ``start + 1 .. end``) with
+``scene.regset.clear()`` and the outpainter of ``args.outpaint_type`` (``sparse`` or ``rotation``); ``run`` restores
+overlapping 16-frame clips along a path and hands each to ``add_trainset(novel_views, repaired_rgb [3, T, H, W],
+repaired_depth, start_add_index)``, which skips the overlap frames and feeds a shuffled ``RegSet``.
+``OutpaintRotation`` has its **own** ``add_trainset`` (GenFusion's rotation.py L203 overrides the base method) and
+restores one clip per round. One iteration: main-view L1 + (after ``start_diffusion_iter``, while the diffusion
+window is open) ``reg_weight(it) * L1`` on one random pseudo-view, then exactly one ``total_loss.backward()`` and the
+Adam step. ``train`` looks ``render`` up in its module at call time, as a ``from ... import render`` does.
 """
 
 from __future__ import annotations
@@ -123,6 +125,13 @@ class OracleRestorer:
         self.clips += 1
         return frames
 
+    def register_resized(self, frames: torch.Tensor, cams: v2g.Cameras) -> None:
+        """Registers ``frames`` resized (bilinear, align_corners=False) to ``cams``' size, as a host that resizes the
+        restored clip hands it on, with the true depth at that size."""
+        resized = F.interpolate(frames.float(), size=(cams.height, cams.width), mode="bilinear", align_corners=False)
+        _, depth, _ = sc.render_truth(self.truth, cams)
+        self.teacher.register(resized.clamp(0, 1), cams, depth)
+
     def reference(self, cams: v2g.Cameras) -> torch.Tensor:
         """The real (sharp) training image at a reference camera, at the restorer's size; registered too."""
         if self.size is not None:
@@ -164,8 +173,35 @@ class OutpaintSparse(OutpaintBase):
             self.add_trainset(novel_views, rgb, torch.ones_like(rgb[:1]), 0 if k == 0 else self.args.overlap)
 
 
+class OutpaintRotation(OutpaintBase):
+    """One clip per round along a turn; its own copy of ``add_trainset`` (the host's rotation mode overrides it)."""
+
+    poses = OutpaintSparse.poses
+
+    def add_trainset(self, novel_views: list[CameraInfo], repaired_rgb: torch.Tensor, repaired_depth: torch.Tensor,
+                     start_add_index: int) -> None:
+        items = []
+        for i in range(start_add_index, len(novel_views)):
+            items.append({"cam_info": novel_views[i], "image": repaired_rgb[:, i].permute(1, 2, 0).float().cpu(),
+                          "mono_depth": repaired_depth[:, i].permute(1, 2, 0).float().cpu()})
+        self.scene.regset.populate(items)
+        if _patch(self) is not None:  # manual patch, the same line as in OutpaintBase.add_trainset
+            _patch(self).capture(novel_views, repaired_rgb)
+
+    def run(self, i: int) -> None:
+        cams = self.poses(i)
+        idx = list(range(self.args.num_frames))
+        novel_views = [info_from(cams, j) for j in idx]
+        rgb = self.restorer(cameras_of(novel_views)).permute(1, 0, 2, 3)
+        self.add_trainset(novel_views, rgb, torch.ones_like(rgb[:1]), start_add_index=0)
+
+
+OUTPAINTERS = {"sparse": OutpaintSparse, "rotation": OutpaintRotation}
+
+
 class TrainManager:
     outpaint_cls: Callable[..., OutpaintBase] = OutpaintSparse
+    outpainters: dict[str, Callable[..., OutpaintBase]] = OUTPAINTERS  # by args.outpaint_type
 
     def __init__(self, scene: Scene, args: Any, restorer: OracleRestorer) -> None:
         self.scene, self.args, self.restorer = scene, args, restorer
@@ -183,7 +219,7 @@ class TrainManager:
         a, gaussians = self.args, self.scene.gaussians
         if _patch(self) is not None:  # manual patch: the render context, once
             _patch(self).remember(self._render(), gaussians, self.pipe, self.background)
-        for iteration in range(start, end):
+        for iteration in range(start + 1, end + 1):
             viewpoint = self.scene.getTrainInstant()
             cam = SampleCamera(viewpoint["cam_info"])
             render_pkg = self._render()(cam, gaussians, self.pipe, self.background)
@@ -199,7 +235,7 @@ class TrainManager:
                 total_loss = total_loss + a.lambda_reg * math.sin(progress * math.pi) * self.reg_loss(reg_image,
                                                                                                         reg_gt)
             if _patch(self) is not None:  # manual patch, line 2 of 3: just before the one backward()
-                total_loss = total_loss + _patch(self).loss(total_loss)
+                total_loss = total_loss + _patch(self).loss(total_loss, iteration=iteration)
             total_loss.backward()
             self.backward_calls += 1
             gaussians.optimizer.step()
@@ -215,4 +251,5 @@ class TrainManager:
             self.scene.regset.clear()
             if _patch(self) is not None:  # manual patch, line 3 of 3
                 _patch(self).pseudo_views_reset()
-            self.outpaint_cls(self.scene, self.restorer, a).run(i)
+            outpaint_cls = self.outpainters.get(getattr(a, "outpaint_type", ""), self.outpaint_cls)
+            outpaint_cls(self.scene, self.restorer, a).run(i)

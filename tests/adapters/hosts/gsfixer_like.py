@@ -9,6 +9,8 @@ gets ``repaired_rgb`` as [49, h, w, 3] (channels last, CPU) and stores all 49 fr
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 import torch
 
@@ -22,6 +24,7 @@ render = sc.render_dr_aa
 V2G = None  # the documented manual patch (docs/integration/gsfixer.md)
 RegSet = gl.RegSet
 Scene = gl.Scene
+SampleCamera = gl.SampleCamera  # utils/camera_utils.py: the same class in both hosts
 
 
 def interp_poses(a: torch.Tensor, b: torch.Tensor, count: int) -> list[torch.Tensor]:
@@ -37,7 +40,12 @@ def interp_poses(a: torch.Tensor, b: torch.Tensor, count: int) -> list[torch.Ten
     return out
 
 
-class OutpaintBase(gl.OutpaintBase):
+class OutpaintBase:
+    """GSFixer's own base class (gsfixer/extrapolation/outpaint/base.py), not GenFusion's."""
+
+    def __init__(self, scene: Scene, restorer: gl.OracleRestorer, args: object) -> None:
+        self.scene, self.restorer, self.args = scene, restorer, args
+
     def add_trainset(self, novel_views: list[CameraInfo], repaired_rgb: torch.Tensor) -> None:
         self.scene.regset.populate([{"cam_info": v, "image": repaired_rgb[i]} for i, v in enumerate(novel_views)])
         if V2G is not None:
@@ -68,3 +76,4 @@ class OutpaintSparse(OutpaintBase):
 
 class TrainManager(gl.TrainManager):
     outpaint_cls = OutpaintSparse
+    outpainters: ClassVar[dict[str, type]] = {"sparse": OutpaintSparse}  # GSFixer's crop/rotation cannot run
