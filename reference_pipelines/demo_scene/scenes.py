@@ -272,5 +272,6 @@ def resolve_data(data: str | os.PathLike | None, cache_dir: str | os.PathLike | 
         return path
     if str(data) in SCENES:
         return ensure_scene(str(data), cache_dir)
-    raise ConfigError(f"--data: {data!r} is neither a scene folder nor a generated scene name "
-                      f"({', '.join(sorted(SCENES))}).", actual=str(data))
+    raise ConfigError(f"--data: the scene folder {path} does not exist, and {str(data)!r} is not a generated scene "
+                      f"name ({', '.join(sorted(SCENES))}): pass a COLMAP scene folder or one of those names.",
+                      actual=str(data))
