@@ -275,7 +275,7 @@ def test_bench_parser_builds_settings(bench_scene: Path, tmp_path: Path) -> None
     assert PipelineConfig().total_iterations != 30
     assert (s.tau, s.gt_points, s.fscore, s.fscore_icp) == (None, None, True, "auto")
     f = settings_from_args(
-        _parse("--data", "x", "--tau", "0.2", "--gt-points", "p.npy", "--fscore-icp", "rigid", "--no-fscore")
+        _parse("--data", str(bench_scene), "--tau", "0.2", "--gt-points", "p.npy", "--fscore-icp", "rigid", "--no-fscore")
     )
     assert (f.tau, f.gt_points, f.fscore, f.fscore_icp) == (0.2, Path("p.npy"), False, "rigid")
 
