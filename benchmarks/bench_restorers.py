@@ -33,7 +33,7 @@ from v2g.reference_pipelines.restorers.classical import ClassicalRestorer  # noq
 from v2g.reference_pipelines.restorers.degrade import FAMILIES, degrade  # noqa: E402
 from v2g.reference_pipelines.restorers.oracle import call_oracle  # noqa: E402
 from v2g.reference_pipelines.restorers.protocol import ClipToRestore  # noqa: E402
-from v2g.reference_pipelines.trajectories import gsfixer_clips  # noqa: E402
+from v2g.reference_pipelines.loop.trajectories import gsfixer_clips  # noqa: E402
 
 
 def _gt_flow(depth: torch.Tensor, cams: v2g.Cameras) -> tuple[torch.Tensor, torch.Tensor]:

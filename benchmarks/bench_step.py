@@ -34,11 +34,11 @@ def _machine() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from v2g.reference_pipelines.cli import _load_scene, _renderer
     from v2g.reference_pipelines.config import PipelineConfig
-    from v2g.reference_pipelines.corefine import CoRefinement
     from v2g.reference_pipelines.demo_scene.generate import ensure_demo_scene
+    from v2g.reference_pipelines.loop.corefine import CoRefinement
     from v2g.reference_pipelines.restorers.registry import make_restorer
+    from v2g.reference_pipelines.session import load_scene, make_renderer_for
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", default=None)
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
 
     data = Path(args.data) if args.data else ensure_demo_scene()
-    scene, split = _load_scene(data, args.views, args.downscale)
+    scene, split = load_scene(data, args.views, args.downscale)
     device = torch.device(args.device)
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg.loop.rounds, cfg.loop.iterations_per_round = 1, args.steps + 10
             cfg.loop.use_v2g = use_v2g
             cfg.loop.checkpoint_every = 0
-            run = CoRefinement(scene, split.train, cfg, _renderer(device), make_restorer("none"),
+            run = CoRefinement(scene, split.train, cfg, make_renderer_for(device), make_restorer("none"),
                                Path(tmp) / name, device=device, progress=False)
             run.run(stop_at=args.warmup_steps)
             run.restore_round(0)

@@ -4,16 +4,16 @@
   wrapper that applies one artefact-family set;
 - :mod:`.runner`: one run with an evaluation callback (curves), timings, V2G statistics, teacher diagnostics
   and fingerprints of what it used;
-- :mod:`.bench`: the loop over settings, joint evaluation (intersection across methods) and aggregation over
-  seeds;
-- :mod:`.report` and :mod:`.plots`: Markdown, PNG, JSON and a static HTML page;
-- :mod:`.cli`: :func:`add_bench_parser`.
+- :mod:`.suite`: the loop over settings, joint evaluation (intersection across methods, :mod:`..evaluate`) and
+  aggregation over seeds;
+- :mod:`.report` and :mod:`.plots`: Markdown, PNG, JSON and a static HTML page.
 
-See ``docs/bench.md``.
+The command line is :mod:`..cli.bench`. See ``docs/bench.md``.
 """
 
 from __future__ import annotations
 
-from .cli import add_bench_parser
+from .report import write_report
+from .suite import BenchSettings, run_bench
 
-__all__ = ["add_bench_parser"]
+__all__ = ["BenchSettings", "run_bench", "write_report"]

@@ -27,8 +27,8 @@ import v2g.eval as ve
 from v2g.eval.table import COLUMNS, DEFAULT_COLUMNS
 
 from ..evaluate import write_reprojection_maps
-from .bench import BenchSettings, to_json
 from .plots import colorize_depth, label_tile, line_chart, tile_grid
+from .suite import BenchSettings, to_json
 
 __all__ = ["write_report"]
 
@@ -173,7 +173,7 @@ def _figures(result: dict[str, Any], settings: BenchSettings, views: int, out: P
 
 
 def write_report(result: dict[str, Any], settings: BenchSettings, out: Path | None = None) -> Path:
-    """Write the report folder of a :func:`~.bench.run_bench` result; returns the path of ``report.md``."""
+    """Write the report folder of a :func:`~.suite.run_bench` result; returns the path of ``report.md``."""
     out = Path(out) if out is not None else settings.out
     out.mkdir(parents=True, exist_ok=True)
     cfg = settings.base_config

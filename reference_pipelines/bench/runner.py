@@ -38,16 +38,17 @@ from v2g.errors import ConfigError
 
 from ..config import PipelineConfig
 from ..data.scene import SceneData
-from ..evaluate import EvalScene, ViewRenders, render_views, sparse_abs_rel
-from .fscore import FScoreReference, model_fscores
+from ..evaluate.fscore import FScoreReference, model_fscores
+from ..evaluate.methods import sparse_abs_rel
+from ..evaluate.views import EvalScene, ViewRenders, render_views
 from .methods import DegradingRestorer, MethodSpec
 
-__all__ = ["RunResult", "identity_checks", "run_method", "teacher_diagnostics", "v2g_statistics"]
+__all__ = ["Progress", "RunResult", "identity_checks", "run_method", "stderr_progress", "teacher_diagnostics", "v2g_statistics"]
 
 Progress = Callable[[str], None]
 
 
-def _stderr(msg: str) -> None:
+def stderr_progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
@@ -67,7 +68,7 @@ class RunResult:
             when the restorer has no true depth).
         fingerprint: hashes of the test views, trajectories, view draws and V2G pairs.
         gaussians: the final number of Gaussians.
-        fscore: the T&T F-scores of the final model (:func:`~.fscore.model_fscores`; empty without a
+        fscore: the T&T F-scores of the final model (:func:`~..evaluate.fscore.model_fscores`; empty without a
             reference).
     """
 
@@ -254,7 +255,7 @@ def run_method(
     renderer: Any,
     device: torch.device | str = "cpu",
     eval_every: int = 0,
-    progress: Progress | None = _stderr,
+    progress: Progress | None = stderr_progress,
     tag: str = "",
     report_only: bool = False,
     fscore_reference: FScoreReference | None = None,
@@ -280,8 +281,8 @@ def run_method(
             method, seed and split.
         fscore_reference: score the final model's F-scores against it (None: no F-scores).
     """
-    from ..checkpoint import CHECKPOINT_NAME
-    from ..corefine import CoRefinement
+    from ..gs.checkpoint import CHECKPOINT_NAME
+    from ..loop.corefine import CoRefinement
 
     cfg = method_config(base_config, spec, seed)
     vcfg = v2g_config(spec, seed) if spec.use_v2g else None

@@ -37,7 +37,7 @@ import numpy as np
 
 from ..data.colmap import write_colmap
 from ..data.splits import default_split
-from ..trajectories import look_at
+from ..loop.trajectories import look_at
 from .geometry import demo_geometry, render_views
 
 __all__ = ["DEMO_VERSION", "demo_cameras", "demo_scene_dir", "ensure_demo_scene", "generate_demo_scene"]

@@ -6,6 +6,7 @@ gsplat's constants and return a :class:`RenderOutput` in the same channels-first
 
 from __future__ import annotations
 
-from .protocol import Renderer, RenderOutput, cuda_available, make_renderer
+from .factory import cuda_available, make_renderer
+from .protocol import Renderer, RenderOutput
 
 __all__ = ["RenderOutput", "Renderer", "cuda_available", "make_renderer"]

@@ -1,14 +1,43 @@
-"""Validation of a renderer call's arguments, shared by every backend (raise, never assert)."""
+"""A renderer call's arguments and their validation, shared by every backend (raise, never assert)."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 from torch import Tensor
 
 from v2g.errors import ConfigError, DeviceError, ShapeError
 
-from .protocol import RenderCall
+__all__ = ["RenderCall", "check_render_inputs"]
 
-__all__ = ["check_render_inputs"]
+
+@dataclass(frozen=True)
+class RenderCall:
+    """The arguments of one :class:`Renderer` call, as backends receive them (see ``Renderer.__call__``)."""
+
+    means: Tensor
+    quats: Tensor
+    scales: Tensor
+    opacities: Tensor
+    colors: Tensor
+    viewmats: Tensor
+    Ks: Tensor
+    width: int
+    height: int
+    sh_degree: int | None = None
+    backgrounds: Tensor | None = None
+    near_plane: float = 0.01
+    far_plane: float = 1e10
+
+    @property
+    def n_gaussians(self) -> int:
+        """N."""
+        return int(self.means.shape[0])
+
+    @property
+    def n_cameras(self) -> int:
+        """C."""
+        return int(self.viewmats.shape[0])
 
 
 def _shape(name: str, x: object, expected: tuple[int | str, ...], fn: str) -> None:

@@ -1,4 +1,4 @@
-"""The renderer interface every backend implements, and the backend factory.
+"""The renderer interface every backend implements (the factory is :mod:`.factory`).
 
 A renderer turns a set of 3D Gaussians and a batch of C pinhole cameras into RGB, expected camera z-depth and
 accumulated opacity, differentiably in all five Gaussian parameter groups, plus the per-Gaussian screen-space
@@ -28,12 +28,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-import torch
 from torch import Tensor
 
-from v2g.errors import ConfigError
+from .inputs import RenderCall, check_render_inputs
 
-__all__ = ["RenderCall", "RenderOutput", "Renderer", "RendererBase", "cuda_available", "make_renderer"]
+__all__ = ["RenderCall", "RenderOutput", "Renderer", "RendererBase"]
 
 
 @dataclass
@@ -136,35 +135,6 @@ class Renderer(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class RenderCall:
-    """The arguments of one :class:`Renderer` call, as backends receive them (see ``Renderer.__call__``)."""
-
-    means: Tensor
-    quats: Tensor
-    scales: Tensor
-    opacities: Tensor
-    colors: Tensor
-    viewmats: Tensor
-    Ks: Tensor
-    width: int
-    height: int
-    sh_degree: int | None = None
-    backgrounds: Tensor | None = None
-    near_plane: float = 0.01
-    far_plane: float = 1e10
-
-    @property
-    def n_gaussians(self) -> int:
-        """N."""
-        return int(self.means.shape[0])
-
-    @property
-    def n_cameras(self) -> int:
-        """C."""
-        return int(self.viewmats.shape[0])
-
-
 class RendererBase:
     """Base of the shipped backends: implements the :class:`Renderer` call once, validates it, and hands a
     :class:`RenderCall` to :meth:`render`."""
@@ -187,8 +157,6 @@ class RendererBase:
         far_plane: float = 1e10,
     ) -> RenderOutput:
         """Render; see :meth:`Renderer.__call__` (raises ShapeError, ConfigError, DeviceError on bad input)."""
-        from .inputs import check_render_inputs
-
         call = RenderCall(
             means, quats, scales, opacities, colors, viewmats, Ks, width, height, sh_degree, backgrounds,
             near_plane, far_plane,
@@ -199,46 +167,3 @@ class RendererBase:
     def render(self, call: RenderCall) -> RenderOutput:
         """Render a validated call (implemented by each backend)."""
         raise NotImplementedError
-
-
-def cuda_available() -> bool:
-    """True when a CUDA device is usable and gsplat imports (the conditions of the ``"cuda"`` backend)."""
-    if not torch.cuda.is_available():
-        return False
-    try:
-        import gsplat  # type: ignore[import-not-found]  # noqa: F401
-    except Exception:  # noqa: BLE001 - a broken gsplat install raises ImportError, OSError or RuntimeError
-        return False
-    return True
-
-
-def make_renderer(backend: str = "auto") -> Renderer:
-    """Return a renderer for the named backend.
-
-    Args:
-        backend: ``"cpu"`` (our pure-PyTorch rasterizer; runs on any device, slow on GPU), ``"cuda"``
-            (``gsplat.rasterization``; needs ``pip install 'v2g[cuda]'`` and CUDA tensors), or ``"auto"``
-            (``"cuda"`` when :func:`cuda_available`, else ``"cpu"``).
-
-    Returns:
-        A callable implementing :class:`Renderer`.
-
-    Raises:
-        ConfigError: ``backend`` is not one of the three names.
-        MissingDependencyError: ``"cuda"`` was asked for and gsplat is not installed.
-    """
-    if backend == "auto":
-        backend = "cuda" if cuda_available() else "cpu"
-    if backend == "cpu":
-        from .cpu import CpuRenderer
-
-        return CpuRenderer()
-    if backend == "cuda":
-        from .cuda import GsplatRenderer
-
-        return GsplatRenderer()
-    raise ConfigError(
-        f"make_renderer: expected backend 'cpu', 'cuda' or 'auto', got {backend!r}.",
-        expected=("cpu", "cuda", "auto"),
-        actual=backend,
-    )

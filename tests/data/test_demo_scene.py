@@ -19,7 +19,7 @@ from v2g.reference_pipelines.demo_scene.generate import (
 )
 from v2g.reference_pipelines.demo_scene.geometry import demo_geometry, render_rays
 from v2g.reference_pipelines.demo_scene.oracle import demo_oracle
-from v2g.reference_pipelines.trajectories import look_at
+from v2g.reference_pipelines.loop.trajectories import look_at
 
 from v2g.errors import ShapeError
 

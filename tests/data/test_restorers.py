@@ -16,7 +16,7 @@ from v2g.reference_pipelines.restorers.registry import (
     register_restorer,
     restore_clip,
 )
-from v2g.reference_pipelines.trajectories import look_at
+from v2g.reference_pipelines.loop.trajectories import look_at
 
 import v2g
 from v2g.errors import ConfigError, ShapeError

@@ -1,0 +1,169 @@
+"""``bi-flowgs bench``: the argument parser and the command (:mod:`..bench` runs it)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from v2g.errors import ConfigError
+
+from ..bench.methods import DEFAULT_METHODS, expand_methods
+from ..bench.runner import stderr_progress
+from .eval import add_lpips_options
+
+__all__ = ["add_bench_parser", "settings_from_args"]
+
+
+def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``bi-flowgs bench`` on an ``argparse`` subparsers object."""
+    p = subparsers.add_parser(
+        "bench",
+        help="compare methods x views x seeds under identical settings; writes a report folder",
+        description="Methods: 3dgs | pseudo:RESTORER[+FAMILIES] | v2g:RESTORER[+FAMILIES][@lam=L][@raw]. "
+        "Results from the oracle restorer are ground truth (an upper bound) and labelled as such.",
+    )
+    p.add_argument(
+        "--data", default=None, help="scene folder in the COLMAP layout (default: the embedded demo scene)"
+    )
+    p.add_argument("--out", default="bi-flowgs-bench", help="report folder (runs under OUT/runs)")
+    p.add_argument("--views", type=int, nargs="+", default=[3], help="training-view settings (e.g. 3 6 9)")
+    p.add_argument("--methods", nargs="*", default=list(DEFAULT_METHODS), help="method specs (see above)")
+    p.add_argument(
+        "--seeds", type=int, default=3, help="number of seeds (0 .. N-1); every figure has its spread"
+    )
+    p.add_argument(
+        "--degrade", type=float, default=0.5, metavar="L", help="artefact level of --families (0..1)"
+    )
+    p.add_argument(
+        "--families",
+        nargs="*",
+        default=[],
+        metavar="F",
+        help="per family (texture, hallucination, swim, pose_drift, flicker, blur, or a,b sets): add "
+        "pseudo:R+F and v2g:R+F with R = --family-restorer",
+    )
+    p.add_argument("--family-restorer", default="oracle")
+    p.add_argument(
+        "--lambdas",
+        type=float,
+        nargs="*",
+        default=[],
+        metavar="L",
+        help="lambda sweep (paper 0.007 0.014 0.028): v2g with and without the resolution normalisation",
+    )
+    p.add_argument(
+        "--lambda-families", default="", metavar="F", help="artefacts of the lambda sweep (default none)"
+    )
+    p.add_argument("--lambda-restorer", default="oracle")
+    p.add_argument("--baseline", default=None, help="Geo. Avg baseline of the main table (default: 3dgs)")
+    p.add_argument(
+        "--iterations", type=int, default=None, metavar="N", help="steps per run (default: the config's)"
+    )
+    p.add_argument("--downscale", type=float, default=2.0, metavar="F")
+    p.add_argument("--eval-every", type=int, default=0, metavar="N", help="curve interval (default: a tenth)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (shared machines: 1 or 2)")
+    add_lpips_options(p)
+    p.add_argument(
+        "--tau",
+        type=float,
+        default=None,
+        help="F-score threshold in dataset units (default: two pixels' footprint at the median reference depth)",
+    )
+    p.add_argument(
+        "--gt-points",
+        default=None,
+        metavar="FILE",
+        help="F-score reference points (.npy (M, 3) or .ply, dataset frame; default: the scene's depth_gt)",
+    )
+    p.add_argument(
+        "--fscore-icp",
+        choices=("auto", "none", "rigid", "similarity"),
+        default="auto",
+        help="F-score alignment refinement (auto: none for depth_gt, similarity ICP as T&T for --gt-points)",
+    )
+    p.add_argument("--no-fscore", action="store_true", help="skip the F-scores (centres and TSDF surface)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="never train: report from the finished runs in OUT/runs (also those of an older version)",
+    )
+    p.set_defaults(func=_cmd_bench)
+    return p
+
+
+def settings_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`~..bench.suite.BenchSettings` of parsed ``bench`` arguments.
+
+    Raises:
+        ConfigError: no methods, fewer than one seed, a bad level, or a spec that does not parse.
+    """
+    from ..bench.suite import BenchSettings
+    from ..config import PipelineConfig
+
+    if args.seeds < 1:
+        raise ConfigError(
+            f"--seeds: expected at least 1, got {args.seeds}.", expected=">= 1", actual=args.seeds
+        )
+    if not 0.0 <= args.degrade <= 1.0:
+        raise ConfigError(f"--degrade: expected a level in [0, 1], got {args.degrade}.", actual=args.degrade)
+    methods = expand_methods(
+        args.methods,
+        families=args.families,
+        family_restorer=args.family_restorer,
+        lambdas=args.lambdas,
+        lambda_families=args.lambda_families,
+        lambda_restorer=args.lambda_restorer,
+    )
+    if not methods:
+        raise ConfigError("--methods: expected at least one method (or --families / --lambdas), got none.")
+    cfg = PipelineConfig()
+    if args.iterations is not None:
+        cfg.set_total_iterations(args.iterations)
+    if args.data is None:
+        from ..demo_scene.generate import ensure_demo_scene
+
+        data = Path(ensure_demo_scene())
+    else:
+        data = Path(args.data)
+    return BenchSettings(
+        data=data,
+        out=Path(args.out),
+        methods=methods,
+        views=list(args.views),
+        seeds=list(range(args.seeds)),
+        base_config=cfg,
+        degrade=args.degrade,
+        downscale=args.downscale,
+        baseline=args.baseline,
+        eval_every=args.eval_every,
+        device=args.device,
+        lpips_backbone=args.lpips_backbone,
+        lpips_linear=args.lpips_linear,
+        lpips_net=args.lpips_net,
+        tau=args.tau,
+        gt_points=None if args.gt_points is None else Path(args.gt_points),
+        fscore=not args.no_fscore,
+        fscore_icp=args.fscore_icp,
+        progress=None if args.quiet else stderr_progress,
+        report_only=args.report_only,
+    )
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from ..bench.report import write_report
+    from ..bench.suite import run_bench
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ConfigError(f"--threads: expected >= 1, got {args.threads}.", actual=args.threads)
+        torch.set_num_threads(args.threads)
+    settings = settings_from_args(args)
+    result = run_bench(settings)
+    path = write_report(result, settings)
+    print(f"bench report: {path} (also index.html, results.json, PNG figures in {settings.out})")
+    return 0

@@ -1,0 +1,127 @@
+"""``bi-flowgs eval`` on one run folder: ``metrics.json``, ``metrics.md``, renders and heat maps."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from torch import Tensor
+
+import v2g.eval as ve
+from v2g.errors import MissingDependencyError
+
+from ..data.scene import SceneData
+from ..runs import RunFolder
+from .fscore import gt_points_from_depth, read_points
+from .methods import EVAL_COLUMNS, evaluate_methods, write_reprojection_maps
+from .views import EvalScene, render_views
+
+__all__ = ["evaluate_run", "fscore_of_model"]
+
+
+def fscore_of_model(model: Any, scene: SceneData, gt: Tensor, tau: float) -> dict[str, Any]:
+    """T&T F-score of the Gaussian centres (dataset frame) against ``gt``; ICP only with open3d installed."""
+    from ..loop.corefine import dataset_frame_model
+
+    means = dataset_frame_model(model, scene).means.detach().double()
+    try:
+        ve.import_open3d()
+        icp, why = True, None
+    except MissingDependencyError as e:
+        icp, why = False, str(e)
+    res = ve.tnt_fscore(means, gt, tau, icp=icp).as_dict()
+    return {**res, "icp": icp, **({"icp_unavailable": why} if why else {})}
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    data: str | Path,
+    *,
+    out: str | Path | None = None,
+    device: str = "cpu",
+    lpips_backbone: str | None = None,
+    lpips_linear: str | None = None,
+    lpips_net: str = "alex",
+    tau: float | None = None,
+    gt_points: str | Path | None = None,
+) -> dict[str, Any]:
+    """Evaluate a run folder on its test split: writes ``metrics.json``, ``metrics.md``, renders, heat maps.
+
+    Args:
+        run_dir: a run folder (:mod:`..runs`; written by ``bi-flowgs train`` or the bench).
+        data: the scene folder it was trained on.
+        out: output folder (default ``run_dir / "eval"``).
+        device: ``cpu`` or ``cuda``.
+        lpips_backbone, lpips_linear, lpips_net: local LPIPS weights (see :func:`v2g.eval.load_lpips`).
+        tau: F-score threshold in dataset units (None: no F-score).
+        gt_points: reference points for the F-score (default: from ``depth_gt``).
+
+    Returns:
+        The metrics dict written to ``metrics.json``.
+    """
+    import cv2
+
+    run = RunFolder(Path(run_dir)).load(Path(data), device)
+    trainer, scene, split, config = run.trainer, run.scene, run.split, run.config
+    out_dir = Path(out) if out is not None else Path(run_dir) / "eval"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ev = EvalScene.from_scene(scene, split.test)
+    r = render_views(trainer, scene, split.test)
+    lp, reason = ve.load_lpips_or_reason(lpips_backbone, lpips_linear, lpips_net)
+    name = Path(run_dir).name or "run"
+    metrics = evaluate_methods({name: r}, ev, lpips_model=lp, lpips_reason=reason)[name]
+    metrics.update(
+        {
+            "run": str(run_dir),
+            "data": str(data),
+            "test_views": ev.names,
+            "train_views": config["run"]["train_names"],
+            "restorer": config["run"].get("restorer"),
+            "oracle": config["run"].get("restorer") == "oracle",
+            "v2g": not config["run"].get("no_v2g"),
+            "depth_units": "dataset",
+            "intersection": "single method (no intersection)",
+        }
+    )
+    if tau is not None:
+        gt = read_points(Path(gt_points)) if gt_points is not None else gt_points_from_depth(scene)
+        metrics["fscore_gaussians"] = fscore_of_model(trainer.model, scene, gt, float(tau))
+    vmax, _ = write_reprojection_maps({name: r}, ev, out_dir / "reprojection")
+    metrics["reproj_vmax"] = vmax
+    (out_dir / "renders").mkdir(exist_ok=True)
+    for k, n in enumerate(ev.names):
+        img = (r.rgb[k].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+        cv2.imwrite(str(out_dir / "renders" / f"{Path(n).stem}.png"), img[..., ::-1])
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1, default=_json_default))
+    table = ve.metrics_table({name: metrics}, [c for c in EVAL_COLUMNS if c != "geo_avg"])
+    summary = (
+        f"\nTest views: {', '.join(ev.names)}. Sparse depth against the SfM points each view observes "
+        f"({metrics['num_points']} points, nearest 85 %), depths in dataset units. Reprojection error: "
+        f"{metrics['reproj_mean']:.3f} px mean over {metrics.get('reproj_valid', 0)} tracks."
+    )
+    extra = [summary]
+    if metrics.get("lpips") is None:
+        extra.append(f"LPIPS n/a: {metrics['lpips_unavailable']}.")
+    if "dense" in metrics:
+        extra.append(
+            "\nDense depth against depth_gt (every valid pixel):\n\n"
+            + ve.metrics_table({name: metrics["dense"]}, [*ve.DEPTH_METRICS, "num_points"])
+        )
+    if "fscore_gaussians" in metrics:
+        f = metrics["fscore_gaussians"]
+        extra.append(
+            f"\nF-score of the Gaussian centres at tau {f['tau']:g}: P {f['precision']:.4f}, R "
+            f"{f['recall']:.4f}, F {f['fscore']:.4f} (ICP: {'yes' if f['icp'] else 'no, open3d missing'})."
+        )
+    (out_dir / "metrics.md").write_text(f"# Evaluation of {run_dir}\n\n" + table + "\n".join(extra) + "\n")
+    return metrics
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, Tensor):
+        return x.tolist()
+    return str(x)

@@ -1,0 +1,493 @@
+"""The Bi-FlowGS co-refinement loop (paper section 3.3): train, restore, replace the pseudo-views, train with V2G.
+
+Schedule (``cfg.loop``; ``I0 = iterations_initial``, ``IR = iterations_per_round``):
+
+1. Steps ``0 .. I0 - 1``: 3DGS on the K real views only (one real view per step, each view once per epoch in a
+   seeded random order, as in 3DGS).
+2. For each round ``r = 0 .. rounds - 1``, at step ``I0 + r IR``: render ``clips_per_round`` clips along the
+   trajectory (appendix A.3) from the current Gaussians, with depth and alpha; restore them with the restorer (then
+   ``degrade``, when asked); **replace** the pseudo-view buffer with the restored frames; ``reg.clear()`` and
+   ``reg.add_clip(...)`` for each clip; then ``IR`` steps of
+   ``L = L_real + lambda_pseudo(t) L_pseudo + lambda_V2G L_V2G`` with one real and one pseudo view per step
+   (rendered together in one call) and one V2G pair.
+
+Where V2G's information comes from: the restorer. With ``none`` the pseudo-views are the current renders and the
+teacher flow agrees with the current geometry (V2G then mostly adds nothing); a video model or, on benchmark scenes,
+the ``oracle`` (+ ``degrade``) brings knowledge from outside the model.
+
+Cost: V2G's source depth is the pseudo view's render, which the step makes anyway. A ``v2g_select_pair`` plugin
+makes the regularizer draw its pair among those starting at this step's pseudo frame (with the regularizer's own
+generator). The target depth only masks occlusions: by default (``loop.v2g_target_depth = "cached"``) it is the
+latest render of that frame (the round's clip render, refreshed whenever the frame is drawn as a pseudo view; each
+frame is redrawn every few dozen steps), so V2G needs no extra render at all, at the price of a slightly stale
+occlusion mask; ``"render"`` renders it afresh without gradients. The pair
+distribution is uniform over source frames, then over that frame's pairs, instead of uniform over all pairs: end
+frames of a clip have fewer partners and are drawn a little more often per pair.
+
+``--no-v2g`` runs the identical pipeline without the V2G term: the same seeds, trajectories and real/pseudo-view
+draws (the pipeline's generators never feed V2G, whose sampler has its own).
+
+Checkpoints hold everything that determines the next steps (the Gaussians, Adam, density statistics, all
+generators, the pseudo-view buffer, the regularizer's state and teacher cache), so ``--resume`` continues bitwise
+identically on the CPU. One is written after the initial phase, after each round's restoration (a finished
+restoration is never redone), every ``checkpoint_every`` steps and at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+import v2g
+from v2g.errors import ConfigError
+
+from ..config import PipelineConfig, lambda_pseudo
+from ..data.scene import SceneData
+from ..gs.checkpoint import CHECKPOINT_NAME, atomic_write_text, load_checkpoint, save_checkpoint
+from ..gs.gaussians import GaussianModel, initial_points
+from ..gs.ply import write_ply
+from ..gs.trainer import SceneTrainer, StepResult
+from ..render.protocol import Renderer, RenderOutput
+from ..restorers.protocol import ClipToRestore, Restorer
+from .trajectories import Trajectory, ellipse_trajectory, gsfixer_clips, pca_circle_trajectory
+
+__all__ = ["CoRefinement", "PseudoViews", "dataset_frame_model", "evaluate_views", "write_mp4"]
+
+def write_mp4(path: Path, frames: Tensor, fps: int = 8) -> None:
+    """Write (T, 3, H, W) frames in [0, 1] as an mp4 (OpenCV ``mp4v``), atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _, _, h, w = frames.shape
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mp4", dir=path.parent)
+    os.close(fd)
+    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    try:
+        data = (frames.detach().clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy() * 255.0 + 0.5).astype(np.uint8)
+        for frame in data:
+            writer.write(np.ascontiguousarray(frame[..., ::-1]))
+    finally:
+        writer.release()
+    os.replace(tmp, path)
+
+
+def dataset_frame_model(model: GaussianModel, scene: SceneData) -> GaussianModel:
+    """A copy of ``model`` mapped from the pipeline's normalised frame back to the dataset's own frame (the frame of
+    its ``sparse/0``): centres through the inverse similarity, log scales minus ``log(scale)``; rotations and colours
+    are unchanged (the similarity has no rotation)."""
+    norm = scene.normalization
+    params = {k: v.detach().clone() for k, v in model.params.items()}
+    if norm is not None:
+        params["means"] = norm.points_to_dataset(params["means"].double()).float()
+        params["scales"] = params["scales"] - math.log(norm.scale)
+    return GaussianModel(params, sh_degree=model.sh_degree)
+
+
+@dataclass
+class PseudoViews:
+    """The pseudo-view buffer: the restored frames of the current round.
+
+    Attributes:
+        frames: (M, 3, H, W) restored frames in [0, 1].
+        K: (M, 3, 3) intrinsics; w2c: (M, 4, 4) world-to-camera.
+        clip_ids: per frame, its clip; frame_index: per frame, its index in the clip.
+    """
+
+    frames: Tensor
+    K: Tensor
+    w2c: Tensor
+    clip_ids: list[str] = field(default_factory=list)
+    frame_index: list[int] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.frames.shape[0])
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"frames": self.frames, "K": self.K, "w2c": self.w2c, "clip_ids": self.clip_ids,
+                "frame_index": self.frame_index}
+
+    @classmethod
+    def from_state_dict(cls, sd: dict[str, Any]) -> PseudoViews:
+        return cls(sd["frames"], sd["K"], sd["w2c"], list(sd["clip_ids"]), [int(i) for i in sd["frame_index"]])
+
+
+class _PairAtPseudoView:
+    """``v2g_select_pair`` plugin: among the candidate pairs, one that starts at this step's pseudo frame."""
+
+    def __init__(self) -> None:
+        self.want: tuple[str, int] | None = None
+
+    @v2g.hookimpl
+    def v2g_select_pair(self, candidates: list[tuple[str, int, int]], generator: torch.Generator, step: int
+                        ) -> tuple[str, int, int] | None:
+        if self.want is None:
+            return None
+        matches = [c for c in candidates if (c[0], c[1]) == self.want]
+        if not matches:
+            return None  # e.g. only zero-baseline partners: the regularizer's uniform draw decides
+        return matches[int(torch.randint(len(matches), (1,), generator=generator))]
+
+
+class CoRefinement:
+    """One run of the co-refinement loop on a (normalised) scene.
+
+    Args:
+        scene: the scene in the pipeline's frame (see :func:`~.data.scene.normalize_scene`; the trainer's thresholds
+            assume the training cameras' spread is about 1).
+        train: the training image indices.
+        cfg: the pipeline configuration.
+        renderer: a :class:`~.render.protocol.Renderer`.
+        restorer: a :class:`~.restorers.protocol.Restorer`.
+        out_dir: the run folder (created).
+        device: where the Gaussians live.
+        degrade: simulated-artefact level in [0, 1] applied after the restorer (0: none; see
+            :func:`~.restorers.degrade.degrade`), seeded by ``cfg.seed`` and the clip id.
+        families: the artefact families of ``degrade`` (names, ``"motion"`` = those that keep motion true, the
+            default, or ``"all"``).
+        v2g_config: the regularizer's settings (default: the paper's, seeded with ``cfg.seed``).
+        teacher: the flow teacher (default :class:`v2g.DISTeacher`).
+        scene_extent: the scene radius for the 3DGS thresholds (default: 1.1 x the largest distance of a training
+            camera from their centroid, the 3DGS rule).
+        progress: show a tqdm progress bar.
+    """
+
+    def __init__(
+        self,
+        scene: SceneData,
+        train: list[int],
+        cfg: PipelineConfig,
+        renderer: Renderer,
+        restorer: Restorer,
+        out_dir: str | os.PathLike,
+        *,
+        device: torch.device | str = "cpu",
+        degrade: float = 0.0,
+        families: str | Sequence[str] = "motion",
+        v2g_config: v2g.V2GConfig | None = None,
+        teacher: Any = None,
+        scene_extent: float | None = None,
+        progress: bool = True,
+    ) -> None:
+        if not train:
+            raise ConfigError("CoRefinement: the training split is empty; pass at least one training view.")
+        if not 0.0 <= degrade:
+            raise ConfigError(f"CoRefinement: expected degrade >= 0 (0 = none .. 1 = strong), got {degrade}.",
+                              expected=">= 0", actual=degrade)
+        self.scene, self.train, self.cfg = scene, list(train), cfg
+        self.restorer, self.degrade, self.families = restorer, float(degrade), families
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.progress = progress
+        self.height, self.width = scene.height, scene.width
+        seed = cfg.seed * 1000
+        self.real_gen = torch.Generator().manual_seed(seed + 1)
+        self.pseudo_gen = torch.Generator().manual_seed(seed + 2)
+        self._perm: list[int] = []
+        self.last_views: tuple[int, int | None] = (-1, None)  # (real image index, pseudo-view index) of the last step
+        centres = scene.camera_centers()[self.train].double()
+        spread = float((centres - centres.mean(0)).norm(dim=1).max())
+        self.scene_extent = float(scene_extent) if scene_extent is not None else 1.1 * (spread if spread > 1e-9 else 1.0)
+        self.train_images = torch.stack([scene.image(i) for i in self.train])
+        self.train_K, self.train_w2c = scene.K[self.train].float(), scene.w2c[self.train].float()
+        model, self.init_method = self._initial_model(centres.mean(0).float())
+        self.trainer = SceneTrainer(model, cfg, renderer, self.scene_extent, device)
+        self.pseudo: PseudoViews | None = None
+        self.restored_round = -1
+        self._depth_cache: dict[str, Tensor] = {}  # "clip/frame" -> latest detached depth (1, 1, H, W)
+        self.reg: v2g.V2GRegularizer | None = None
+        self._selector = _PairAtPseudoView()
+        if cfg.loop.use_v2g:
+            pm = v2g.get_plugin_manager(autoload=False)
+            pm.register(self._selector)
+            vcfg = v2g_config if v2g_config is not None else v2g.V2GConfig(seed=cfg.seed)
+            self.reg = v2g.V2GRegularizer(vcfg, teacher=teacher, plugin_manager=pm)
+
+    # -- set-up -----------------------------------------------------------------------------------------------------
+    def _initial_model(self, center: Tensor) -> tuple[GaussianModel, str]:
+        from ..data.splits import init_points_mask
+
+        cfg = self.cfg
+        gen = torch.Generator().manual_seed(cfg.seed * 1000)
+        has_points = self.scene.points.shape[0] > 0
+        seen = init_points_mask(self.scene, self.train, min_views=cfg.init.min_views) if has_points else None
+        pts, rgb, used = initial_points(
+            cfg.init, points=self.scene.points if has_points else None, rgb=self.scene.point_colors,
+            seen_by_training_views=seen, center=center, scene_extent=self.scene_extent, generator=gen,
+        )
+        model = GaussianModel.from_points(pts, rgb, scene_extent=self.scene_extent, cfg=cfg.init,
+                                          sh_degree=cfg.optim.sh_degree)
+        return model, used
+
+    # -- schedule ---------------------------------------------------------------------------------------------------
+    def round_at(self, step: int) -> int:
+        """The round whose pseudo-views step ``step`` trains with (-1: the initial phase)."""
+        loop = self.cfg.loop
+        if step < loop.iterations_initial:
+            return -1
+        return min((step - loop.iterations_initial) // loop.iterations_per_round, loop.rounds - 1)
+
+    def trajectories(self, round_index: int) -> list[Trajectory]:
+        """The clips of round ``round_index`` (``loop.trajectory``, ``loop.clip_frames`` frames each)."""
+        loop = self.cfg.loop
+        K, w2c = self.train_K.double(), self.train_w2c.double()
+        n, t = loop.clips_per_round, loop.clip_frames
+        if loop.trajectory == "gsfixer" and len(self.train) >= 2:
+            clips = gsfixer_clips(K, w2c, t, round_index=round_index)
+            if len(clips) > n:
+                keep = np.round(np.linspace(0, len(clips) - 1, n)).astype(int)
+                clips = [clips[int(k)] for k in keep]
+            return clips
+        make = pca_circle_trajectory if loop.trajectory == "pca_circle" else ellipse_trajectory
+        path = make(K, w2c, n * t, round_index=round_index)
+        return [Trajectory(path.K[k * t:(k + 1) * t], path.w2c[k * t:(k + 1) * t], {}, path.kind, round_index)
+                for k in range(n)]
+
+    # -- one round of restoration -----------------------------------------------------------------------------------
+    def restore_round(self, round_index: int) -> None:
+        """Render, restore and install the clips of ``round_index`` (pseudo-views and V2G teacher clips)."""
+        h, w = self.height, self.width
+        from ..restorers.registry import restore_clip  # restorers import their own optional pieces lazily
+
+        frames, Ks, w2cs, ids, idx = [], [], [], [], []
+        labels: dict[str, Any] = {}
+        if self.reg is not None:
+            self.reg.clear()
+        self._depth_cache = {}
+        for k, traj in enumerate(self.trajectories(round_index)):
+            clip_id = f"r{round_index}c{k}"
+            K, w2c = traj.K.float(), traj.w2c.float()
+            render = self.trainer.render_chunked(K, w2c, w, h)
+            cams = v2g.Cameras(K, w2c, h, w)
+            refs = {int(t): self.train_images[int(i)] for t, i in traj.references.items()}
+            clip = ClipToRestore(frames=render.rgb.clamp(0, 1).cpu(), depths=render.depth.cpu(),
+                                 alphas=render.alpha.cpu(), cameras=cams, references=refs, clip_id=clip_id,
+                                 metadata={"round": round_index, "kind": traj.kind})
+            out = restore_clip(self.restorer, clip, degrade_level=self.degrade, families=self.families,
+                               seed=self.cfg.seed)
+            restored = out.frames.float().clamp(0, 1)
+            labels = out.metadata
+            write_mp4(self.out_dir / "clips" / f"{clip_id}_rendered.mp4", clip.frames)
+            write_mp4(self.out_dir / "clips" / f"{clip_id}_restored.mp4", restored)
+            if self.reg is not None:
+                self.reg.add_clip(restored, cams, clip_id=clip_id)
+                if self.cfg.loop.v2g_target_depth == "cached":
+                    self._depth_cache.update({f"{clip_id}/{t}": render.depth[t:t + 1] for t in range(len(traj))})
+            frames.append(restored.cpu())
+            Ks.append(K)
+            w2cs.append(w2c)
+            ids += [clip_id] * len(traj)
+            idx += list(range(len(traj)))
+        self.pseudo = PseudoViews(torch.cat(frames), torch.cat(Ks), torch.cat(w2cs), ids, idx)
+        self.restored_round = round_index
+        self._log({"event": "restored", "round": round_index, "clips": len(Ks), "frames": len(ids), **labels})
+
+    # -- one step ---------------------------------------------------------------------------------------------------
+    def _next_real(self) -> int:
+        if not self._perm:
+            self._perm = torch.randperm(len(self.train), generator=self.real_gen).tolist()
+        return self._perm.pop(0)
+
+    def step_once(self) -> StepResult:
+        """Draw the views of the current step and take it."""
+        tr = self.trainer
+        real = self._next_real()
+        self.last_views = (self.train[real], None)
+        K, w2c, targets, weights = self.train_K[real:real + 1], self.train_w2c[real:real + 1], \
+            self.train_images[real:real + 1], [1.0]
+        extra = None
+        if self.round_at(tr.step) >= 0 and self.pseudo is not None:
+            p = int(torch.randint(len(self.pseudo), (1,), generator=self.pseudo_gen))
+            lam = lambda_pseudo(tr.step - self.cfg.loop.iterations_initial, self.cfg.loop)
+            K = torch.cat([K, self.pseudo.K[p:p + 1]])
+            w2c = torch.cat([w2c, self.pseudo.w2c[p:p + 1]])
+            targets = torch.cat([targets, self.pseudo.frames[p:p + 1]])
+            weights = [1.0, lam]
+            self.last_views = (self.train[real], p)
+            if self.reg is not None:
+                extra = self._v2g_term((self.pseudo.clip_ids[p], self.pseudo.frame_index[p]))
+        result = tr.train_step(K, w2c, targets, weights, extra)
+        return result
+
+    def _v2g_term(self, want: tuple[str, int]) -> Callable[[RenderOutput, Tensor], tuple[Tensor, dict[str, Any]]]:
+        reg, tr = self.reg, self.trainer
+        if reg is None:
+            raise ConfigError("CoRefinement._v2g_term: V2G is off in this run (loop.use_v2g=False).")
+        self._selector.want = want
+        pair = reg.sample_pair()
+        self._selector.want = None
+        h, w = self.height, self.width
+        cached = self.cfg.loop.v2g_target_depth == "cached"
+
+        def term(out: RenderOutput, base: Tensor) -> tuple[Tensor, dict[str, Any]]:
+            if pair is None:
+                return base.new_zeros(()), {"skipped": "no clips"}
+            reused = (pair.clip_id, pair.src) == want
+            if reused:
+                depth_src, alpha_src = out.depth[1:2], out.alpha[1:2]
+            else:
+                src = tr.render(pair.cameras_src.K, pair.cameras_src.w2c, w, h)
+                depth_src, alpha_src = src.depth, src.alpha
+            if cached:
+                self._depth_cache[f"{want[0]}/{want[1]}"] = out.depth[1:2].detach()
+                depth_dst = self._depth_cache[f"{pair.clip_id}/{pair.dst}"]
+            else:
+                with torch.no_grad():
+                    depth_dst = tr.render(pair.cameras_dst.K, pair.cameras_dst.w2c, w, h).depth
+            res = reg.loss_from_depths(pair, depth_src, depth_dst, alpha_src=alpha_src, base_loss=base)
+            return res.loss, {**res.info, "reused_render": reused}
+
+        return term
+
+    # -- the loop ---------------------------------------------------------------------------------------------------
+    def run(self, *, stop_at: int | None = None) -> None:
+        """Run (or continue) the loop to the end, or until step ``stop_at`` (tests use it to simulate a kill)."""
+        cfg, tr = self.cfg, self.trainer
+        total = cfg.total_iterations
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=tr.step, desc="v2g" if self.reg is not None else "baseline",
+                       dynamic_ncols=True)
+        try:
+            while tr.step < total:
+                if stop_at is not None and tr.step >= stop_at:
+                    return
+                r = self.round_at(tr.step)
+                if r >= 0 and self.restored_round < r:
+                    if r == 0:
+                        self.save()  # the initial phase is done
+                    self.restore_round(r)
+                    self.save()
+                res = self.step_once()
+                if bar is not None:
+                    bar.update(1)
+                    if res.step % 5 == 0:
+                        bar.set_postfix(self._postfix(res), refresh=False)
+                if res.step % cfg.loop.log_every == 0:
+                    self._log({**self._record(res), "views": list(self.last_views)})
+                if cfg.loop.checkpoint_every and tr.step % cfg.loop.checkpoint_every == 0 and tr.step < total:
+                    self.save()
+            self.save()
+            write_ply(self.out_dir / "point_cloud.ply", dataset_frame_model(tr.model, self.scene))
+        finally:
+            if bar is not None:
+                bar.close()
+
+    @staticmethod
+    def _postfix(res: StepResult) -> dict[str, Any]:
+        post: dict[str, Any] = {"loss": f"{res.loss:.4f}", "psnr": f"{res.psnr:.2f}", "N": res.num_gaussians}
+        if res.extra:
+            post["v2g"] = f"{res.extra.get('raw_loss', 0.0):.3f}"
+            post["w"] = f"{res.extra.get('weight', 0.0):.4f}"
+            post["valid"] = f"{res.extra.get('valid_fraction', 0.0):.2f}"
+        return post
+
+    @staticmethod
+    def _record(res: StepResult) -> dict[str, Any]:
+        rec: dict[str, Any] = {"step": res.step, "loss": res.loss, "base_loss": res.base_loss,
+                               "view_losses": res.view_losses, "psnr": res.psnr, "gaussians": res.num_gaussians,
+                               **{k: v for k, v in res.densify.items() if v}}
+        keys = ("raw_loss", "weight", "cap_scale", "term", "share", "valid_fraction", "skipped", "pair",
+                "reused_render")
+        if res.extra:
+            rec["v2g"] = {k: res.extra.get(k) for k in keys if k in res.extra}
+        return rec
+
+    def _log(self, record: dict[str, Any]) -> None:
+        record = {"step": self.trainer.step, **record}
+        with open(self.out_dir / "log.jsonl", "a", encoding="utf-8") as f:
+            f.write(json.dumps(record, default=str) + "\n")
+
+    # -- checkpoints ------------------------------------------------------------------------------------------------
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out_dir / CHECKPOINT_NAME
+
+    def save(self) -> None:
+        """Write the checkpoint atomically (see the module docstring for what it holds)."""
+        save_checkpoint(self.checkpoint_path, {
+            "config": self.cfg.to_dict(),
+            "trainer": self.trainer.state_dict(),
+            "real_gen": self.real_gen.get_state(),
+            "pseudo_gen": self.pseudo_gen.get_state(),
+            "perm": list(self._perm),
+            "pseudo": None if self.pseudo is None else self.pseudo.state_dict(),
+            "restored_round": self.restored_round,
+            "reg": None if self.reg is None else self.reg.state_dict(),
+            "depth_cache": {k: v.cpu() for k, v in self._depth_cache.items()},
+            "init_method": self.init_method,
+        })
+
+    def resume(self) -> None:
+        """Load the run folder's checkpoint and continue from it (log lines after it are dropped).
+
+        Raises:
+            ConfigError: no checkpoint, or it was written with another configuration (the message names the fix).
+        """
+        ck = load_checkpoint(self.checkpoint_path)
+        if json.loads(json.dumps(ck["config"])) != json.loads(json.dumps(self.cfg.to_dict())):
+            raise ConfigError(
+                f"CoRefinement.resume: {self.checkpoint_path} was written with another configuration; resume with "
+                "the run's own settings (see its config.json) or start a new run folder.",
+                expected=ck["config"], actual=self.cfg.to_dict(),
+            )
+        if (ck["reg"] is None) != (self.reg is None):
+            raise ConfigError("CoRefinement.resume: the checkpoint's V2G setting differs from this run's (--no-v2g).")
+        self.trainer.load_state_dict(ck["trainer"])
+        self.real_gen.set_state(ck["real_gen"])
+        self.pseudo_gen.set_state(ck["pseudo_gen"])
+        self._perm = [int(i) for i in ck["perm"]]
+        self.pseudo = None if ck["pseudo"] is None else PseudoViews.from_state_dict(ck["pseudo"])
+        self.restored_round = int(ck["restored_round"])
+        self.init_method = ck["init_method"]
+        self._depth_cache = {k: v.to(self.trainer.device) for k, v in ck["depth_cache"].items()}
+        if self.reg is not None:
+            self.reg.load_state_dict(ck["reg"])
+        log = self.out_dir / "log.jsonl"
+        if log.is_file():
+            def kept(rec: dict[str, Any]) -> bool:
+                if rec.get("event") == "restored":  # a restoration in the checkpoint is not redone
+                    return int(rec["round"]) <= self.restored_round
+                return int(rec.get("step", 0)) < self.trainer.step
+
+            keep = [ln for ln in log.read_text(encoding="utf-8").splitlines() if ln.strip() and kept(json.loads(ln))]
+            atomic_write_text(log, "".join(ln + "\n" for ln in keep))
+
+
+@torch.no_grad()
+def evaluate_views(trainer: SceneTrainer, scene: SceneData, indices: list[int]) -> dict[str, float]:
+    """Image and depth quality of the current Gaussians at the views ``indices`` (the test split, usually).
+
+    PSNR and SSIM as in :mod:`.photometric` (renders clamped to [0, 1]), averaged over views. Depth error: the
+    absolute relative error ``|d - d_gt| / d_gt`` averaged over the pixels where the ground truth is valid
+    (``depth_gt > 0``) and the render is opaque (alpha > 0.05, the evaluation's opacity rule), pooled over views;
+    ``depth_coverage`` is the fraction of valid ground-truth pixels that passed the opacity rule. Depth keys are
+    absent when the scene has no ``depth_gt``. Depth ratios do not depend on the scene normalisation.
+    """
+    from ..gs.photometric import psnr, ssim
+
+    K, w2c = scene.K[indices].float(), scene.w2c[indices].float()
+    out = trainer.render_chunked(K, w2c, scene.width, scene.height)
+    gt = torch.stack([scene.image(i) for i in indices]).to(out.rgb.device)
+    pred = out.rgb.clamp(0, 1)
+    res = {"psnr": float(torch.stack([psnr(pred[i:i + 1], gt[i:i + 1]) for i in range(len(indices))]).mean()),
+           "ssim": float(ssim(pred, gt)), "views": float(len(indices))}
+    if scene.depth_gt is not None:
+        d_gt = scene.depth_gt[indices].to(out.depth.device)[:, None]
+        valid = d_gt > 0
+        used = valid & (out.alpha > 0.05) & (out.depth > 0)
+        if bool(used.any()):
+            res["depth_abs_rel"] = float(((out.depth - d_gt).abs()[used] / d_gt[used]).mean())
+        res["depth_coverage"] = float(used.sum()) / max(int(valid.sum()), 1)
+    return res

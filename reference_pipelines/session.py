@@ -1,0 +1,103 @@
+"""What every command sets up before it trains or evaluates: the device, the renderer, the scene and the restorer.
+
+One place for these so that ``train``, ``render``, ``eval`` and ``bench`` build them the same way (the CLI, the
+evaluation and the bench all call here; nothing here imports them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from v2g.errors import ConfigError, DeviceError
+
+__all__ = ["RESTORER_HELP", "families", "load_scene", "make_device", "make_renderer_for", "make_restorer_for"]
+
+RESTORER_HELP = "none | classical | oracle | g2v | MODULE:CALLABLE (a restorer factory)"
+
+
+def make_device(name: str) -> torch.device:
+    """``--device`` as a :class:`torch.device`.
+
+    Raises:
+        DeviceError: ``cuda`` without a CUDA device.
+    """
+    if name == "cuda" and not torch.cuda.is_available():
+        raise DeviceError(
+            "--device cuda: no CUDA device is available to PyTorch (torch.cuda.is_available() is False); use "
+            "--device cpu, or install a CUDA build of torch and the 'cuda' extra (pip install 'v2g[cuda]').",
+            expected="cuda", actual="cpu only",
+        )
+    return torch.device(name)
+
+
+def make_renderer_for(device: torch.device) -> Any:
+    """The rasteriser of ``device``: gsplat on CUDA, the reference CPU rasteriser otherwise."""
+    from .render import make_renderer
+
+    return make_renderer("cuda" if device.type == "cuda" else "cpu")
+
+
+def load_scene(data: Path, views: int, downscale: float) -> tuple[Any, Any]:
+    """Read the COLMAP scene, its split, and normalise it by the training cameras (sparse-view honest).
+
+    Returns:
+        ``(scene, split)``: the normalised :class:`~.data.scene.SceneData` and its :class:`~.data.splits.Split`.
+
+    Raises:
+        ConfigError: no such folder, fewer than one view, or a split without test views.
+    """
+    from .data.colmap import read_colmap
+    from .data.scene import normalize_scene
+    from .data.splits import load_split
+
+    if not data.is_dir():
+        raise ConfigError(f"--data: the scene folder {data} does not exist.", actual=str(data))
+    if views < 1:
+        raise ConfigError(f"--views: expected at least 1 training view, got {views}.", expected=">= 1", actual=views)
+    scene = read_colmap(data, downscale=downscale)
+    split = load_split(scene, views)
+    if not split.test:
+        raise ConfigError(f"--data: the split of {data} has no test views.", actual=split)
+    return normalize_scene(scene, indices=split.train), split
+
+
+def make_restorer_for(name: str, oracle: str | None, scene: Any, args: argparse.Namespace | None = None) -> Any:
+    """The restorer ``--restorer name`` (``--oracle``; the scene's own oracle from its ``scene.json``).
+
+    Raises:
+        ConfigError: ``--oracle`` without ``--restorer oracle``, or an oracle restorer with no oracle to use.
+    """
+    from .restorers.registry import make_restorer
+
+    if oracle is not None and name != "oracle":
+        raise ConfigError(f"--oracle is only used with --restorer oracle (got --restorer {name}).", actual=name)
+    if name == "g2v":
+        from .g2v.restorer import G2VRestorer
+
+        return G2VRestorer.from_cli_args(args if args is not None else argparse.Namespace())
+    if name != "oracle":
+        return make_restorer(name)
+    if oracle is None:  # a scene may name its own oracle (the demo scene does)
+        meta = scene.root / "scene.json"
+        oracle = json.loads(meta.read_text()).get("oracle") if meta.is_file() else None
+        if oracle is None:
+            raise ConfigError(
+                "--restorer oracle needs --oracle MODULE:CALLABLE (a function fn(K, w2c, height, width) -> (rgb, "
+                f"depth) in the dataset's frame), and {scene.root} names none in a scene.json.",
+                expected="--oracle MODULE:CALLABLE",
+            )
+    return make_restorer("oracle", oracle=oracle, normalization=scene.normalization)
+
+
+def families(names: list[str] | None) -> str | tuple[str, ...]:
+    """``--families`` as the degrade module takes it; unknown names raise here, before any training."""
+    from .restorers.degrade import parse_families
+
+    if not names:
+        return "motion"
+    return parse_families(names[0] if len(names) == 1 else names)

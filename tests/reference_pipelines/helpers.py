@@ -1,0 +1,79 @@
+"""Shared helpers of the pipeline tests. A tiny scene: a ground-truth Gaussian scene rendered into a COLMAP folder on disk.
+
+8 cameras on an arc look at ~120 coloured Gaussians; the images are the CPU renderer's output (so a perfect model
+exists), ``depth_gt`` its expected depth, the SfM points the true centres with tracks in every view that sees them.
+The fixtures in ``conftest.py`` build it once per test session (about a second) at 32 x 24 pixels.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from v2g.reference_pipelines.config import PipelineConfig
+from v2g.reference_pipelines.data.colmap import write_colmap
+from v2g.reference_pipelines.loop.trajectories import look_at
+from v2g.reference_pipelines.render import make_renderer
+
+WIDTH, HEIGHT, VIEWS = 32, 24, 8
+
+
+def tiny_gt_gaussians() -> dict[str, torch.Tensor]:
+    """The ground-truth Gaussians of the tiny scene (activated values, dataset frame, plain RGB colours)."""
+    g = torch.Generator().manual_seed(0)
+    n = 120
+    means = torch.rand(n, 3, generator=g) * 2.0 - 1.0
+    means[:, 1] *= 0.5
+    quats = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1)
+    scales = torch.full((n, 3), 0.12) * (0.5 + torch.rand(n, 3, generator=g))
+    return {"means": means, "quats": quats, "scales": scales, "opacities": torch.full((n,), 0.9),
+            "rgb": torch.rand(n, 3, generator=g)}
+
+
+def build_tiny_scene(root: Path) -> Path:
+    gt = tiny_gt_gaussians()
+    means, quats, scales, opac, rgb = gt["means"], gt["quats"], gt["scales"], gt["opacities"], gt["rgb"]
+    n = len(means)
+    angles = torch.linspace(-0.6, 0.6, VIEWS, dtype=torch.float64)
+    eyes = torch.stack([3.0 * torch.sin(angles), torch.full_like(angles, -0.4), -3.0 * torch.cos(angles)], -1)
+    w2c = look_at(eyes, torch.zeros(3, dtype=torch.float64), torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64))
+    K = torch.tensor([[28.0, 0, WIDTH / 2], [0, 28.0, HEIGHT / 2], [0, 0, 1]], dtype=torch.float64).expand(VIEWS, 3, 3)
+    with torch.no_grad():
+        out = make_renderer("cpu")(means, quats, scales, opac, rgb, w2c.float(), K.float(), WIDTH, HEIGHT)
+    names = [f"v{i:02d}.png" for i in range(VIEWS)]
+    (root / "images").mkdir(parents=True)
+    (root / "depth_gt").mkdir()
+    for i, name in enumerate(names):
+        img = (out.rgb[i].clamp(0, 1).permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+        cv2.imwrite(str(root / "images" / name), img[..., ::-1])
+        np.save(root / "depth_gt" / f"v{i:02d}.npy", out.depth[i, 0].numpy().astype(np.float32))
+    tracks = []
+    for p in range(n):
+        x = w2c[:, :3, :3] @ means[p].double() + w2c[:, :3, 3]
+        uv = (K @ x[..., None])[..., 0]
+        uv = uv[:, :2] / uv[:, 2:]
+        tracks.append([(i, uv[i].numpy()) for i in range(VIEWS)
+                       if x[i, 2] > 0 and 0 <= uv[i, 0] < WIDTH and 0 <= uv[i, 1] < HEIGHT])
+    write_colmap(root, names, K.numpy(), w2c.numpy(), HEIGHT, WIDTH, means.double().numpy(), rgb.numpy(), tracks)
+    return root
+
+
+def tiny_config(**loop: object) -> PipelineConfig:
+    """A few-step schedule that still visits every phase: initial training, two rounds, densification, resets."""
+    cfg = PipelineConfig(seed=0)
+    cfg.loop.iterations_initial = 12
+    cfg.loop.rounds = 2
+    cfg.loop.iterations_per_round = 6
+    cfg.loop.clip_frames = 5
+    cfg.loop.clips_per_round = 1
+    cfg.loop.checkpoint_every = 0
+    cfg.loop.log_every = 1
+    # opacity resets need ~100 steps to recover (unit-tested in gs/test_densify.py): off here
+    cfg.densify.start, cfg.densify.every, cfg.densify.stop, cfg.densify.reset_every = 4, 4, 20, 0
+    cfg.optim.sh_degree, cfg.optim.sh_degree_every = 1, 8
+    for k, v in loop.items():
+        setattr(cfg.loop, k, v)
+    cfg.validate()
+    return cfg

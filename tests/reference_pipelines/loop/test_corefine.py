@@ -1,0 +1,156 @@
+"""The co-refinement loop end to end on the tiny scene: it learns, --no-v2g differs only in the V2G term, and a
+killed run resumes to exactly the same result."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+from v2g.reference_pipelines.data.colmap import read_colmap
+from v2g.reference_pipelines.data.scene import normalize_scene
+from v2g.reference_pipelines.data.splits import load_split
+from v2g.reference_pipelines.gs.gaussians import GaussianModel, rgb_to_sh0
+from v2g.reference_pipelines.gs.photometric import photometric_loss
+from v2g.reference_pipelines.gs.ply import read_ply
+from v2g.reference_pipelines.loop.corefine import CoRefinement, evaluate_views
+from v2g.reference_pipelines.render import make_renderer
+
+from v2g.errors import ConfigError
+
+from ..helpers import tiny_config, tiny_gt_gaussians
+
+
+class RenderedAsRestored:
+    """The ``none`` restorer: the renders as they are."""
+
+    name = "none"
+
+    def restore(self, clip: Any) -> torch.Tensor:
+        return clip.frames
+
+
+def _scene(root: Path) -> tuple[Any, list[int]]:
+    scene = read_colmap(root)
+    split = load_split(scene, 3)
+    return normalize_scene(scene, indices=split.train), split.train
+
+
+def _make(root: Path, out: Path, **loop: Any) -> CoRefinement:
+    scene, train = _scene(root)
+    return CoRefinement(scene, train, tiny_config(**loop), make_renderer("cpu"), RenderedAsRestored(), out,
+                        progress=False)
+
+
+def _train_loss(run: CoRefinement) -> float:
+    tr = run.trainer
+    with torch.no_grad():
+        out = tr.render(run.train_K, run.train_w2c, run.width, run.height)
+    return float(photometric_loss(out.rgb, run.train_images))
+
+
+def _log(out: Path) -> list[dict[str, Any]]:
+    return [json.loads(ln) for ln in (out / "log.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def runs(tiny_scene_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    result: dict[str, Any] = {}
+    for name, use_v2g in (("v2g", True), ("base", False)):
+        out = tmp_path_factory.mktemp(name)
+        run = _make(tiny_scene_dir, out, use_v2g=use_v2g)
+        before = _train_loss(run)
+        run.run()
+        result[name] = {"run": run, "out": out, "before": before, "after": _train_loss(run), "log": _log(out)}
+    return result
+
+
+def test_training_reduces_the_loss_and_writes_the_run_folder(runs: dict[str, Any]) -> None:
+    for r in runs.values():
+        assert r["after"] < 0.8 * r["before"], (r["before"], r["after"])
+        out = r["out"]
+        assert (out / "checkpoint.pt").is_file() and (out / "point_cloud.ply").is_file()
+        assert sorted(p.name for p in (out / "clips").iterdir()) == [
+            "r0c0_rendered.mp4", "r0c0_restored.mp4", "r1c0_rendered.mp4", "r1c0_restored.mp4"]
+        ply = read_ply(out / "point_cloud.ply")
+        assert len(ply) == len(r["run"].trainer.model)
+    # the PLY is in the dataset's own frame: mapping the trained centres back reproduces it
+    run = runs["v2g"]["run"]
+    expected = run.scene.normalization.points_to_dataset(run.trainer.model.means.detach().double()).float()
+    torch.testing.assert_close(read_ply(runs["v2g"]["out"] / "point_cloud.ply").means.detach(), expected)
+
+
+def test_no_v2g_differs_only_in_the_v2g_term(runs: dict[str, Any]) -> None:
+    v, b = runs["v2g"]["log"], runs["base"]["log"]
+    steps_v = [r for r in v if "event" not in r]
+    steps_b = [r for r in b if "event" not in r]
+    assert len(steps_v) == len(steps_b) == tiny_config().total_iterations
+    assert [r["views"] for r in steps_v] == [r["views"] for r in steps_b]  # same real and pseudo draws
+    first = tiny_config().loop.iterations_initial
+    for rv, rb in zip(steps_v[:first], steps_b[:first]):  # no V2G before the first round: bitwise the same run
+        assert rv["loss"] == rb["loss"] and "v2g" not in rv and "v2g" not in rb
+    # the first round restores the same model, so the first co-refinement step sees the same pseudo view
+    assert steps_v[first]["view_losses"] == steps_b[first]["view_losses"]
+    assert all("v2g" in r for r in steps_v[first:]) and not any("v2g" in r for r in steps_b)
+    assert any(r["v2g"]["term"] > 0 for r in steps_v[first:])
+    # the pseudo render was reused as V2G's source depth whenever the pair could start there
+    assert all(r["v2g"]["reused_render"] for r in steps_v[first:])
+    assert [e for e in v if "event" in e] == [e for e in b if "event" in e]
+
+
+def test_killed_run_resumes_to_the_same_result(runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path) -> None:
+    cut = tiny_config().loop.iterations_initial + 2  # mid round 0; the last checkpoint is right after restoring it
+    _make(tiny_scene_dir, tmp_path).run(stop_at=cut)
+    resumed = _make(tiny_scene_dir, tmp_path)
+    resumed.resume()
+    assert resumed.trainer.step == tiny_config().loop.iterations_initial and resumed.restored_round == 0
+    resumed.run()
+    full = runs["v2g"]["run"].trainer.model
+    for k, p in resumed.trainer.model.params.items():
+        assert torch.equal(p.detach(), full.params[k].detach()), k
+    assert _log(tmp_path) == runs["v2g"]["log"]
+
+
+def test_resume_errors(runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="no checkpoint at .* drop --resume"):
+        _make(tiny_scene_dir, tmp_path).resume()
+    out = runs["v2g"]["out"]
+    with pytest.raises(ConfigError, match="written with another configuration"):
+        _make(tiny_scene_dir, out, clip_frames=6).resume()
+
+
+def test_cached_target_depth_equals_the_render_right_after_restoration(runs: dict[str, Any], tiny_scene_dir: Path,
+                                                                       tmp_path: Path) -> None:
+    """The cached target depth (the default) is the clip render of the model that is still current at the first
+    co-refinement step, so that step's V2G term equals the fresh-render mode's; later the two may drift apart."""
+    assert tiny_config().loop.v2g_target_depth == "cached"
+    run = _make(tiny_scene_dir, tmp_path, v2g_target_depth="render")
+    first = tiny_config().loop.iterations_initial
+    run.run(stop_at=first + 1)
+    got = next(r for r in _log(tmp_path) if r.get("step") == first and "event" not in r)
+    ref = next(r for r in runs["v2g"]["log"] if r.get("step") == first and "event" not in r)
+    assert got["views"] == ref["views"] and got["v2g"]["pair"] == ref["v2g"]["pair"]
+    assert got["v2g"]["raw_loss"] == pytest.approx(ref["v2g"]["raw_loss"], rel=1e-5)
+    assert len(run._depth_cache) == 0 and len(runs["v2g"]["run"]._depth_cache) == tiny_config().loop.clip_frames
+
+
+def test_evaluate_views_known_answer(tiny_scene_dir: Path, tmp_path: Path) -> None:
+    """The ground-truth Gaussians (mapped into the run's normalised frame) score as ground truth."""
+    run = _make(tiny_scene_dir, tmp_path)
+    norm = run.scene.normalization
+    gt = tiny_gt_gaussians()
+    params = {"means": norm.points_from_dataset(gt["means"].double()).float(),
+              "scales": torch.log(gt["scales"] * norm.scale), "quats": gt["quats"],
+              "opacities": torch.logit(gt["opacities"]), "sh0": rgb_to_sh0(gt["rgb"])[:, None],
+              "shN": torch.zeros(len(gt["means"]), 0, 3)}
+    run.trainer.model = GaussianModel(params, sh_degree=0)
+    views = list(range(len(run.scene)))
+    res = evaluate_views(run.trainer, run.scene, views)
+    assert res["psnr"] > 40.0 and res["ssim"] > 0.99  # only the PNGs' 8-bit rounding differs
+    assert res["depth_abs_rel"] < 1e-4  # coverage < 1: depth_gt is defined down to alpha 1e-6, we need 0.05
+    assert 0.7 < res["depth_coverage"] <= 1.0
+    run.trainer.model.params["means"].data += 0.05  # a shifted scene is measurably worse
+    worse = evaluate_views(run.trainer, run.scene, views)
+    assert worse["psnr"] < res["psnr"] - 10 and worse["depth_abs_rel"] > 100 * res["depth_abs_rel"]
