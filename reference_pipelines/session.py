@@ -42,8 +42,10 @@ def make_renderer_for(device: torch.device) -> Any:
     return make_renderer("cuda" if device.type == "cuda" else "cpu")
 
 
-def load_scene(data: Path, views: int, downscale: float) -> tuple[Any, Any]:
+def load_scene(data: str | Path, views: int, downscale: float) -> tuple[Any, Any]:
     """Read the COLMAP scene, its split, and normalise it by the training cameras (sparse-view honest).
+
+    ``data`` is a folder or the name of a generated scene (``demo``, ``orbit``, ``forward``; generated on first use).
 
     Returns:
         ``(scene, split)``: the normalised :class:`~.data.scene.SceneData` and its :class:`~.data.splits.Split`.
@@ -54,7 +56,9 @@ def load_scene(data: Path, views: int, downscale: float) -> tuple[Any, Any]:
     from .data.colmap import read_colmap
     from .data.scene import normalize_scene
     from .data.splits import load_split
+    from .demo_scene.scenes import resolve_data
 
+    data = resolve_data(data)
     if not data.is_dir():
         raise ConfigError(f"--data: the scene folder {data} does not exist.", actual=str(data))
     if views < 1:

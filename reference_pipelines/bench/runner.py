@@ -330,6 +330,11 @@ def run_method(
         restorer = DegradingRestorer(make_restorer(spec.restorer), spec.families, degrade_level, seed)
     if restorer is None:
         restorer = DegradingRestorer(_NoRestorer(), (), 0.0, seed)  # never called: 3dgs has no rounds
+    restore_time = [0.0]
+
+    def timed_restore(round_index: int, seconds: float) -> None:
+        restore_time[0] += seconds
+
     run = CoRefinement(
         scene,
         list(train),
@@ -341,16 +346,8 @@ def run_method(
         degrade=0.0,
         v2g_config=vcfg,
         progress=False,
+        on_restored=timed_restore,
     )
-    restore_time = [0.0]
-    inner_restore = run.restore_round
-
-    def timed_restore(r: int) -> None:
-        t0 = time.perf_counter()
-        inner_restore(r)
-        restore_time[0] += time.perf_counter() - t0
-
-    run.restore_round = timed_restore  # type: ignore[method-assign]
     total = cfg.total_iterations
     curve: list[dict[str, float]] = []
 

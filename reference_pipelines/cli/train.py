@@ -34,8 +34,9 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
     """Run one training job as configured by the train options; returns the test metrics."""
     from v2g import V2GConfig
 
+    from ..evaluate.views import evaluate_views
     from ..gs.checkpoint import CHECKPOINT_NAME, atomic_write_text
-    from ..loop.corefine import CoRefinement, evaluate_views
+    from ..loop.corefine import CoRefinement
 
     device = make_device(args.device)
     if getattr(args, "threads", None):
@@ -79,7 +80,7 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
 
 # -- train --------------------------------------------------------------------------------------------------------
 def add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True) -> None:
-    p.add_argument("--data", required=data_required, help="scene folder in the COLMAP layout (images/, sparse/0)")
+    p.add_argument("--data", required=data_required, help="scene folder in the COLMAP layout (images/, sparse/0) or a generated scene: demo, orbit, forward")
     p.add_argument("--views", type=int, default=3, help="training views (split.json train_<views>, else default)")
     p.add_argument("--no-v2g", action="store_true", help="the identical pipeline without the V2G term (ablation)")
     p.add_argument("--restorer", default="classical", help=RESTORER_HELP + " (default: classical)")

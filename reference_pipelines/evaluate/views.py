@@ -14,7 +14,7 @@ from v2g.errors import ConfigError
 
 from ..data.scene import SceneData
 
-__all__ = ["EvalScene", "ViewRenders", "render_views"]
+__all__ = ["EvalScene", "ViewRenders", "evaluate_views", "render_views"]
 
 
 @dataclass
@@ -135,3 +135,30 @@ def render_views(trainer: Any, scene: SceneData, indices: Sequence[int]) -> View
     return ViewRenders(out.rgb.clamp(0, 1).float().cpu(), depth, out.alpha.double().cpu())
 
 
+@torch.no_grad()
+def evaluate_views(trainer: Any, scene: SceneData, indices: Sequence[int]) -> dict[str, float]:
+    """The test-view scores a training run reports (``metrics.json`` of ``train``, the demo's table).
+
+    The same measures as ``eval`` and ``bench``, from :mod:`v2g.eval`: PSNR and SSIM (valid padding) of the renders
+    clamped to [0, 1], averaged over views; the dense depth AbsRel against ``depth_gt`` over every pixel with a
+    ground truth where the render is opaque (alpha > 0.05) and its depth valid, pooled over views (no nearest-85 %
+    cut); ``depth_coverage`` is the fraction of ground-truth pixels that passed. The depth keys are absent when the
+    scene has no ``depth_gt``.
+
+    Returns:
+        ``{"psnr", "ssim", "views"[, "depth_abs_rel", "depth_coverage"]}``.
+    """
+    idx = [int(i) for i in indices]
+    r = render_views(trainer, scene, idx)
+    gt = torch.stack([scene.image(i) for i in idx]).to(r.rgb)
+    res = {"psnr": float(ve.psnr(r.rgb, gt).mean()), "ssim": float(ve.ssim(r.rgb, gt).mean()), "views": float(len(idx))}
+    if scene.depth_gt is not None:
+        d_gt = scene.depth_gt[idx].double()[:, None]
+        if scene.normalization is not None:
+            d_gt = scene.normalization.depth_to_dataset(d_gt)
+        samples = ve.dense_depth_samples(d_gt, r.depth, r.alpha)
+        if bool(samples.valid.any()):
+            res["depth_abs_rel"] = ve.pooled_depth_metrics({"run": [samples]}, keep_fraction=1.0)["run"]["abs_rel"]
+        has_gt = torch.isfinite(d_gt) & (d_gt > 0)
+        res["depth_coverage"] = float(samples.valid.sum()) / max(int(has_gt.sum()), 1)
+    return res

@@ -1,9 +1,11 @@
-"""The photometric objective of 3DGS and Bi-FlowGS, and the image metrics the CLI reports.
+"""The photometric objective of 3DGS and Bi-FlowGS, and the training-view PSNR of the step log.
 
 ``L_photo = (1 - l) L1 + l (1 - SSIM)`` with ``l = 0.2`` (paper eq. in section 3.3, 3DGS), SSIM with an 11x11
 Gaussian window (sigma 1.5) from kornia. Note that ``kornia.losses.ssim_loss`` returns ``(1 - SSIM) / 2``, so the
 paper's ``0.2 (1 - SSIM)`` is ``0.4 * ssim_loss``; this module calls ``kornia.metrics.ssim`` and writes ``1 - SSIM``
-explicitly to avoid that trap.
+explicitly to avoid that trap. The loss's SSIM averages kornia's map over every pixel (reflect padding, as the 3DGS
+loss does); the SSIM a run *reports* is :func:`v2g.eval.ssim` (valid padding), the same number ``eval`` and
+``bench`` give (:func:`~..evaluate.views.evaluate_views`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from torch import Tensor
 
 from v2g.errors import ShapeError
 
-__all__ = ["l1", "photometric_loss", "psnr", "ssim"]
+__all__ = ["l1", "photometric_loss", "psnr"]
 
 SSIM_WINDOW = 11
 
@@ -33,12 +35,6 @@ def l1(pred: Tensor, target: Tensor) -> Tensor:
     """Mean absolute error over all pixels and channels (scalar)."""
     _check_pair("l1", pred, target)
     return (pred - target).abs().mean()
-
-
-def ssim(pred: Tensor, target: Tensor) -> Tensor:
-    """Mean SSIM (11x11 Gaussian window, sigma 1.5, max value 1) of (B, 3, H, W) images in [0, 1] (scalar)."""
-    _check_pair("ssim", pred, target)
-    return kornia_ssim(pred, target, SSIM_WINDOW).mean()
 
 
 def photometric_loss(pred: Tensor, target: Tensor, lambda_ssim: float = 0.2) -> Tensor:

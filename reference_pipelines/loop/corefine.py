@@ -15,9 +15,9 @@ Where V2G's information comes from: the restorer. With ``none`` the pseudo-views
 teacher flow agrees with the current geometry (V2G then mostly adds nothing); a video model or, on benchmark scenes,
 the ``oracle`` (+ ``degrade``) brings knowledge from outside the model.
 
-Cost: V2G's source depth is the pseudo view's render, which the step makes anyway. A ``v2g_select_pair`` plugin
-makes the regularizer draw its pair among those starting at this step's pseudo frame (with the regularizer's own
-generator). The target depth only masks occlusions: by default (``loop.v2g_target_depth = "cached"``) it is the
+Cost: V2G's source depth is the pseudo view's render, which the step makes anyway:
+``reg.sample_pair(source=(clip_id, t))`` draws the pair among those starting at this step's pseudo frame (with the
+regularizer's own generator). The target depth only masks occlusions: by default (``loop.v2g_target_depth = "cached"``) it is the
 latest render of that frame (the round's clip render, refreshed whenever the frame is drawn as a pseudo view; each
 frame is redrawn every few dozen steps), so V2G needs no extra render at all, at the price of a slightly stale
 occlusion mask; ``"render"`` renders it afresh without gradients. The pair
@@ -39,6 +39,7 @@ import json
 import math
 import os
 import tempfile
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,7 +63,7 @@ from ..render.protocol import Renderer, RenderOutput
 from ..restorers.protocol import ClipToRestore, Restorer
 from .trajectories import Trajectory, ellipse_trajectory, gsfixer_clips, pca_circle_trajectory
 
-__all__ = ["CoRefinement", "PseudoViews", "dataset_frame_model", "evaluate_views", "write_mp4"]
+__all__ = ["CoRefinement", "PseudoViews", "dataset_frame_model", "write_mp4"]
 
 def write_mp4(path: Path, frames: Tensor, fps: int = 8) -> None:
     """Write (T, 3, H, W) frames in [0, 1] as an mp4 (OpenCV ``mp4v``), atomically."""
@@ -121,23 +122,6 @@ class PseudoViews:
         return cls(sd["frames"], sd["K"], sd["w2c"], list(sd["clip_ids"]), [int(i) for i in sd["frame_index"]])
 
 
-class _PairAtPseudoView:
-    """``v2g_select_pair`` plugin: among the candidate pairs, one that starts at this step's pseudo frame."""
-
-    def __init__(self) -> None:
-        self.want: tuple[str, int] | None = None
-
-    @v2g.hookimpl
-    def v2g_select_pair(self, candidates: list[tuple[str, int, int]], generator: torch.Generator, step: int
-                        ) -> tuple[str, int, int] | None:
-        if self.want is None:
-            return None
-        matches = [c for c in candidates if (c[0], c[1]) == self.want]
-        if not matches:
-            return None  # e.g. only zero-baseline partners: the regularizer's uniform draw decides
-        return matches[int(torch.randint(len(matches), (1,), generator=generator))]
-
-
 class CoRefinement:
     """One run of the co-refinement loop on a (normalised) scene.
 
@@ -159,6 +143,8 @@ class CoRefinement:
         scene_extent: the scene radius for the 3DGS thresholds (default: 1.1 x the largest distance of a training
             camera from their centroid, the 3DGS rule).
         progress: show a tqdm progress bar.
+        on_restored: called after each restoration round with ``(round_index, seconds)``: the wall time of
+            rendering, restoring and installing its clips (the bench separates it from the training time).
     """
 
     def __init__(
@@ -177,6 +163,7 @@ class CoRefinement:
         teacher: Any = None,
         scene_extent: float | None = None,
         progress: bool = True,
+        on_restored: Callable[[int, float], None] | None = None,
     ) -> None:
         if not train:
             raise ConfigError("CoRefinement: the training split is empty; pass at least one training view.")
@@ -205,12 +192,10 @@ class CoRefinement:
         self.restored_round = -1
         self._depth_cache: dict[str, Tensor] = {}  # "clip/frame" -> latest detached depth (1, 1, H, W)
         self.reg: v2g.V2GRegularizer | None = None
-        self._selector = _PairAtPseudoView()
+        self.on_restored = on_restored
         if cfg.loop.use_v2g:
-            pm = v2g.get_plugin_manager(autoload=False)
-            pm.register(self._selector)
             vcfg = v2g_config if v2g_config is not None else v2g.V2GConfig(seed=cfg.seed)
-            self.reg = v2g.V2GRegularizer(vcfg, teacher=teacher, plugin_manager=pm)
+            self.reg = v2g.V2GRegularizer(vcfg, teacher=teacher, plugin_manager=v2g.get_plugin_manager(autoload=False))
 
     # -- set-up -----------------------------------------------------------------------------------------------------
     def _initial_model(self, center: Tensor) -> tuple[GaussianModel, str]:
@@ -322,9 +307,7 @@ class CoRefinement:
         reg, tr = self.reg, self.trainer
         if reg is None:
             raise ConfigError("CoRefinement._v2g_term: V2G is off in this run (loop.use_v2g=False).")
-        self._selector.want = want
-        pair = reg.sample_pair()
-        self._selector.want = None
+        pair = reg.sample_pair(source=want)
         h, w = self.height, self.width
         cached = self.cfg.loop.v2g_target_depth == "cached"
 
@@ -367,7 +350,10 @@ class CoRefinement:
                 if r >= 0 and self.restored_round < r:
                     if r == 0:
                         self.save()  # the initial phase is done
+                    t0 = time.perf_counter()
                     self.restore_round(r)
+                    if self.on_restored is not None:
+                        self.on_restored(r, time.perf_counter() - t0)
                     self.save()
                 res = self.step_once()
                 if bar is not None:
@@ -463,31 +449,3 @@ class CoRefinement:
 
             keep = [ln for ln in log.read_text(encoding="utf-8").splitlines() if ln.strip() and kept(json.loads(ln))]
             atomic_write_text(log, "".join(ln + "\n" for ln in keep))
-
-
-@torch.no_grad()
-def evaluate_views(trainer: SceneTrainer, scene: SceneData, indices: list[int]) -> dict[str, float]:
-    """Image and depth quality of the current Gaussians at the views ``indices`` (the test split, usually).
-
-    PSNR and SSIM as in :mod:`.photometric` (renders clamped to [0, 1]), averaged over views. Depth error: the
-    absolute relative error ``|d - d_gt| / d_gt`` averaged over the pixels where the ground truth is valid
-    (``depth_gt > 0``) and the render is opaque (alpha > 0.05, the evaluation's opacity rule), pooled over views;
-    ``depth_coverage`` is the fraction of valid ground-truth pixels that passed the opacity rule. Depth keys are
-    absent when the scene has no ``depth_gt``. Depth ratios do not depend on the scene normalisation.
-    """
-    from ..gs.photometric import psnr, ssim
-
-    K, w2c = scene.K[indices].float(), scene.w2c[indices].float()
-    out = trainer.render_chunked(K, w2c, scene.width, scene.height)
-    gt = torch.stack([scene.image(i) for i in indices]).to(out.rgb.device)
-    pred = out.rgb.clamp(0, 1)
-    res = {"psnr": float(torch.stack([psnr(pred[i:i + 1], gt[i:i + 1]) for i in range(len(indices))]).mean()),
-           "ssim": float(ssim(pred, gt)), "views": float(len(indices))}
-    if scene.depth_gt is not None:
-        d_gt = scene.depth_gt[indices].to(out.depth.device)[:, None]
-        valid = d_gt > 0
-        used = valid & (out.alpha > 0.05) & (out.depth > 0)
-        if bool(used.any()):
-            res["depth_abs_rel"] = float(((out.depth - d_gt).abs()[used] / d_gt[used]).mean())
-        res["depth_coverage"] = float(used.sum()) / max(int(valid.sum()), 1)
-    return res

@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 import v2g
+from v2g.cameras import perspective_divide
 
 __all__ = ["backproject", "reproject", "sample"]
 
@@ -41,9 +42,8 @@ def reproject(
     """
     q, b = v2g.pair_rays(cameras_src.to(dtype=depth_src.dtype), cameras_dst.to(dtype=depth_src.dtype))
     p = depth_src * q + b  # homogeneous destination pixel, (B, 3, H, W)
-    z = p[:, 2:3]
-    uv = p[:, :2] / z.clamp_min(1e-12)
-    valid = (depth_src > 0) & (z > 1e-6) & torch.isfinite(uv).all(1, keepdim=True)
+    uv, z, in_front = perspective_divide(p, dim=1)  # v2g's one z ~ 0 rule
+    valid = (depth_src > 0) & in_front & torch.isfinite(uv).all(1, keepdim=True)
     return uv, z, valid
 
 

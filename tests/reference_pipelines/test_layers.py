@@ -29,7 +29,7 @@ ALLOWED: dict[str, set[str]] = {
     "g2v": {"core", "data", "restorers"},
     "loop": {"core", "config", "data", "gs", "render", "restorers"},
     "demo_scene": {"core", "data", "loop"},
-    "session": {"core", "data", "g2v", "render", "restorers"},
+    "session": {"core", "data", "demo_scene", "g2v", "render", "restorers"},
     "runs": {"core", "config", "gs", "session"},
     "evaluate": {"core", "data", "gs", "loop", "runs", "session"},
     "bench": {"core", "config", "data", "evaluate", "gs", "loop", "restorers", "runs", "session"},

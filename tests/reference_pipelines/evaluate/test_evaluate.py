@@ -44,12 +44,15 @@ def test_eval_run_writes_metrics_json_and_table(tiny_run: Path, bench_scene: Pat
     assert "| Method | PSNR↑ | SSIM↑ | LPIPS↓ | AbsRel↓" in table and "| n/a |" in table
     assert sorted(p.name for p in (tmp_path / "renders").iterdir()) == ["v00.png", "v04.png", "v07.png"]
     assert len(list((tmp_path / "reprojection").iterdir())) == 3
-    # the dense AbsRel is the pipeline's own depth_abs_rel (an independent implementation of the same rule)
-    from v2g.reference_pipelines.loop.corefine import evaluate_views
+    # one SSIM, one PSNR, one dense AbsRel: train's metrics.json and eval report the same numbers for one model
+    from v2g.reference_pipelines.evaluate.views import evaluate_views
 
     run = RunFolder(tiny_run).load(bench_scene)
     ref = evaluate_views(run.trainer, run.scene, run.split.test)
     assert m["dense"]["abs_rel"] == pytest.approx(ref["depth_abs_rel"], rel=1e-5)
+    assert m["ssim"] == pytest.approx(ref["ssim"], rel=1e-6) and m["psnr"] == pytest.approx(ref["psnr"], rel=1e-6)
+    trained = json.loads((tiny_run / "metrics.json").read_text())
+    assert trained["ssim"] == pytest.approx(m["ssim"], rel=1e-6)
 
 
 def test_eval_run_bad_folder(tmp_path: Path, bench_scene: Path) -> None:

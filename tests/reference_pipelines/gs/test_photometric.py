@@ -8,7 +8,7 @@ import torch
 from kornia.losses import ssim_loss
 from kornia.metrics import ssim as kornia_ssim
 from skimage.metrics import structural_similarity
-from v2g.reference_pipelines.gs.photometric import l1, photometric_loss, psnr, ssim
+from v2g.reference_pipelines.gs.photometric import l1, photometric_loss, psnr
 
 from v2g.errors import ShapeError
 
@@ -42,7 +42,6 @@ def test_ssim_map_matches_scikit_image_in_the_interior() -> None:
         use_sample_covariance=False, data_range=1.0, channel_axis=2, full=True,
     )
     np.testing.assert_allclose(ours[5:-5, 5:-5], ref[5:-5, 5:-5], atol=1e-6)
-    assert 0.0 < float(ssim(a, b)) < 1.0
 
 
 def test_psnr_known_answer() -> None:

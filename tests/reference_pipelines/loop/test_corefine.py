@@ -12,10 +12,11 @@ import torch
 from v2g.reference_pipelines.data.colmap import read_colmap
 from v2g.reference_pipelines.data.scene import normalize_scene
 from v2g.reference_pipelines.data.splits import load_split
+from v2g.reference_pipelines.evaluate.views import evaluate_views
 from v2g.reference_pipelines.gs.gaussians import GaussianModel, rgb_to_sh0
 from v2g.reference_pipelines.gs.photometric import photometric_loss
 from v2g.reference_pipelines.gs.ply import read_ply
-from v2g.reference_pipelines.loop.corefine import CoRefinement, evaluate_views
+from v2g.reference_pipelines.loop.corefine import CoRefinement
 from v2g.reference_pipelines.render import make_renderer
 
 from v2g.errors import ConfigError
