@@ -129,13 +129,13 @@ def test_generation_is_fast_and_deterministic(tmp_path):
 def test_cli_resolves_scene_names(generated, monkeypatch):
     import argparse
 
-    from v2g.reference_pipelines.bench.cli import add_bench_parser, settings_from_args
-    from v2g.reference_pipelines.cli import _load_scene
+    from v2g.reference_pipelines.cli.bench import add_bench_parser, settings_from_args
+    from v2g.reference_pipelines.session import load_scene
 
     monkeypatch.setenv("V2G_CACHE", str(generated["orbit"].parent))
     parser = argparse.ArgumentParser()
     add_bench_parser(parser.add_subparsers())
     args = parser.parse_args(["bench", "--data", "forward", "--methods", "3dgs", "--seeds", "1"])
     assert settings_from_args(args).data == generated["forward"]
-    scene, split = _load_scene("orbit", 3, 2.0)
+    scene, split = load_scene("orbit", 3, 2.0)
     assert scene.root == generated["orbit"] and len(split.train) == 3 and scene.width == 128
