@@ -61,14 +61,24 @@ def v2g_before_backward(base_loss: torch.Tensor, render_depth: Any) -> torch.Ten
 # replaceable pieces (first result wins)
 # -------------------------------------------------------------------------------------------------------------------
 @hookspec(firstresult=True)
-def v2g_teacher_flow(images_a: torch.Tensor, images_b: torch.Tensor) -> torch.Tensor | None:
-    """Teacher flow for image pairs, replacing the configured teacher.
+def v2g_teacher_flow(images_a: torch.Tensor, images_b: torch.Tensor, clip_id: str, index_a: list[int],
+                     index_b: list[int], cameras_a: Cameras, cameras_b: Cameras) -> torch.Tensor | None:
+    """Teacher flow for image pairs of one clip, replacing the configured teacher.
+
+    An implementation may take any subset of the arguments (pluggy passes only those it names), so one written for
+    0.1.0 with ``images_a, images_b`` keeps working.
 
     :param images_a: (B, 3, H, W) in [0, 1].
     :param images_b: (B, 3, H, W) in [0, 1].
+    :param clip_id: the clip the frames belong to (as given to ``add_clip``).
+    :param index_a: the B frame indices of ``images_a`` in the clip.
+    :param index_b: the B frame indices of ``images_b``.
+    :param cameras_a: the B cameras of ``images_a`` (as the host gave them).
+    :param cameras_b: the B cameras of ``images_b``.
     :return: (B, 2, H, W) forward flow in pixels. Stops at the first non-None result.
 
     .. versionadded:: 0.1.0
+    .. versionchanged:: 0.2.0 ``clip_id``, ``index_a``, ``index_b``, ``cameras_a`` and ``cameras_b``.
     """
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from v2g._checks import check_map, check_same_device
-from v2g.errors import ConfigError, ShapeError
+from v2g.errors import ConfigError, InputError, ShapeError
 
 __all__ = ["reliability_weight", "v2g_loss"]
 
@@ -30,12 +30,15 @@ def v2g_loss(student: torch.Tensor, teacher: torch.Tensor, weight: torch.Tensor,
     Args:
         student: (B, 2, H, W) geometry-induced flow in pixels (differentiable).
         teacher: (B, 2, H, W) teacher flow in pixels (detached inside).
-        weight: (B, 1, H, W) non-negative reliability W.
+        weight: (B, 1, H, W) non-negative, finite reliability W (e.g. :func:`reliability_weight`).
         beta: Smooth-L1 transition point in pixels (the paper: 1).
         eps: lower clamp of the normaliser (the paper: 1e-6).
 
     Returns:
         Scalar loss tensor.
+
+    Raises:
+        InputError: negative or non-finite weights (a negative weight would reward disagreement).
     """
     fn = "v2g_loss"
     student = check_map(fn, "student", student, 2)
@@ -50,6 +53,12 @@ def v2g_loss(student: torch.Tensor, teacher: torch.Tensor, weight: torch.Tensor,
     if beta <= 0 or eps <= 0:
         raise ConfigError(f"{fn}: expected beta > 0 and eps > 0, got beta={beta}, eps={eps}.")
     weight = weight.detach().to(student.dtype)
+    low = weight.amin() if weight.numel() else weight.new_zeros(())
+    if not bool(torch.isfinite(weight).all()) or bool(low < 0):
+        raise InputError(f"{fn}: expected weight >= 0 and finite (a reliability), got minimum {float(low):.4g} "
+                         f"and {int((~torch.isfinite(weight)).sum())} non-finite values; build it with "
+                         "v2g.reliability_weight or clamp it with weight.clamp_min(0).nan_to_num(0.0).",
+                         expected=">= 0, finite", actual=float(low))
     used = weight > 0
     diff = torch.where(used, student - teacher.detach().to(student.dtype), torch.zeros_like(student))
     absdiff = diff.abs()

@@ -199,7 +199,8 @@ class V2GRegularizer:
         self._clips: dict[str, _Clip] = {}
         self._candidates: list[tuple[str, int, int]] = []
         self._by_source: dict[tuple[str, int], list[int]] | None = None
-        self._pending: dict[str, list[tuple[int, int]]] = {}
+        self._pending: dict[str, list[tuple[int, int]] | None] = {}  # clip -> expected pairs (None: any)
+        self._clip_order: list[str] = []
         self._generator = torch.Generator().manual_seed(self.config.seed)
         self._draws = 0
         self.steps = 0
@@ -225,6 +226,7 @@ class V2GRegularizer:
         self._cache.clear()
         self._candidates.clear()
         self._pending.clear()
+        self._clip_order = []
         self._by_source = None
 
     @property
@@ -333,17 +335,27 @@ class V2GRegularizer:
         else:
             projection, offset = torch.zeros(0, 3, 3, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64)
         given = cams.to(device=cameras.device, dtype=cameras.dtype)
+        self._clips.pop(clip_id, None)  # a replaced clip moves to the end, as its pairs do
         self._clips[clip_id] = _Clip(cams, given, store.records, rows, projection, offset, nonfinite, zero_baseline,
                                      rotation_only, {})
-        restoring = self._pending.pop(clip_id, None)
-        if restoring is None or restoring != keys:
-            if restoring is not None:
+        self._candidates = [c for c in self._candidates if c[0] != clip_id]
+        self._candidates.extend((clip_id, i, j) for (i, j) in keys)
+        if clip_id in self._pending:
+            expected = self._pending.pop(clip_id)
+            if expected is not None and expected != keys:
                 self._warn_once(f"changed:{clip_id}", f"{fn}: clip {clip_id!r} was re-added with other pairs than "
                                 "the checkpoint listed; its draws after resume differ from the uninterrupted run.")
-            self._candidates = [c for c in self._candidates if c[0] != clip_id]
-            self._candidates.extend((clip_id, i, j) for (i, j) in keys)
+            if not self._pending:
+                self._apply_order(self._clip_order)
         self._by_source = None
         return clip_id
+
+    def _apply_order(self, order: list[str]) -> None:
+        """Orders the clips (and so the drawable pairs, which follow them) as ``order``, the rest after."""
+        ranked = {cid: k for k, cid in enumerate(order)}
+        self._clips = dict(sorted(self._clips.items(), key=lambda item: ranked.get(item[0], len(ranked))))
+        self._candidates = [(cid, i, j) for cid, clip in self._clips.items() for (i, j) in clip.records]
+        self._by_source = None
 
     def clip_stats(self, clip_id: str) -> dict[str, Any]:
         """Per-clip facts: directed pairs (on this rank), mean teacher coverage, non-finite teacher values, pairs left
@@ -762,6 +774,8 @@ class V2GRegularizer:
 
         Without a cache in ``state``, the clips it lists become :attr:`pending_clips` (clips already re-added with the
         same pairs are kept): re-add each with :meth:`add_clip` (same frames, cameras and id) before the next step.
+        Under DDP every rank may load the same checkpoint (usually rank 0's): its draws continue from (seed, rank,
+        draw), and a rank other than the writer re-adds its clips to compute its own shard.
         """
         version = state.get("version")
         if version not in (1, _STATE_VERSION):
@@ -775,7 +789,8 @@ class V2GRegularizer:
                                     float(state["share_sum"])], dtype=torch.float64)
         self._generator.set_state(state["generator"].cpu())
         self._draws = int(state.get("draws", 0))
-        if "clips" in state:
+        foreign = self.shard_pairs and int(state.get("rank", self.rank)) != self.rank
+        if "clips" in state and not foreign:
             self.clear()
             for cid, c in state["clips"].items():
                 cams = Cameras(c["K"].cpu(), c["w2c"].cpu(), c["height"], c["width"])
@@ -792,10 +807,14 @@ class V2GRegularizer:
                                          int(c.get("rotation_only_pairs", 0)), {})
             self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
         elif "clip_pairs" in state:
-            listed = {cid: [(int(i), int(j)) for i, j in pairs] for cid, pairs in state["clip_pairs"].items()}
-            for cid in [c for c in self._clips if listed.get(c) != list(self._clips[c].records)]:
-                del self._clips[cid]
-                self._cache.drop(cid)
+            # another rank's checkpoint lists its own shard: this rank re-adds its clips and computes its own
+            listed = {cid: None if foreign else [(int(i), int(j)) for i, j in pairs]
+                      for cid, pairs in state["clip_pairs"].items()}
+            for cid in list(self._clips):
+                if cid not in listed or listed[cid] not in (None, list(self._clips[cid].records)):
+                    del self._clips[cid]
+                    self._cache.drop(cid)
             self._pending = {cid: keys for cid, keys in listed.items() if cid not in self._clips}
-            self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
+            self._clip_order = list(listed)
+            self._apply_order(self._clip_order)
         self._by_source = None

@@ -77,3 +77,45 @@ def test_all_invalid_is_a_differentiable_zero():
     loss, count, _ = _fused(d, cams, None, teacher, torch.zeros_like(valid_t), conf, 1.0)
     loss.backward()
     assert loss.item() == 0.0 and int(count) == 0 and torch.equal(d.grad, torch.zeros_like(d))
+
+
+def _tie_scene(dtype=torch.float64):
+    """x-translation by exactly 0.5 px at depth 1: every landing point lies on a pixel edge (u' = j + 1)."""
+    K = torch.tensor([[32.0, 0.0, 8.0], [0.0, 32.0, 6.0], [0.0, 0.0, 1.0]], dtype=dtype)
+    w2c = torch.eye(4, dtype=dtype)
+    w2c[0, 3] = 2.0 ** -6  # 32 px * 2^-6 / depth 1 = 0.5 px to the right
+    src = v2g.Cameras(K, torch.eye(4, dtype=dtype), 12, 16)
+    return src, v2g.Cameras(K, w2c, 12, 16)
+
+
+def test_plain_and_fused_share_the_nearest_pixel_and_nan_rules():
+    src, dst = _tie_scene()
+    depth = torch.ones(1, 1, 12, 16, dtype=torch.float64)
+    target_depth = torch.full((1, 1, 12, 16), 2.0, dtype=torch.float64)
+    target_depth[..., 1::2] = 0.5  # odd columns occlude, even ones do not
+    target_depth[..., 0, :] = float("nan")   # NaN, +inf and 0 occlude nothing, in both paths
+    target_depth[..., 1, :] = float("inf")
+    target_depth[..., 2, :] = 0.0
+    flow, valid = v2g.geometry_induced_flow(depth, src, dst, target_depth)
+    assert torch.allclose(flow[:, 0], torch.full_like(flow[:, 0], 0.5) * valid[:, 0])
+    # u' = j + 1 reads pixel j + 1 (the pixel [j + 1, j + 2) contains it): odd j + 1 occludes
+    column = torch.arange(16)
+    expected = ((column + 1) % 2 == 0) & (column + 1 < 16)
+    assert torch.equal(valid[0, 0, 5], expected) and valid[0, 0, :3, :15].all()
+    rays, offset = v2g.pair_rays(src, dst)
+    teacher = torch.where(valid, flow, 0.0)
+    target = v2g.pixel_grid(12, 16, dtype=torch.float64) + teacher
+    _, count, _ = fused_v2g_loss(depth, rays, offset, target, torch.ones_like(depth), (12, 16), target_depth,
+                                 scale=1.0, beta=1.0, eps=1e-6, occlusion_rtol=0.05)
+    assert int(count) == int(valid.sum())
+
+
+def test_nearest_index_is_exact_beyond_float32_integers():
+    from v2g.flow import nearest_index
+
+    uv = torch.tensor([[[4999.5, 4999.0, 0.2]], [[4999.5, 4998.0, 3.9]]]).permute(1, 0, 2).unsqueeze(-1)  # (1,2,3,1)
+    index = nearest_index(uv.double(), 5000, 5000)
+    assert index.dtype == torch.int64
+    assert index.view(-1).tolist() == [4999 * 5000 + 4999, 4998 * 5000 + 4999, 3 * 5000 + 0]  # > 2^24 exactly
+    two = nearest_index(torch.zeros(2, 2, 1, 1), 5000, 5000)
+    assert two.view(-1).tolist() == [0, 5000 * 5000]  # batch b reads its own image

@@ -56,3 +56,14 @@ class TestV2GLoss:
             v2g.v2g_loss(torch.zeros(1, 2, 2, 2), torch.zeros(1, 2, 2, 3), torch.zeros(1, 1, 2, 2))
         with pytest.raises(v2g.ConfigError, match="beta > 0"):
             v2g.v2g_loss(torch.zeros(1, 2, 2, 2), torch.zeros(1, 2, 2, 2), torch.zeros(1, 1, 2, 2), beta=0)
+
+
+def test_negative_or_nonfinite_weights_are_refused():
+    flow = torch.zeros(1, 2, 4, 5)
+    weight = torch.ones(1, 1, 4, 5)
+    weight[0, 0, 1, 1] = -0.5
+    with pytest.raises(v2g.InputError, match=r"weight >= 0.*minimum -0.5.*clamp_min\(0\)"):
+        v2g.v2g_loss(flow, flow, weight)
+    weight[0, 0, 1, 1] = float("nan")
+    with pytest.raises(v2g.InputError, match="1 non-finite"):
+        v2g.v2g_loss(flow, flow, weight)

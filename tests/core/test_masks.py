@@ -73,3 +73,14 @@ class TestTeacherReliability:
             v2g.teacher_reliability(torch.zeros(1, 2, 4, 4), torch.zeros(1, 2, 4, 5))
         with pytest.raises(v2g.ConfigError, match="max_flow > 0"):
             v2g.teacher_reliability(torch.zeros(1, 2, 4, 4), torch.zeros(1, 2, 4, 4), max_flow=0)
+
+
+def test_border_pixels_of_a_consistent_flow_have_zero_cycle_error():
+    fw = torch.zeros(1, 2, 10, 14)
+    fw[:, 0] = 0.3
+    error, inside = v2g.forward_backward_cycle_error(fw, -fw)
+    assert inside.all()  # the last column lands at 13.8 < 14
+    assert float(error.max()) < 1e-6
+    target = v2g.pixel_grid(10, 14) + fw
+    zero_padded = (fw + v2g.sample_at(-fw, target, padding="zeros"))[:, 0]
+    assert float(zero_padded[..., 13].abs().min()) > 0.05  # zero padding blends the edge's back flow with 0

@@ -112,3 +112,21 @@ def test_misspelled_hook_is_caught(pm):
     with pytest.raises(pluggy.PluginValidationError, match="unknown hook"):
         pm.check_pending()
     pm.unregister(name=pm.get_name(next(iter(pm.get_plugins()))))
+
+
+def test_teacher_hook_gets_clip_frames_and_cameras_and_old_signatures_still_work(pm):
+    cams = look_cameras(4, dtype=torch.float32)
+    seen = []
+
+    class New:
+        @v2g.hookimpl
+        def v2g_teacher_flow(self, images_a, images_b, clip_id, index_a, index_b, cameras_a, cameras_b):
+            seen.append((clip_id, index_a, index_b, len(cameras_a), len(cameras_b)))
+            assert torch.equal(cameras_a.w2c, cams[index_a].w2c) and torch.equal(cameras_b.K, cams[index_b].K)
+            return _ExactTeacher(cams, 3.0)(images_a, images_b)
+
+    pm.register(New())
+    reg = v2g.V2GRegularizer(teacher=_ExactTeacher(cams, 3.0), plugin_manager=pm)
+    reg.add_clip(_indexed_frames(4), cams, clip_id="round2/clip1")
+    assert seen and all(s[0] == "round2/clip1" for s in seen)
+    assert sorted(zip(seen[0][1], seen[0][2]))[:2] == [(0, 1), (0, 2)] and seen[0][3] == len(seen[0][1])
