@@ -4,7 +4,7 @@ It computes exactly ``v2g_loss(s * F^S, s * F^T, M^T M^G C^gamma)`` with ``F^S``
 public reference functions, against which the tests compare values and gradients), but in about a third of the
 elementwise passes: the gradient with respect to depth is formed during the forward pass, so backward is one multiply.
 Both paths share one nearest-pixel rule (:func:`v2g.flow.nearest_index`, int64) and one occlusion rule
-(:func:`v2g.flow.visible_in_target`: NaN, ``+inf`` and ``<= 0`` target depth occlude nothing).
+(:func:`v2g.flow.occluded_in_target`: NaN, ``+inf`` and ``<= 0`` target depth occlude nothing).
 
 Derivation: with ``p = d q + b`` (``q = M [u, v, 1]``, ``M = K_j R K_i^-1``, ``b = K_j t``) and ``u' = p_x / p_z``,
 ``du'/dd = (q_x - u' q_z) / p_z`` and likewise for v'. With ``g = dN/d(u', v') = s W clamp(diff / beta, -1, 1) / 2``
@@ -20,7 +20,7 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from v2g.flow import nearest_index, visible_in_target
+from v2g.flow import nearest_index, occluded_in_target
 
 __all__ = ["fused_v2g_loss", "fused_v2g_terms"]
 
@@ -45,7 +45,7 @@ class _FusedV2GTerms(torch.autograd.Function):
         if depth_dst is not None:
             index = nearest_index(uv, height_dst, width_dst).view(-1)
             seen = depth_dst.reshape(-1).index_select(0, index).view_as(z)
-            ok &= visible_in_target(z, seen, rtol)
+            ok.masked_fill_(occluded_in_target(z, seen, rtol), False)
         weight = torch.where(ok, teacher_weight, 0.0)
         total = weight.sum()
         diff = (uv - target).mul_(scale)

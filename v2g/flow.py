@@ -18,8 +18,8 @@ from v2g._checks import check_float, check_map, check_same_device, check_spatial
 from v2g.cameras import Cameras
 from v2g.errors import ShapeError
 
-__all__ = ["DEFAULT_OCCLUSION_RTOL", "geometry_induced_flow", "nearest_index", "pair_rays", "pixel_grid", "sample_at",
-           "visible_in_target"]
+__all__ = ["DEFAULT_OCCLUSION_RTOL", "geometry_induced_flow", "nearest_index", "occluded_in_target", "pair_rays",
+           "pixel_grid", "sample_at"]
 
 #: Relative depth tolerance of the occlusion test: a reprojected point is visible in the target view when its
 #: depth there is at most (1 + rtol) times the target render's depth at that pixel. Rendered expected depth is
@@ -86,14 +86,14 @@ def nearest_index(uv: torch.Tensor, height: int, width: int) -> torch.Tensor:
     return index
 
 
-def visible_in_target(z: torch.Tensor, seen: torch.Tensor, rtol: float) -> torch.Tensor:
-    """The occlusion rule of M^G: a point with target-camera depth ``z`` is visible unless the target's depth
-    ``seen`` at its nearest pixel is valid and closer: ``z > (1 + rtol) seen``.
+def occluded_in_target(z: torch.Tensor, seen: torch.Tensor, rtol: float) -> torch.Tensor:
+    """The occlusion rule of M^G: a point with target-camera depth ``z`` is occluded when the target's depth ``seen``
+    at its pixel (:func:`nearest_index`) is valid and closer: ``seen > 0`` and ``z > (1 + rtol) seen``.
 
-    Target depth ``<= 0`` (empty), ``+inf`` or NaN occludes nothing: the comparison is written so that NaN gives
-    "visible" without a separate sanitising pass.
+    Target depth ``<= 0`` (empty), ``+inf`` or NaN occludes nothing: both comparisons are False for NaN, so no
+    sanitising pass is needed.
     """
-    return (seen <= 0) | ~(z > seen * (1.0 + rtol))
+    return (seen > 0) & (z > seen * (1.0 + rtol))
 
 
 def compute_dtype(dtype: torch.dtype) -> torch.dtype:
@@ -174,7 +174,7 @@ def geometry_induced_flow(
         depth_dst: optional (B, 1, H', W') target z-depth for the occlusion test (detached inside).
         occlusion_rtol: a point is occluded when its target-camera depth exceeds ``(1 + rtol)`` times the target
             depth at the pixel containing p' (:func:`nearest_index`). Target depth ``<= 0``, ``+inf`` or NaN
-            occludes nothing (:func:`visible_in_target`).
+            occludes nothing (:func:`occluded_in_target`).
         min_depth: points with target-camera depth at or below this are behind the camera.
 
     Returns:
@@ -230,6 +230,6 @@ def _geometry_induced_flow(depth_src: torch.Tensor, cameras_src: Cameras, camera
         check_spatial(fn, "depth_dst", depth_dst, batch, h_dst, w_dst)
         target = depth_dst.detach().to(dtype).reshape(-1)
         seen = target.index_select(0, nearest_index(uv_d, h_dst, w_dst).view(-1)).view_as(z)
-        valid = valid & visible_in_target(z.detach(), seen, occlusion_rtol)
+        valid = valid & ~occluded_in_target(z.detach(), seen, occlusion_rtol)
     flow = torch.where(valid, flow, torch.zeros_like(flow))
     return flow, valid
