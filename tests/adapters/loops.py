@@ -111,7 +111,7 @@ GUIDEDVD_START = 3  # start_sample_pseudo of the miniature guidedvd loop (the ho
 
 
 def guidedvd(mode: str = "off", *, iterations: int = 24, every: int = 8, seed: int = 1,
-             plugins: tuple[Any, ...] = ()) -> Run:
+             plugins: tuple[Any, ...] = (), install_options: dict[str, Any] | None = None) -> Run:
     """guidedvd-style ViewCrafter loop: 25-frame clips at a video resolution below the training size."""
     truth, train, rgb = world(centred=True)
     fov_x, fov_y = v2g.adapters.conventions.fov_from_K(train.K[0], H, W)
@@ -124,8 +124,9 @@ def guidedvd(mode: str = "off", *, iterations: int = 24, every: int = 8, seed: i
                            start_sample_pseudo=GUIDEDVD_START, sample_pseudo_interval=1, pseudo_cam_weight=0.5,
                            seed=0)
     run = Run(model, truth, None, teacher)
+    options = {"wrapper_cls": gv.ViewCrafterWrapper, **(install_options or {})}
     _attach(run, mode, gv, viewcrafter.ViewCrafterAdapter, lambda reg, **kw: viewcrafter.install(
-        reg, train_module=gv, wrapper_cls=gv.ViewCrafterWrapper, **kw), plugins, None, GUIDEDVD_START)
+        reg, train_module=gv, **options, **kw), plugins, None, GUIDEDVD_START)
     try:
         run.counts = gv.training(model, train_cams, list(rgb), wrapper, args)
     finally:
