@@ -475,6 +475,7 @@ def _check_genfusion_family(report: Report, kind: HostKind, found: dict[str, Any
                            "regset=<the class with clear()>")
                 if result is not None and memory is None:
                     memory = (reg.clip_stats(result[0]), result[1], reg.cache_nbytes() - nbytes)
+                    adapter.plugin_manager.unregister(reg)  # measured once: the other modes skip the teacher
     finally:
         adapter.uninstall()
     bad = _exact(snapshot)
