@@ -399,7 +399,8 @@ class CoRefinement:
                                "view_losses": res.view_losses, "psnr": res.psnr, "gaussians": res.num_gaussians,
                                **{k: v for k, v in res.densify.items() if v}}
         keys = ("raw_loss", "weight", "cap_scale", "term", "share", "valid_fraction", "skipped", "pair",
-                "reused_render")
+                "reused_render", "effective_weight", "reliability", "teacher_coverage", "geometry_coverage",
+                "edge_coverage", "arbitration_coverage", "residual_teacher", "residual_geometry")
         if res.extra:
             rec["v2g"] = {k: res.extra.get(k) for k in keys if k in res.extra}
         return rec

@@ -27,7 +27,7 @@ class V2GConfig:
         cycle_ratio: cycle-error limit as a fraction of min(H, W) (paper: 0.08).
         min_confidence: confidences below this are invalid (paper: 0.4).
         cycle_sigma_ratio: scale of the confidence's cycle term, fraction of min(H, W) (ours; see
-            :func:`v2g.teacher_reliability`).
+            :func:`v2g.teacher_reliability`); ``None`` calibrates it to the cycle limit (:attr:`cycle_sigma`).
         magnitude_sigma_px: scale of the confidence's magnitude term in reference pixels (ours: 2 x 96).
         strides: temporal strides of the drawn pairs (paper: 1 or 2).
         reference_width: flows and the 96 px limit are rescaled to this image width before the loss, so lambda means
@@ -41,6 +41,17 @@ class V2GConfig:
         bidirectional: also draw the reversed direction j -> i of a pair (teacher flow of both directions is
             computed anyway for the cycle check).
         seed: seed of the pair sampler.
+        arbitration_margin: trust gate (ours; ``None`` = off): the teacher's flow supervises a pixel only where it
+            explains the restored target frame better than the current geometry's flow, by this margin of the
+            3 x 3 mean absolute colour residual (intensity in [0, 1]); full weight at twice the margin
+            (:mod:`v2g.arbitration`). Needs the clip's frames, which the regularizer then keeps (uint8).
+        arbitration_window: box size of the arbitration residuals in pixels (odd).
+        edge_rtol: occlusion-boundary gate (ours; ``None`` = off): no supervision within ``edge_radius`` pixels of a
+            relative depth jump above this in the rendered source depth, or in the rendered target depth at the
+            teacher's landing point (:mod:`v2g.edges`).
+        edge_radius: half-width of that band in pixels of the render grid.
+        reliability_weight: scale the term by the step's measured teacher reliability R, the share of the
+            confident, valid teacher mass that survives the gates (ours; :mod:`v2g.reliability`).
     """
 
     lambda_v2g: float = 0.014
@@ -52,7 +63,7 @@ class V2GConfig:
     max_flow_px: float = 96.0
     cycle_ratio: float = 0.08
     min_confidence: float = 0.4
-    cycle_sigma_ratio: float = 0.02
+    cycle_sigma_ratio: float | None = 0.02
     magnitude_sigma_px: float = 192.0
     strides: tuple[int, ...] = (1, 2)
     reference_width: float | None = 720.0
@@ -61,10 +72,35 @@ class V2GConfig:
     min_baseline: float = 1e-6
     bidirectional: bool = True
     seed: int = 0
+    arbitration_margin: float | None = 0.01
+    arbitration_window: int = 3
+    edge_rtol: float | None = 0.1
+    edge_radius: int = 1
+    reliability_weight: bool = True
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> V2GConfig:
+        """Appendix B exactly: flows in raw pixels, forward flow as the only teacher (the reverse flow serves the
+        cycle check), no trust gates, no reliability weight, and the confidence calibrated so that the 0.08
+        min(H, W) cycle limit and the 0.4 minimum confidence coincide at zero flow (``cycle_sigma_ratio=None``)."""
+        base: dict[str, Any] = dict(reference_width=None, bidirectional=False, arbitration_margin=None,
+                                    edge_rtol=None, reliability_weight=False, cycle_sigma_ratio=None)
+        base.update(overrides)
+        return cls(**base)
+
+    @property
+    def cycle_sigma(self) -> float:
+        """The confidence's cycle scale as a fraction of min(H, W); with ``cycle_sigma_ratio=None`` it is
+        ``cycle_ratio / ln(1 / min_confidence)``, so that ``C = min_confidence`` exactly at the cycle limit."""
+        if self.cycle_sigma_ratio is not None:
+            return float(self.cycle_sigma_ratio)
+        return float(self.cycle_ratio) / math.log(1.0 / self.min_confidence) if 0 < self.min_confidence < 1 \
+            else float(self.cycle_ratio)
 
     def __post_init__(self) -> None:
-        positive = ("cap_ratio", "beta", "eps", "max_flow_px", "cycle_ratio", "cycle_sigma_ratio",
-                    "magnitude_sigma_px")
+        positive = ("cap_ratio", "beta", "eps", "max_flow_px", "cycle_ratio", "magnitude_sigma_px")
+        positive += tuple(n for n in ("cycle_sigma_ratio", "arbitration_margin", "edge_rtol")
+                          if getattr(self, n) is not None)
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -81,6 +117,13 @@ class V2GConfig:
         if not strides or any((not isinstance(s, int)) or s < 1 for s in strides):
             raise ConfigError(f"V2GConfig: expected strides to be positive ints, got {self.strides!r}.")
         object.__setattr__(self, "strides", strides)
+        for name in ("arbitration_window", "edge_radius"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= (1 if name == "arbitration_window" else 0)):
+                raise ConfigError(f"V2GConfig: expected {name} to be an int >= "
+                                  f"{1 if name == 'arbitration_window' else 0}, got {value!r}.")
+        if self.arbitration_window % 2 == 0:
+            raise ConfigError(f"V2GConfig: expected an odd arbitration_window, got {self.arbitration_window}.")
         if self.reference_width is not None and not (self.reference_width > 0):
             raise ConfigError(f"V2GConfig: expected reference_width > 0 or None, got {self.reference_width!r}.")
 

@@ -6,6 +6,8 @@ Convention:
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from v2g._checks import check_float, check_map
@@ -44,7 +46,7 @@ def teacher_reliability(
     max_flow: float = 96.0,
     cycle_ratio: float = 0.08,
     min_confidence: float = 0.4,
-    cycle_sigma_ratio: float = 0.02,
+    cycle_sigma_ratio: float | None = 0.02,
     magnitude_sigma: float | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Validity M^T and confidence C^T of a teacher flow, exactly as the paper's appendix B.
@@ -67,7 +69,9 @@ def teacher_reliability(
             reference resolution).
         cycle_ratio: cycle-error limit as a fraction of min(H, W).
         min_confidence: confidences below this are invalid.
-        cycle_sigma_ratio: scale of the cycle term as a fraction of min(H, W).
+        cycle_sigma_ratio: scale of the cycle term as a fraction of min(H, W); ``None`` calibrates it to the cycle
+            limit, ``cycle_ratio / ln(1 / min_confidence)``: a pixel at zero magnitude then reaches the minimum
+            confidence exactly at the cycle limit, so the limit is the one that bites.
         magnitude_sigma: scale of the magnitude term in pixels (default ``2 * max_flow``).
 
     Returns:
@@ -81,6 +85,8 @@ def teacher_reliability(
     if flow_fw.shape != flow_bw.shape:
         raise ShapeError(f"{fn}: flow_fw {tuple(flow_fw.shape)} and flow_bw {tuple(flow_bw.shape)} differ.",
                          expected=tuple(flow_fw.shape), actual=tuple(flow_bw.shape))
+    if cycle_sigma_ratio is None:
+        cycle_sigma_ratio = cycle_ratio / math.log(1.0 / min_confidence) if 0 < min_confidence < 1 else cycle_ratio
     if max_flow <= 0 or cycle_ratio <= 0 or cycle_sigma_ratio <= 0 or not 0 <= min_confidence <= 1:
         raise ConfigError(f"{fn}: expected max_flow > 0, cycle_ratio > 0, cycle_sigma_ratio > 0 and min_confidence "
                           f"in [0, 1], got {max_flow}, {cycle_ratio}, {cycle_sigma_ratio}, {min_confidence}.")

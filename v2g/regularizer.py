@@ -24,6 +24,8 @@ from v2g._fused import fused_v2g_loss
 from v2g.flow import geometry_induced_flow, homogeneous_grid, pair_rays, pixel_grid
 from v2g.hookspecs import hookimpl
 from v2g.masks import teacher_reliability
+from v2g.reliability import geometry_landing, trust_gates
+from v2g.resolution import resample_flow, resize_frames
 from v2g.schedule import cap_scale, warmup_weight
 from v2g.teacher import DISTeacher, FlowTeacher
 
@@ -60,9 +62,12 @@ class V2GOutput:
         loss: scalar tensor to add to the host's loss: ``cap_scale * weight * raw_loss`` (a differentiable zero when
             the update was skipped).
         info: record for logging: ``skipped`` (None or the reason), ``pair`` (clip_id, src, dst), ``raw_loss``,
-            ``weight`` (lambda after warm-up), ``cap_scale``, ``capped``, ``term``, ``base_loss``, ``share`` (term /
-            base loss), ``valid_fraction``, ``valid_updates``, ``nonfinite_depth``, ``cap_bind_rate`` and
-            ``mean_share`` (over all valid updates so far).
+            ``weight`` (lambda after warm-up, times the reliability R with ``reliability_weight``),
+            ``effective_weight`` (``weight * cap_scale``), ``cap_scale``, ``capped``, ``term``, ``base_loss``,
+            ``share`` (term / base loss), ``valid_fraction``, ``valid_updates``, ``nonfinite_depth``,
+            ``cap_bind_rate`` and ``mean_share`` (over all valid updates so far); the trust gates' record
+            (:func:`v2g.trust_gates`): ``teacher_coverage``, ``geometry_coverage``, ``edge_coverage``,
+            ``arbitration_coverage``, ``residual_teacher``, ``residual_geometry``, ``reliability``.
     """
 
     loss: torch.Tensor
@@ -76,6 +81,7 @@ class _Clip:
     records: dict[tuple[int, int], TeacherRecord]
     nonfinite_teacher: int
     zero_baseline_pairs: int
+    frames: torch.Tensor | None = None  # (T, 3, H, W) uint8 restored frames on the render grid (arbitration only)
 
 
 def _relative_motion(cameras: Cameras, i: int, j: int) -> tuple[float, float]:
@@ -143,7 +149,8 @@ class V2GRegularizer:
 
     def cache_nbytes(self) -> int:
         """Bytes held by the teacher cache (CPU)."""
-        return sum(r.nbytes for c in self._clips.values() for r in c.records.values())
+        frames = sum(c.frames.numel() for c in self._clips.values() if c.frames is not None)
+        return frames + sum(r.nbytes for c in self._clips.values() for r in c.records.values())
 
     def _teacher(self, frames: torch.Tensor, index_a: list[int], index_b: list[int]) -> torch.Tensor:
         """Flows frames[index_a[k]] -> frames[index_b[k]]: a plugin's, else the teacher's (``pairwise`` if it has
@@ -174,14 +181,17 @@ class V2GRegularizer:
         frames = check_map(fn, "frames", frames, 3)
         if not isinstance(cameras, Cameras):
             raise ConfigError(f"{fn}: expected cameras to be v2g.Cameras, got {type(cameras).__name__}.")
-        count, _, height, width = frames.shape
+        count, _, fine_h, fine_w = frames.shape
         if len(cameras) != count:
             raise ShapeError(f"{fn}: {count} frames but {len(cameras)} cameras.", expected=count,
                              actual=len(cameras))
-        if (cameras.height, cameras.width) != (height, width):
-            raise ShapeError(f"{fn}: frames are {height}x{width} but cameras are for {cameras.height}x"
-                             f"{cameras.width}; use cameras.resize({height}, {width}).",
-                             expected=(height, width), actual=(cameras.height, cameras.width))
+        # -- the teacher at the restorer's resolution: frames may be larger than the cameras' (render) grid ------
+        height, width = cameras.height, cameras.width
+        if fine_h < height or fine_w < width:
+            raise ShapeError(f"{fn}: frames are {fine_h}x{fine_w} but cameras are for {height}x{width}; frames "
+                             f"may be larger than the render grid (the teacher runs at their size), never smaller; "
+                             f"use cameras.resize({fine_h}, {fine_w}).",
+                             expected=(height, width), actual=(fine_h, fine_w))
         clip_id = clip_id if clip_id is not None else f"clip{len(self._clips)}"
         if clip_id in self._clips:
             self._candidates = [c for c in self._candidates if c[0] != clip_id]
@@ -204,10 +214,11 @@ class V2GRegularizer:
             chunk = pairs[start:start + _TEACHER_CHUNK]
             firsts, seconds = [p[0] for p in chunk], [p[1] for p in chunk]
             flows = self._teacher(frames, firsts + seconds, seconds + firsts).detach().float().cpu()
+            flows = resample_flow(flows, height, width)
             nonfinite += int((~torch.isfinite(flows)).sum())
             fw, bw = flows[: len(chunk)], flows[len(chunk):]
             rel_kwargs = dict(max_flow=cfg.max_flow_px / scale, cycle_ratio=cfg.cycle_ratio,
-                              min_confidence=cfg.min_confidence, cycle_sigma_ratio=cfg.cycle_sigma_ratio,
+                              min_confidence=cfg.min_confidence, cycle_sigma_ratio=cfg.cycle_sigma,
                               magnitude_sigma=cfg.magnitude_sigma_px / scale)
             valid_f, conf_f = teacher_reliability(fw, bw, **rel_kwargs)
             valid_b, conf_b = (teacher_reliability(bw, fw, **rel_kwargs) if cfg.bidirectional else (None, None))
@@ -215,7 +226,11 @@ class V2GRegularizer:
                 records[(i, j)] = TeacherRecord.pack(fw[k], valid_f[k], conf_f[k])
                 if cfg.bidirectional:
                     records[(j, i)] = TeacherRecord.pack(bw[k], valid_b[k], conf_b[k])
-        self._clips[clip_id] = _Clip(cams, (cameras.device, cameras.dtype), records, nonfinite, zero_baseline)
+        kept = None
+        if cfg.arbitration_margin is not None:  # the arbitration reads the restored frames at step time
+            kept = (resize_frames(frames, height, width).clamp(0, 1) * 255).round().to(torch.uint8).cpu()
+        self._clips[clip_id] = _Clip(cams, (cameras.device, cameras.dtype), records, nonfinite, zero_baseline,
+                                     kept)
         self._candidates.extend((clip_id, i, j) for (i, j) in records)
         return clip_id
 
@@ -319,11 +334,17 @@ class V2GRegularizer:
             alpha_src = check_map(fn, "alpha_src", alpha_src, 1)
             teacher_weight = torch.where(alpha_src.detach() >= cfg.min_alpha, teacher_weight, 0.0)
         rays, offset = pair_rays(cam_src, cam_dst, homog=homog)
+        reliability, trust_info = self._trust(pair, teacher_weight, target, depth_src, depth_dst, rays, offset)
+        teacher_weight = trust_info.pop("weight")
+        pair_info.update(trust_info)
         raw, count, nonfinite = fused_v2g_loss(depth_src, rays, offset, target, teacher_weight, (height, width), depth_dst,
                                     scale=cfg.flow_scale(width), beta=cfg.beta, eps=cfg.eps,
                                     occlusion_rtol=cfg.occlusion_rtol)
         pair_info["nonfinite_depth"] = int(nonfinite)
         valid_fraction = float(count) / (height * width)
+        if valid_fraction == 0.0 and pair_info.get("reliability", 1.0) == 0.0 and pair_info["teacher_coverage"] > 0:
+            return self._skip("no trusted pixel: the current geometry explains the restored frames as well as the "
+                              "teacher", raw, **pair_info)
         if valid_fraction == 0.0:
             _, valid_g = geometry_induced_flow(depth_src.detach(), cam_src, cam_dst)
             behind = "" if bool(valid_g.any()) else (
@@ -336,15 +357,37 @@ class V2GRegularizer:
             return self._skip("non-finite loss", None, **pair_info)
         self.valid_updates += 1
         lam = warmup_weight(self.valid_updates, lambda_v2g=cfg.lambda_v2g, warmup_updates=cfg.warmup_updates)
+        lam *= reliability
         term_value = lam * raw_value
         factor = cap_scale(term_value, base, cap_ratio=cfg.cap_ratio)
         capped = factor < 1.0
         self._cap_binds += int(capped)
         share = term_value * factor / base if base else 0.0
         self._share_sum += share
-        info = {"skipped": None, "raw_loss": raw_value, "weight": lam, "cap_scale": factor, "capped": capped,
+        info = {"skipped": None, "raw_loss": raw_value, "weight": lam, "effective_weight": lam * factor,
+                "cap_scale": factor, "capped": capped,
                 "term": term_value * factor, "share": share, "valid_fraction": valid_fraction, **pair_info}
         return self._finish(raw * (lam * factor), info)
+
+    def _trust(self, pair: V2GPair, teacher_weight: torch.Tensor, target: torch.Tensor, depth_src: torch.Tensor,
+               depth_dst: torch.Tensor | None, rays: torch.Tensor, offset: torch.Tensor
+               ) -> tuple[float, dict[str, Any]]:
+        """The trust gates of one pair (:func:`v2g.trust_gates`): R (1 without ``reliability_weight``) and the info
+        record with the gated weight under ``"weight"``."""
+        cfg = self.config
+        height, width = teacher_weight.shape[-2:]
+        clip = self._clips[pair.clip_id]
+        landing, ok = geometry_landing(depth_src, rays, offset, (height, width))
+        frames = {}
+        if cfg.arbitration_margin is not None and clip.frames is not None:
+            frames = {k: clip.frames[i:i + 1].to(depth_src.device).to(depth_src.dtype) / 255.0
+                      for k, i in (("frame_src", pair.src), ("frame_dst", pair.dst))}
+        weight, reliability, info = trust_gates(
+            teacher_weight, target, landing, ok, depth_src=depth_src, depth_dst=depth_dst,
+            arbitration_margin=cfg.arbitration_margin, arbitration_window=cfg.arbitration_window,
+            edge_rtol=cfg.edge_rtol, edge_radius=cfg.edge_radius, **frames)
+        info["weight"] = weight
+        return (reliability if cfg.reliability_weight else 1.0), info
 
     def step(self, render_depth: RenderDepthFn | None = None, base_loss: torch.Tensor | float | None = None
              ) -> V2GOutput:
@@ -404,7 +447,8 @@ class V2GRegularizer:
                       "device": str(c.given[0]), "dtype": str(c.given[1]).removeprefix("torch."),
                       "pairs": [[i, j] for (i, j) in c.records],
                       "flows": [r.flow for r in c.records.values()], "codes": [r.code for r in c.records.values()],
-                      "nonfinite_teacher": c.nonfinite_teacher, "zero_baseline_pairs": c.zero_baseline_pairs}
+                      "nonfinite_teacher": c.nonfinite_teacher, "zero_baseline_pairs": c.zero_baseline_pairs,
+                      **({"frames": c.frames} if c.frames is not None else {})}
                 for cid, c in self._clips.items()}
         return state
 
@@ -428,5 +472,6 @@ class V2GRegularizer:
                 records = {(int(i), int(j)): TeacherRecord(f, k)
                            for (i, j), f, k in zip(c["pairs"], c["flows"], c["codes"])}
                 given = (torch.device(c["device"]), getattr(torch, c["dtype"]))
-                self._clips[cid] = _Clip(cams, given, records, int(c["nonfinite_teacher"]), int(c["zero_baseline_pairs"]))
+                self._clips[cid] = _Clip(cams, given, records, int(c["nonfinite_teacher"]), int(c["zero_baseline_pairs"]),
+                                        c.get("frames"))
             self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]

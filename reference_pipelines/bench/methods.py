@@ -4,7 +4,10 @@ Spec grammar (``--methods``)::
 
     3dgs                                  3DGS on the real views only (no pseudo-views, no V2G)
     pseudo:RESTORER[+FAMILIES]            pseudo-views from RESTORER, no V2G
-    v2g:RESTORER[+FAMILIES][@lam=L][@raw] pseudo-views + V2G (lambda L; @raw: V2GConfig(reference_width=None))
+    v2g:RESTORER[+FAMILIES][@lam=L][@raw][@paper][@FIELD=VALUE]...
+                                          pseudo-views + V2G (lambda L; @raw: V2GConfig(reference_width=None);
+                                          @paper: V2GConfig.paper(); @FIELD=VALUE: any other V2GConfig field,
+                                          VALUE a number, true/false or none, e.g. @bidirectional=false)
 
 ``RESTORER`` is any name :func:`~..restorers.registry.make_restorer` knows (``none``, ``classical``,
 ``oracle``, ``g2v``, ...). ``FAMILIES`` is a comma-separated list of :data:`~..restorers.degrade.FAMILIES` (or
@@ -45,6 +48,8 @@ class MethodSpec:
         families: artefact families applied at the bench's degrade level (empty: clean restorer output).
         lambda_v2g: V2G weight (None: the core default, 0.014).
         raw_pixels: ``V2GConfig(reference_width=None)`` (no resolution normalisation of the flows).
+        v2g_overrides: ``(field, value text)`` pairs for :class:`v2g.V2GConfig` (``("paper", "")`` = the paper
+            preset), applied in order (:func:`~.runner.v2g_config`).
     """
 
     kind: str
@@ -52,6 +57,7 @@ class MethodSpec:
     families: tuple[str, ...] = ()
     lambda_v2g: float | None = None
     raw_pixels: bool = False
+    v2g_overrides: tuple[tuple[str, str], ...] = ()
 
     @property
     def name(self) -> str:
@@ -61,7 +67,8 @@ class MethodSpec:
         s = f"{self.kind}:{self.restorer}" + (f"+{','.join(self.families)}" if self.families else "")
         if self.lambda_v2g is not None:
             s += f"@lam={self.lambda_v2g:g}"
-        return s + ("@raw" if self.raw_pixels else "")
+        s += "@raw" if self.raw_pixels else ""
+        return s + "".join(f"@{k}" + (f"={v}" if v else "") for k, v in self.v2g_overrides)
 
     @property
     def oracle(self) -> bool:
@@ -103,7 +110,7 @@ def parse_method(spec: str) -> MethodSpec:
         )
     restorer, _, fams = rest.partition("+")
     families = parse_families(fams) if fams else ()
-    lam, raw = None, False
+    lam, raw, overrides = None, False, []
     for o in opts:
         if kind != "v2g":
             raise ConfigError(f"--methods: {spec!r}: @-options only apply to v2g: methods.", actual=spec)
@@ -118,9 +125,23 @@ def parse_method(spec: str) -> MethodSpec:
                 ) from None
             if not lam >= 0:
                 raise ConfigError(f"--methods: {spec!r}: expected lambda >= 0, got {lam}.", actual=spec)
+        elif o == "paper":
+            overrides.append(("paper", ""))
+        elif "=" in o and o.split("=", 1)[0] in _v2g_fields():
+            key, value = o.split("=", 1)
+            overrides.append((key, value))
         else:
-            raise ConfigError(f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw).", actual=spec)
-    return MethodSpec(kind, restorer, families, lam, raw)
+            raise ConfigError(f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw, @paper, "
+                              f"@FIELD=VALUE with FIELD one of {sorted(_v2g_fields())}).", actual=spec)
+    return MethodSpec(kind, restorer, families, lam, raw, tuple(overrides))
+
+
+def _v2g_fields() -> set[str]:
+    from dataclasses import fields
+
+    import v2g
+
+    return {f.name for f in fields(v2g.V2GConfig)} - {"seed", "lambda_v2g", "reference_width"}
 
 
 def expand_methods(

@@ -121,13 +121,29 @@ def method_config(base: PipelineConfig, spec: MethodSpec, seed: int) -> Pipeline
 
 
 def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
-    """The regularizer's config: the core defaults, the seed, and the spec's lambda / raw-pixel options."""
+    """The regularizer's config: the core defaults (or ``V2GConfig.paper()`` with ``@paper``), the seed, and the
+    spec's lambda / raw-pixel / ``@FIELD=VALUE`` options."""
     kw: dict[str, Any] = {"seed": int(seed)}
     if spec.lambda_v2g is not None:
         kw["lambda_v2g"] = float(spec.lambda_v2g)
     if spec.raw_pixels:
         kw["reference_width"] = None
-    return v2g.V2GConfig(**kw)
+    paper = False
+    for key, text in spec.v2g_overrides:
+        if key == "paper":
+            paper = True
+            continue
+        low = text.strip().lower()
+        value: Any = None if low == "none" else (low == "true") if low in ("true", "false") else text
+        if isinstance(value, str):
+            value = int(value) if value.lstrip("-").isdigit() else float(value)
+        kw[key] = value
+    return v2g.V2GConfig.paper(**kw) if paper else v2g.V2GConfig(**kw)
+
+
+_TRUST_KEYS = ("effective_weight", "reliability", "teacher_coverage", "geometry_coverage", "edge_coverage",
+               "arbitration_coverage", "residual_teacher", "residual_geometry")
+"""Per-step records of the trust gates (``v2g.trust_gates``) averaged over the active steps."""
 
 
 def v2g_statistics(log: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -136,7 +152,8 @@ def v2g_statistics(log: Sequence[dict[str, Any]]) -> dict[str, Any]:
     Returns:
         ``{"steps", "active" (steps with a term), "skipped" ({reason: count}), "mean_share" (term / base loss
         over active steps), "cap_bind_rate" (fraction of active steps where the cap scaled the term down),
-        "mean_valid_fraction", "mean_raw_loss", "final_weight"}``; empty without V2G records.
+        "mean_valid_fraction", "mean_raw_loss", "final_weight", and ``mean_<k>`` of every trust-gate record k}``;
+        empty without V2G records.
     """
     recs = [r["v2g"] for r in log if isinstance(r.get("v2g"), dict)]
     if not recs:
@@ -161,6 +178,7 @@ def v2g_statistics(log: Sequence[dict[str, Any]]) -> dict[str, Any]:
         else 0.0,
         "mean_valid_fraction": mean("valid_fraction"),
         "mean_raw_loss": mean("raw_loss"),
+        **{f"mean_{k}": mean(k) for k in _TRUST_KEYS},
         "final_weight": float(active[-1].get("weight", 0.0)) if active else 0.0,
     }
 

@@ -29,10 +29,15 @@ def _indexed_frames(n: int, h: int = 12, w: int = 16) -> torch.Tensor:
     return torch.arange(n, dtype=torch.float32).view(n, 1, 1, 1).expand(n, 3, h, w).clone() / 255.0 * 255.0
 
 
+def _core_config(**kwargs) -> v2g.V2GConfig:
+    """The paper's loss without the trust gates (tested in test_trust.py): these tests check the loss itself."""
+    return v2g.V2GConfig(arbitration_margin=None, edge_rtol=None, reliability_weight=False, **kwargs)
+
+
 def _make(n: int = 5, *, config: v2g.V2GConfig | None = None, depth: float = 3.0):
     cams = look_cameras(n, dtype=torch.float32)
     frames = _indexed_frames(n)
-    reg = v2g.V2GRegularizer(config or v2g.V2GConfig(reference_width=None), teacher=_ExactTeacher(cams, depth))
+    reg = v2g.V2GRegularizer(config or _core_config(reference_width=None), teacher=_ExactTeacher(cams, depth))
     reg.add_clip(frames, cams, clip_id="c0")
     return reg, cams
 
@@ -50,7 +55,7 @@ class TestV2GRegularizer:
         assert {c for c, _, _ in seen} == {"c0", "c1"} and all(max(i, j) < 3 for c, i, j in seen if c == "c1")
 
     def test_true_depth_gives_near_zero_loss_and_wrong_depth_a_gradient_towards_it(self):
-        reg, cams = _make(4, config=v2g.V2GConfig(reference_width=None, warmup_updates=0))
+        reg, cams = _make(4, config=_core_config(reference_width=None, warmup_updates=0))
         pair = reg.sample_pair()
         good = reg.loss_from_depths(pair, torch.full((1, 1, 12, 16), 3.0), torch.full((1, 1, 12, 16), 3.0))
         assert good.info["raw_loss"] < 1e-6 and good.info["valid_fraction"] > 0.5
@@ -82,7 +87,7 @@ class TestV2GRegularizer:
         assert weights == pytest.approx([0.014 / 100, 0.014 * 2 / 100, 0.014 * 3 / 100])
 
     def test_cap_binds_and_is_reported(self):
-        reg, _ = _make(4, config=v2g.V2GConfig(reference_width=None, warmup_updates=0, lambda_v2g=10.0))
+        reg, _ = _make(4, config=_core_config(reference_width=None, warmup_updates=0, lambda_v2g=10.0))
         depth = torch.full((1, 1, 12, 16), 1.0, requires_grad=True)
         out = reg.step(render_depth=lambda c, g: depth, base_loss=torch.tensor(0.01))
         assert out.info["capped"] and out.loss.item() == pytest.approx(0.9 * 0.01, rel=1e-5)
@@ -91,8 +96,8 @@ class TestV2GRegularizer:
         assert depth.grad.abs().sum() > 0
 
     def test_resolution_normalisation(self):
-        base = v2g.V2GConfig(reference_width=None, warmup_updates=0)
-        ref = v2g.V2GConfig(reference_width=32.0, warmup_updates=0)  # frames are 16 wide: flows x 2
+        base = _core_config(reference_width=None, warmup_updates=0)
+        ref = _core_config(reference_width=32.0, warmup_updates=0)  # frames are 16 wide: flows x 2
         raws = []
         for cfg in (base, ref):
             reg, _ = _make(3, config=cfg)
@@ -190,7 +195,7 @@ class TestV2GRegularizer:
         with pytest.raises(v2g.ShapeError, match="3 frames but 2 cameras"):
             reg.add_clip(_indexed_frames(3), cams[:2])
         with pytest.raises(v2g.ShapeError, match="cameras.resize"):
-            reg.add_clip(_indexed_frames(3, 24, 32), cams)
+            reg.add_clip(_indexed_frames(3, 6, 8), cams)  # larger frames are the restorer's resolution, smaller not
         with pytest.raises(v2g.ConfigError, match="v2g.Cameras"):
             reg.add_clip(_indexed_frames(3), cams.K)
         with pytest.raises(v2g.ShapeError, match=r"\(1, 1, 12, 16\)"):
