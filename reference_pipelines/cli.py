@@ -66,7 +66,8 @@ def _load_scene(data: Path, views: int, downscale: float) -> tuple[Any, Any]:
     data = resolve_data(data)
 
     if not data.is_dir():
-        raise ConfigError(f"--data: the scene folder {data} does not exist.", actual=str(data))
+        raise ConfigError(f"--data: the scene folder {data} does not exist (nor is it a generated scene: demo, "
+                          "orbit, forward).", actual=str(data))
     if views < 1:
         raise ConfigError(f"--views: expected at least 1 training view, got {views}.", expected=">= 1", actual=views)
     scene = read_colmap(data, downscale=downscale)

@@ -50,8 +50,8 @@ def trust_gates(teacher_weight: torch.Tensor, teacher_landing: torch.Tensor, geo
                 frame_dst: torch.Tensor | None = None, depth_src: torch.Tensor | None = None,
                 depth_dst: torch.Tensor | None = None, arbitration_margin: float | None = 0.01,
                 arbitration_window: int = 3, edge_rtol: float | None = 0.1, edge_radius: int = 1
-                ) -> tuple[torch.Tensor, float, dict[str, Any]]:
-    """The gated teacher weight, the step's teacher reliability R and what each gate did.
+                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The gated teacher weight and what each gate did, as device tensors (nothing is read back to the host).
 
     Args:
         teacher_weight: (1, 1, H, W) cached ``M^T C^gamma`` (0 = invalid).
@@ -69,27 +69,28 @@ def trust_gates(teacher_weight: torch.Tensor, teacher_landing: torch.Tensor, geo
 
     Returns:
         weight: (1, 1, H, W) gated weight (detached).
-        reliability: R in [0, 1] (1 when no pixel is confident and geometrically valid: nothing to measure).
-        info: ``teacher_coverage``, ``geometry_coverage``, ``edge_coverage`` (fractions of the image),
-            ``arbitration_coverage`` (fraction of the confident, valid pixels the teacher wins),
-            ``residual_teacher`` / ``residual_geometry`` (mean residuals there, or None), ``reliability``.
+        record: 0-dim tensors ``base_mass`` (confident, valid teacher mass) and ``kept_mass`` (what survives the
+            gates; ``R = kept / base``), ``teacher_coverage``, ``geometry_coverage``, ``edge_coverage`` (fractions
+            of the image), ``arbitration_coverage`` (fraction of the confident, valid pixels the teacher wins) and
+            ``residual_teacher`` / ``residual_geometry`` (mean residuals there); NaN where a gate is off or nothing
+            is confident.
     """
     with torch.no_grad():
         weight = teacher_weight.detach()
-        pixels = float(weight.numel())
-        confident = (weight > 0) & geometry_ok
-        base_mass = float((weight * confident).sum())
-        info: dict[str, Any] = {"teacher_coverage": float((weight > 0).sum()) / pixels,
-                                "geometry_coverage": float(geometry_ok.sum()) / pixels,
-                                "edge_coverage": 0.0, "arbitration_coverage": None,
-                                "residual_teacher": None, "residual_geometry": None}
+        ok = geometry_ok.to(weight.dtype)
+        confident = (weight > 0).to(weight.dtype) * ok
+        n_conf = confident.sum()
+        nan = torch.full((), float("nan"), dtype=weight.dtype, device=weight.device)
+        record = {"base_mass": (weight * ok).sum(), "teacher_coverage": (weight > 0).to(weight.dtype).mean(),
+                  "geometry_coverage": ok.mean(), "edge_coverage": nan, "arbitration_coverage": nan,
+                  "residual_teacher": nan, "residual_geometry": nan}
         if edge_rtol is not None and (depth_src is not None or depth_dst is not None):
             band = torch.zeros_like(geometry_ok)
             if depth_src is not None:
                 band |= depth_edge_band(depth_src, rtol=edge_rtol, radius=edge_radius)
             if depth_dst is not None:
                 band |= edge_band_at(depth_edge_band(depth_dst, rtol=edge_rtol, radius=edge_radius), teacher_landing)
-            info["edge_coverage"] = float(band.sum()) / pixels
+            record["edge_coverage"] = band.to(weight.dtype).mean()
             weight = torch.where(band, torch.zeros_like(weight), weight)
         if arbitration_margin is not None and frame_src is not None and frame_dst is not None:
             src, dst = frame_src.to(weight.dtype), frame_dst.to(weight.dtype)
@@ -97,13 +98,11 @@ def trust_gates(teacher_weight: torch.Tensor, teacher_landing: torch.Tensor, geo
             r_g, _ = photometric_residual(src, dst, geometry_landing_uv.to(weight.dtype), window=arbitration_window)
             trust = arbitration_weight(r_t, r_g, margin=arbitration_margin)
             trust = torch.where(in_t & geometry_ok, trust, torch.zeros_like(trust))
-            n_conf = int(confident.sum())
-            if n_conf:
-                info["arbitration_coverage"] = float(((trust > 0) & confident).sum()) / n_conf
-                info["residual_teacher"] = float(r_t[confident].mean())
-                info["residual_geometry"] = float(r_g[confident].mean())
+            denom = n_conf.clamp_min(1.0)
+            defined = n_conf > 0
+            record["arbitration_coverage"] = torch.where(defined, ((trust > 0) * confident).sum() / denom, nan)
+            record["residual_teacher"] = torch.where(defined, (r_t * confident).sum() / denom, nan)
+            record["residual_geometry"] = torch.where(defined, (r_g * confident).sum() / denom, nan)
             weight = weight * trust
-        kept = float((weight * geometry_ok).sum())
-        reliability = kept / base_mass if base_mass > 0 else 1.0
-        info["reliability"] = reliability
-    return weight, min(max(reliability, 0.0), 1.0), info
+        record["kept_mass"] = (weight * ok).sum()
+    return weight, record

@@ -260,17 +260,11 @@ def ensure_scene(name: str, cache_dir: str | os.PathLike | None = None, *, force
 
 def resolve_data(data: str | os.PathLike | None, cache_dir: str | os.PathLike | None = None) -> Path:
     """``--data``: None -> the demo scene; an existing folder -> itself; a name of :data:`SCENES` -> that scene
-    (generated on first use).
-
-    Raises:
-        ConfigError: ``data`` is neither an existing folder nor a known scene name.
+    (generated on first use); anything else -> ``Path(data)`` unchanged (the scene reader reports a missing folder).
     """
     if data is None:
         return ensure_demo_scene(cache_dir)
     path = Path(data)
-    if path.is_dir():
-        return path
-    if str(data) in SCENES:
+    if not path.is_dir() and str(data) in SCENES:
         return ensure_scene(str(data), cache_dir)
-    raise ConfigError(f"--data: {data!r} is neither a scene folder nor a generated scene name "
-                      f"({', '.join(sorted(SCENES))}).", actual=str(data))
+    return path

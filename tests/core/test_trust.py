@@ -187,7 +187,8 @@ def test_regularizer_takes_restorer_resolution_frames():
     reg, world, cams = _plane_regularizer(cfg, fine_factor=2)
     _, depth = world.render(cams)
     pair = reg.sample_pair()
-    out = reg.loss_from_depths(pair, depth[pair.src:pair.src + 1].float(), depth[pair.dst:pair.dst + 1].float())
+    out = reg.loss_from_depths(pair, depth[pair.src:pair.src + 1].float().requires_grad_(),
+                               depth[pair.dst:pair.dst + 1].float())
     assert out.info["skipped"] is None and out.info["raw_loss"] < 1e-5 and out.info["valid_fraction"] > 0.5
 
 
@@ -199,7 +200,8 @@ def test_gates_trust_the_teacher_only_where_it_beats_the_geometry():
     assert reg.cache_nbytes() == reg.num_pairs * 24 * 32 * 5 + 3 * 3 * 24 * 32  # + the uint8 frames
     pair = reg.sample_pair()
     # the true geometry explains the frames as well as the teacher: nothing to learn, nothing trusted
-    same = reg.loss_from_depths(pair, depth[pair.src:pair.src + 1].float(), depth[pair.dst:pair.dst + 1].float())
+    same = reg.loss_from_depths(pair, depth[pair.src:pair.src + 1].float().requires_grad_(),
+                                depth[pair.dst:pair.dst + 1].float())
     assert same.info["skipped"].startswith("no trusted pixel") and same.info["reliability"] == 0.0
     assert same.info["residual_teacher"] == pytest.approx(same.info["residual_geometry"], abs=2e-3)
     # a wrong geometry: the teacher wins, the gradient moves the depth towards the truth
@@ -207,16 +209,17 @@ def test_gates_trust_the_teacher_only_where_it_beats_the_geometry():
     out = reg.loss_from_depths(pair, wrong, depth[pair.dst:pair.dst + 1].float())
     assert out.info["skipped"] is None and 0 < out.info["reliability"] <= 1
     assert out.info["residual_teacher"] < out.info["residual_geometry"]
-    assert out.info["weight"] == pytest.approx(0.014 * out.info["reliability"])
+    assert out.info["weight"] == pytest.approx(0.014 * out.info["reliability"])  # lambda x R (no warm-up)
     assert out.info["effective_weight"] == pytest.approx(out.info["weight"] * out.info["cap_scale"])
-    for key in ("teacher_coverage", "geometry_coverage", "edge_coverage", "arbitration_coverage"):
+    for key in ("teacher_coverage", "geometry_coverage", "arbitration_coverage"):
         assert 0 <= out.info[key] <= 1
+    assert out.info["edge_coverage"] is None  # that gate is off here
     out.loss.backward()
     assert float(wrong.grad.sum()) < 0  # loss falls as the (too small) depth grows
     # the paper's preset ignores all that: full weight, no gate
     paper, _, _ = _plane_regularizer(v2g.V2GConfig.paper(warmup_updates=0))
     p = paper.sample_pair()
-    ref = paper.loss_from_depths(p, depth[p.src:p.src + 1].float(), depth[p.dst:p.dst + 1].float())
+    ref = paper.loss_from_depths(p, depth[p.src:p.src + 1].float().requires_grad_(), depth[p.dst:p.dst + 1].float())
     assert ref.info["skipped"] is None and ref.info["reliability"] == 1.0 and ref.info["weight"] == 0.014
 
 
@@ -227,10 +230,12 @@ def test_trust_gates_edge_band_removes_weight_at_depth_edges():
     depth = torch.full((1, 1, H, W), 2.0)
     depth[..., 6:] = 5.0
     ok = torch.ones(1, 1, H, W, dtype=torch.bool)
-    gated, rel, info = trust_gates(weight, grid, grid, ok, depth_src=depth, depth_dst=depth,
-                                   arbitration_margin=None, edge_rtol=0.1, edge_radius=1)
+    gated, info = trust_gates(weight, grid, grid, ok, depth_src=depth, depth_dst=depth,
+                              arbitration_margin=None, edge_rtol=0.1, edge_radius=1)
     assert not gated[..., 4:8].any() and bool((gated[..., :4] == 1).all()) and bool((gated[..., 8:] == 1).all())
-    assert info["edge_coverage"] == pytest.approx(4 / 12) and rel == pytest.approx(8 / 12)
+    assert float(info["edge_coverage"]) == pytest.approx(4 / 12)
+    assert float(info["kept_mass"] / info["base_mass"]) == pytest.approx(8 / 12)
+    assert math.isnan(float(info["arbitration_coverage"]))  # the gate is off
 
 
 def test_geometry_landing_matches_geometry_induced_flow():
