@@ -1,4 +1,4 @@
-"""The methods a bench compares, as short specs, and the restorer wrapper that applies one artefact set.
+"""The methods a bench compares, as short specs (restored by ``restorers.registry.DegradingRestorer``).
 
 Spec grammar (``--methods``)::
 
@@ -20,14 +20,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any
-
-from torch import Tensor
 
 from v2g.errors import ConfigError
 
-from ..restorers.degrade import degrade, parse_families
-from ..restorers.protocol import ClipToRestore
+from ..restorers.degrade import parse_families
+from ..restorers.registry import DegradingRestorer  # the one restore-then-degrade; re-exported for the bench
 
 __all__ = ["DEFAULT_METHODS", "DegradingRestorer", "MethodSpec", "expand_methods", "parse_method"]
 
@@ -162,53 +159,3 @@ def expand_methods(
     for m in out:
         seen.setdefault(m.name, m)
     return list(seen.values())
-
-
-class DegradingRestorer:
-    """A restorer followed by :func:`~..restorers.degrade.degrade` with a chosen family set.
-
-    The surface-attached families stick to the inner restorer's own depth when it has one (the oracle's true
-    depth), else to the rendered depth, exactly as :func:`~..restorers.registry.restore_clip` does. Each
-    restored clip is kept in :attr:`clips` (frames, cameras, the depth used, whether that depth is the truth)
-    for the bench's teacher diagnostics.
-
-    Args:
-        inner: the restorer.
-        families: artefact families (empty: none).
-        level: degrade level in [0, 1].
-        seed: the run's seed (the artefacts are deterministic per ``(seed, clip_id)``).
-    """
-
-    def __init__(self, inner: Any, families: Sequence[str], level: float, seed: int) -> None:
-        self.inner, self.families, self.level, self.seed = inner, tuple(families), float(level), int(seed)
-        self.name = getattr(inner, "name", type(inner).__name__)
-        self.is_oracle = bool(getattr(inner, "is_oracle", False))
-        self.clips: dict[str, dict[str, Any]] = {}
-
-    def restore_with_depth(self, clip: ClipToRestore) -> tuple[Tensor, Tensor]:
-        """Restored (and degraded) frames (T, 3, H, W) and the depth the artefacts were attached to."""
-        if hasattr(self.inner, "restore_with_depth"):
-            frames, depth = self.inner.restore_with_depth(clip)
-            true_depth = self.is_oracle
-        else:
-            frames, depth, true_depth = self.inner.restore(clip), clip.depths, False
-        if self.families and self.level > 0:
-            frames = degrade(
-                frames,
-                self.level,
-                self.families,
-                seed=self.seed,
-                clip_id=clip.clip_id,
-                depths=depth,
-                cameras=clip.cameras,
-            )
-        self.clips[clip.clip_id] = {
-            "frames": frames.detach().cpu(),
-            "cameras": clip.cameras,
-            "depth": depth.detach().cpu(),
-            "true_depth": true_depth,
-        }
-        return frames, depth
-
-    def restore(self, clip: ClipToRestore) -> Tensor:
-        return self.restore_with_depth(clip)[0]

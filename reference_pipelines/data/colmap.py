@@ -3,9 +3,10 @@
 Layout read by :func:`read_colmap`::
 
     ROOT/images/<name>        the photographs (any format OpenCV reads); ``images_dir`` picks another folder
-    ROOT/sparse/0/            cameras, images, points3D (``.bin`` or ``.txt``; pycolmap reads both)
-    ROOT/depth_gt/<stem>.npy  optional ground-truth camera z-depth, float32 (H, W) at the images'
-                              resolution, 0 = no value; for evaluation only
+    ROOT/sparse/0/            cameras, images, points3D (``.bin`` or ``.txt``; pycolmap reads both; binary
+                              files are checked record by record first, see :mod:`.colmap_files`)
+    ROOT/depth_gt/<stem>.npy  optional ground-truth camera z-depth, float (H, W) in the model's units at the
+                              images' resolution, 0 = no value; for evaluation only (see :mod:`.depth`)
     ROOT/split.json           optional sparse-view split (see :mod:`.splits`)
 
 Only pinhole models (``PINHOLE``, ``SIMPLE_PINHOLE``) are accepted: the renderer and V2G's reprojection assume
@@ -23,17 +24,19 @@ Convention:
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
-from torch import Tensor
 
 from v2g.errors import ConfigError, MissingDependencyError, ShapeError
 
-from .scene import SceneData, resize_depth
+from .colmap_files import check_binary_model, find_model_dir
+from .depth import read_depth_gt
+from .images import read_image
+from .scene import SceneData
 
 __all__ = ["PINHOLE_MODELS", "read_colmap", "write_colmap"]
 
@@ -57,36 +60,54 @@ def _pycolmap():
     return pycolmap
 
 
-def _sparse_dir(root: Path) -> Path:
-    for cand in (root / "sparse" / "0", root / "sparse"):
-        if any((cand / f"cameras.{ext}").is_file() for ext in ("bin", "txt")):
-            return cand
-    raise ConfigError(
-        f"read_colmap: no COLMAP model under {root / 'sparse' / '0'} "
-        "(expected cameras/images/points3D .bin or .txt). "
-        "Run COLMAP's mapper (or `colmap model_converter`) so that ROOT/sparse/0 holds the model.",
-        expected=str(root / "sparse" / "0"),
-        actual=None,
-    )
-
-
-def _read_image(path: Path) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ConfigError(f"read_colmap: OpenCV cannot read the image {path}.", actual=str(path))
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    img = img[..., :3][..., ::-1]  # BGR(A) -> RGB
-    scale = 65535.0 if img.dtype == np.uint16 else 255.0
-    return np.ascontiguousarray(img, dtype=np.float32) / scale
+MIN_SIDE = 8  # the smallest loaded image side: below it no patch-based metric or flow estimator has room
 
 
 def _target_size(width: int, height: int, downscale: float) -> tuple[int, int]:
-    if not downscale >= 1.0:
+    if not (downscale >= 1.0 and np.isfinite(downscale)):
         raise ConfigError(
-            f"read_colmap: expected downscale >= 1, got {downscale}.", expected=">= 1", actual=downscale
+            f"read_colmap: expected a finite downscale >= 1, got {downscale}.",
+            expected=">= 1",
+            actual=downscale,
         )
-    return max(1, round(width / downscale)), max(1, round(height / downscale))
+    out_w, out_h = round(width / downscale), round(height / downscale)
+    if min(out_w, out_h) < MIN_SIDE:
+        raise ConfigError(
+            f"read_colmap: downscale {downscale:g} turns the {width}x{height} images into {out_w}x{out_h}; the "
+            f"smaller side must keep at least {MIN_SIDE} pixels, so use a downscale of at most "
+            f"{min(width, height) / MIN_SIDE:.4g}.",
+            expected=f"<= {min(width, height) / MIN_SIDE:.4g}",
+            actual=downscale,
+        )
+    return out_w, out_h
+
+
+def _read_model(pycolmap, root: Path):
+    """The pycolmap reconstruction of ``root``'s model, its files checked first (see :mod:`.colmap_files`)."""
+    model_dir, ext = find_model_dir(root)
+    if ext == "bin":
+        check_binary_model(model_dir)
+    try:
+        return pycolmap.Reconstruction(str(model_dir))
+    except (ValueError, IndexError, RuntimeError, OSError) as e:
+        raise ConfigError(
+            f"read_colmap: pycolmap cannot read the model in {model_dir} ({str(e).splitlines()[0][:200]}); "
+            "re-export it with `colmap model_converter` or copy it again.",
+            actual=str(model_dir),
+        ) from e
+
+
+def _finite_points(rec) -> tuple[list[int], dict[int, int]]:
+    """Point ids with finite coordinates (sorted) and their indices; warns once when points are dropped."""
+    pids = sorted(rec.points3D)
+    keep = [pid for pid in pids if np.isfinite(np.asarray(rec.points3D[pid].xyz, np.float64)).all()]
+    if len(keep) < len(pids):
+        warnings.warn(
+            f"read_colmap: removed {len(pids) - len(keep)} of {len(pids)} SfM points with non-finite coordinates "
+            "(and their observations); re-run the bundle adjustment to get them back.",
+            stacklevel=3,
+        )
+    return keep, {pid: p for p, pid in enumerate(keep)}
 
 
 def read_colmap(
@@ -95,6 +116,7 @@ def read_colmap(
     downscale: float = 1.0,
     images_dir: str = "images",
     load_images: bool = True,
+    depth_scale: float | None = None,
 ) -> SceneData:
     """Read a COLMAP scene (images, pinhole cameras, poses, SfM points with tracks, optional ``depth_gt``).
 
@@ -104,18 +126,27 @@ def read_colmap(
         root: the scene folder holding ``images/`` and ``sparse/0``.
         downscale: divide the resolution by this factor (>= 1); the new size is ``round(W / downscale)`` x
             ``round(H / downscale)`` and K, keypoints and depth_gt follow exactly (see the module docstring).
-            Images are resized with ``cv2.INTER_AREA``; depth_gt as documented in :func:`.scene.resize_depth`.
+            Images are resized with ``cv2.INTER_AREA``; depth_gt as documented in :func:`.depth.resize_depth`.
         images_dir: the image folder under ``root`` (e.g. ``"images_4"`` for pre-shrunk 3DGS datasets; the
             model's camera size is then rescaled to the files' size, which must match up to rounding).
         load_images: load all images now into ``SceneData.images``; False keeps them on disk
             (``SceneData.image(i)`` loads one).
+        depth_scale: scene units per stored ``depth_gt`` unit (the CLI's ``--depth-scale``); required when the
+            maps hold integers (e.g. 0.001 for millimetres in a metre scene), and applied to float maps too
+            (see :mod:`.depth`).
 
     Returns:
         A :class:`SceneData` in the dataset's own world frame.
 
+    Warns:
+        UserWarning: once when images were converted (grayscale, RGBA, 16-bit; :mod:`.images`), once when SfM
+            points with non-finite coordinates were removed.
+
     Raises:
-        ConfigError: a folder or image file is missing or unreadable, a camera model is not pinhole, the model
-            has no images, or ``downscale < 1``.
+        ConfigError: a folder or image file is missing or unreadable, a model file is missing or damaged, a
+            camera model is not pinhole, a camera or pose is not finite, the model has no images,
+            ``downscale < 1`` or so large that an image side drops below 8 pixels, or a depth_gt map is
+            unusable (:func:`.depth.read_depth_gt`).
         ShapeError: the images do not share one size, or an image's size disagrees with its camera, or a
             depth_gt map's shape disagrees with its image.
     """
@@ -126,7 +157,7 @@ def read_colmap(
     img_root = root / images_dir
     if not img_root.is_dir():
         raise ConfigError(f"read_colmap: the image folder {img_root} does not exist.", actual=str(img_root))
-    rec = pycolmap.Reconstruction(str(_sparse_dir(root)))
+    rec = _read_model(pycolmap, root)
     if len(rec.images) == 0:
         raise ConfigError(f"read_colmap: the COLMAP model under {root} has no images.", actual=0)
 
@@ -148,6 +179,14 @@ def read_colmap(
         w2c = np.eye(4)
         w2c[:3] = np.asarray(im.cam_from_world().matrix(), dtype=np.float64)
         w2cs.append(w2c)
+        if not (
+            np.isfinite(Ks[-1]).all() and np.isfinite(w2c).all() and Ks[-1][0, 0] > 0 and Ks[-1][1, 1] > 0
+        ):
+            raise ConfigError(
+                f"read_colmap: image {im.name!r} has a non-finite pose or a non-finite / non-positive focal "
+                f"length in {root / 'sparse'}; remove the image from the model or re-run the bundle adjustment.",
+                actual=im.name,
+            )
     if len(sizes) != 1:
         raise ShapeError(
             f"read_colmap: the cameras of {root} have different image sizes {sorted(sizes)}; "
@@ -164,7 +203,7 @@ def read_colmap(
             f"e.g. {missing[:3]}.",
             actual=missing,
         )
-    file_h, file_w = _read_image(paths[0]).shape[:2]
+    file_h, file_w = read_image(paths[0])[0].shape[:2]
     uniform = abs(model_w / file_w - model_h / file_h) <= 0.02 * model_w / file_w
     if (file_w, file_h) != (model_w, model_h) and not uniform:
         raise ShapeError(
@@ -180,8 +219,7 @@ def read_colmap(
     K[:, 0] *= sx
     K[:, 1] *= sy
 
-    pids = sorted(rec.points3D)
-    point_index = {pid: p for p, pid in enumerate(pids)}
+    pids, point_index = _finite_points(rec)
     xyz = [rec.points3D[pid].xyz for pid in pids]
     rgb = [rec.points3D[pid].color for pid in pids]
     # Observations from the images' keypoints (one pass over the 2D points, much faster than per-track
@@ -189,7 +227,7 @@ def read_colmap(
     tr_point, tr_image, tr_xy = [], [], []
     for i, (_, im) in enumerate(items):
         for p2 in im.points2D:
-            if p2.has_point3D() and p2.point3D_id in point_index:
+            if p2.has_point3D() and p2.point3D_id in point_index and np.isfinite(p2.xy).all():
                 tr_point.append(point_index[p2.point3D_id])
                 tr_image.append(i)
                 tr_xy.append(p2.xy)
@@ -211,35 +249,12 @@ def read_colmap(
         track_xy=torch.tensor(
             np.asarray(tr_xy, dtype=np.float64).reshape(-1, 2) * [sx, sy], dtype=torch.float32
         ),
-        depth_gt=_read_depth_gt(root, names, (file_h, file_w), (out_h, out_w)),
+        depth_gt=read_depth_gt(root, names, (file_h, file_w), (out_h, out_w), depth_scale=depth_scale),
         source_hw=(file_h, file_w),
     )
     if load_images:
-        scene.images = torch.stack([scene.image(i) for i in range(len(names))])
+        scene.load_images()
     return scene
-
-
-def _read_depth_gt(
-    root: Path, names: Sequence[str], file_hw: tuple[int, int], out_hw: tuple[int, int]
-) -> Tensor | None:
-    folder = root / "depth_gt"
-    if not folder.is_dir():
-        return None
-    maps = []
-    for n in names:
-        path = folder / f"{Path(n).stem}.npy"
-        if not path.is_file():
-            maps.append(np.zeros(out_hw, np.float32))
-            continue
-        d = np.load(path).astype(np.float32)
-        if d.shape != file_hw:
-            raise ShapeError(
-                f"read_colmap: {path} has shape {d.shape}, expected {file_hw} (the size of image {n!r}).",
-                expected=file_hw,
-                actual=d.shape,
-            )
-        maps.append(resize_depth(d, out_hw))
-    return torch.tensor(np.stack(maps))
 
 
 def write_colmap(

@@ -11,7 +11,8 @@ Convention:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import warnings
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,38 +24,10 @@ from torch import Tensor
 import v2g
 from v2g.errors import ConfigError, ShapeError
 
+from .depth import resize_depth
+from .images import conversion_warning, read_image
+
 __all__ = ["SceneData", "SceneNormalization", "normalize_scene", "resize_depth"]
-
-
-def resize_depth(depth: np.ndarray, out_hw: tuple[int, int]) -> np.ndarray:
-    """Resize a z-depth map (H, W) (0 = no value) to ``out_hw`` without inventing depths.
-
-    Depth is never averaged (an average of a foreground and a background depth lies on no surface). When the
-    factors are integers, each output pixel takes the **minimum valid** depth of its block (the nearest
-    surface, which is what a renderer's front-most opaque surface is; 0 when the block has no valid value).
-    Otherwise each output pixel takes the **nearest** input sample at its centre: input coordinate ``(j + 0.5)
-    / s`` in the j + 0.5 convention.
-
-    Args:
-        depth: (H, W) float z-depth, values ``<= 0`` or non-finite mean none.
-        out_hw: (H', W') target size.
-
-    Returns:
-        (H', W') float32 depth, 0 where none.
-    """
-    d = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
-    H, W = d.shape
-    h, w = out_hw
-    if (h, w) == (H, W):
-        return d
-    if H % h == 0 and W % w == 0:
-        fy, fx = H // h, W // w
-        blocks = np.where(d > 0, d, np.inf).reshape(h, fy, w, fx)
-        out = blocks.min(axis=(1, 3))
-        return np.where(np.isfinite(out), out, 0.0).astype(np.float32)
-    ys = np.minimum(((np.arange(h) + 0.5) * H / h).astype(np.int64), H - 1)
-    xs = np.minimum(((np.arange(w) + 0.5) * W / w).astype(np.int64), W - 1)
-    return d[ys[:, None], xs[None, :]]
 
 
 @dataclass
@@ -79,6 +52,7 @@ class SceneData:
         images: (N, 3, H, W) float32 in [0, 1], or None when loaded lazily (use :meth:`image`).
         normalization: the transform applied to the dataset's frame, or None (the dataset's own frame).
         source_hw: (H, W) of the image files on disk; every file must have it (checked when an image is read).
+        conversions: the image conversions (:mod:`.images`) already reported for this scene.
     """
 
     root: Path
@@ -97,6 +71,7 @@ class SceneData:
     images: Tensor | None = None
     normalization: SceneNormalization | None = None
     source_hw: tuple[int, int] | None = None
+    conversions: set[str] = field(default_factory=set, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.names)
@@ -118,15 +93,40 @@ class SceneData:
     def image(self, i: int) -> Tensor:
         """Image ``i`` as (3, H, W) float32 in [0, 1] (from memory when loaded, else read and resized now).
 
+        Warns once per scene and kind of conversion (grayscale, RGBA, 16-bit; see :mod:`.images`).
+
         Raises:
             ConfigError: the file cannot be read.
             ShapeError: the file's size differs from ``source_hw`` (the other images' size).
         """
         if self.images is not None:
             return self.images[i]
-        from .colmap import _read_image  # the reader lives with the COLMAP layout
+        img, notes = self._read(i)
+        new = [n for n in notes if n not in self.conversions]
+        if new:
+            self.conversions.update(new)
+            warnings.warn(conversion_warning(dict.fromkeys(new, 1), [self.image_paths[i]], 1), stacklevel=2)
+        return img
 
-        img = _read_image(self.image_paths[i])
+    def load_images(self) -> None:
+        """Read every image into :attr:`images`, with one warning listing the conversions made (if any)."""
+        counts: dict[str, int] = {}
+        examples: list[Path] = []
+        imgs = []
+        for i in range(len(self.names)):
+            img, notes = self._read(i)
+            imgs.append(img)
+            for n in notes:
+                counts[n] = counts.get(n, 0) + 1
+            if notes and len(examples) < 2:
+                examples.append(self.image_paths[i])
+        if counts:
+            self.conversions.update(counts)
+            warnings.warn(conversion_warning(counts, examples, len(imgs)), stacklevel=2)
+        self.images = torch.stack(imgs)
+
+    def _read(self, i: int) -> tuple[Tensor, tuple[str, ...]]:
+        img, notes = read_image(self.image_paths[i])
         if self.source_hw is not None and img.shape[:2] != tuple(self.source_hw):
             raise ShapeError(
                 f"SceneData.image: {self.image_paths[i]} is {img.shape[1]}x{img.shape[0]}, "
@@ -137,7 +137,7 @@ class SceneData:
             )
         if img.shape[:2] != (self.height, self.width):
             img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
-        return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
+        return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))), notes
 
     def cameras(self, indices: Any = None) -> v2g.Cameras:
         """The cameras of ``indices`` (all when None) as ``v2g.Cameras``."""

@@ -4,8 +4,9 @@ Split file ``ROOT/split.json``::
 
     {"train_3": ["a.png", "f.png", "k.png"], "train_6": [...], "train_9": [...], "test": ["b.png", ...]}
 
-Any ``train_<K>`` key may be present; the one for the requested number of views is used. Names must be image
-names of the scene; training and test lists must be non-empty and disjoint.
+Any ``train_<K>`` key may be present; the one for the requested number of views is used and must list exactly K
+names. Names must be image names of the scene, each at most once per list; training and test lists must be
+non-empty and disjoint.
 
 Default split (no ``split.json``): test = every 8th image in name order (indices 0, 8, 16, ..., the usual LLFF
 / Mip-NeRF 360 protocol), and the K training views are spread evenly over the remaining images:
@@ -16,12 +17,15 @@ views included, and its density encodes where every view saw texture. Initialisi
 cloud leaks that information into a "3-view" reconstruction. :func:`init_points_mask` keeps only points
 observed by at least two **training** views (points a 3-view SfM run could have triangulated; their positions
 still come from the full bundle adjustment, a residual leakage that is small next to the cloud's extent and
-density).
+density). Far outliers of the cloud (:func:`.points.far_points`) are left out of the initial points too, with a
+warning that gives their count.
 """
 
 from __future__ import annotations
 
 import json
+import warnings
+from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +35,7 @@ from torch import Tensor
 
 from v2g.errors import ConfigError
 
+from .points import FAR_FACTOR, far_points
 from .scene import SceneData
 
 __all__ = ["Split", "default_split", "init_points_mask", "load_split"]
@@ -77,6 +82,12 @@ def _indices(scene: SceneData, names: Any, key: str, path: Any) -> list[int]:
         raise ConfigError(
             f"load_split: {path} key {key!r} must be a non-empty list of image names, got {names!r}."
         )
+    repeated = sorted(n for n, c in Counter(map(str, names)).items() if c > 1)
+    if repeated:
+        raise ConfigError(
+            f"load_split: {path} key {key!r} lists {repeated[:5]} more than once; list each image once.",
+            actual=repeated,
+        )
     unknown = [n for n in names if n not in scene.names]
     if unknown:
         raise ConfigError(
@@ -92,7 +103,8 @@ def load_split(scene: SceneData, views: int) -> Split:
 
     Raises:
         ConfigError: the split file is not valid JSON, lacks ``train_<views>`` or ``test``, names unknown
-            images, has an empty list, or its training and test lists overlap; or the default cannot be built.
+            images, repeats a name, has an empty list, a ``train_<views>`` list of another length than ``views``,
+            or its training and test lists overlap; or the default cannot be built.
     """
     path = scene.root / "split.json"
     if not path.is_file():
@@ -101,6 +113,12 @@ def load_split(scene: SceneData, views: int) -> Split:
         spec = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise ConfigError(f"load_split: {path} is not valid JSON ({e}).", actual=str(path)) from e
+    if not isinstance(spec, dict):
+        raise ConfigError(
+            f'load_split: {path} must hold a JSON object {{"train_<K>": [...], "test": [...]}}, got a '
+            f"{type(spec).__name__}.",
+            actual=type(spec).__name__,
+        )
     key = f"train_{views}"
     missing = [k for k in (key, "test") if k not in spec]
     if missing:
@@ -117,20 +135,42 @@ def load_split(scene: SceneData, views: int) -> Split:
             f"load_split: {path} lists {[scene.names[i] for i in both]} both in {key!r} and 'test'.",
             actual=both,
         )
+    if len(train) != views:
+        raise ConfigError(
+            f"load_split: {path} key {key!r} lists {len(train)} images, expected {views} (one per training "
+            "view); fix the list.",
+            expected=views,
+            actual=len(train),
+        )
     return Split(train, test, "split.json")
 
 
-def init_points_mask(scene: SceneData, train: Any, *, min_views: int = 2) -> Tensor:
-    """(P,) bool: SfM points seen by at least ``min_views`` distinct training images (honest init).
+def init_points_mask(
+    scene: SceneData, train: Any, *, min_views: int = 2, far_factor: float | None = FAR_FACTOR
+) -> Tensor:
+    """(P,) bool: SfM points seen by at least ``min_views`` distinct training images (honest init), without far
+    outliers.
 
     Args:
         scene: the scene.
         train: training image indices.
         min_views: the minimum number of distinct training views (2: a point those views could triangulate).
+        far_factor: leave out points farther than this many median distances from the cloud's median point
+            (:func:`.points.far_points`; a warning gives the count); None keeps them.
 
     Raises:
-        ConfigError: ``min_views < 1``.
+        ConfigError: ``min_views < 1`` or ``far_factor <= 1``.
     """
     if min_views < 1:
         raise ConfigError(f"init_points_mask: expected min_views >= 1, got {min_views}.", actual=min_views)
-    return scene.num_views_per_point(torch.as_tensor(list(train), dtype=torch.long)) >= min_views
+    keep = scene.num_views_per_point(torch.as_tensor(list(train), dtype=torch.long)) >= min_views
+    if far_factor is not None:
+        far = far_points(scene.points, factor=far_factor)
+        if bool((far.mask & keep).any()):
+            warnings.warn(
+                f"init_points_mask: {far.describe()}; {int((far.mask & keep).sum())} of them would seed Gaussians "
+                "and are left out (far_factor=None keeps them).",
+                stacklevel=2,
+            )
+        keep = keep & ~far.mask
+    return keep

@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from v2g.errors import ConfigError, ShapeError
+from v2g.frames import check_restored_frames
 
 from .protocol import ClipToRestore
 
@@ -67,27 +68,58 @@ def load_callable(spec: str, *, caller: str = "load_callable") -> Callable[..., 
     return obj
 
 
+def _oracle_name(fn: Any) -> str:
+    return f"{getattr(fn, '__module__', '?')}:{getattr(fn, '__qualname__', type(fn).__name__)}"
+
+
 def call_oracle(fn: OracleFn, K: Tensor, w2c: Tensor, height: int, width: int) -> tuple[Tensor, Tensor]:
     """Call an oracle and check its outputs; returns rgb (T, 3, H, W) and depth (T, 1, H, W) float32 tensors.
 
+    The frames are validated like every restorer's (:func:`v2g.frames.check_restored_frames`: float in [0, 1]
+    within a small tolerance, finite, not constant), then clipped to [0, 1]; depth must be finite wherever it is
+    not 0 (0 = empty; negative values also count as empty).
+
     Raises:
-        ShapeError: the oracle returned arrays of the wrong shape.
+        ShapeError: the oracle returned something other than an ``(rgb, depth)`` pair of arrays, arrays of the
+            wrong shape, or integer (e.g. uint8) frames.
+        InputError: NaN or 0..255 frames, a constant frame, or non-finite depth. Messages name the oracle, the
+            frame and the fix.
     """
     T = int(K.shape[0])
-    rgb, depth = fn(
-        K.detach().cpu().double().numpy(), w2c.detach().cpu().double().numpy(), int(height), int(width)
-    )
-    rgb, depth = np.asarray(rgb, np.float32), np.asarray(depth, np.float32)
+    name = _oracle_name(fn)
+    out = fn(K.detach().cpu().double().numpy(), w2c.detach().cpu().double().numpy(), int(height), int(width))
+    if not (isinstance(out, (tuple, list)) and len(out) == 2):
+        got = type(out).__name__ + (f" of {len(out)}" if isinstance(out, (tuple, list)) else "")
+        raise ShapeError(
+            f"oracle {name}: expected it to return a pair (rgb (T, H, W, 3) float in [0, 1], depth (T, H, W) "
+            f"float, 0 = empty), got {got}; return both arrays.",
+            expected="(rgb, depth)",
+            actual=got,
+        )
+    try:
+        rgb, depth = np.asarray(out[0]), np.asarray(out[1])
+    except (TypeError, ValueError) as e:
+        raise ShapeError(
+            f"oracle {name}: its outputs are not arrays ({e}).", actual=type(out[0]).__name__
+        ) from e
     if rgb.shape != (T, height, width, 3) or depth.shape != (T, height, width):
         raise ShapeError(
-            f"oracle: expected rgb {(T, height, width, 3)} and depth {(T, height, width)}, "
+            f"oracle {name}: expected rgb {(T, height, width, 3)} and depth {(T, height, width)}, "
             f"got {rgb.shape} and {depth.shape}.",
             expected=((T, height, width, 3), (T, height, width)),
             actual=(rgb.shape, depth.shape),
         )
-    rgb_t = torch.from_numpy(np.clip(rgb, 0.0, 1.0)).permute(0, 3, 1, 2).contiguous()
-    depth_t = torch.from_numpy(np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32))
-    return rgb_t, depth_t[:, None]
+    if rgb.dtype.kind not in "biuf" or depth.dtype.kind != "f":
+        raise ShapeError(
+            f"oracle {name}: expected float rgb and float depth, got {rgb.dtype} and {depth.dtype}; return rgb as "
+            "float32 in [0, 1] and depth as float32 scene units (0 = empty).",
+            actual=(str(rgb.dtype), str(depth.dtype)),
+        )
+    rgb_t = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2)
+    depth_t = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[:, None]
+    check_restored_frames(rgb_t, source=f"oracle {name}", depth=depth_t, depth_valid=depth_t != 0)
+    rgb_t = rgb_t.float().clamp(0.0, 1.0).contiguous()
+    return rgb_t, torch.where(depth_t > 0, depth_t, torch.zeros_like(depth_t))
 
 
 class OracleRestorer:

@@ -1,10 +1,13 @@
-"""Restorer registry and the one call the pipeline makes per clip (restore, optionally degrade, label).
+"""Restorer registry and the one call the pipeline makes per clip (restore, check, optionally degrade, label).
 
 ``make_restorer(name, **options)`` builds ``none``, ``classical``, ``oracle`` or anything registered with
 :func:`register_restorer` (the G2V diffusion restorer registers itself as ``g2v``), or a ``"MODULE:CALLABLE"``
-factory. :func:`restore_clip` runs a restorer, applies :func:`.degrade.degrade` when asked, and returns a
-:class:`.protocol.RestoredClip` whose metadata names the restorer, flags oracle output and records the
-artefacts.
+factory. :func:`restore_clip` runs a restorer, validates what it returned (:func:`v2g.frames.check_restored_frames`:
+float RGB in [0, 1], finite, not constant, the clip's shape; a depth it returns finite where valid), applies
+:func:`.degrade.degrade` when asked, and returns a :class:`.protocol.RestoredClip` whose metadata names the
+restorer, flags oracle output and records the artefacts. It is the only place where restore-then-degrade is
+written: :class:`DegradingRestorer` (a restorer with its artefact settings bound, as the bench's methods use it)
+calls it too.
 """
 
 from __future__ import annotations
@@ -12,15 +15,26 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from v2g.errors import ConfigError
+from torch import Tensor
 
+from v2g.errors import ConfigError, ShapeError
+from v2g.frames import check_restored_frames
+
+from ..data.cameras import as_cameras
 from .classical import ClassicalRestorer
 from .degrade import MOTION_PRESERVING, degrade, parse_families
 from .none import NoneRestorer
 from .oracle import OracleRestorer, load_callable
 from .protocol import ClipToRestore, RestoredClip, Restorer
 
-__all__ = ["available_restorers", "make_restorer", "register_restorer", "restore_clip"]
+__all__ = [
+    "DegradingRestorer",
+    "available_restorers",
+    "checked_restore",
+    "make_restorer",
+    "register_restorer",
+    "restore_clip",
+]
 
 _FACTORIES: dict[str, Callable[..., Restorer]] = {
     "none": NoneRestorer,
@@ -75,6 +89,44 @@ def make_restorer(name: str, **options: Any) -> Restorer:
     return restorer
 
 
+def restorer_name(restorer: Any) -> str:
+    """The name a restorer reports (``restorer.name``, else its type's name)."""
+    return str(getattr(restorer, "name", type(restorer).__name__))
+
+
+def checked_restore(restorer: Restorer, clip: ClipToRestore) -> tuple[Tensor, Tensor | None]:
+    """Run ``restorer`` on ``clip`` and validate its output.
+
+    Returns:
+        The frames (T, 3, H, W) and the restorer's own depth (T, 1, H, W) when it has ``restore_with_depth`` (the
+        oracle's true depth), else None.
+
+    Raises:
+        ShapeError: the restorer returned no tensor, a tensor of another shape than the clip's or an integer
+            dtype, or ``restore_with_depth`` returned no ``(frames, depth)`` pair.
+        InputError: non-finite, out-of-range (0..255) or constant frames, or non-finite depth where it is
+            positive. Every message names the restorer, the frame and the fix.
+    """
+    source = f"restorer {restorer_name(restorer)!r} on clip {clip.clip_id!r}"
+    cams = as_cameras(clip.cameras, clip.height, clip.width)
+    depth = None
+    if hasattr(restorer, "restore_with_depth"):
+        out = restorer.restore_with_depth(clip)
+        if not (isinstance(out, (tuple, list)) and len(out) == 2):
+            raise ShapeError(
+                f"{source}: restore_with_depth must return a (frames (T, 3, H, W), depth (T, 1, H, W)) pair, got "
+                f"{type(out).__name__}{'' if not isinstance(out, (tuple, list)) else f' of {len(out)}'}.",
+                expected="(frames, depth)",
+                actual=type(out).__name__,
+            )
+        frames, depth = out
+        valid = None if not isinstance(depth, Tensor) else depth != 0
+        check_restored_frames(frames, source=source, cameras=cams, depth=depth, depth_valid=valid)
+    else:
+        frames = check_restored_frames(restorer.restore(clip), source=source, cameras=cams)
+    return frames, depth
+
+
 def restore_clip(
     restorer: Restorer,
     clip: ClipToRestore,
@@ -86,16 +138,20 @@ def restore_clip(
 ) -> RestoredClip:
     """Restore one clip, add simulated artefacts when ``degrade_level > 0``, and label the result.
 
-    The surface-attached artefact families stick to the restorer's own depth when it has one
-    (``restore_with_depth``; the oracle's true depth), else to the clip's rendered depth.
+    The restorer's output is validated first (:func:`checked_restore`). The surface-attached artefact families
+    stick to the restorer's own depth when it has one (``restore_with_depth``; the oracle's true depth), else to
+    the clip's rendered depth.
 
     Returns:
-        A :class:`RestoredClip` with ``metadata = {"restorer", "oracle", "degrade"}``.
+        A :class:`RestoredClip` with ``metadata = {"restorer", "oracle", "degrade"}``; its ``depth`` is the depth
+        the artefacts stick to and ``true_depth`` says whether that is an oracle's ground truth.
+
+    Raises:
+        ShapeError, InputError: see :func:`checked_restore`.
+        ConfigError: an unknown artefact family, or ``degrade_level < 0``.
     """
-    if hasattr(restorer, "restore_with_depth"):
-        frames, depth = restorer.restore_with_depth(clip)
-    else:
-        frames, depth = restorer.restore(clip), clip.depths
+    frames, own_depth = checked_restore(restorer, clip)
+    depth = clip.depths if own_depth is None else own_depth
     info: dict[str, Any] | None = None
     if degrade_level > 0:
         fams = parse_families(families)
@@ -110,9 +166,49 @@ def restore_clip(
             feature_size=feature_size,
         )
         info = {"level": float(degrade_level), "families": list(fams), "seed": int(seed)}
-    meta = {
-        "restorer": getattr(restorer, "name", type(restorer).__name__),
-        "oracle": bool(getattr(restorer, "is_oracle", False)),
-        "degrade": info,
-    }
-    return RestoredClip(frames=frames, cameras=clip.cameras, clip_id=clip.clip_id, metadata=meta)
+    is_oracle = bool(getattr(restorer, "is_oracle", False))
+    meta = {"restorer": restorer_name(restorer), "oracle": is_oracle, "degrade": info}
+    return RestoredClip(
+        frames=frames,
+        cameras=clip.cameras,
+        clip_id=clip.clip_id,
+        metadata=meta,
+        depth=depth,
+        true_depth=is_oracle and own_depth is not None,
+    )
+
+
+class DegradingRestorer:
+    """A restorer with its simulated artefacts bound: :func:`restore_clip` behind the :class:`Restorer` protocol.
+
+    Each restored clip is kept in :attr:`clips` (frames, cameras, the depth the artefacts stuck to, whether that
+    depth is an oracle's truth) for teacher diagnostics.
+
+    Args:
+        inner: the restorer.
+        families: artefact families (empty: none).
+        level: degrade level in [0, 1].
+        seed: the run's seed (the artefacts are deterministic per ``(seed, clip_id)``).
+    """
+
+    def __init__(self, inner: Restorer, families: Sequence[str], level: float, seed: int) -> None:
+        self.inner, self.families, self.level, self.seed = inner, tuple(families), float(level), int(seed)
+        self.name = restorer_name(inner)
+        self.is_oracle = bool(getattr(inner, "is_oracle", False))
+        self.clips: dict[str, dict[str, Any]] = {}
+
+    def restore_with_depth(self, clip: ClipToRestore) -> tuple[Tensor, Tensor]:
+        """Restored (and degraded) frames (T, 3, H, W) and the depth the artefacts were attached to."""
+        level = self.level if self.families else 0.0
+        out = restore_clip(self.inner, clip, degrade_level=level, families=self.families, seed=self.seed)
+        self.clips[clip.clip_id] = {
+            "frames": out.frames.detach().cpu(),
+            "cameras": clip.cameras,
+            "depth": out.depth.detach().cpu(),
+            "true_depth": out.true_depth,
+        }
+        return out.frames, out.depth
+
+    def restore(self, clip: ClipToRestore) -> Tensor:
+        """Restored (and degraded) frames (T, 3, H, W) in [0, 1]."""
+        return self.restore_with_depth(clip)[0]

@@ -8,11 +8,12 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from conftest import make_tiny_scene, project
 from v2g.reference_pipelines.data.colmap import read_colmap
 from v2g.reference_pipelines.data.scene import resize_depth
 
 from v2g.errors import ConfigError, ShapeError
+
+from .scenes import make_tiny_scene, project
 
 
 @pytest.mark.parametrize("text", [False, True])

@@ -1,4 +1,4 @@
-"""Shared builders for the data tests: tiny pycolmap-written scenes with known geometry."""
+"""Builders of the data tests: tiny pycolmap-written scenes with known geometry, and hostile variants of them."""
 
 from __future__ import annotations
 
@@ -6,7 +6,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 from v2g.reference_pipelines.data.colmap import write_colmap
 
 
@@ -73,28 +72,3 @@ def make_tiny_scene(
                 rng.uniform(1, 5, (height, width)).astype(np.float32),
             )
     return {"names": names, "K": Ks, "w2c": w2c, "X": X, "tracks": tracks, "colors": colors}
-
-
-@pytest.fixture(autouse=True)
-def _single_thread():
-    """Tiny tensors: intra-op threads only add overhead on a shared machine. Restored afterwards."""
-    import torch
-
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-@pytest.fixture
-def tiny_scene(tmp_path):
-    root = tmp_path / "scene"
-    return root, make_tiny_scene(root, depth=True)
-
-
-@pytest.fixture(scope="session")
-def demo_root(tmp_path_factory):
-    """The demo scene, generated once per test session into a temporary cache."""
-    from v2g.reference_pipelines.demo_scene.generate import ensure_demo_scene
-
-    return ensure_demo_scene(tmp_path_factory.mktemp("v2g_cache"))

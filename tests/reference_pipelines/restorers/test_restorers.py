@@ -146,7 +146,7 @@ def _demo_clip():
     )
     K = torch.tensor([[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]).repeat(2, 1, 1)
     return ClipToRestore(
-        frames=torch.zeros(2, 3, 24, 32),
+        frames=torch.rand(2, 3, 24, 32, generator=torch.Generator().manual_seed(0)),  # renders (not constant)
         depths=torch.zeros(2, 1, 24, 32),
         alphas=torch.zeros(2, 1, 24, 32),
         cameras=(K, w2c.float()),
