@@ -73,8 +73,8 @@ def _target_size(width: int, height: int, downscale: float) -> tuple[int, int]:
     out_w, out_h = round(width / downscale), round(height / downscale)
     if min(out_w, out_h) < MIN_SIDE:
         raise ConfigError(
-            f"read_colmap: downscale {downscale:g} turns the {width}x{height} images into {out_w}x{out_h}; the "
-            f"smaller side must keep at least {MIN_SIDE} pixels, so use a downscale of at most "
+            f"read_colmap: downscale {downscale:g} turns the {width}x{height} images into {out_w}x{out_h}; "
+            f"the smaller side must keep at least {MIN_SIDE} pixels, so use a downscale of at most "
             f"{min(width, height) / MIN_SIDE:.4g}.",
             expected=f"<= {min(width, height) / MIN_SIDE:.4g}",
             actual=downscale,
@@ -103,8 +103,8 @@ def _finite_points(rec) -> tuple[list[int], dict[int, int]]:
     keep = [pid for pid in pids if np.isfinite(np.asarray(rec.points3D[pid].xyz, np.float64)).all()]
     if len(keep) < len(pids):
         warnings.warn(
-            f"read_colmap: removed {len(pids) - len(keep)} of {len(pids)} SfM points with non-finite coordinates "
-            "(and their observations); re-run the bundle adjustment to get them back.",
+            f"read_colmap: removed {len(pids) - len(keep)} of {len(pids)} SfM points with non-finite "
+            "coordinates (and their observations); re-run the bundle adjustment to get them back.",
             stacklevel=3,
         )
     return keep, {pid: p for p, pid in enumerate(keep)}
@@ -184,7 +184,8 @@ def read_colmap(
         ):
             raise ConfigError(
                 f"read_colmap: image {im.name!r} has a non-finite pose or a non-finite / non-positive focal "
-                f"length in {root / 'sparse'}; remove the image from the model or re-run the bundle adjustment.",
+                f"length in {root / 'sparse'}; remove the image from the model or re-run the bundle "
+                "adjustment.",
                 actual=im.name,
             )
     if len(sizes) != 1:

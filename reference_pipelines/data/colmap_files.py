@@ -1,15 +1,16 @@
 """Finding and checking a COLMAP model's files before pycolmap reads them.
 
-pycolmap trusts its input: a truncated ``points3D.bin`` can make it loop forever, a truncated ``images.bin`` can
-load silently with invented values, and a missing file ends in an ``IndexError`` from C++. This module finds the
-model folder, requires the three files of one format, and walks each binary file's records (the layout of
-COLMAP's ``doc/format.rst``, little endian) so that a damaged file is named in a :class:`ConfigError` before
-pycolmap sees it. The walk reads only the counts and lengths it needs, so it costs a fraction of the load.
+pycolmap trusts its input: a truncated ``points3D.bin`` can make it loop forever, a truncated ``images.bin``
+can load silently with invented values, and a missing file ends in an ``IndexError`` from C++. This module
+finds the model folder, requires the three files of one format, and walks each binary file's records (the
+layout of COLMAP's ``doc/format.rst``, little endian) so that a damaged file is named in a
+:class:`ConfigError` before pycolmap sees it. The walk reads only the counts and lengths it needs, so it costs
+a fraction of the load.
 
 Binary records (``u64`` count first):
     - ``cameras.bin``: ``i32 camera_id, i32 model_id, u64 width, u64 height, f64 params[n(model)]``.
-    - ``images.bin``: ``u32 image_id, f64 qvec[4], f64 tvec[3], u32 camera_id, name\\0, u64 n2d``, then ``n2d``
-      x ``(f64 x, f64 y, u64 point3D_id)``.
+    - ``images.bin``: ``u32 image_id, f64 qvec[4], f64 tvec[3], u32 camera_id, name\\0, u64 n2d``, then
+      ``n2d`` x ``(f64 x, f64 y, u64 point3D_id)``.
     - ``points3D.bin``: ``u64 id, f64 xyz[3], u8 rgb[3], f64 error, u64 n``, then ``n`` x ``(u32 image_id, u32
       point2D_idx)``.
 """
@@ -32,11 +33,11 @@ _FIX = (
 
 
 def find_model_dir(root: Path) -> tuple[Path, str]:
-    """The folder holding the model (``root/sparse/0``, else ``root/sparse``) and its format (``"bin"``/``"txt"``).
+    """The model's folder (``root/sparse/0``, else ``root/sparse``) and format (``"bin"`` or ``"txt"``).
 
     Raises:
-        ConfigError: no candidate folder holds a model file, or the first that does lacks one of the three files
-            in that format (the message names the missing file).
+        ConfigError: no candidate folder holds a model file, or the first that does lacks one of the three
+            files in that format (the message names the missing file).
     """
     for cand in (root / "sparse" / "0", root / "sparse"):
         for ext in ("bin", "txt"):

@@ -72,8 +72,8 @@ def check_depth_scale(depth_scale: float | None) -> float | None:
         s = math.nan
     if not (math.isfinite(s) and s > 0):
         raise ConfigError(
-            f"{DEPTH_SCALE_FLAG}: expected a finite number > 0 (scene units per depth_gt unit, e.g. 0.001 for "
-            f"millimetres in a metre scene), got {depth_scale!r}.",
+            f"{DEPTH_SCALE_FLAG}: expected a finite number > 0 (scene units per depth_gt unit, e.g. 0.001 "
+            f"for millimetres in a metre scene), got {depth_scale!r}.",
             expected="> 0",
             actual=depth_scale,
         )
@@ -103,8 +103,8 @@ def _load_map(path: Path, file_hw: tuple[int, int], name: str, depth_scale: floa
         if depth_scale is None:
             raise ConfigError(
                 f"read_colmap: {path} holds integer depth ({d.dtype}), whose units cannot be guessed; pass "
-                f"{DEPTH_SCALE_FLAG} S (read_colmap(depth_scale=S)), S = scene units per stored unit (e.g. 0.001 "
-                "for millimetres when the model is in metres), or save float depth in the model's units.",
+                f"{DEPTH_SCALE_FLAG} S (read_colmap(depth_scale=S)), S = scene units per stored unit (e.g. "
+                "0.001 for millimetres when the model is in metres), or save float depth in the model's units.",
                 expected="float depth, or a depth_scale",
                 actual=str(d.dtype),
             )
@@ -117,8 +117,8 @@ def _load_map(path: Path, file_hw: tuple[int, int], name: str, depth_scale: floa
     d = d.astype(np.float64) * (1.0 if depth_scale is None else depth_scale)
     if not (np.isfinite(d) & (d > 0)).any():
         raise ConfigError(
-            f"read_colmap: {path} has no valid depth (every value is <= 0 or non-finite); fix the map, or delete "
-            "it (a view without a map has no ground-truth depth).",
+            f"read_colmap: {path} has no valid depth (every value is <= 0 or non-finite); fix the map, or "
+            "delete it (a view without a map has no ground-truth depth).",
             actual=str(path),
         )
     return d
@@ -132,18 +132,20 @@ def read_depth_gt(
     *,
     depth_scale: float | None = None,
 ) -> Tensor | None:
-    """The scene's ground-truth depth (N, H', W') float32 at ``out_hw`` (0 = none), or None without ``depth_gt/``.
+    """The ground-truth depth (N, H', W') float32 at ``out_hw`` (0 = none), or None without ``depth_gt/``.
 
     Args:
         root: the scene folder.
-        names: the N image names; image ``n`` has the map ``depth_gt/<stem of n>.npy`` (a missing map gives zeros).
+        names: the N image names; image ``n`` has the map ``depth_gt/<stem of n>.npy`` (a missing map
+            gives zeros).
         file_hw: (H, W) of the image files, which every map must have.
         out_hw: (H', W') the loaded resolution (see :func:`resize_depth`).
         depth_scale: scene units per stored unit (module docstring); required for integer maps.
 
     Raises:
-        ConfigError: an integer map without ``depth_scale``, a map of another dtype, a map without a valid value,
-            a map stored in another format than ``.npy`` or unreadable, or no map at all in ``depth_gt/``.
+        ConfigError: an integer map without ``depth_scale``, a map of another dtype, a map without a valid
+            value, a map stored in another format than ``.npy`` or unreadable, or no map at all in
+            ``depth_gt/``.
         ShapeError: a map's shape differs from ``file_hw``.
     """
     folder = root / "depth_gt"
@@ -158,8 +160,9 @@ def read_depth_gt(
             other = sorted(p.name for p in folder.glob(f"{stem}.*") if p.is_file())
             if other:
                 raise ConfigError(
-                    f"read_colmap: depth_gt/{other[0]} is not a .npy file; depth_gt maps are read only as NumPy "
-                    f"arrays: save it as depth_gt/{stem}.npy (numpy.save, (H, W) float z-depth in scene units).",
+                    f"read_colmap: depth_gt/{other[0]} is not a .npy file; depth_gt maps are read only as "
+                    f"NumPy arrays: save it as depth_gt/{stem}.npy (numpy.save, (H, W) float z-depth in scene "
+                    "units).",
                     expected=str(path),
                     actual=str(folder / other[0]),
                 )

@@ -9,8 +9,8 @@ OpenCV reads the file unchanged; the result is converted to 3-channel RGB float3
 - 32-bit float: kept, when its values lie in [0, 1] (else an error: a float image in other units cannot be
   guessed).
 
-Each conversion is reported by name (:func:`read_image` returns it) so that a scene warns **once**, listing every
-kind it converted (:func:`conversion_warning`).
+Each conversion is reported by name (:func:`read_image` returns it) so that a scene warns **once**, listing
+every kind it converted (:func:`conversion_warning`).
 """
 
 from __future__ import annotations
@@ -34,11 +34,11 @@ CONVERSIONS = {
 
 
 def read_image(path: Path) -> tuple[np.ndarray, tuple[str, ...]]:
-    """Image ``path`` as (H, W, 3) float32 RGB in [0, 1] and the conversions made (keys of :data:`CONVERSIONS`).
+    """Image ``path`` as (H, W, 3) float32 RGB in [0, 1], and the conversions made (:data:`CONVERSIONS` keys).
 
     Raises:
-        ConfigError: OpenCV cannot read the file, it has an unsupported channel count or dtype, or a float image
-            has values outside [0, 1].
+        ConfigError: OpenCV cannot read the file, it has an unsupported channel count or dtype, or a float
+            image has values outside [0, 1].
     """
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
@@ -66,15 +66,16 @@ def read_image(path: Path) -> tuple[np.ndarray, tuple[str, ...]]:
     elif img.dtype == np.float32:
         if not (np.isfinite(img).all() and float(img.min()) >= 0.0 and float(img.max()) <= 1.0):
             raise ConfigError(
-                f"read_colmap: {path} is a float image with values outside [0, 1] (or non-finite); save it as "
-                "8- or 16-bit, or scale it to [0, 1].",
+                f"read_colmap: {path} is a float image with values outside [0, 1] (or non-finite); save it "
+                "as 8- or 16-bit, or scale it to [0, 1].",
                 actual=str(path),
             )
         out = img.astype(np.float32)
         notes.append("float")
     else:
         raise ConfigError(
-            f"read_colmap: {path} has pixel type {img.dtype}; expected 8- or 16-bit integers or float32 in [0, 1].",
+            f"read_colmap: {path} has pixel type {img.dtype}; expected 8- or 16-bit integers or float32 in "
+            "[0, 1].",
             actual=str(img.dtype),
         )
     return np.ascontiguousarray(out), tuple(notes)

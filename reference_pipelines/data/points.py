@@ -1,8 +1,8 @@
 """Robust statistics of an SfM point cloud: far outliers that must not seed Gaussians.
 
 A few points triangulated from near-parallel rays (or a corrupted model) can lie hundreds of scene radii away.
-Seeded as Gaussians they stay in the model, cover pixels with a tiny opacity at a huge depth, and dominate every
-expected-depth render behind them, so a handful can multiply a run's depth error many times over.
+Seeded as Gaussians they stay in the model, cover pixels with a tiny opacity at a huge depth, and dominate
+every expected-depth render behind them, so a handful can multiply a run's depth error many times over.
 :func:`far_points` flags them with a scale-free rule that keeps the long, legitimate tail of an
 unbounded scene's background: a point is far when its distance to the cloud's coordinate-wise median exceeds
 ``factor`` times the median of those distances (the default 25 keeps backgrounds up to 25 times farther
@@ -46,8 +46,8 @@ class FarPoints:
     def describe(self) -> str:
         """One sentence with the counts, for warnings."""
         return (
-            f"{self.count} of {self.mask.numel()} SfM points lie farther than {self.factor:g} x the median distance "
-            f"({self.median_distance:.4g}) from the cloud's median point (up to {self.max_distance:.4g})"
+            f"{self.count} of {self.mask.numel()} SfM points lie farther than {self.factor:g} x the median "
+            f"distance ({self.median_distance:.4g}) from the cloud's median point (up to {self.max_distance:.4g})"
         )
 
 

@@ -4,8 +4,8 @@ Split file ``ROOT/split.json``::
 
     {"train_3": ["a.png", "f.png", "k.png"], "train_6": [...], "train_9": [...], "test": ["b.png", ...]}
 
-Any ``train_<K>`` key may be present; the one for the requested number of views is used and must list exactly K
-names. Names must be image names of the scene, each at most once per list; training and test lists must be
+Any ``train_<K>`` key may be present; the one for the requested number of views is used and must list exactly
+K names. Names must be image names of the scene, each at most once per list; training and test lists must be
 non-empty and disjoint.
 
 Default split (no ``split.json``): test = every 8th image in name order (indices 0, 8, 16, ..., the usual LLFF
@@ -17,8 +17,8 @@ views included, and its density encodes where every view saw texture. Initialisi
 cloud leaks that information into a "3-view" reconstruction. :func:`init_points_mask` keeps only points
 observed by at least two **training** views (points a 3-view SfM run could have triangulated; their positions
 still come from the full bundle adjustment, a residual leakage that is small next to the cloud's extent and
-density). Far outliers of the cloud (:func:`.points.far_points`) are left out of the initial points too, with a
-warning that gives their count.
+density). Far outliers of the cloud (:func:`.points.far_points`) are left out of the initial points too, with
+a warning that gives their count.
 """
 
 from __future__ import annotations
@@ -103,8 +103,8 @@ def load_split(scene: SceneData, views: int) -> Split:
 
     Raises:
         ConfigError: the split file is not valid JSON, lacks ``train_<views>`` or ``test``, names unknown
-            images, repeats a name, has an empty list, a ``train_<views>`` list of another length than ``views``,
-            or its training and test lists overlap; or the default cannot be built.
+            images, repeats a name, has an empty list, a ``train_<views>`` list of another length than
+            ``views``, or its training and test lists overlap; or the default cannot be built.
     """
     path = scene.root / "split.json"
     if not path.is_file():
@@ -148,8 +148,8 @@ def load_split(scene: SceneData, views: int) -> Split:
 def init_points_mask(
     scene: SceneData, train: Any, *, min_views: int = 2, far_factor: float | None = FAR_FACTOR
 ) -> Tensor:
-    """(P,) bool: SfM points seen by at least ``min_views`` distinct training images (honest init), without far
-    outliers.
+    """(P,) bool: SfM points seen by at least ``min_views`` distinct training images (honest init), without
+    far outliers.
 
     Args:
         scene: the scene.
@@ -168,8 +168,8 @@ def init_points_mask(
         far = far_points(scene.points, factor=far_factor)
         if bool((far.mask & keep).any()):
             warnings.warn(
-                f"init_points_mask: {far.describe()}; {int((far.mask & keep).sum())} of them would seed Gaussians "
-                "and are left out (far_factor=None keeps them).",
+                f"init_points_mask: {far.describe()}; {int((far.mask & keep).sum())} of them would seed "
+                "Gaussians and are left out (far_factor=None keeps them).",
                 stacklevel=2,
             )
         keep = keep & ~far.mask

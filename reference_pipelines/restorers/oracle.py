@@ -76,8 +76,8 @@ def call_oracle(fn: OracleFn, K: Tensor, w2c: Tensor, height: int, width: int) -
     """Call an oracle and check its outputs; returns rgb (T, 3, H, W) and depth (T, 1, H, W) float32 tensors.
 
     The frames are validated like every restorer's (:func:`v2g.frames.check_restored_frames`: float in [0, 1]
-    within a small tolerance, finite, not constant), then clipped to [0, 1]; depth must be finite wherever it is
-    not 0 (0 = empty; negative values also count as empty).
+    within a small tolerance, finite, not constant), then clipped to [0, 1]; depth must be finite wherever it
+    is not 0 (0 = empty; negative values also count as empty).
 
     Raises:
         ShapeError: the oracle returned something other than an ``(rgb, depth)`` pair of arrays, arrays of the
@@ -111,8 +111,8 @@ def call_oracle(fn: OracleFn, K: Tensor, w2c: Tensor, height: int, width: int) -
         )
     if rgb.dtype.kind not in "biuf" or depth.dtype.kind != "f":
         raise ShapeError(
-            f"oracle {name}: expected float rgb and float depth, got {rgb.dtype} and {depth.dtype}; return rgb as "
-            "float32 in [0, 1] and depth as float32 scene units (0 = empty).",
+            f"oracle {name}: expected float rgb and float depth, got {rgb.dtype} and {depth.dtype}; return rgb "
+            "as float32 in [0, 1] and depth as float32 scene units (0 = empty).",
             actual=(str(rgb.dtype), str(depth.dtype)),
         )
     rgb_t = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2)

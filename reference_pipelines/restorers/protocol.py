@@ -139,7 +139,8 @@ class RestoredClip:
         metadata: at least ``restorer`` (its name), ``oracle`` (True when the frames come from a ground-truth
             oracle: any figure built on them must say so), ``degrade`` (level and families, or None).
         depth: (T, 1, H, W) the depth that came with the frames: the restorer's own (``restore_with_depth``,
-            e.g. the oracle's truth) or else the clip's rendered depth; simulated surface artefacts stick to it.
+            e.g. the oracle's truth) or else the clip's rendered depth; simulated surface artefacts stick
+            to it.
         true_depth: True when ``depth`` is an oracle's ground truth.
     """
 

@@ -2,12 +2,12 @@
 
 ``make_restorer(name, **options)`` builds ``none``, ``classical``, ``oracle`` or anything registered with
 :func:`register_restorer` (the G2V diffusion restorer registers itself as ``g2v``), or a ``"MODULE:CALLABLE"``
-factory. :func:`restore_clip` runs a restorer, validates what it returned (:func:`v2g.frames.check_restored_frames`:
-float RGB in [0, 1], finite, not constant, the clip's shape; a depth it returns finite where valid), applies
-:func:`.degrade.degrade` when asked, and returns a :class:`.protocol.RestoredClip` whose metadata names the
-restorer, flags oracle output and records the artefacts. It is the only place where restore-then-degrade is
-written: :class:`DegradingRestorer` (a restorer with its artefact settings bound, as the bench's methods use it)
-calls it too.
+factory. :func:`restore_clip` runs a restorer, validates what it returned
+(:func:`v2g.frames.check_restored_frames`: float RGB in [0, 1], finite, not constant, the clip's shape; a
+depth it returns finite where valid), applies :func:`.degrade.degrade` when asked, and returns a
+:class:`.protocol.RestoredClip` whose metadata names the restorer, flags oracle output and records the
+artefacts. It is the only place where restore-then-degrade is written: :class:`DegradingRestorer` (a restorer
+with its artefact settings bound, as the bench's methods use it) calls it too.
 """
 
 from __future__ import annotations
@@ -98,8 +98,8 @@ def checked_restore(restorer: Restorer, clip: ClipToRestore) -> tuple[Tensor, Te
     """Run ``restorer`` on ``clip`` and validate its output.
 
     Returns:
-        The frames (T, 3, H, W) and the restorer's own depth (T, 1, H, W) when it has ``restore_with_depth`` (the
-        oracle's true depth), else None.
+        The frames (T, 3, H, W) and the restorer's own depth (T, 1, H, W) when it has ``restore_with_depth``
+        (the oracle's true depth), else None.
 
     Raises:
         ShapeError: the restorer returned no tensor, a tensor of another shape than the clip's or an integer
@@ -114,8 +114,8 @@ def checked_restore(restorer: Restorer, clip: ClipToRestore) -> tuple[Tensor, Te
         out = restorer.restore_with_depth(clip)
         if not (isinstance(out, (tuple, list)) and len(out) == 2):
             raise ShapeError(
-                f"{source}: restore_with_depth must return a (frames (T, 3, H, W), depth (T, 1, H, W)) pair, got "
-                f"{type(out).__name__}{'' if not isinstance(out, (tuple, list)) else f' of {len(out)}'}.",
+                f"{source}: restore_with_depth must return a (frames (T, 3, H, W), depth (T, 1, H, W)) pair, "
+                f"got {type(out).__name__}{'' if not isinstance(out, (tuple, list)) else f' of {len(out)}'}.",
                 expected="(frames, depth)",
                 actual=type(out).__name__,
             )
@@ -139,12 +139,12 @@ def restore_clip(
     """Restore one clip, add simulated artefacts when ``degrade_level > 0``, and label the result.
 
     The restorer's output is validated first (:func:`checked_restore`). The surface-attached artefact families
-    stick to the restorer's own depth when it has one (``restore_with_depth``; the oracle's true depth), else to
-    the clip's rendered depth.
+    stick to the restorer's own depth when it has one (``restore_with_depth``; the oracle's true depth), else
+    to the clip's rendered depth.
 
     Returns:
-        A :class:`RestoredClip` with ``metadata = {"restorer", "oracle", "degrade"}``; its ``depth`` is the depth
-        the artefacts stick to and ``true_depth`` says whether that is an oracle's ground truth.
+        A :class:`RestoredClip` with ``metadata = {"restorer", "oracle", "degrade"}``; its ``depth`` is the
+        depth the artefacts stick to and ``true_depth`` says whether that is an oracle's ground truth.
 
     Raises:
         ShapeError, InputError: see :func:`checked_restore`.
@@ -179,10 +179,10 @@ def restore_clip(
 
 
 class DegradingRestorer:
-    """A restorer with its simulated artefacts bound: :func:`restore_clip` behind the :class:`Restorer` protocol.
+    """A restorer with its simulated artefacts bound: :func:`restore_clip` behind the ``Restorer`` protocol.
 
-    Each restored clip is kept in :attr:`clips` (frames, cameras, the depth the artefacts stuck to, whether that
-    depth is an oracle's truth) for teacher diagnostics.
+    Each restored clip is kept in :attr:`clips` (frames, cameras, the depth the artefacts stuck to, whether
+    that depth is an oracle's truth) for teacher diagnostics.
 
     Args:
         inner: the restorer.
