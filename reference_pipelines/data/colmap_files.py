@@ -140,9 +140,16 @@ def _check_images(path: Path) -> None:
 
 def _check_points(path: Path) -> None:
     r = _Reader(path)
-    for i in range(r.count(51, "points")):
-        r.skip(43, f"point {i}")
-        r.skip(8 * r.u64(f"point {i}"), f"the track of point {i}")
+    count = r.count(51, "points")
+    data, size, pos, u64 = r.data, len(r.data), r.pos, struct.Struct("<Q").unpack_from
+    for i in range(count):  # a tight loop: clouds have millions of points
+        head = pos + 43
+        if head + 8 > size:
+            raise r.fail(f"it ends inside point {i}")
+        pos = head + 8 + 8 * u64(data, head)[0]
+        if pos > size:
+            raise r.fail(f"it ends inside the track of point {i}")
+    r.pos = pos
     r.end()
 
 
