@@ -35,7 +35,7 @@ import numpy as np
 
 from v2g.errors import ConfigError
 
-from ..trajectories import look_at
+from ..loop.trajectories import look_at
 from .generate import FOCAL_PER_WIDTH, NATIVE_WIDTH, ensure_demo_scene, ensure_generated, write_scene
 from .geometry import Box, Rect, Sphere, _cached_texture, _check_cameras, _sample, render_views
 
