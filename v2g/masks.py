@@ -6,6 +6,8 @@ Convention:
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from v2g._checks import check_float, check_map
@@ -18,7 +20,9 @@ __all__ = ["forward_backward_cycle_error", "teacher_reliability"]
 def forward_backward_cycle_error(flow_fw: torch.Tensor, flow_bw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Cycle error of a flow pair and whether each forward warp lands inside the image.
 
-    ``e(p) = | F_fw(p) + F_bw(p + F_fw(p)) |`` with ``F_bw`` sampled bilinearly at the continuous target p'.
+    ``e(p) = | F_fw(p) + F_bw(p + F_fw(p)) |`` with ``F_bw`` sampled bilinearly at the continuous target p', with
+    border padding: a p' inside the image but within half a pixel of its edge reads the edge pixel's backward flow,
+    not a blend with zero (which would reject consistent pixels along the border).
 
     Args:
         flow_fw: (B, 2, H, W) flow from image a to image b.
@@ -31,7 +35,7 @@ def forward_backward_cycle_error(flow_fw: torch.Tensor, flow_bw: torch.Tensor) -
     _, _, height, width = flow_fw.shape
     target = pixel_grid(height, width, device=flow_fw.device, dtype=flow_fw.dtype) + flow_fw
     inside = ((target[:, :1] >= 0) & (target[:, :1] < width) & (target[:, 1:] >= 0) & (target[:, 1:] < height))
-    back = sample_at(flow_bw, target)
+    back = sample_at(flow_bw, target, padding="border")
     cycle = flow_fw + back
     error = torch.hypot(cycle[:, :1], cycle[:, 1:])  # vector_norm over dim 1 is ~50x slower on CPU
     return torch.where(inside, error, torch.zeros_like(error)), inside
@@ -44,7 +48,7 @@ def teacher_reliability(
     max_flow: float = 96.0,
     cycle_ratio: float = 0.08,
     min_confidence: float = 0.4,
-    cycle_sigma_ratio: float = 0.02,
+    cycle_sigma_ratio: float | None = 0.02,
     magnitude_sigma: float | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Validity M^T and confidence C^T of a teacher flow, exactly as the paper's appendix B.
@@ -67,7 +71,9 @@ def teacher_reliability(
             reference resolution).
         cycle_ratio: cycle-error limit as a fraction of min(H, W).
         min_confidence: confidences below this are invalid.
-        cycle_sigma_ratio: scale of the cycle term as a fraction of min(H, W).
+        cycle_sigma_ratio: scale of the cycle term as a fraction of min(H, W); ``None`` calibrates it to the cycle
+            limit, ``cycle_ratio / ln(1 / min_confidence)``: a pixel at zero magnitude then reaches the minimum
+            confidence exactly at the cycle limit, so the limit is the one that bites.
         magnitude_sigma: scale of the magnitude term in pixels (default ``2 * max_flow``).
 
     Returns:
@@ -81,6 +87,8 @@ def teacher_reliability(
     if flow_fw.shape != flow_bw.shape:
         raise ShapeError(f"{fn}: flow_fw {tuple(flow_fw.shape)} and flow_bw {tuple(flow_bw.shape)} differ.",
                          expected=tuple(flow_fw.shape), actual=tuple(flow_bw.shape))
+    if cycle_sigma_ratio is None:
+        cycle_sigma_ratio = cycle_ratio / math.log(1.0 / min_confidence) if 0 < min_confidence < 1 else cycle_ratio
     if max_flow <= 0 or cycle_ratio <= 0 or cycle_sigma_ratio <= 0 or not 0 <= min_confidence <= 1:
         raise ConfigError(f"{fn}: expected max_flow > 0, cycle_ratio > 0, cycle_sigma_ratio > 0 and min_confidence "
                           f"in [0, 1], got {max_flow}, {cycle_ratio}, {cycle_sigma_ratio}, {min_confidence}.")

@@ -1,8 +1,9 @@
 """Point projection, bilinear sampling at continuous pixel coordinates, and back-projection.
 
-These three helpers are the geometry shared by every metric in :mod:`v2g.eval` (sparse depth, track
+These helpers are the geometry shared by every metric in :mod:`v2g.eval` (sparse depth, track
 reprojection, TSDF fusion checks). They take plain tensors, so they work with any camera container that
-exposes ``K`` and ``w2c``.
+exposes ``K`` and ``w2c``; they check their arguments and compute with :mod:`v2g.cameras` (one projection, one
+z ≈ 0 rule), marking what is not in front of a camera with NaN, the metrics' "invalid".
 
 Convention:
     - ``K`` ``(V, 3, 3)`` in pixels for the resolution of the map it is used with; the centre of pixel index
@@ -17,6 +18,9 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from v2g.cameras import MIN_DEPTH
+from v2g.cameras import backproject_points as _backproject
+from v2g.cameras import project_points as _project
 from v2g.errors import ShapeError
 
 __all__ = ["backproject_points", "inside_image", "project_points", "sample_bilinear"]
@@ -41,7 +45,7 @@ def _check_cameras(K: torch.Tensor, w2c: torch.Tensor) -> int:
 
 
 def project_points(
-    points: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor, eps: float = 1e-12
+    points: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor, eps: float = MIN_DEPTH
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Project world points into every view.
 
@@ -49,12 +53,13 @@ def project_points(
         points: ``(N, 3)`` world points (shared by all views) or ``(V, N, 3)`` per view.
         K: ``(V, 3, 3)`` intrinsics in pixels (pixel centres at ``j + 0.5``).
         w2c: ``(V, 4, 4)`` world-to-camera poses, OpenCV axes.
-        eps: points with ``|z| < eps`` get ``uv = nan`` instead of dividing by zero.
+        eps: points with ``z <= eps`` are not in front of the camera and get ``uv = nan``
+            (:data:`v2g.cameras.MIN_DEPTH`, the rule of :class:`v2g.Cameras` and the flow).
 
     Returns:
         ``(uv, z)``: ``uv`` ``(V, N, 2)`` continuous pixel coordinates, ``z`` ``(V, N)`` camera z-depth (the
-        same unit as the world). Points behind the camera keep their (negative) ``z``; their ``uv`` is the
-        mirrored projection, so callers must test ``z > 0``.
+        same unit as the world). Points behind the camera keep their (negative) ``z``; their ``uv`` is NaN, so
+        they fall outside :func:`inside_image`.
 
     Example:
         >>> K = torch.tensor([[[10.0, 0, 4], [0, 10, 3], [0, 0, 1]]]); w2c = torch.eye(4)[None]
@@ -71,16 +76,8 @@ def project_points(
             expected="(N, 3) or (V, N, 3)",
             actual=points.shape,
         )
-    R, t = w2c[:, :3, :3].to(points.dtype), w2c[:, :3, 3].to(points.dtype)
-    cam = points @ R.transpose(1, 2) + t[:, None, :]
-    z = cam[..., 2]
-    safe = z.abs() >= eps
-    z_div = torch.where(safe, z, torch.ones_like(z))
-    Kd = K.to(points.dtype)
-    u = Kd[:, None, 0, 0] * cam[..., 0] / z_div + Kd[:, None, 0, 1] * cam[..., 1] / z_div + Kd[:, None, 0, 2]
-    v = Kd[:, None, 1, 1] * cam[..., 1] / z_div + Kd[:, None, 1, 2]
-    uv = torch.stack([u, v], dim=-1)
-    uv = torch.where(safe[..., None], uv, torch.full_like(uv, float("nan")))
+    uv, z = _project(points, K, w2c, min_depth=eps)
+    uv = torch.where((z > eps)[..., None], uv, torch.full_like(uv, float("nan")))
     return uv, z
 
 
@@ -162,12 +159,4 @@ def backproject_points(
             expected=tuple(uv.shape[:-1]),
             actual=depth.shape,
         )
-    dt = torch.promote_types(uv.dtype, depth.dtype)
-    uv, depth, Kd, T = uv.to(dt), depth.to(dt), K.to(dt), w2c.to(dt)
-    ones = torch.ones_like(uv[..., :1])
-    rays = torch.linalg.solve(Kd[:, None], torch.cat([uv, ones], dim=-1)[..., None])[
-        ..., 0
-    ]  # z-normalised rays
-    cam = rays * depth[..., None]
-    R, t = T[:, :3, :3], T[:, :3, 3]
-    return (cam - t[:, None, :]) @ R  # R^T (X_cam - t), row-vector form
+    return _backproject(uv, depth, K, w2c)
