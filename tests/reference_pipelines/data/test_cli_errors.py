@@ -58,3 +58,13 @@ def test_train_refuses_hostile_scenes_in_one_line(tmp_path, capsys, case):
     err = capsys.readouterr().err.strip()
     assert err.startswith("bi-flowgs train: error: ") and "\n" not in err and match in err, err
     assert not (out / "checkpoint.pt").exists()
+
+
+@pytest.mark.parametrize("factor", ["1000", "inf", "nan", "0.5"])
+def test_train_refuses_a_downscale_out_of_range(tmp_path, capsys, factor):
+    root = tmp_path / "scene"
+    make_tiny_scene(root)
+    argv = ["train", "--data", str(root), "--out", str(tmp_path / "run"), "--downscale", factor]
+    assert main([*argv, "--views", "3", "--iterations", "2", "--restorer", "none", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "downscale" in err, err
