@@ -87,7 +87,9 @@ class RunFolder:
             )
         config = self.read_config()
         settings = config["run"]
-        scene, split = load_scene(Path(data), int(settings["views"]), float(settings["downscale"]))
+        scene, split = load_scene(
+            Path(data), int(settings["views"]), float(settings["downscale"]), depth_scale=settings.get("depth_scale")
+        )
         train_names = [scene.names[i] for i in split.train]
         if train_names != settings["train_names"]:
             raise ConfigError(

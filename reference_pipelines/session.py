@@ -42,10 +42,13 @@ def make_renderer_for(device: torch.device) -> Any:
     return make_renderer("cuda" if device.type == "cuda" else "cpu")
 
 
-def load_scene(data: str | Path, views: int, downscale: float) -> tuple[Any, Any]:
+def load_scene(
+    data: str | Path, views: int, downscale: float, *, depth_scale: float | None = None
+) -> tuple[Any, Any]:
     """Read the COLMAP scene, its split, and normalise it by the training cameras (sparse-view honest).
 
     ``data`` is a folder or the name of a generated scene (``demo``, ``orbit``, ``forward``; generated on first use).
+    ``depth_scale`` (``--depth-scale``) converts stored depth_gt units to scene units (:mod:`.data.depth`).
 
     Returns:
         ``(scene, split)``: the normalised :class:`~.data.scene.SceneData` and its :class:`~.data.splits.Split`.
@@ -64,7 +67,7 @@ def load_scene(data: str | Path, views: int, downscale: float) -> tuple[Any, Any
                           f"{', '.join(sorted(SCENES))}).", actual=str(data))
     if views < 1:
         raise ConfigError(f"--views: expected at least 1 training view, got {views}.", expected=">= 1", actual=views)
-    scene = read_colmap(data, downscale=downscale)
+    scene = read_colmap(data, downscale=downscale, depth_scale=depth_scale)
     split = load_split(scene, views)
     if not split.test:
         raise ConfigError(f"--data: the split of {data} has no test views.", actual=split)

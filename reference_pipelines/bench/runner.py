@@ -343,11 +343,8 @@ def run_method(
     out_dir.mkdir(parents=True, exist_ok=True)
     for stale in (out_dir / CHECKPOINT_NAME, out_dir / "log.jsonl"):
         stale.unlink(missing_ok=True)  # a fresh run, never a resume of other settings
-    restorer = None
-    if spec.restorer is not None:
-        restorer = DegradingRestorer(make_restorer(spec.restorer), spec.families, degrade_level, seed)
-    if restorer is None:
-        restorer = DegradingRestorer(_NoRestorer(), (), 0.0, seed)  # never called: 3dgs has no rounds
+    # 3dgs has no restoration rounds: "none", the one no-op restorer, stands in for it and is never called.
+    restorer = DegradingRestorer(make_restorer(spec.restorer or "none"), spec.families, degrade_level, seed)
     restore_time = [0.0]
 
     def timed_restore(round_index: int, seconds: float) -> None:
@@ -409,13 +406,6 @@ def run_method(
     )
     torch.save({"key": key, "result": result.to_state()}, cache)
     return result
-
-
-class _NoRestorer:
-    name = "none"
-
-    def restore(self, clip: Any) -> torch.Tensor:
-        raise ConfigError("3dgs has no restoration rounds; this restorer must never be called.")
 
 
 def identity_checks(results: Sequence[RunResult]) -> dict[str, bool]:

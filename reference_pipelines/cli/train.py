@@ -13,6 +13,7 @@ import torch
 
 from v2g.errors import ConfigError
 
+from ..data.arguments import add_data_arguments, read_options
 from ..session import RESTORER_HELP, families, load_scene, make_device, make_renderer_for, make_restorer_for
 
 __all__ = ["add_train_options", "add_train_parser", "parse_train_argv", "pipeline_config", "train_run"]
@@ -48,12 +49,14 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
     if (out / CHECKPOINT_NAME).is_file() and not args.resume:
         raise ConfigError(f"--out: {out} already holds a run (checkpoint.pt); pass --resume to continue it or choose "
                           "a new folder.", actual=str(out))
-    scene, split = load_scene(Path(args.data), args.views, args.downscale)
+    scene, split = load_scene(Path(args.data), args.views, args.downscale, **read_options(args))
     cfg = pipeline_config(args)
     restorer = make_restorer_for(args.restorer, args.oracle, scene, args)
     v2g_cfg = V2GConfig(seed=args.seed)
     settings = {k: getattr(args, k) for k in ("data", "views", "restorer", "oracle", "degrade", "downscale",
                                               "device", "seed", "no_v2g", "iterations")}
+    if getattr(args, "depth_scale", None) is not None:  # recorded only when given: older runs still resume
+        settings["depth_scale"] = args.depth_scale
     settings["train_names"] = [scene.names[i] for i in split.train]
     settings["test_names"] = [scene.names[i] for i in split.test]
     config = {"pipeline": cfg.to_dict(), "run": settings, "v2g": v2g_cfg.to_dict()}
@@ -102,6 +105,7 @@ def add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True)
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
+    add_data_arguments(p)  # --depth-scale
     from ..g2v.restorer import add_cli_args as add_g2v_args  # light: diffusers is imported only when G2V runs
 
     add_g2v_args(p)

@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 from v2g.reference_pipelines.cli import main
 
+from v2g.errors import ConfigError
+
+from ..helpers import build_tiny_scene
 from .scenes import make_tiny_scene
 
 
@@ -53,7 +56,7 @@ def test_train_refuses_hostile_scenes_in_one_line(tmp_path, capsys, case):
     make_tiny_scene(root, depth=True)
     damage(root)
     out = tmp_path / "run"
-    argv = ["train", "--data", str(root), "--views", "3", "--out", str(out), "--iterations", "2"]
+    argv = ["train", "--data", str(root), "--views", "3", "--out", str(out), "--iterations", "3"]
     assert main([*argv, "--downscale", "1", "--restorer", "none", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("bi-flowgs train: error: ") and "\n" not in err and match in err, err
@@ -65,6 +68,48 @@ def test_train_refuses_a_downscale_out_of_range(tmp_path, capsys, factor):
     root = tmp_path / "scene"
     make_tiny_scene(root)
     argv = ["train", "--data", str(root), "--out", str(tmp_path / "run"), "--downscale", factor]
-    assert main([*argv, "--views", "3", "--iterations", "2", "--restorer", "none", "--quiet"]) == 2
+    assert main([*argv, "--views", "3", "--iterations", "3", "--restorer", "none", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "downscale" in err, err
+
+
+def _millimetres(root):
+    for f in (root / "depth_gt").iterdir():
+        if f.suffix == ".npy":
+            np.save(f, np.round(np.load(f) * 1000).astype(np.uint16))
+
+
+def test_depth_scale_flag_reaches_the_reader(tmp_path):
+    from v2g.reference_pipelines.cli.train import parse_train_argv
+    from v2g.reference_pipelines.data.arguments import read_options
+    from v2g.reference_pipelines.session import load_scene
+
+    root = tmp_path / "scene"
+    make_tiny_scene(root, depth=True)
+    _millimetres(root)
+    args = parse_train_argv(["train", "--data", str(root), "--out", "x", "--depth-scale", "0.001"])
+    scene, _ = load_scene(root, 3, 1.0, **read_options(args))
+    raw = np.load(root / "depth_gt" / "img_000.npy")
+    ratio = scene.depth_gt[0].numpy() / (raw * 0.001)  # the normalisation scales depth by one factor
+    assert np.allclose(ratio, scene.normalization.scale, rtol=1e-5)
+    with pytest.raises(ConfigError, match="--depth-scale"):
+        load_scene(
+            root, 3, 1.0, **read_options(parse_train_argv(["train", "--data", str(root), "--out", "x"]))
+        )
+
+
+@pytest.mark.slow
+def test_depth_scale_flag_reads_integer_depth(tmp_path):
+    """uint16 millimetres with --depth-scale 0.001: trained, scored against depth_gt, recorded for reloading."""
+    from v2g.reference_pipelines.runs import RunFolder
+
+    root = build_tiny_scene(tmp_path / "scene")  # 120 SfM points: no random init
+    _millimetres(root)
+    out = tmp_path / "run"
+    argv = ["train", "--data", str(root), "--views", "3", "--out", str(out), "--iterations", "3", "--quiet"]
+    assert main([*argv, "--downscale", "1", "--restorer", "none", "--depth-scale", "0.001"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    config = json.loads((out / "config.json").read_text())
+    assert "depth_abs_rel" in metrics and config["run"]["depth_scale"] == 0.001
+    trained = RunFolder(out).load(root)
+    assert trained.scene.depth_gt is not None and float(trained.scene.depth_gt.max()) > 0
