@@ -9,7 +9,6 @@ Convention:
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
 
 import torch
 import torch.nn.functional as F
@@ -61,7 +60,7 @@ def sample_at(image: torch.Tensor, uv: torch.Tensor, *, mode: str = "bilinear", 
 
 
 def nearest_index(uv: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """Flat int64 index of the target pixel that contains each continuous point: the one nearest-pixel rule.
+    """Flat integer index of the target pixel that contains each continuous point: the one nearest-pixel rule.
 
     Pixel (i, j) covers ``[j, j + 1) x [i, i + 1)`` (centre j + 0.5), so a point at ``(u, v)`` inside the image reads
     pixel ``(floor(v), floor(u))``; a point exactly on a pixel edge belongs to the pixel right of / below it. Points
@@ -73,15 +72,17 @@ def nearest_index(uv: torch.Tensor, height: int, width: int) -> torch.Tensor:
         width: target width.
 
     Returns:
-        (B, ...) int64 index into the target flattened to (B * height * width,): batch b reads its own image.
+        (B, ...) index into the target flattened to (B * height * width,): batch b reads its own image. Integer
+        arithmetic, so exact at any size (a float32 index is not beyond 2**24 pixels): int32 while the flattened
+        target has fewer than 2**31 pixels (the cheaper conversion), int64 beyond.
     """
-    # clamp first (so the conversion sees in-range values), then truncation equals floor; int64 stays exact beyond
-    # 2**24 pixels, where float32 indices are not
-    col = uv[:, 0].clamp(0, width - 1).to(torch.int64)
-    row = uv[:, 1].clamp(0, height - 1).to(torch.int64)
+    dtype = torch.int32 if uv.shape[0] * height * width < 2**31 else torch.int64
+    # clamp first (so the conversion sees in-range values), then truncation equals floor
+    col = uv[:, 0].clamp(0, width - 1).to(dtype)
+    row = uv[:, 1].clamp(0, height - 1).to(dtype)
     index = torch.add(col, row, alpha=width)
     if uv.shape[0] > 1:
-        offsets = torch.arange(uv.shape[0], device=uv.device, dtype=torch.int64) * (height * width)
+        offsets = torch.arange(uv.shape[0], device=uv.device, dtype=dtype) * (height * width)
         index += offsets.view(-1, *([1] * (index.ndim - 1)))
     return index
 
@@ -101,15 +102,15 @@ def compute_dtype(dtype: torch.dtype) -> torch.dtype:
     return torch.float64 if dtype == torch.float64 else torch.float32
 
 
-@contextlib.contextmanager
-def full_precision(device: torch.device) -> Iterator[None]:
+def full_precision(device: torch.device) -> contextlib.AbstractContextManager[None]:
     """Disables autocast on ``device`` for the geometry: pixel coordinates up to 720 are not exact in bf16."""
     try:
-        ctx = torch.autocast(device_type=device.type, enabled=False)
-    except RuntimeError:  # a device type without autocast support: nothing to disable
-        ctx = contextlib.nullcontext()
-    with ctx:
-        yield
+        if not torch.is_autocast_enabled(device.type):  # the common case: nothing to disable, no context cost
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=device.type, enabled=False)
+    except (RuntimeError, TypeError):  # a device type without autocast, or a torch without the per-device query
+        return torch.autocast(device_type=device.type, enabled=False) if device.type in ("cpu", "cuda") \
+            else contextlib.nullcontext()
 
 
 def _pair_projection(cameras_src: Cameras, cameras_dst: Cameras) -> tuple[torch.Tensor, torch.Tensor]:

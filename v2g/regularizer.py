@@ -539,7 +539,7 @@ class V2GRegularizer:
                 raise ShapeError(f"{fn}: expected {name} of shape ({len(pairs)}, 1, {height}, {width}) (one map per "
                                  f"pair at the clip's resolution), got {tuple(value.shape)}.",
                                  expected=(len(pairs), 1, height, width), actual=tuple(value.shape))
-            maps = list(value.split(1))
+            maps = [value] if len(pairs) == 1 else list(value.split(1))
         else:
             maps = list(value)
             if len(maps) != len(pairs):

@@ -115,7 +115,9 @@ def test_nearest_index_is_exact_beyond_float32_integers():
 
     uv = torch.tensor([[[4999.5, 4999.0, 0.2]], [[4999.5, 4998.0, 3.9]]]).permute(1, 0, 2).unsqueeze(-1)  # (1,2,3,1)
     index = nearest_index(uv.double(), 5000, 5000)
-    assert index.dtype == torch.int64
     assert index.view(-1).tolist() == [4999 * 5000 + 4999, 4998 * 5000 + 4999, 3 * 5000 + 0]  # > 2^24 exactly
+    assert float(torch.tensor(4999 * 5000 + 4999, dtype=torch.float32)) != 4999 * 5000 + 4999  # float32 is not
+    huge = nearest_index(torch.full((1, 2, 1, 1), 49_999.5, dtype=torch.float64), 50_000, 50_000)
+    assert huge.dtype == torch.int64 and int(huge) == 50_000 * 50_000 - 1  # past 2^31: int64
     two = nearest_index(torch.zeros(2, 2, 1, 1), 5000, 5000)
     assert two.view(-1).tolist() == [0, 5000 * 5000]  # batch b reads its own image

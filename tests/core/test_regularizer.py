@@ -224,3 +224,18 @@ class TestConfig:
             v2g.V2GConfig(**kwargs)
         with pytest.raises(v2g.ConfigError, match="unknown keys"):
             v2g.V2GConfig.from_dict({"lamda": 1})
+
+
+class TestRestoredFramesInAddClip:
+    @pytest.mark.parametrize(("frames", "error", "match"), [
+        ((_indexed_frames(3) * 255).to(torch.uint8), v2g.ShapeError, r"uint8.*divide by 255"),
+        (_indexed_frames(3) * 255, v2g.InputError, r"frame 0 .*0\.\.255: divide by 255"),
+        (_indexed_frames(1), v2g.ShapeError, r"1 frame\(s\), need at least 2"),
+        (torch.full((3, 3, 12, 16), float("nan")), v2g.InputError, r"frame 0 contains NaN"),
+    ])
+    def test_bad_frames_are_refused_with_the_fix(self, frames, error, match):
+        cams = look_cameras(len(frames), dtype=torch.float32)
+        reg = v2g.V2GRegularizer(teacher=_ExactTeacher(cams, 3.0))
+        with pytest.raises(error, match=r"V2GRegularizer.add_clip: restored frames.*" + match):
+            reg.add_clip(frames, cams)
+        assert reg.num_pairs == 0
