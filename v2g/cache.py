@@ -7,6 +7,7 @@ clips to a RAM budget and memory-maps the rest from a folder.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import shutil
 import tempfile
@@ -14,6 +15,7 @@ import warnings
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -194,6 +196,26 @@ class TeacherCache:
 
     def is_spilled(self, clip_id: str) -> bool:
         return self._stores[clip_id].path is not None
+
+
+def release_freed_memory() -> None:
+    """Returns freed heap pages to the operating system (glibc's ``malloc_trim``; a no-op elsewhere).
+
+    Adding a clip allocates and frees about 0.5 GB of transient tensors at 480 x 720 between the records it keeps;
+    glibc keeps such freed pages mapped, so without this the process's resident memory grows by about that much per
+    clip although the cache stays within its budget.
+    """
+    global _MALLOC_TRIM
+    if _MALLOC_TRIM is None:
+        try:
+            _MALLOC_TRIM = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):  # not glibc (macOS, Windows, musl)
+            _MALLOC_TRIM = False
+    if _MALLOC_TRIM:
+        _MALLOC_TRIM(0)
+
+
+_MALLOC_TRIM: Any = None  # the resolved libc function (False when there is none), looked up on first use
 
 
 def _remove_files(folder: str, prefix: str) -> None:

@@ -27,7 +27,7 @@ import pluggy
 import torch
 
 from v2g._fused import fused_v2g_terms
-from v2g.cache import DEFAULT_CACHE_BUDGET, TeacherCache, TeacherRecord, weight_table
+from v2g.cache import DEFAULT_CACHE_BUDGET, TeacherCache, TeacherRecord, release_freed_memory, weight_table
 from v2g.cameras import Cameras
 from v2g.config import V2GConfig
 from v2g.errors import ConfigError, ShapeError
@@ -317,17 +317,10 @@ class V2GRegularizer:
                           min_confidence=cfg.min_confidence, cycle_sigma_ratio=cfg.cycle_sigma_ratio,
                           magnitude_sigma=cfg.magnitude_sigma_px / scale)
         for start in range(0, len(pairs), _TEACHER_CHUNK):
-            chunk = pairs[start:start + _TEACHER_CHUNK]
-            firsts, seconds = [p[0] for p in chunk], [p[1] for p in chunk]
-            flows = self._teacher(frames, firsts + seconds, seconds + firsts, clip_id, cameras).detach().float().cpu()
-            nonfinite += int((~torch.isfinite(flows)).sum())
-            fw, bw = flows[: len(chunk)], flows[len(chunk):]
-            valid_f, conf_f = teacher_reliability(fw, bw, **rel_kwargs)
-            valid_b, conf_b = (teacher_reliability(bw, fw, **rel_kwargs) if cfg.bidirectional else (None, None))
-            for k, (i, j) in enumerate(chunk):
-                store.put((i, j), TeacherRecord.pack(fw[k], valid_f[k], conf_f[k]))
-                if cfg.bidirectional:
-                    store.put((j, i), TeacherRecord.pack(bw[k], valid_b[k], conf_b[k]))
+            nonfinite += self._store_chunk(store, frames, pairs[start:start + _TEACHER_CHUNK], clip_id, cameras,
+                                           rel_kwargs)
+        del frames
+        release_freed_memory()  # the teacher's transients would otherwise stay resident (glibc keeps freed pages)
         keys = list(store.records)
         rows = {key: r for r, key in enumerate(keys)}
         if keys:
@@ -356,6 +349,22 @@ class V2GRegularizer:
         self._clips = dict(sorted(self._clips.items(), key=lambda item: ranked.get(item[0], len(ranked))))
         self._candidates = [(cid, i, j) for cid, clip in self._clips.items() for (i, j) in clip.records]
         self._by_source = None
+
+    def _store_chunk(self, store: Any, frames: torch.Tensor, chunk: list[tuple[int, int]], clip_id: str,
+                     cameras: Cameras, rel_kwargs: dict[str, Any]) -> int:
+        """Teacher flows of one chunk of pairs, both directions, packed into ``store``; returns the non-finite
+        count."""
+        firsts, seconds = [p[0] for p in chunk], [p[1] for p in chunk]
+        flows = self._teacher(frames, firsts + seconds, seconds + firsts, clip_id, cameras).detach().float().cpu()
+        nonfinite = int((~torch.isfinite(flows)).sum())
+        fw, bw = flows[: len(chunk)], flows[len(chunk):]
+        valid_f, conf_f = teacher_reliability(fw, bw, **rel_kwargs)
+        valid_b, conf_b = teacher_reliability(bw, fw, **rel_kwargs) if self.config.bidirectional else (None, None)
+        for k, (i, j) in enumerate(chunk):
+            store.put((i, j), TeacherRecord.pack(fw[k], valid_f[k], conf_f[k]))
+            if self.config.bidirectional:
+                store.put((j, i), TeacherRecord.pack(bw[k], valid_b[k], conf_b[k]))
+        return nonfinite
 
     def clip_stats(self, clip_id: str) -> dict[str, Any]:
         """Per-clip facts: directed pairs (on this rank), mean teacher coverage, non-finite teacher values, pairs left
