@@ -27,7 +27,7 @@ import pluggy
 import torch
 
 from v2g._fused import fused_v2g_terms
-from v2g.cache import DEFAULT_CACHE_BUDGET, TeacherCache, TeacherRecord, weight_table
+from v2g.cache import DEFAULT_CACHE_BUDGET, TeacherCache, TeacherRecord, release_freed_memory, weight_table
 from v2g.cameras import Cameras
 from v2g.config import V2GConfig
 from v2g.errors import ConfigError, ShapeError
@@ -354,18 +354,13 @@ class V2GRegularizer:
                           min_confidence=cfg.min_confidence, cycle_sigma_ratio=cfg.cycle_sigma,
                           magnitude_sigma=cfg.magnitude_sigma_px / scale)
         for start in range(0, len(pairs), _TEACHER_CHUNK):
-            chunk = pairs[start:start + _TEACHER_CHUNK]
-            firsts, seconds = [p[0] for p in chunk], [p[1] for p in chunk]
-            flows = self._teacher(frames, firsts + seconds, seconds + firsts, clip_id, fine_cameras).detach().float().cpu()
-            flows = resample_flow(flows, height, width)
-            nonfinite += int((~torch.isfinite(flows)).sum())
-            fw, bw = flows[: len(chunk)], flows[len(chunk):]
-            valid_f, conf_f = teacher_reliability(fw, bw, **rel_kwargs)
-            valid_b, conf_b = (teacher_reliability(bw, fw, **rel_kwargs) if cfg.bidirectional else (None, None))
-            for k, (i, j) in enumerate(chunk):
-                store.put((i, j), TeacherRecord.pack(fw[k], valid_f[k], conf_f[k]))
-                if cfg.bidirectional:
-                    store.put((j, i), TeacherRecord.pack(bw[k], valid_b[k], conf_b[k]))
+            nonfinite += self._store_chunk(store, frames, pairs[start:start + _TEACHER_CHUNK], clip_id, fine_cameras,
+                                           rel_kwargs, (height, width))
+        kept = None
+        if cfg.arbitration_margin is not None:  # the arbitration reads the restored frames at step time
+            kept = (resize_frames(frames, height, width).clamp(0, 1) * 255).round().to(torch.uint8).cpu()
+        del frames
+        release_freed_memory()  # the teacher's transients would otherwise stay resident (glibc keeps freed pages)
         keys = list(store.records)
         rows = {key: r for r, key in enumerate(keys)}
         if keys:
@@ -373,9 +368,6 @@ class V2GRegularizer:
         else:
             projection, offset = torch.zeros(0, 3, 3, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64)
         given = cams.to(device=cameras.device, dtype=cameras.dtype)
-        kept = None
-        if cfg.arbitration_margin is not None:  # the arbitration reads the restored frames at step time
-            kept = (resize_frames(frames, height, width).clamp(0, 1) * 255).round().to(torch.uint8).cpu()
         self._clips.pop(clip_id, None)  # a replaced clip moves to the end, as its pairs do
         self._clips[clip_id] = _Clip(cams, given, store.records, rows, projection, offset, nonfinite, zero_baseline,
                                      rotation_only, {}, kept)
@@ -397,6 +389,24 @@ class V2GRegularizer:
         self._clips = dict(sorted(self._clips.items(), key=lambda item: ranked.get(item[0], len(ranked))))
         self._candidates = [(cid, i, j) for cid, clip in self._clips.items() for (i, j) in clip.records]
         self._by_source = None
+
+    def _store_chunk(self, store: Any, frames: torch.Tensor, chunk: list[tuple[int, int]], clip_id: str,
+                     cameras: Cameras, rel_kwargs: dict[str, Any], grid: tuple[int, int]) -> int:
+        """Teacher flows of one chunk of pairs, both directions, computed on ``frames`` (at the restorer's resolution,
+        ``cameras`` for that size), resampled to the render ``grid`` (H, W) and packed into ``store``; returns the
+        non-finite count."""
+        firsts, seconds = [p[0] for p in chunk], [p[1] for p in chunk]
+        flows = self._teacher(frames, firsts + seconds, seconds + firsts, clip_id, cameras).detach().float().cpu()
+        flows = resample_flow(flows, *grid)
+        nonfinite = int((~torch.isfinite(flows)).sum())
+        fw, bw = flows[: len(chunk)], flows[len(chunk):]
+        valid_f, conf_f = teacher_reliability(fw, bw, **rel_kwargs)
+        valid_b, conf_b = teacher_reliability(bw, fw, **rel_kwargs) if self.config.bidirectional else (None, None)
+        for k, (i, j) in enumerate(chunk):
+            store.put((i, j), TeacherRecord.pack(fw[k], valid_f[k], conf_f[k]))
+            if self.config.bidirectional:
+                store.put((j, i), TeacherRecord.pack(bw[k], valid_b[k], conf_b[k]))
+        return nonfinite
 
     def clip_stats(self, clip_id: str) -> dict[str, Any]:
         """Per-clip facts: directed pairs (on this rank), mean teacher coverage, non-finite teacher values, pairs left
@@ -582,7 +592,7 @@ class V2GRegularizer:
                 raise ShapeError(f"{fn}: expected {name} of shape ({len(pairs)}, 1, {height}, {width}) (one map per "
                                  f"pair at the clip's resolution), got {tuple(value.shape)}.",
                                  expected=(len(pairs), 1, height, width), actual=tuple(value.shape))
-            maps = list(value.split(1))
+            maps = [value] if len(pairs) == 1 else list(value.split(1))
         else:
             maps = list(value)
             if len(maps) != len(pairs):
