@@ -41,6 +41,7 @@ from ..data.scene import SceneData
 from ..evaluate.fscore import FScoreReference, model_fscores
 from ..evaluate.methods import sparse_abs_rel
 from ..evaluate.views import EvalScene, ViewRenders, render_views
+from ..runs import METRICS_NAME, RunFolder
 from .methods import DegradingRestorer, MethodSpec
 
 __all__ = ["Progress", "RunResult", "identity_checks", "run_method", "stderr_progress", "teacher_diagnostics", "v2g_statistics"]
@@ -259,6 +260,7 @@ def run_method(
     tag: str = "",
     report_only: bool = False,
     fscore_reference: FScoreReference | None = None,
+    downscale: float = 1.0,
 ) -> RunResult:
     """Train one method on one view setting with one seed; returns its :class:`RunResult` (cached).
 
@@ -280,8 +282,13 @@ def run_method(
             top-level entries are printed. Raises :class:`ConfigError` when the run is missing or is not this
             method, seed and split.
         fscore_reference: score the final model's F-scores against it (None: no F-scores).
+        downscale: the factor the scene was read with (recorded in the run folder's ``config.json``, so that
+            ``bi-flowgs render`` and ``eval`` rebuild the run from its folder like any ``train`` run).
+
+    The run folder has the format of :mod:`..runs` (``config.json``, ``checkpoint.pt``, ``log.jsonl``,
+    ``metrics.json``: this run's own test-view scores, as ``train`` writes them) plus the bench's ``result.pt``.
     """
-    from ..gs.checkpoint import CHECKPOINT_NAME
+    from ..evaluate.views import evaluate_views
     from ..loop.corefine import CoRefinement
 
     cfg = method_config(base_config, spec, seed)
@@ -322,9 +329,9 @@ def run_method(
         raise ConfigError(
             f"--report-only: no finished run at {cache}; run the bench without --report-only first."
         )
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for stale in (out_dir / CHECKPOINT_NAME, out_dir / "log.jsonl"):
-        stale.unlink(missing_ok=True)  # a fresh run, never a resume of other settings
+    folder = RunFolder(out_dir)
+    folder.clear()  # a fresh run, never a resume of other settings
+    folder.start(_run_config(spec, scene, train, test, cfg, vcfg, degrade_level, seed, downscale), resume=False)
     restorer = None
     if spec.restorer is not None:
         restorer = DegradingRestorer(make_restorer(spec.restorer), spec.families, degrade_level, seed)
@@ -389,8 +396,24 @@ def run_method(
         gaussians=len(run.trainer.model),
         fscore=model_fscores(run.trainer, scene, fscore_reference) if fscore_reference is not None else {},
     )
+    folder.write_json(METRICS_NAME, {**evaluate_views(run.trainer, scene, test), "seconds": train_time,
+                                     "restorer": spec.restorer or "none", "oracle": spec.oracle,
+                                     "v2g": spec.use_v2g, "method": spec.name, "gaussians": result.gaussians})
     torch.save({"key": key, "result": result.to_state()}, cache)
     return result
+
+
+def _run_config(spec: MethodSpec, scene: SceneData, train: Sequence[int], test: Sequence[int], cfg: PipelineConfig,
+                vcfg: v2g.V2GConfig | None, degrade_level: float, seed: int, downscale: float) -> dict[str, Any]:
+    """The run's ``config.json`` in the format of :mod:`..runs` (what ``train`` writes, plus the method)."""
+    settings = {
+        "data": str(scene.root), "views": len(train), "restorer": spec.restorer or "none", "oracle": None,
+        "degrade": degrade_level if spec.families else 0.0, "families": list(spec.families),
+        "downscale": float(downscale), "seed": int(seed), "no_v2g": not spec.use_v2g,
+        "iterations": cfg.total_iterations, "method": spec.name,
+        "train_names": [scene.names[i] for i in train], "test_names": [scene.names[i] for i in test],
+    }
+    return {"pipeline": cfg.to_dict(), "run": settings, "v2g": vcfg.to_dict() if vcfg is not None else None}
 
 
 class _NoRestorer:

@@ -181,6 +181,7 @@ def run_bench(settings: BenchSettings) -> dict[str, Any]:
                     tag=tag,
                     report_only=settings.report_only,
                     fscore_reference=None if isinstance(reference, str) else reference,
+                    downscale=settings.downscale,
                 )
             group = [runs[(views, seed, n)] for n in names]
             metrics = evaluate_methods(

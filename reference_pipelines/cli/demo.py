@@ -12,8 +12,9 @@ from typing import Any
 
 from v2g.errors import ConfigError
 
+from ..runs import RUN_FILES
 from ..session import RESTORER_HELP, make_device
-from .train import parse_train_argv, pipeline_config, train_run
+from .train import check_options, parse_train_argv, pipeline_config, train_run
 
 __all__ = ["add_demo_parser", "child_command"]
 
@@ -24,7 +25,7 @@ def add_demo_parser(sub: Any) -> None:
     p.add_argument("--out", default="bi-flowgs-demo", help="folder for the two runs (default: ./bi-flowgs-demo)")
     p.add_argument("--restorer", default="oracle", help=RESTORER_HELP + " (default: oracle, labelled as such)")
     p.add_argument("--degrade", type=float, default=0.5, metavar="L",
-                   help="simulated restoration artefacts (default 0.5): the situation V2G is designed for")
+                   help="simulated restoration artefacts in [0, 1] (default 0.5): the situation V2G is designed for")
     p.add_argument("--iterations", type=int, default=600, metavar="N",
                    help="total steps per run (default 600: the train schedule compressed to fit ~10 min on 2 cores)")
     p.add_argument("--downscale", type=float, default=2.0, metavar="F")
@@ -46,8 +47,8 @@ def _demo_train_argv(args: argparse.Namespace, data: Path, out: Path, no_v2g: bo
         argv += ["--iterations", str(args.iterations)]
     if no_v2g:
         argv.append("--no-v2g")
-    if (out / "checkpoint.pt").is_file():
-        argv.append("--resume")  # a finished or interrupted demo continues instead of failing
+    if any((out / name).exists() for name in RUN_FILES):
+        argv.append("--resume")  # a finished or interrupted demo continues (or restarts) instead of failing
     return argv
 
 
@@ -100,13 +101,18 @@ def _last_step(run: Path) -> int:
     log = run / "log.jsonl"
     if not log.is_file():
         return 0
-    lines = log.read_text(encoding="utf-8").strip().splitlines()
-    return int(json.loads(lines[-1]).get("step", 0)) + 1 if lines else 0
+    for line in reversed(log.read_text(encoding="utf-8", errors="replace").strip().splitlines()):
+        try:  # the child may be writing the last line right now
+            return int(json.loads(line).get("step", 0)) + 1
+        except (ValueError, AttributeError):
+            continue
+    return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from ..demo_scene.generate import ensure_demo_scene
 
+    check_options(args)
     make_device(args.device)
     data = ensure_demo_scene()
     outs = {"baseline": Path(args.out) / "baseline", "+V2G": Path(args.out) / "with_flow_distillation"}

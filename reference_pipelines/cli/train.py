@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -15,7 +16,7 @@ from v2g.errors import ConfigError
 
 from ..session import RESTORER_HELP, families, load_scene, make_device, make_renderer_for, make_restorer_for
 
-__all__ = ["add_train_options", "add_train_parser", "parse_train_argv", "pipeline_config", "train_run"]
+__all__ = ["add_train_options", "add_train_parser", "check_options", "parse_train_argv", "pipeline_config", "train_run"]
 
 
 def pipeline_config(args: argparse.Namespace) -> Any:
@@ -30,24 +31,53 @@ def pipeline_config(args: argparse.Namespace) -> Any:
     return cfg
 
 
+#: ``--seed``: a 32-bit seed (the pipeline derives its generators' seeds from it).
+MAX_SEED = 2**32 - 1
+#: ``--downscale``: at most this factor (a larger one leaves too few pixels to train or evaluate on).
+MAX_DOWNSCALE = 32.0
+
+
+def check_options(args: argparse.Namespace) -> None:
+    """The ranges of the train (and demo) options, checked before anything is read or written.
+
+    Raises:
+        ConfigError: naming the option, its range and the value.
+    """
+    def bad(option: str, expected: str, value: object) -> ConfigError:
+        return ConfigError(f"{option}: expected {expected}, got {value}.", expected=expected, actual=value)
+
+    if not math.isfinite(args.degrade) or not 0.0 <= args.degrade <= 1.0:
+        raise bad("--degrade", "a level in [0, 1] (0 = none .. 1 = strong)", args.degrade)
+    if not math.isfinite(args.downscale) or not 1.0 <= args.downscale <= MAX_DOWNSCALE:
+        raise bad("--downscale", f"a factor in [1, {MAX_DOWNSCALE:g}]", args.downscale)
+    if not 0 <= args.seed <= MAX_SEED:
+        raise bad("--seed", f"an integer in [0, 2**32 - 1 = {MAX_SEED}]", args.seed)
+    if args.views < 1:
+        raise bad("--views", "at least 1 training view", args.views)
+    if getattr(args, "threads", None) is not None and args.threads < 1:
+        raise bad("--threads", "at least 1 thread", args.threads)
+    if getattr(args, "iterations", None) is not None and args.iterations < 1:
+        raise bad("--iterations", "at least 1 step", args.iterations)
+
+
 def train_run(args: argparse.Namespace) -> dict[str, Any]:
-    """Run one training job as configured by the train options; returns the test metrics."""
+    """Run one training job as configured by the train options into the run folder ``--out``; returns the test
+    metrics (also written to ``metrics.json``).
+
+    ``--resume`` continues from the folder's last checkpoint; a folder with no checkpoint yet (killed before the
+    first) starts anew. ``seconds`` in the metrics adds up the training time of every session.
+    """
     from v2g import V2GConfig
 
     from ..evaluate.views import evaluate_views
-    from ..gs.checkpoint import CHECKPOINT_NAME, atomic_write_text
     from ..loop.corefine import CoRefinement
+    from ..runs import METRICS_NAME, RunFolder
 
+    check_options(args)
     device = make_device(args.device)
     if getattr(args, "threads", None):
         torch.set_num_threads(args.threads)
-    if args.degrade < 0:
-        raise ConfigError(f"--degrade: expected a level >= 0 (0 = none .. 1 = strong), got {args.degrade}.",
-                          actual=args.degrade)
-    out = Path(args.out)
-    if (out / CHECKPOINT_NAME).is_file() and not args.resume:
-        raise ConfigError(f"--out: {out} already holds a run (checkpoint.pt); pass --resume to continue it or choose "
-                          "a new folder.", actual=str(out))
+    folder = RunFolder(Path(args.out))
     scene, split = load_scene(Path(args.data), args.views, args.downscale)
     cfg = pipeline_config(args)
     restorer = make_restorer_for(args.restorer, args.oracle, scene, args)
@@ -57,24 +87,23 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
     settings["train_names"] = [scene.names[i] for i in split.train]
     settings["test_names"] = [scene.names[i] for i in split.test]
     config = {"pipeline": cfg.to_dict(), "run": settings, "v2g": v2g_cfg.to_dict()}
-    out.mkdir(parents=True, exist_ok=True)
-    if args.resume and (out / "config.json").is_file():
-        old = json.loads((out / "config.json").read_text())
-        if old != json.loads(json.dumps(config)):
-            raise ConfigError(f"--resume: {out}/config.json was written with other settings; resume with the same "
-                              "options or start a new --out folder.", expected=old.get("run"), actual=settings)
-    atomic_write_text(out / "config.json", json.dumps(config, indent=1))
-    run = CoRefinement(scene, split.train, cfg, make_renderer_for(device), restorer, out, device=device,
+    resume = bool(args.resume) and folder.checkpoint_path.is_file()
+    if args.resume and not resume:  # killed before its first checkpoint: nothing to continue, start anew
+        folder.clear()
+    folder.start(config, resume=resume)
+    before = folder.read_metrics() if resume else None
+    run = CoRefinement(scene, split.train, cfg, make_renderer_for(device), restorer, folder.path, device=device,
                        degrade=args.degrade, families=families(args.families), v2g_config=v2g_cfg,
                        progress=not args.quiet)
-    if args.resume:
+    if resume:
         run.resume()
     start = time.perf_counter()
     run.run()
-    metrics = {**evaluate_views(run.trainer, scene, split.test), "seconds": time.perf_counter() - start,
+    seconds = time.perf_counter() - start + (float(before["seconds"]) if before and "seconds" in before else 0.0)
+    metrics = {**evaluate_views(run.trainer, scene, split.test), "seconds": seconds,
                "restorer": args.restorer, "oracle": args.restorer == "oracle", "degrade": args.degrade,
                "v2g": not args.no_v2g, "init": run.init_method, "gaussians": len(run.trainer.model)}
-    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1))
+    folder.write_json(METRICS_NAME, metrics)
     return metrics
 
 
@@ -87,21 +116,21 @@ def add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True)
     p.add_argument("--oracle", default=None, metavar="M:F",
                    help="scene oracle for --restorer oracle: fn(K, w2c, height, width) -> (rgb, depth)")
     p.add_argument("--degrade", type=float, default=0.0, metavar="L",
-                   help="simulated restoration artefacts after the restorer, 0 = none .. 1 = strong")
+                   help="simulated restoration artefacts after the restorer, in [0, 1]: 0 = none .. 1 = strong")
     p.add_argument("--families", nargs="+", default=None, metavar="F",
                    help="artefact families of --degrade: texture hallucination swim pose_drift flicker blur, 'motion' "
                         "(the motion-preserving ones, default) or 'all'")
     p.add_argument("--iterations", type=int, default=None, metavar="N",
                    help="total training steps (the schedule stretches to fit; default: the config's 1500)")
-    p.add_argument("--downscale", type=float, default=2.0, metavar="F", help="divide the image size by F (>= 1)")
+    p.add_argument("--downscale", type=float, default=2.0, metavar="F", help="divide the image size by F, in [1, 32]")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="the seed, in [0, 2**32 - 1]")
     p.add_argument("--v2g-target-depth", choices=("render", "cached"), default=None,
                    help="V2G's occlusion-mask depth: a fresh no-grad render, or the frame's latest render (no extra "
                         "render); default: the config's")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads, >= 1 (default: torch's choice)")
     from ..g2v.restorer import add_cli_args as add_g2v_args  # light: diffusers is imported only when G2V runs
 
     add_g2v_args(p)

@@ -11,6 +11,7 @@ before the next round starts (so a finished round is never lost), and every ``lo
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 import tempfile
@@ -24,7 +25,7 @@ from v2g.errors import ConfigError
 __all__ = ["CHECKPOINT_NAME", "atomic_write_bytes", "atomic_write_text", "load_checkpoint", "save_checkpoint"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: the payload inside an envelope with its SHA-256
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -50,18 +51,22 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    """``torch.save`` ``payload`` (plus a format version) to ``path`` atomically."""
+    """``torch.save`` ``payload`` to ``path`` atomically, inside an envelope with the format version and the
+    SHA-256 of the serialised payload (checked by :func:`load_checkpoint`)."""
+    inner = io.BytesIO()
+    torch.save({"version": CHECKPOINT_VERSION, **payload}, inner)
+    data = inner.getvalue()
     buf = io.BytesIO()
-    torch.save({"version": CHECKPOINT_VERSION, **payload}, buf)
+    torch.save({"version": CHECKPOINT_VERSION, "sha256": hashlib.sha256(data).hexdigest(), "payload": data}, buf)
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Load a checkpoint written by :func:`save_checkpoint` on the CPU.
+    """Load a checkpoint written by :func:`save_checkpoint` on the CPU, after checking its checksum.
 
     Raises:
-        ConfigError: ``path`` does not exist (the message says how to start a fresh run) or has another format
-            version.
+        ConfigError: ``path`` does not exist (the message says how to start a fresh run), cannot be read (empty,
+            truncated), fails its checksum, or has another format version.
     """
     path = Path(path)
     if not path.is_file():
@@ -70,12 +75,21 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
             expected="an existing checkpoint file",
             actual=str(path),
         )
-    payload = torch.load(path, map_location="cpu", weights_only=False)
-    if payload.get("version") != CHECKPOINT_VERSION:
+    damaged = (f"load_checkpoint: {path} is damaged ({{}}); delete it to restart the run from the beginning, or "
+               "start a new run folder.")
+    try:
+        envelope = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # an empty or truncated file raises EOFError, RuntimeError or UnpicklingError
+        raise ConfigError(damaged.format(f"unreadable: {type(e).__name__}"), actual=str(path)) from e
+    if not isinstance(envelope, dict) or envelope.get("version") != CHECKPOINT_VERSION:
+        version = envelope.get("version") if isinstance(envelope, dict) else None
         raise ConfigError(
-            f"load_checkpoint: {path} has checkpoint format version {payload.get('version')!r}; this v2g reads "
+            f"load_checkpoint: {path} has checkpoint format version {version!r}; this v2g reads "
             f"version {CHECKPOINT_VERSION}.",
             expected=CHECKPOINT_VERSION,
-            actual=payload.get("version"),
+            actual=version,
         )
-    return payload
+    data = envelope.get("payload")
+    if not isinstance(data, bytes) or hashlib.sha256(data).hexdigest() != envelope.get("sha256"):
+        raise ConfigError(damaged.format("checksum mismatch"), actual=str(path))
+    return dict(torch.load(io.BytesIO(data), map_location="cpu", weights_only=False))

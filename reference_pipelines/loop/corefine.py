@@ -40,6 +40,7 @@ import math
 import os
 import tempfile
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -419,7 +420,8 @@ class CoRefinement:
         """Load the run folder's checkpoint and continue from it (log lines after it are dropped).
 
         Raises:
-            ConfigError: no checkpoint, or it was written with another configuration (the message names the fix).
+            ConfigError: no checkpoint, a damaged one, or one written with another configuration (the message names
+                the fix).
         """
         ck = load_checkpoint(self.checkpoint_path)
         if json.loads(json.dumps(ck["config"])) != json.loads(json.dumps(self.cfg.to_dict())):
@@ -447,5 +449,16 @@ class CoRefinement:
                     return int(rec["round"]) <= self.restored_round
                 return int(rec.get("step", 0)) < self.trainer.step
 
-            keep = [ln for ln in log.read_text(encoding="utf-8").splitlines() if ln.strip() and kept(json.loads(ln))]
+            keep, torn = [], 0
+            for ln in log.read_text(encoding="utf-8", errors="replace").splitlines():
+                try:
+                    rec = json.loads(ln) if ln.strip() else None
+                except ValueError:  # a line torn by a kill mid-write: after the checkpoint, so dropped anyway
+                    torn += 1
+                    continue
+                if isinstance(rec, dict) and kept(rec):
+                    keep.append(ln)
+            if torn:
+                warnings.warn(f"CoRefinement.resume: dropped {torn} torn line(s) of {log}.", RuntimeWarning,
+                              stacklevel=2)
             atomic_write_text(log, "".join(ln + "\n" for ln in keep))

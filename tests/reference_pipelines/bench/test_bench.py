@@ -345,3 +345,26 @@ def test_unavailable_restorer_fails_before_training(bench_scene: Path, tmp_path:
     with pytest.raises(ConfigError, match="--restorer oracle needs --oracle"):
         run_bench(s)
     assert not (tmp_path / "runs").exists()
+
+
+def test_bench_runs_are_run_folders(tiny_bench: dict[str, Any], bench_scene: Path, tmp_path: Path) -> None:
+    """A bench run folder has the train format: render and eval rebuild it, and its metrics.json holds the same
+    scores eval measures."""
+    from v2g.reference_pipelines.cli import main
+    from v2g.reference_pipelines.evaluate import evaluate_run
+    from v2g.reference_pipelines.runs import RunFolder
+
+    run = tiny_bench["out"] / "runs" / "3views" / "seed0" / "v2g_classical"
+    assert {"config.json", "checkpoint.pt", "log.jsonl", "metrics.json", "result.pt"} <= {p.name for p in run.iterdir()}
+    config = RunFolder(run).read_config()
+    assert config["run"]["method"] == "v2g:classical" and config["run"]["no_v2g"] is False
+    assert main(["render", "--run", str(run), "--data", str(bench_scene), "--out", str(tmp_path / "r"),
+                 "--frames", "0"]) == 0
+    assert len(list((tmp_path / "r" / "rgb").glob("*.png"))) == 3
+    m = evaluate_run(run, bench_scene, out=tmp_path / "eval")
+    own = RunFolder(run).read_metrics()
+    assert own is not None and m["ssim"] == pytest.approx(own["ssim"], rel=1e-6)
+    assert m["psnr"] == pytest.approx(own["psnr"], rel=1e-6)
+    # and the joint evaluation of the bench saw the same final model
+    joint = tiny_bench["result"]["per_seed"]["3/0"]["metrics"]["v2g:classical"]
+    assert joint["psnr"] == pytest.approx(own["psnr"], rel=1e-6)

@@ -22,7 +22,16 @@ def _train(data: Path, out: Path, *extra: str) -> list[str]:
     ("args", "match"),
     [
         (["--views", "0"], "--views: expected at least 1 training view, got 0"),
-        (["--degrade", "-1"], "--degrade: expected a level >= 0"),
+        (["--degrade", "-1"], "--degrade: expected a level in [0, 1]"),
+        (["--degrade", "5"], "--degrade: expected a level in [0, 1]"),
+        (["--degrade", "1e6"], "--degrade: expected a level in [0, 1]"),
+        (["--degrade", "inf"], "--degrade: expected a level in [0, 1]"),
+        (["--downscale", "1000"], "--downscale: expected a factor in [1, 32]"),
+        (["--downscale", "0.5"], "--downscale: expected a factor in [1, 32]"),
+        (["--threads", "0"], "--threads: expected at least 1 thread"),
+        (["--threads", "-2"], "--threads: expected at least 1 thread"),
+        (["--seed", "123456789012345678901"], "--seed: expected an integer in [0, 2**32 - 1"),
+        (["--seed", "-1"], "--seed: expected an integer in [0, 2**32 - 1"),
         (["--oracle", "a.b:c"], "--oracle is only used with --restorer oracle"),
         (["--restorer", "nonsense"], "unknown restorer 'nonsense'"),
         (["--iterations", "2"], "expected at least 3 iterations"),
@@ -31,7 +40,9 @@ def _train(data: Path, out: Path, *extra: str) -> list[str]:
 def test_bad_train_options(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
                            args: list[str], match: str) -> None:
     assert main(_train(tiny_scene_dir, tmp_path / "run") + args) == 2
-    assert match in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert match in err and err.count("\n") == 1  # one line on stderr
+    assert not (tmp_path / "run").exists()  # checked before anything is written
 
 
 def test_missing_data_folder_and_oracle(tmp_path: Path, tiny_scene_dir: Path,
@@ -129,3 +140,66 @@ def test_unknown_artefact_family(tiny_scene_dir: Path, tmp_path: Path, capsys: p
 
     assert families(None) == "motion" and families(["all"])[0] == "texture"
     assert families(["texture", "blur"]) == ("texture", "blur")
+
+
+def test_out_is_a_file_or_holds_another_run(tiny_scene_dir: Path, tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "file").write_text("x")
+    assert main(_train(tiny_scene_dir, tmp_path / "file")) == 2
+    assert "--out:" in capsys.readouterr().err and (tmp_path / "file").read_text() == "x"
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "log.jsonl").write_text('{"step": 0}\n')  # another run's log, no checkpoint
+    assert main(_train(tiny_scene_dir, other)) == 2
+    assert "already holds a run (log.jsonl)" in capsys.readouterr().err
+    assert (other / "log.jsonl").read_text() == '{"step": 0}\n'  # never appended to
+
+
+def test_unwritable_run_folder_is_one_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A full disk (or a read-only one) while writing a run file: a ConfigError naming the folder and the fix."""
+    import errno
+
+    from v2g.reference_pipelines import runs
+
+    from v2g.errors import ConfigError
+
+    def full(path: Path, text: str) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(runs, "atomic_write_text", full)
+    with pytest.raises(ConfigError, match=r"--out: cannot write .*config.json \(No space left on device\); free space"):
+        runs.RunFolder(tmp_path / "run").start({"run": {}}, resume=False)
+
+
+def test_resume_cases(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Orphaned temp files go on start; a torn last log line is dropped; a finished run keeps its timing; a
+    truncated or empty checkpoint is refused with the fix; a folder killed before its first checkpoint restarts."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / ".checkpoint.pt.abc.tmp").write_bytes(b"\0" * 100)  # a kill during a checkpoint write, before any run
+    assert main(_train(tiny_scene_dir, run)) == 0
+    assert not list(run.glob(".*.tmp"))
+    first = json.loads((run / "metrics.json").read_text())
+    with open(run / "log.jsonl", "a", encoding="utf-8") as f:
+        f.write('{"step": 11, "loss": 0.')  # torn by a kill mid-write
+    (run / ".checkpoint.pt.def.tmp").write_bytes(b"\0")
+    capsys.readouterr()
+    with pytest.warns(RuntimeWarning):
+        assert main(_train(tiny_scene_dir, run, "--resume")) == 0
+    for line in (run / "log.jsonl").read_text().splitlines():
+        json.loads(line)
+    assert not list(run.glob(".*.tmp"))
+    again = json.loads((run / "metrics.json").read_text())
+    assert again["seconds"] >= first["seconds"] and again["psnr"] == first["psnr"]
+    ck = run / "checkpoint.pt"
+    for damaged in (ck.read_bytes()[: ck.stat().st_size // 2], b""):
+        ck.write_bytes(damaged)
+        assert main(_train(tiny_scene_dir, run, "--resume")) == 2
+        err = capsys.readouterr().err
+        assert "is damaged" in err and "delete it to restart" in err and err.count("\n") == 1
+    early = tmp_path / "early"  # killed before its first checkpoint: --resume starts it anew
+    early.mkdir()
+    (early / "log.jsonl").write_text('{"step": 0}\n{"step": 1}\n')
+    assert main(_train(tiny_scene_dir, early, "--resume")) == 0
+    records = [json.loads(ln) for ln in (early / "log.jsonl").read_text().splitlines()]
+    assert "loss" in records[0] and {"step": 1} not in records  # the old log went, not appended to

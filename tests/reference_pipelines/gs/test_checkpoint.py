@@ -46,3 +46,19 @@ def test_load_errors(tmp_path: Path) -> None:
 def test_atomic_text(tmp_path: Path) -> None:
     ck.atomic_write_text(tmp_path / "sub" / "a.json", "{}")
     assert (tmp_path / "sub" / "a.json").read_text() == "{}"
+
+
+@pytest.mark.parametrize("damage", ["empty", "truncated", "bit_flip"])
+def test_damaged_checkpoint_is_refused_clearly(tmp_path: Path, damage: str) -> None:
+    target = tmp_path / "checkpoint.pt"
+    ck.save_checkpoint(target, {"step": 7, "w": torch.arange(1000.0)})
+    data = bytearray(target.read_bytes())
+    if damage == "empty":
+        data = bytearray()
+    elif damage == "truncated":
+        data = data[: len(data) // 2]
+    else:  # one bit in the middle (the payload): an unreadable file or a checksum mismatch, never a silent load
+        data[len(data) // 2] ^= 0x01
+    target.write_bytes(bytes(data))
+    with pytest.raises(ConfigError, match=r"is damaged \((unreadable|checksum mismatch)"):
+        ck.load_checkpoint(target)
