@@ -36,6 +36,8 @@ from v2g.flow import (_pair_projection, compute_dtype, full_precision, geometry_
 from v2g.frames import check_restored_frames
 from v2g.hookspecs import hookimpl
 from v2g.masks import teacher_reliability
+from v2g.reliability import geometry_landing, trust_gates
+from v2g.resolution import resample_flow, resize_frames
 from v2g.pairs import distributed_rank, drawable_pairs, shard_owner, step_seed
 from v2g.schedule import scheduled_term
 from v2g.teacher import DISTeacher, FlowTeacher
@@ -111,6 +113,7 @@ class _Clip:
     zero_baseline_pairs: int
     rotation_only_pairs: int
     on_device: dict[tuple[str, torch.dtype], tuple[torch.Tensor, torch.Tensor]]
+    frames: torch.Tensor | None = None  # (T, 3, H, W) uint8 restored frames on the render grid (arbitration only)
 
     def geometry(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
         """M and b of every pair on ``device`` in ``dtype``, copied there once (asynchronously from pinned memory)."""
@@ -141,6 +144,37 @@ def _resolve_device(name: str, map_location: torch.device | str | None) -> torch
     if device.type == "mps" and not (hasattr(torch.backends, "mps") and torch.backends.mps.is_available()):
         return torch.device("cpu")
     return device
+
+
+_TRUST_INFO = ("reliability", "teacher_coverage", "geometry_coverage", "edge_coverage", "arbitration_coverage",
+               "residual_teacher", "residual_geometry")
+
+
+def _pooled_reliability(records: list[dict[str, torch.Tensor]], like: torch.Tensor) -> torch.Tensor:
+    """R over all pairs of an update: surviving confident mass / confident mass (1 when there is none)."""
+    kept = sum(r["kept_mass"] for r in records)
+    base = sum(r["base_mass"] for r in records)
+    return torch.where(base > 0, kept / base.clamp_min(1e-12), torch.ones_like(base)).to(like.device)
+
+
+def _trust_stats(records: list[dict[str, torch.Tensor]], reliability: torch.Tensor, dtype: torch.dtype
+                 ) -> torch.Tensor:
+    """(len(_TRUST_INFO),) the gates' record averaged over the pairs (NaN where undefined), on the device."""
+    rows = [reliability.to(dtype).reshape(())]
+    for key in _TRUST_INFO[1:]:
+        rows.append(torch.stack([r[key].to(dtype).reshape(()) for r in records]).nanmean())
+    return torch.stack(rows)
+
+
+def _restorer_cameras(frames: Any, cameras: Cameras) -> Cameras:
+    """The cameras at the frames' size when the frames are larger than the render grid (the restorer's
+    resolution), else the cameras as given (so that the frame check reports a real mismatch)."""
+    if isinstance(frames, torch.Tensor) and frames.ndim == 4 and isinstance(cameras, Cameras):
+        fine_h, fine_w = frames.shape[-2:]
+        if fine_h >= cameras.height and fine_w >= cameras.width and (fine_h, fine_w) != (cameras.height,
+                                                                                         cameras.width):
+            return cameras.resize(int(fine_h), int(fine_w))
+    return cameras
 
 
 def _tally_dtype(device: torch.device) -> torch.dtype:
@@ -199,7 +233,8 @@ class V2GRegularizer:
         self._clips: dict[str, _Clip] = {}
         self._candidates: list[tuple[str, int, int]] = []
         self._by_source: dict[tuple[str, int], list[int]] | None = None
-        self._pending: dict[str, list[tuple[int, int]]] = {}
+        self._pending: dict[str, list[tuple[int, int]] | None] = {}  # clip -> expected pairs (None: any)
+        self._clip_order: list[str] = []
         self._generator = torch.Generator().manual_seed(self.config.seed)
         self._draws = 0
         self.steps = 0
@@ -225,6 +260,7 @@ class V2GRegularizer:
         self._cache.clear()
         self._candidates.clear()
         self._pending.clear()
+        self._clip_order = []
         self._by_source = None
 
     @property
@@ -243,7 +279,8 @@ class V2GRegularizer:
 
     def cache_nbytes(self) -> int:
         """Bytes held by the teacher cache (RAM and memory-mapped files)."""
-        return self._cache.ram_nbytes() + self._cache.spilled_nbytes()
+        frames = sum(c.frames.numel() for c in self._clips.values() if c.frames is not None)
+        return frames + self._cache.ram_nbytes() + self._cache.spilled_nbytes()
 
     def cache_memory(self) -> dict[str, Any]:
         """``ram_bytes``, ``spilled_bytes`` and ``budget_bytes`` of the teacher cache."""
@@ -297,8 +334,10 @@ class V2GRegularizer:
         fn = "V2GRegularizer.add_clip"
         if not isinstance(cameras, Cameras):
             raise ConfigError(f"{fn}: expected cameras to be v2g.Cameras, got {type(cameras).__name__}.")
-        frames = check_restored_frames(frames, source=fn, cameras=cameras, min_frames=2)
-        count, _, height, width = frames.shape
+        # the teacher at the restorer's resolution: frames may be larger than the cameras' (render) grid
+        fine_cameras = _restorer_cameras(frames, cameras)
+        frames = check_restored_frames(frames, source=fn, cameras=fine_cameras, min_frames=2)
+        count, height, width = frames.shape[0], cameras.height, cameras.width
         clip_id = clip_id if clip_id is not None else f"clip{len(self._clips)}"
         cams = cameras.to(device="cpu", dtype=torch.float64)
         cfg = self.config
@@ -312,12 +351,13 @@ class V2GRegularizer:
         frames = frames.detach().float()
         scale = cfg.flow_scale(width)
         rel_kwargs = dict(max_flow=cfg.max_flow_px / scale, cycle_ratio=cfg.cycle_ratio,
-                          min_confidence=cfg.min_confidence, cycle_sigma_ratio=cfg.cycle_sigma_ratio,
+                          min_confidence=cfg.min_confidence, cycle_sigma_ratio=cfg.cycle_sigma,
                           magnitude_sigma=cfg.magnitude_sigma_px / scale)
         for start in range(0, len(pairs), _TEACHER_CHUNK):
             chunk = pairs[start:start + _TEACHER_CHUNK]
             firsts, seconds = [p[0] for p in chunk], [p[1] for p in chunk]
-            flows = self._teacher(frames, firsts + seconds, seconds + firsts, clip_id, cameras).detach().float().cpu()
+            flows = self._teacher(frames, firsts + seconds, seconds + firsts, clip_id, fine_cameras).detach().float().cpu()
+            flows = resample_flow(flows, height, width)
             nonfinite += int((~torch.isfinite(flows)).sum())
             fw, bw = flows[: len(chunk)], flows[len(chunk):]
             valid_f, conf_f = teacher_reliability(fw, bw, **rel_kwargs)
@@ -333,17 +373,30 @@ class V2GRegularizer:
         else:
             projection, offset = torch.zeros(0, 3, 3, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64)
         given = cams.to(device=cameras.device, dtype=cameras.dtype)
+        kept = None
+        if cfg.arbitration_margin is not None:  # the arbitration reads the restored frames at step time
+            kept = (resize_frames(frames, height, width).clamp(0, 1) * 255).round().to(torch.uint8).cpu()
+        self._clips.pop(clip_id, None)  # a replaced clip moves to the end, as its pairs do
         self._clips[clip_id] = _Clip(cams, given, store.records, rows, projection, offset, nonfinite, zero_baseline,
-                                     rotation_only, {})
-        restoring = self._pending.pop(clip_id, None)
-        if restoring is None or restoring != keys:
-            if restoring is not None:
+                                     rotation_only, {}, kept)
+        self._candidates = [c for c in self._candidates if c[0] != clip_id]
+        self._candidates.extend((clip_id, i, j) for (i, j) in keys)
+        if clip_id in self._pending:
+            expected = self._pending.pop(clip_id)
+            if expected is not None and expected != keys:
                 self._warn_once(f"changed:{clip_id}", f"{fn}: clip {clip_id!r} was re-added with other pairs than "
                                 "the checkpoint listed; its draws after resume differ from the uninterrupted run.")
-            self._candidates = [c for c in self._candidates if c[0] != clip_id]
-            self._candidates.extend((clip_id, i, j) for (i, j) in keys)
+            if not self._pending:
+                self._apply_order(self._clip_order)
         self._by_source = None
         return clip_id
+
+    def _apply_order(self, order: list[str]) -> None:
+        """Orders the clips (and so the drawable pairs, which follow them) as ``order``, the rest after."""
+        ranked = {cid: k for k, cid in enumerate(order)}
+        self._clips = dict(sorted(self._clips.items(), key=lambda item: ranked.get(item[0], len(ranked))))
+        self._candidates = [(cid, i, j) for cid, clip in self._clips.items() for (i, j) in clip.records]
+        self._by_source = None
 
     def clip_stats(self, clip_id: str) -> dict[str, Any]:
         """Per-clip facts: directed pairs (on this rank), mean teacher coverage, non-finite teacher values, pairs left
@@ -496,8 +549,10 @@ class V2GRegularizer:
         if self._tally.device != device:
             self._tally = self._tally.to(device=device, dtype=_tally_dtype(device))
         with full_precision(device):
-            numerator, total, count, nonfinite = self._pooled_terms(pairs, srcs, dsts, alphas, work)
+            (numerator, total, count, nonfinite), trust = self._pooled_terms(pairs, srcs, dsts, alphas, work)
             raw = numerator / total.clamp_min(self.config.eps)
+            reliability = _pooled_reliability(trust, raw) if self.config.reliability_weight else torch.ones_like(raw)
+            raw = raw * reliability.to(raw.dtype)  # the trust-scaled term: capped and warmed up as the paper's
             valid = (count > 0) & torch.isfinite(raw)
             if not counted:
                 valid = torch.zeros_like(valid)
@@ -510,7 +565,7 @@ class V2GRegularizer:
             dt = self._tally.dtype
             stats = torch.cat([torch.stack([raw.detach().to(dt), count.to(dt), nonfinite.to(dt), weight, factor,
                                             valid.to(dt), base if base is not None else torch.zeros_like(weight)]),
-                               self._tally])
+                               self._tally, _trust_stats(trust, reliability, dt)])
         pixels = sum(d.shape[0] * d.shape[-2] * d.shape[-1] for d in srcs)
         source_views = [d.detach() for d in srcs]
 
@@ -549,14 +604,17 @@ class V2GRegularizer:
 
     def _pooled_terms(self, pairs: list[V2GPair], srcs: list[torch.Tensor], dsts: list[torch.Tensor | None],
                       alphas: list[torch.Tensor | None], work: torch.dtype
-                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Sums of ``W rho``, ``W``, weighted pixels and non-finite depths over all pairs: one fused call per size."""
+                      ) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+                                 list[dict[str, torch.Tensor]]]:
+        """Sums of ``W rho``, ``W``, weighted pixels and non-finite depths over all pairs (one fused call per size),
+        and each pair's trust-gate record."""
         cfg = self.config
         device = srcs[0].device
         groups: dict[tuple[int, int], list[int]] = {}
         for k, p in enumerate(pairs):
             groups.setdefault((self._clips[p.clip_id].given.height, self._clips[p.clip_id].given.width), []).append(k)
         sums = None
+        trust: list[dict[str, torch.Tensor]] = []
         for (height, width), members in groups.items():
             grid, homog, lut = self._grids(height, width, device, work)
             weights, targets, ms, bs = [], [], [], []
@@ -568,6 +626,7 @@ class V2GRegularizer:
                     weight = torch.where(alphas[k].detach() >= cfg.min_alpha, weight, 0.0)
                 m_all, b_all = clip.geometry(device, work)
                 row = clip.rows[(p.src, p.dst)]
+                weight = self._trust(p, weight, target, srcs[k], dsts[k], m_all[row], b_all[row], homog, trust)
                 weights.append(weight)
                 targets.append(target)
                 ms.append(m_all[row])
@@ -586,12 +645,16 @@ class V2GRegularizer:
                                     scale=cfg.flow_scale(width), beta=cfg.beta, occlusion_rtol=cfg.occlusion_rtol)
             sums = terms if sums is None else tuple(a + b for a, b in zip(sums, terms))
         assert sums is not None  # at least one pair
-        return sums  # type: ignore[return-value]
+        return sums, trust  # type: ignore[return-value]
 
     def _info(self, pairs: list[V2GPair], stats: torch.Tensor, pixels: int, counted: bool, has_base: bool,
               source_views: list[torch.Tensor]) -> dict[str, Any]:
         """The info record of one update from its stats vector (the one device-to-host read)."""
-        raw, count, nonfinite, weight, factor, valid, base, n_valid, n_binds, shares = stats.tolist()
+        values = stats.tolist()
+        raw, count, nonfinite, weight, factor, valid, base, n_valid, n_binds, shares = values[:10]
+        gates = dict(zip(_TRUST_INFO, values[10:]))
+        reliability = gates["reliability"]
+        raw = raw / reliability if reliability > 0 else raw  # report the raw loss itself; the weight carries R
         clips = {p.clip_id for p in pairs}
         info: dict[str, Any] = {
             "pair": (pairs[0].clip_id, pairs[0].src, pairs[0].dst), "num_pairs": len(pairs),
@@ -602,8 +665,11 @@ class V2GRegularizer:
         }
         if len(pairs) > 1:
             info["pairs"] = [(p.clip_id, p.src, p.dst) for p in pairs]
+        info.update({k: (v if math.isfinite(v) else None) for k, v in gates.items()})
         reason = None
-        if count == 0:
+        if count == 0 and reliability == 0 and gates["teacher_coverage"] > 0:
+            reason = ("no trusted pixel: the current geometry explains the restored frames as well as the teacher")
+        elif count == 0:
             reason = self._no_pixel_reason(pairs[0], source_views[0])
         elif not math.isfinite(raw):
             reason = "non-finite loss"
@@ -617,12 +683,35 @@ class V2GRegularizer:
             reason = "depth_src does not require grad: reported, not counted"
         if reason is not None or not valid:
             info.update({"skipped": reason or "not counted", "raw_loss": raw if math.isfinite(raw) else 0.0,
-                         "weight": 0.0, "cap_scale": 1.0, "capped": False, "term": 0.0, "share": 0.0})
+                         "weight": 0.0, "effective_weight": 0.0, "cap_scale": 1.0, "capped": False, "term": 0.0,
+                         "share": 0.0})
             return info
+        weight *= reliability if self.config.reliability_weight else 1.0
         term = weight * raw * factor
-        info.update({"skipped": None, "raw_loss": raw, "weight": weight, "cap_scale": factor,
-                     "capped": factor < 1.0, "term": term, "share": term / base if has_base and base > 0 else 0.0})
+        info.update({"skipped": None, "raw_loss": raw, "weight": weight, "effective_weight": weight * factor,
+                     "cap_scale": factor, "capped": factor < 1.0, "term": term,
+                     "share": term / base if has_base and base > 0 else 0.0})
         return info
+
+    def _trust(self, pair: V2GPair, weight: torch.Tensor, target: torch.Tensor, depth_src: torch.Tensor,
+               depth_dst: torch.Tensor | None, m: torch.Tensor, b: torch.Tensor, homog: torch.Tensor,
+               records: list[dict[str, torch.Tensor]]) -> torch.Tensor:
+        """The trust gates of one pair (:func:`v2g.trust_gates`): the gated weight; appends the pair's record."""
+        cfg = self.config
+        height, width = weight.shape[-2:]
+        clip = self._clips[pair.clip_id]
+        rays, offset = (m @ homog).view(1, 3, height, width), b.view(1, 3, 1, 1)
+        landing, ok = geometry_landing(depth_src.to(weight.dtype), rays, offset, (height, width))
+        frames = {}
+        if cfg.arbitration_margin is not None and clip.frames is not None:
+            frames = {k: clip.frames[i:i + 1].to(weight.device).to(weight.dtype) / 255.0
+                      for k, i in (("frame_src", pair.src), ("frame_dst", pair.dst))}
+        gated, record = trust_gates(
+            weight, target, landing, ok, depth_src=depth_src, depth_dst=depth_dst,
+            arbitration_margin=cfg.arbitration_margin, arbitration_window=cfg.arbitration_window,
+            edge_rtol=cfg.edge_rtol, edge_radius=cfg.edge_radius, **frames)
+        records.append(record)
+        return gated
 
     def _no_pixel_reason(self, pair: V2GPair, depth: torch.Tensor) -> str:
         """Why a pair had no pixel of positive weight: no depth, poses that put it behind or outside, or the masks."""
@@ -762,6 +851,8 @@ class V2GRegularizer:
 
         Without a cache in ``state``, the clips it lists become :attr:`pending_clips` (clips already re-added with the
         same pairs are kept): re-add each with :meth:`add_clip` (same frames, cameras and id) before the next step.
+        Under DDP every rank may load the same checkpoint (usually rank 0's): its draws continue from (seed, rank,
+        draw), and a rank other than the writer re-adds its clips to compute its own shard.
         """
         version = state.get("version")
         if version not in (1, _STATE_VERSION):
@@ -775,7 +866,8 @@ class V2GRegularizer:
                                     float(state["share_sum"])], dtype=torch.float64)
         self._generator.set_state(state["generator"].cpu())
         self._draws = int(state.get("draws", 0))
-        if "clips" in state:
+        foreign = self.shard_pairs and int(state.get("rank", self.rank)) != self.rank
+        if "clips" in state and not foreign:
             self.clear()
             for cid, c in state["clips"].items():
                 cams = Cameras(c["K"].cpu(), c["w2c"].cpu(), c["height"], c["width"])
@@ -792,10 +884,14 @@ class V2GRegularizer:
                                          int(c.get("rotation_only_pairs", 0)), {})
             self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
         elif "clip_pairs" in state:
-            listed = {cid: [(int(i), int(j)) for i, j in pairs] for cid, pairs in state["clip_pairs"].items()}
-            for cid in [c for c in self._clips if listed.get(c) != list(self._clips[c].records)]:
-                del self._clips[cid]
-                self._cache.drop(cid)
+            # another rank's checkpoint lists its own shard: this rank re-adds its clips and computes its own
+            listed = {cid: None if foreign else [(int(i), int(j)) for i, j in pairs]
+                      for cid, pairs in state["clip_pairs"].items()}
+            for cid in list(self._clips):
+                if cid not in listed or listed[cid] not in (None, list(self._clips[cid].records)):
+                    del self._clips[cid]
+                    self._cache.drop(cid)
             self._pending = {cid: keys for cid, keys in listed.items() if cid not in self._clips}
-            self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
+            self._clip_order = list(listed)
+            self._apply_order(self._clip_order)
         self._by_source = None

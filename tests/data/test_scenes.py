@@ -108,8 +108,7 @@ def test_resolve_data(generated, tmp_path):
     cache = generated["orbit"].parent
     assert scenes.resolve_data("orbit", cache) == generated["orbit"]
     assert scenes.resolve_data(str(generated["forward"])) == generated["forward"]
-    with pytest.raises(ConfigError, match="neither a scene folder nor a generated scene name"):
-        scenes.resolve_data(tmp_path / "missing")
+    assert scenes.resolve_data(tmp_path / "missing") == tmp_path / "missing"  # the reader reports it
     with pytest.raises(ConfigError, match="unknown generated scene"):
         scenes.scene_dir("nope")
 
@@ -137,5 +136,7 @@ def test_cli_resolves_scene_names(generated, monkeypatch):
     add_bench_parser(parser.add_subparsers())
     args = parser.parse_args(["bench", "--data", "forward", "--methods", "3dgs", "--seeds", "1"])
     assert settings_from_args(args).data == generated["forward"]
+    with pytest.raises(ConfigError, match="does not exist .nor is it a generated scene"):
+        load_scene("orbt", 3, 2.0)
     scene, split = load_scene("orbit", 3, 2.0)
     assert scene.root == generated["orbit"] and len(split.train) == 3 and scene.width == 128
