@@ -335,14 +335,19 @@ def _scaled(size: tuple[int, int], scale: float) -> tuple[int, int]:
     return max(8, round(size[0] * scale)), max(8, round(size[1] * scale))
 
 
-def _memory_rows(report: Report, kind: HostKind, stats: dict[str, Any], frames: torch.Tensor, per_clip: int
-                 ) -> None:
+def _memory_rows(report: Report, kind: HostKind, reg: Any, stats: dict[str, Any], frames: torch.Tensor,
+                 per_clip: int) -> None:
     report.add("teacher cache per clip", None,
                f"{per_clip / 1e6:.1f} MB CPU ({stats['pairs']} directed pairs, {frames.shape[0]} frames at "
                f"{frames.shape[-2]}x{frames.shape[-1]}; {stats.get('zero_baseline_pairs', 0)} zero-baseline pairs "
                "skipped)")
+    budget = getattr(reg, "cache_memory", dict)().get("budget_bytes")
+    in_ram = kind.clips_per_round if budget is None or per_clip == 0 else min(kind.clips_per_round,
+                                                                               budget // per_clip)
+    spill = (f"; with the regularizer's cache_budget_bytes={budget} ({budget / 2**30:.2f} GiB) {in_ram} stay in RAM, "
+             f"{kind.clips_per_round - in_ram} are memory-mapped from spill_dir") if budget is not None else ""
     report.add("teacher cache per round", None, f"{per_clip * kind.clips_per_round / 1e6:.1f} MB CPU "
-               f"({kind.clips_per_round} clip{'s' if kind.clips_per_round > 1 else ''} per restoration round)")
+               f"({kind.clips_per_round} clip{'s' if kind.clips_per_round > 1 else ''} per restoration round{spill})")
 
 
 def _check_clip(report: Report, label: str, recorder: Any, before: int, frames: torch.Tensor,
@@ -482,7 +487,7 @@ def _check_genfusion_family(report: Report, kind: HostKind, found: dict[str, Any
     report.add("uninstall exact", not bad, "every wrapped entry restored by identity" if not bad else
                f"changed: {', '.join(bad)}")
     if memory is not None:
-        _memory_rows(report, kind, *memory)
+        _memory_rows(report, kind, reg, *memory)
 
 
 # -- guidedvd ----------------------------------------------------------------------------------------------------------
@@ -577,7 +582,7 @@ def _check_guidedvd(report: Report, kind: HostKind, found: dict[str, Any], scale
     report.add("real wrapper methods back", all(vars(wrapper_cls)[n] is f for n, f in real.items()),
                "the check's host-shaped bodies were removed again")
     if got is not None:
-        _memory_rows(report, kind, stats, got[1], per_clip)
+        _memory_rows(report, kind, reg, stats, got[1], per_clip)
 
 
 # -- entry points ------------------------------------------------------------------------------------------------------

@@ -12,8 +12,6 @@ main render's ``viewspace_points``, so V2G's renders never change densification 
 
 from __future__ import annotations
 
-from v2g.hookspecs import hookimpl
-
 from collections.abc import Callable
 from typing import Any
 
@@ -21,6 +19,7 @@ import pluggy
 import torch
 
 from v2g import Cameras, V2GRegularizer
+from v2g.hookspecs import hookimpl
 
 from .conventions import cameras_from_graphdeco
 from .depth import override_pass

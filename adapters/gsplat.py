@@ -12,14 +12,13 @@ change gradients, never densification statistics.
 
 from __future__ import annotations
 
-from v2g.hookspecs import hookimpl
-
 from collections.abc import Callable
 from typing import Any
 
 import torch
 
 from v2g import Cameras
+from v2g.hookspecs import hookimpl
 from v2g.regularizer import RenderDepthFn
 
 from .base import HostAdapter

@@ -21,6 +21,7 @@ from .hosts import guidedvd_like as gv
 V2G = None  # the manual-patch slot the genfusion double looks up in the module of an outpainter's class
 
 
+@pytest.mark.slow
 def test_genfusion_rotation_mode_captures_every_clip() -> None:
     """OutpaintRotation overrides add_trainset: install() wraps it too, one 16-frame clip per round reaches V2G."""
     run = loops.genfusion_family("genfusion", "install", outpaint_type="rotation")
