@@ -230,7 +230,8 @@ class HostAdapter:
             if term is not None:
                 total = total + term.to(device=base_loss.device)
                 grad = grad or bool(term.requires_grad)
-        updated = self.regularizer.valid_updates > before if self.regularizer is not None else grad
+        updated = self.regularizer.valid_updates > before if self.regularizer is not None and before is not None \
+            else grad
         self.updates += int(bool(updated))
         return total
 

@@ -180,7 +180,7 @@ def _calls(func: Any, attr: str) -> list[tuple[int, int]]:
 
 def _arity_bugs(klass: type, method: str) -> list[str]:
     """Calls ``self.<name>(...)`` in ``klass.<method>`` that cannot bind to ``klass.<name>``'s signature."""
-    func = getattr(klass, method, None)
+    func: Any = getattr(klass, method, None)
     try:
         lines, start = inspect.getsourcelines(func)
     except (OSError, TypeError):
@@ -210,7 +210,7 @@ def _cpu_cuda() -> Iterator[None]:
     if torch.cuda.is_available():
         yield
         return
-    owners = (torch.Tensor, torch.nn.Module)
+    owners: tuple[Any, ...] = (torch.Tensor, torch.nn.Module)
     own = [vars(o).get("cuda") for o in owners]  # None: inherited (torch.Tensor's comes from the C base)
     for owner in owners:
         owner.cuda = lambda self, *a, **k: self  # type: ignore[method-assign]
@@ -341,7 +341,8 @@ def _memory_rows(report: Report, kind: HostKind, reg: Any, stats: dict[str, Any]
                f"{per_clip / 1e6:.1f} MB CPU ({stats['pairs']} directed pairs, {frames.shape[0]} frames at "
                f"{frames.shape[-2]}x{frames.shape[-1]}; {stats.get('zero_baseline_pairs', 0)} zero-baseline pairs "
                "skipped)")
-    budget = getattr(reg, "cache_memory", dict)().get("budget_bytes")
+    memory: dict[str, Any] = getattr(reg, "cache_memory", dict)()
+    budget = memory.get("budget_bytes")
     in_ram = kind.clips_per_round if budget is None or per_clip == 0 else min(kind.clips_per_round,
                                                                                budget // per_clip)
     spill = (f"; with the regularizer's cache_budget_bytes={budget} ({budget / 2**30:.2f} GiB) {in_ram} stay in RAM, "
@@ -373,9 +374,10 @@ def _check_clip(report: Report, label: str, recorder: Any, before: int, frames: 
 
 
 # -- GenFusion / GSFixer -----------------------------------------------------------------------------------------------
-def _mode_classes(base: type) -> list[type]:
+def _mode_classes(base: type) -> list[Any]:
     """The restoration modes: every concrete subclass of ``base`` (or ``base`` alone)."""
-    found, stack = [], list(type.__subclasses__(base))
+    found: list[Any] = []
+    stack: list[Any] = list(type.__subclasses__(base))
     while stack:
         klass = stack.pop(0)
         if klass not in found:

@@ -44,7 +44,7 @@ def capture_classes(outpaint_base: Any, extra: Any = (), *, method: str = "add_t
     Subclasses are those imported when this runs (the host's ``train`` module imports all its outpainters).
     """
     found: list[Any] = [outpaint_base]
-    stack = list(type.__subclasses__(outpaint_base)) if isinstance(outpaint_base, type) else []
+    stack: list[Any] = list(type.__subclasses__(outpaint_base)) if isinstance(outpaint_base, type) else []
     while stack:
         klass = stack.pop(0)
         if method in vars(klass) and klass not in found:
@@ -68,7 +68,7 @@ class GenFusionAdapter(RenderHostAdapter):
 
     def iteration_base(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> int | None:
         """``TrainManager.train(self, start_iter, end_iter)`` runs iterations ``start_iter + 1 .. end_iter``."""
-        start = kwargs.get("start_iter", args[1] if len(args) > 1 else None)
+        start: Any = kwargs.get("start_iter", args[1] if len(args) > 1 else None)
         return int(start) if isinstance(start, (int, float)) or hasattr(start, "__index__") else None
 
     def host_start(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> int | None:

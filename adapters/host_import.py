@@ -147,7 +147,7 @@ class HostImport:
 
     def _from_host(self) -> bool:
         """Whether the import statement being executed is in the host's code (the first non-importlib frame)."""
-        frame = sys._getframe(2)
+        frame: types.FrameType | None = sys._getframe(2)
         while frame is not None:
             name = frame.f_code.co_filename
             if not name.startswith(_IMPORTLIB_FILES[0]) and not name.startswith(_IMPORTLIB_FILES[1]) \
