@@ -154,14 +154,15 @@ def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, out
     :class:`~v2g.adapters.base.HostAdapter`; ``**names`` go to :meth:`GenFusionAdapter.install` (``trainer``,
     ``train_method``, ``render_name``, ``outpaint_classes``, ``capture_method``).
 
-    Example:
+    Example (from ``Reconstruction/``; ``python -m v2g.adapters.launch genfusion -- <args>`` does the same):
         >>> import train, v2g                                                  # doctest: +SKIP
+        >>> from args import config_args                                       # doctest: +SKIP
         >>> from extrapolation.outpaint.base import OutpaintBase               # doctest: +SKIP
         >>> from datasets.regset import RegSet                                 # doctest: +SKIP
         >>> from v2g.adapters import genfusion                                 # doctest: +SKIP
         >>> adapter = genfusion.install(v2g.V2GRegularizer(), train_module=train, outpaint_base=OutpaintBase,
         ...                             regset=RegSet)                         # doctest: +SKIP
-        >>> train.TrainManager(args).run()                                     # doctest: +SKIP
+        >>> train.TrainManager(config_args()).run()                            # doctest: +SKIP
     """
     adapter = GenFusionAdapter(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
                                camera_factory=camera_factory, start_iteration=start_iteration,

@@ -327,13 +327,13 @@ def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, wra
     to :meth:`ViewCrafterAdapter.install_guidedvd` (``training``, ``render_name``, ``intrinsics``, ``c2ws_from``,
     ``frames_from``, ``resize_to_train``).
 
-    Example:
+    Example (from the guidedvd-3dgs root; the host builds its arguments in its ``__main__`` block, so run it with
+    ``python -m v2g.adapters.launch guidedvd -- <args>``, which calls this and then that block):
         >>> import train_guidedvd, v2g                                          # doctest: +SKIP
         >>> from utils.viewcrafter_wrapper import ViewCrafterWrapper            # doctest: +SKIP
         >>> from v2g.adapters import viewcrafter                                # doctest: +SKIP
         >>> adapter = viewcrafter.install(v2g.V2GRegularizer(), train_module=train_guidedvd,
         ...                               wrapper_cls=ViewCrafterWrapper)       # doctest: +SKIP
-        >>> train_guidedvd.training(...)                                        # doctest: +SKIP
     """
     adapter = ViewCrafterAdapter(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
                                  camera_factory=camera_factory, start_iteration=start_iteration,
