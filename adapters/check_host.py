@@ -178,6 +178,23 @@ def _calls(func: Any, attr: str) -> list[tuple[int, int]]:
             if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == attr]
 
 
+_ADAPTER_CLASSES = {"genfusion": "GenFusionAdapter", "gsfixer": "GSFixerAdapter", "viewcrafter": "ViewCrafterAdapter"}
+
+
+def _start_row(report: Report, func: Any, name: str, adapter_module: Any) -> None:
+    """Whether the training function gates its pseudo-view term on ``args.<name>`` (the default start of V2G)."""
+    try:
+        source = inspect.getsource(func)
+    except (OSError, TypeError):
+        source = ""
+    found = f".{name}" in source
+    adapter_cls = getattr(adapter_module, _ADAPTER_CLASSES[adapter_module.__name__.rpartition(".")[2]])
+    default = adapter_cls.default_start_iteration
+    report.add("V2G start", found, f"after args.{name} (read from the training call; the pseudo-view term "
+               f"{'tests it' if found else 'does NOT test it here'}); without it: {default}",
+               "start_iteration=<the iteration your pseudo-view term starts after>")
+
+
 def _arity_bugs(klass: type, method: str) -> list[str]:
     """Calls ``self.<name>(...)`` in ``klass.<method>`` that cannot bind to ``klass.<name>``'s signature."""
     func: Any = getattr(klass, method, None)
@@ -431,6 +448,7 @@ def _check_genfusion_family(report: Report, kind: HostKind, found: dict[str, Any
                f"{trainer.__name__}.{report_method} calls .backward() {len(backward)}x "
                f"({', '.join(f'{file}:{ln}' for ln, _ in backward)}); V2G is added to that scalar loss",
                "the manual patch (docs/integration) if not exactly 1")
+    _start_row(report, found["train_method"], "start_diffusion_iter", adapter_module)
     own = capture_classes(base)
     modes = _mode_classes(base)
     report.add("capture points", True, ", ".join(f"{k.__name__}.add_trainset ({_where(vars(k)['add_trainset'])})"
@@ -501,6 +519,7 @@ def _check_guidedvd(report: Report, kind: HostKind, found: dict[str, Any], scale
     report.add("loss hook", len(backward) == 1, f"{training.__name__} calls .backward() {len(backward)}x (line "
                f"{', '.join(str(ln) for ln, _ in backward)}); V2G is added to that scalar loss",
                "the manual patch (docs/integration/viewcrafter.md) if not exactly 1")
+    _start_row(report, training, "start_sample_pseudo", viewcrafter)
     real = {}
     for name in ("preprocess_video_diffusion", "run_video_diffusion"):
         fn = vars(wrapper_cls).get(name)

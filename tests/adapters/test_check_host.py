@@ -49,6 +49,8 @@ def test_doubles_pass(kind: str) -> None:
     report = run(kind)
     assert report.ok, report.table()
     assert all(r.status == "ok" for r in rows(report, "patch point"))
+    start = "start_sample_pseudo" if kind == "guidedvd" else "start_diffusion_iter"
+    assert rows(report, "V2G start")[0].status == "ok" and f"args.{start}" in rows(report, "V2G start")[0].detail
     clips = rows(report, "mode") if kind != "guidedvd" else rows(report, "trajectory")
     clips = [r for r in clips if "clip reaches V2G" in r.check]
     expected = {"genfusion": 2, "gsfixer": 1, "guidedvd": 1}[kind]  # genfusion: sparse + rotation (own add_trainset)
