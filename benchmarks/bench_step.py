@@ -2,7 +2,8 @@
 
 Both runs use the same scene, seed and schedule; each is brought to its first co-refinement round (pseudo-views and,
 for +V2G, the restored clips in the regularizer), then steps of the two are timed interleaved (so load changes on a
-shared machine hit both alike) and the medians compared. Target: ratio <= 1.25 (the paper's hosts pay +37 % to
+shared machine hit both alike) and the medians compared; the last mode is the cached target without the trust gates
+(``v2g.V2GConfig(arbitration_margin=None, edge_rtol=None, reliability_weight=False)``). Target: ratio <= 1.25 (the paper's hosts pay +37 % to
 +85 %). Prints the machine it ran on; never asserts.
 
 Usage::
@@ -34,11 +35,11 @@ def _machine() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from v2g.reference_pipelines.cli import _load_scene, _renderer
     from v2g.reference_pipelines.config import PipelineConfig
-    from v2g.reference_pipelines.corefine import CoRefinement
     from v2g.reference_pipelines.demo_scene.generate import ensure_demo_scene
+    from v2g.reference_pipelines.loop.corefine import CoRefinement
     from v2g.reference_pipelines.restorers.registry import make_restorer
+    from v2g.reference_pipelines.session import load_scene, make_renderer_for
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", default=None)
@@ -53,20 +54,25 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
 
     data = Path(args.data) if args.data else ensure_demo_scene()
-    scene, split = _load_scene(data, args.views, args.downscale)
+    scene, split = load_scene(data, args.views, args.downscale)
     device = torch.device(args.device)
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
-        modes = (("baseline", False, "render"), ("+V2G", True, "render"), ("+V2G cached", True, "cached"))
-        for name, use_v2g, target in modes:
+        import v2g
+
+        no_gates = v2g.V2GConfig(arbitration_margin=None, edge_rtol=None, reliability_weight=False)
+        modes = (("baseline", False, "render", None), ("+V2G", True, "render", None),
+                 ("+V2G cached", True, "cached", None), ("cached, no trust gates", True, "cached", no_gates))
+        for name, use_v2g, target, v2g_config in modes:
             cfg = PipelineConfig(seed=0)
             cfg.loop.v2g_target_depth = target
             cfg.loop.iterations_initial = args.warmup_steps
             cfg.loop.rounds, cfg.loop.iterations_per_round = 1, args.steps + 10
             cfg.loop.use_v2g = use_v2g
             cfg.loop.checkpoint_every = 0
-            run = CoRefinement(scene, split.train, cfg, _renderer(device), make_restorer("none"),
-                               Path(tmp) / name, device=device, progress=False)
+            run = CoRefinement(scene, split.train, cfg, make_renderer_for(device), make_restorer("none"),
+                               Path(tmp) / name.replace(" ", "_").replace(",", ""), device=device, progress=False,
+                               v2g_config=v2g_config)
             run.run(stop_at=args.warmup_steps)
             run.restore_round(0)
             for _ in range(3):  # untimed: first-call allocations
@@ -93,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         med = statistics.median(times[name])
         extra = "" if name == "baseline" else (f"  ratio {med / base:.3f} (target <= 1.25), pseudo render reused as "
                                                f"V2G source in {reused[name]}/{args.steps} steps")
-        print(f"  {name:<12} {1e3 * med:8.1f} ms{extra}")
+        print(f"  {name:<22} {1e3 * med:8.1f} ms{extra}")
     return 0
 
 

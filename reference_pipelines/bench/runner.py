@@ -38,16 +38,17 @@ from v2g.errors import ConfigError
 
 from ..config import PipelineConfig
 from ..data.scene import SceneData
-from ..evaluate import EvalScene, ViewRenders, render_views, sparse_abs_rel
-from .fscore import FScoreReference, model_fscores
+from ..evaluate.fscore import FScoreReference, model_fscores
+from ..evaluate.methods import sparse_abs_rel
+from ..evaluate.views import EvalScene, ViewRenders, render_views
 from .methods import DegradingRestorer, MethodSpec
 
-__all__ = ["RunResult", "identity_checks", "run_method", "teacher_diagnostics", "v2g_statistics"]
+__all__ = ["Progress", "RunResult", "identity_checks", "run_method", "stderr_progress", "teacher_diagnostics", "v2g_statistics"]
 
 Progress = Callable[[str], None]
 
 
-def _stderr(msg: str) -> None:
+def stderr_progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
@@ -67,7 +68,7 @@ class RunResult:
             when the restorer has no true depth).
         fingerprint: hashes of the test views, trajectories, view draws and V2G pairs.
         gaussians: the final number of Gaussians.
-        fscore: the T&T F-scores of the final model (:func:`~.fscore.model_fscores`; empty without a
+        fscore: the T&T F-scores of the final model (:func:`~..evaluate.fscore.model_fscores`; empty without a
             reference).
     """
 
@@ -121,13 +122,29 @@ def method_config(base: PipelineConfig, spec: MethodSpec, seed: int) -> Pipeline
 
 
 def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
-    """The regularizer's config: the core defaults, the seed, and the spec's lambda / raw-pixel options."""
+    """The regularizer's config: the core defaults (or ``V2GConfig.paper()`` with ``@paper``), the seed, and the
+    spec's lambda / raw-pixel / ``@FIELD=VALUE`` options."""
     kw: dict[str, Any] = {"seed": int(seed)}
     if spec.lambda_v2g is not None:
         kw["lambda_v2g"] = float(spec.lambda_v2g)
     if spec.raw_pixels:
         kw["reference_width"] = None
-    return v2g.V2GConfig(**kw)
+    paper = False
+    for key, text in spec.v2g_overrides:
+        if key == "paper":
+            paper = True
+            continue
+        low = text.strip().lower()
+        value: Any = None if low == "none" else (low == "true") if low in ("true", "false") else text
+        if isinstance(value, str):
+            value = int(value) if value.lstrip("-").isdigit() else float(value)
+        kw[key] = value
+    return v2g.V2GConfig.paper(**kw) if paper else v2g.V2GConfig(**kw)
+
+
+_TRUST_KEYS = ("effective_weight", "reliability", "teacher_coverage", "geometry_coverage", "edge_coverage",
+               "arbitration_coverage", "residual_teacher", "residual_geometry")
+"""Per-step records of the trust gates (``v2g.trust_gates``) averaged over the active steps."""
 
 
 def v2g_statistics(log: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -136,7 +153,8 @@ def v2g_statistics(log: Sequence[dict[str, Any]]) -> dict[str, Any]:
     Returns:
         ``{"steps", "active" (steps with a term), "skipped" ({reason: count}), "mean_share" (term / base loss
         over active steps), "cap_bind_rate" (fraction of active steps where the cap scaled the term down),
-        "mean_valid_fraction", "mean_raw_loss", "final_weight"}``; empty without V2G records.
+        "mean_valid_fraction", "mean_raw_loss", "final_weight", and ``mean_<k>`` of every trust-gate record k}``;
+        empty without V2G records.
     """
     recs = [r["v2g"] for r in log if isinstance(r.get("v2g"), dict)]
     if not recs:
@@ -161,6 +179,7 @@ def v2g_statistics(log: Sequence[dict[str, Any]]) -> dict[str, Any]:
         else 0.0,
         "mean_valid_fraction": mean("valid_fraction"),
         "mean_raw_loss": mean("raw_loss"),
+        **{f"mean_{k}": mean(k) for k in _TRUST_KEYS},
         "final_weight": float(active[-1].get("weight", 0.0)) if active else 0.0,
     }
 
@@ -254,7 +273,7 @@ def run_method(
     renderer: Any,
     device: torch.device | str = "cpu",
     eval_every: int = 0,
-    progress: Progress | None = _stderr,
+    progress: Progress | None = stderr_progress,
     tag: str = "",
     report_only: bool = False,
     fscore_reference: FScoreReference | None = None,
@@ -280,8 +299,8 @@ def run_method(
             method, seed and split.
         fscore_reference: score the final model's F-scores against it (None: no F-scores).
     """
-    from ..checkpoint import CHECKPOINT_NAME
-    from ..corefine import CoRefinement
+    from ..gs.checkpoint import CHECKPOINT_NAME
+    from ..loop.corefine import CoRefinement
 
     cfg = method_config(base_config, spec, seed)
     vcfg = v2g_config(spec, seed) if spec.use_v2g else None
@@ -329,6 +348,11 @@ def run_method(
         restorer = DegradingRestorer(make_restorer(spec.restorer), spec.families, degrade_level, seed)
     if restorer is None:
         restorer = DegradingRestorer(_NoRestorer(), (), 0.0, seed)  # never called: 3dgs has no rounds
+    restore_time = [0.0]
+
+    def timed_restore(round_index: int, seconds: float) -> None:
+        restore_time[0] += seconds
+
     run = CoRefinement(
         scene,
         list(train),
@@ -340,16 +364,8 @@ def run_method(
         degrade=0.0,
         v2g_config=vcfg,
         progress=False,
+        on_restored=timed_restore,
     )
-    restore_time = [0.0]
-    inner_restore = run.restore_round
-
-    def timed_restore(r: int) -> None:
-        t0 = time.perf_counter()
-        inner_restore(r)
-        restore_time[0] += time.perf_counter() - t0
-
-    run.restore_round = timed_restore  # type: ignore[method-assign]
     total = cfg.total_iterations
     curve: list[dict[str, float]] = []
 

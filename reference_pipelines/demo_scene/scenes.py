@@ -35,7 +35,7 @@ import numpy as np
 
 from v2g.errors import ConfigError
 
-from ..trajectories import look_at
+from ..loop.trajectories import look_at
 from .generate import FOCAL_PER_WIDTH, NATIVE_WIDTH, ensure_demo_scene, ensure_generated, write_scene
 from .geometry import Box, Rect, Sphere, _cached_texture, _check_cameras, _sample, render_views
 
@@ -260,18 +260,11 @@ def ensure_scene(name: str, cache_dir: str | os.PathLike | None = None, *, force
 
 def resolve_data(data: str | os.PathLike | None, cache_dir: str | os.PathLike | None = None) -> Path:
     """``--data``: None -> the demo scene; an existing folder -> itself; a name of :data:`SCENES` -> that scene
-    (generated on first use).
-
-    Raises:
-        ConfigError: ``data`` is neither an existing folder nor a known scene name.
+    (generated on first use); anything else -> ``Path(data)`` unchanged (the scene reader reports a missing folder).
     """
     if data is None:
         return ensure_demo_scene(cache_dir)
     path = Path(data)
-    if path.is_dir():
-        return path
-    if str(data) in SCENES:
+    if not path.is_dir() and str(data) in SCENES:
         return ensure_scene(str(data), cache_dir)
-    raise ConfigError(f"--data: the scene folder {path} does not exist, and {str(data)!r} is not a generated scene "
-                      f"name ({', '.join(sorted(SCENES))}): pass a COLMAP scene folder or one of those names.",
-                      actual=str(data))
+    return path

@@ -123,3 +123,65 @@ class TestCameras:
                                                                                           dtype=torch.float64)),
                            w2c, 8, 8)
         assert torch.allclose(cams.c2w[0] @ w2c, torch.eye(4, dtype=torch.float64), atol=1e-12)
+
+
+class TestOneProjection:
+    """Projection, back-projection and the z ~ 0 rule live in v2g.cameras; the flow, v2g.eval and the restorers'
+    warps use them (known answers, and one rule at the MIN_DEPTH boundary)."""
+
+    def test_perspective_divide_known_answer_and_rule(self):
+        from v2g.cameras import MIN_DEPTH, perspective_divide
+
+        z = torch.tensor([2.0, 0.0, -1.0, MIN_DEPTH, 2 * MIN_DEPTH], dtype=torch.float64, requires_grad=True)
+        p = torch.stack([4.0 * z.detach() + 0 * z, 6.0 * torch.ones_like(z), z], -1)
+        uv, zz, ok = perspective_divide(p)
+        assert ok[:, 0].tolist() == [True, False, False, False, True]
+        assert uv[0].tolist() == [4.0, 3.0] and uv[1].tolist() == [0.0, 6.0]  # not in front: divided by 1
+        assert torch.isfinite(uv).all() and torch.equal(zz[:, 0], z)
+        uv.sum().backward()
+        assert torch.isfinite(z.grad).all()  # no blow-up at z = 0
+
+    def test_pair_projection_known_answer(self):
+        from v2g.cameras import perspective_divide
+
+        K = torch.tensor([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]], dtype=torch.float64)
+        src = v2g.Cameras(K, torch.eye(4, dtype=torch.float64), 48, 64)
+        w2c = torch.eye(4, dtype=torch.float64)
+        w2c[0, 3] = -1.0  # the target camera sits 1 unit to the right (+x) of the source
+        dst = v2g.Cameras(K, w2c, 48, 64)
+        m, b = src.pair_projection(dst)
+        d = 4.0  # the principal point at depth 4 is world (0, 0, 4): seen 100 * (-1) / 4 = 25 px left of centre
+        uv, z, ok = perspective_divide(d * (m[0] @ torch.tensor([32.0, 24.0, 1.0], dtype=torch.float64)) + b[0])
+        assert uv.tolist() == [7.0, 24.0] and z.item() == 4.0 and bool(ok)
+
+    def test_pair_projection_is_unproject_then_project(self):
+        from v2g.cameras import perspective_divide
+
+        src, dst = look_cameras(3, cx_shift=1.5), look_cameras(3, cx_shift=-0.5)[[1, 2, 0]]
+        g = torch.Generator().manual_seed(0)
+        uv = torch.rand(3, 20, 2, generator=g, dtype=torch.float64) * 30
+        d = 2.0 + torch.rand(3, 20, generator=g, dtype=torch.float64)
+        m, b = src.pair_projection(dst)
+        hom = torch.cat([uv, torch.ones_like(uv[..., :1])], -1)
+        via_matrix, _, _ = perspective_divide(d[..., None] * hom @ m.transpose(1, 2) + b[:, None])
+        via_points, _ = dst.project(src.unproject(uv, d))
+        assert torch.allclose(via_matrix, via_points, atol=1e-9)
+
+    def test_one_z_rule_for_cameras_eval_flow_and_warps(self):
+        from v2g.cameras import MIN_DEPTH
+        from v2g.eval import project_points
+
+        K = torch.tensor([[10.0, 0, 2], [0, 10.0, 2], [0, 0, 1]], dtype=torch.float64)
+        cams = v2g.Cameras(K, torch.eye(4, dtype=torch.float64), 4, 4)
+        pts = torch.tensor([[0.0, 0.0, 0.5 * MIN_DEPTH], [0.0, 0.0, 2 * MIN_DEPTH], [0.0, 0.0, -1.0]],
+                           dtype=torch.float64)
+        uv_c, z_c = cams.project(pts)
+        uv_e, z_e = project_points(pts, K[None], cams.w2c)
+        assert torch.equal(z_c, z_e) and torch.isfinite(uv_c).all()
+        assert torch.isnan(uv_e[0, [0, 2]]).all() and torch.allclose(uv_e[0, 1], uv_c[0, 1])
+        # the flow: a source pixel that lands at z <= MIN_DEPTH in the target is invalid
+        w2c = torch.eye(4, dtype=torch.float64)
+        w2c[2, 3] = 0.5 * MIN_DEPTH - 1.0  # target camera 1 - dz in front of the source: depth 1 lands at z = dz
+        _, flow_valid = v2g.geometry_induced_flow(torch.ones(1, 1, 4, 4, dtype=torch.float64), cams,
+                                                  v2g.Cameras(K, w2c, 4, 4))
+        assert not bool(flow_valid.any())
