@@ -178,9 +178,26 @@ def _calls(func: Any, attr: str) -> list[tuple[int, int]]:
             if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == attr]
 
 
+_ADAPTER_CLASSES = {"genfusion": "GenFusionAdapter", "gsfixer": "GSFixerAdapter", "viewcrafter": "ViewCrafterAdapter"}
+
+
+def _start_row(report: Report, func: Any, name: str, adapter_module: Any) -> None:
+    """Whether the training function gates its pseudo-view term on ``args.<name>`` (the default start of V2G)."""
+    try:
+        source = inspect.getsource(func)
+    except (OSError, TypeError):
+        source = ""
+    found = f".{name}" in source
+    adapter_cls = getattr(adapter_module, _ADAPTER_CLASSES[adapter_module.__name__.rpartition(".")[2]])
+    default = adapter_cls.default_start_iteration
+    report.add("V2G start", found, f"after args.{name} (read from the training call; the pseudo-view term "
+               f"{'tests it' if found else 'does NOT test it here'}); without it: {default}",
+               "start_iteration=<the iteration your pseudo-view term starts after>")
+
+
 def _arity_bugs(klass: type, method: str) -> list[str]:
     """Calls ``self.<name>(...)`` in ``klass.<method>`` that cannot bind to ``klass.<name>``'s signature."""
-    func = getattr(klass, method, None)
+    func: Any = getattr(klass, method, None)
     try:
         lines, start = inspect.getsourcelines(func)
     except (OSError, TypeError):
@@ -210,7 +227,7 @@ def _cpu_cuda() -> Iterator[None]:
     if torch.cuda.is_available():
         yield
         return
-    owners = (torch.Tensor, torch.nn.Module)
+    owners: tuple[Any, ...] = (torch.Tensor, torch.nn.Module)
     own = [vars(o).get("cuda") for o in owners]  # None: inherited (torch.Tensor's comes from the C base)
     for owner in owners:
         owner.cuda = lambda self, *a, **k: self  # type: ignore[method-assign]
@@ -335,14 +352,20 @@ def _scaled(size: tuple[int, int], scale: float) -> tuple[int, int]:
     return max(8, round(size[0] * scale)), max(8, round(size[1] * scale))
 
 
-def _memory_rows(report: Report, kind: HostKind, stats: dict[str, Any], frames: torch.Tensor, per_clip: int
-                 ) -> None:
+def _memory_rows(report: Report, kind: HostKind, reg: Any, stats: dict[str, Any], frames: torch.Tensor,
+                 per_clip: int) -> None:
     report.add("teacher cache per clip", None,
                f"{per_clip / 1e6:.1f} MB CPU ({stats['pairs']} directed pairs, {frames.shape[0]} frames at "
                f"{frames.shape[-2]}x{frames.shape[-1]}; {stats.get('zero_baseline_pairs', 0)} zero-baseline pairs "
                "skipped)")
+    memory: dict[str, Any] = getattr(reg, "cache_memory", dict)()
+    budget = memory.get("budget_bytes")
+    in_ram = kind.clips_per_round if budget is None or per_clip == 0 else min(kind.clips_per_round,
+                                                                               budget // per_clip)
+    spill = (f"; with the regularizer's cache_budget_bytes={budget} ({budget / 2**30:.2f} GiB) {in_ram} stay in RAM, "
+             f"{kind.clips_per_round - in_ram} are memory-mapped from spill_dir") if budget is not None else ""
     report.add("teacher cache per round", None, f"{per_clip * kind.clips_per_round / 1e6:.1f} MB CPU "
-               f"({kind.clips_per_round} clip{'s' if kind.clips_per_round > 1 else ''} per restoration round)")
+               f"({kind.clips_per_round} clip{'s' if kind.clips_per_round > 1 else ''} per restoration round{spill})")
 
 
 def _check_clip(report: Report, label: str, recorder: Any, before: int, frames: torch.Tensor,
@@ -368,9 +391,10 @@ def _check_clip(report: Report, label: str, recorder: Any, before: int, frames: 
 
 
 # -- GenFusion / GSFixer -----------------------------------------------------------------------------------------------
-def _mode_classes(base: type) -> list[type]:
+def _mode_classes(base: type) -> list[Any]:
     """The restoration modes: every concrete subclass of ``base`` (or ``base`` alone)."""
-    found, stack = [], list(type.__subclasses__(base))
+    found: list[Any] = []
+    stack: list[Any] = list(type.__subclasses__(base))
     while stack:
         klass = stack.pop(0)
         if klass not in found:
@@ -424,6 +448,7 @@ def _check_genfusion_family(report: Report, kind: HostKind, found: dict[str, Any
                f"{trainer.__name__}.{report_method} calls .backward() {len(backward)}x "
                f"({', '.join(f'{file}:{ln}' for ln, _ in backward)}); V2G is added to that scalar loss",
                "the manual patch (docs/integration) if not exactly 1")
+    _start_row(report, found["train_method"], "start_diffusion_iter", adapter_module)
     own = capture_classes(base)
     modes = _mode_classes(base)
     report.add("capture points", True, ", ".join(f"{k.__name__}.add_trainset ({_where(vars(k)['add_trainset'])})"
@@ -482,7 +507,7 @@ def _check_genfusion_family(report: Report, kind: HostKind, found: dict[str, Any
     report.add("uninstall exact", not bad, "every wrapped entry restored by identity" if not bad else
                f"changed: {', '.join(bad)}")
     if memory is not None:
-        _memory_rows(report, kind, *memory)
+        _memory_rows(report, kind, reg, *memory)
 
 
 # -- guidedvd ----------------------------------------------------------------------------------------------------------
@@ -494,6 +519,7 @@ def _check_guidedvd(report: Report, kind: HostKind, found: dict[str, Any], scale
     report.add("loss hook", len(backward) == 1, f"{training.__name__} calls .backward() {len(backward)}x (line "
                f"{', '.join(str(ln) for ln, _ in backward)}); V2G is added to that scalar loss",
                "the manual patch (docs/integration/viewcrafter.md) if not exactly 1")
+    _start_row(report, training, "start_sample_pseudo", viewcrafter)
     real = {}
     for name in ("preprocess_video_diffusion", "run_video_diffusion"):
         fn = vars(wrapper_cls).get(name)
@@ -577,7 +603,7 @@ def _check_guidedvd(report: Report, kind: HostKind, found: dict[str, Any], scale
     report.add("real wrapper methods back", all(vars(wrapper_cls)[n] is f for n, f in real.items()),
                "the check's host-shaped bodies were removed again")
     if got is not None:
-        _memory_rows(report, kind, stats, got[1], per_clip)
+        _memory_rows(report, kind, reg, stats, got[1], per_clip)
 
 
 # -- entry points ------------------------------------------------------------------------------------------------------
