@@ -5,21 +5,27 @@ Convention:
       of pixel index j lies at continuous coordinate j + 0.5.
     - ``w2c`` (B, 4, 4): world-to-camera, OpenCV axes (x right, y down, z forward), column vectors:
       ``X_cam = R X_world + t`` (= gsplat ``viewmats`` = COLMAP ``cam_from_world``).
+    - A point is in front of a camera when its camera z exceeds :data:`MIN_DEPTH`; :func:`perspective_divide` is
+      the one place v2g divides by depth (:meth:`Cameras.project`, :meth:`Cameras.pair_projection` users, the flow,
+      :mod:`v2g.eval`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Union
 
 import torch
 
 from v2g._checks import check_tensor
 from v2g.errors import ConfigError, ShapeError
 
-__all__ = ["Cameras"]
+__all__ = ["MIN_DEPTH", "Cameras", "backproject_points", "perspective_divide", "project_points"]
 
-Index = Union[int, slice, Sequence[int], torch.Tensor]
+Index = int | slice | Sequence[int] | torch.Tensor
+
+#: Camera z-depth at or below which a point is not in front of the camera: the one rule of projection, the
+#: geometry-induced flow, the restorers' warps and the metrics (in the cameras' world units).
+MIN_DEPTH = 1e-6
 
 # OpenGL / Blender / nerfstudio camera axes are (x right, y up, z backward); flipping y and z gives OpenCV's.
 _GL_TO_CV = torch.diag(torch.tensor([1.0, -1.0, -1.0, 1.0], dtype=torch.float64))
@@ -213,25 +219,24 @@ class Cameras:
         return Cameras(K, self.w2c, int(height), int(width))
 
     # -- projection ------------------------------------------------------------------------------------------------
-    def project(self, points_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Projects world points into every camera.
+    def project(self, points_world: torch.Tensor, *, min_depth: float = MIN_DEPTH
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Projects world points into every camera (:func:`project_points` with these cameras).
 
         Args:
             points_world: (B, N, 3) or (N, 3) world points (shared by all cameras when unbatched).
+            min_depth: see :data:`MIN_DEPTH`.
 
         Returns:
-            uv: (B, N, 2) continuous pixel coordinates (pixel j's centre at j + 0.5).
-            z: (B, N) camera z-depth (<= 0 means behind the camera; uv is then meaningless).
+            uv: (B, N, 2) continuous pixel coordinates (pixel j's centre at j + 0.5); finite but meaningless where
+                ``z <= min_depth`` (not in front of the camera).
+            z: (B, N) camera z-depth.
         """
-        pts = points_world if points_world.ndim == 3 else points_world.unsqueeze(0).expand(len(self), -1, -1)
-        cam = pts @ self.w2c[:, :3, :3].transpose(1, 2) + self.w2c[:, None, :3, 3]
-        z = cam[..., 2]
-        pix = cam @ self.K.transpose(1, 2)
-        safe = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
-        return pix[..., :2] / safe.unsqueeze(-1), z
+        uv, z = project_points(points_world, self.K, self.w2c, min_depth=min_depth)
+        return uv, z
 
     def unproject(self, uv: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
-        """Back-projects pixels with camera z-depth to world points.
+        """Back-projects pixels with camera z-depth to world points (:func:`backproject_points`).
 
         Args:
             uv: (B, N, 2) continuous pixel coordinates.
@@ -240,11 +245,84 @@ class Cameras:
         Returns:
             (B, N, 3) world points.
         """
-        ones = torch.ones_like(uv[..., :1])
-        rays = torch.cat([uv, ones], dim=-1) @ torch.linalg.inv(self.K).transpose(1, 2)
-        cam = rays * depth.unsqueeze(-1)
-        c2w = self.c2w
-        return cam @ c2w[:, :3, :3].transpose(1, 2) + c2w[:, None, :3, 3]
+        return backproject_points(uv, depth, self.K, self.w2c)
+
+    def pair_projection(self, dst: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
+        """The map of source pixels with depth into ``dst``: ``M = K_dst R K_src^-1`` (B, 3, 3) and ``b = K_dst t``
+        (B, 3) for the relative pose ``[R | t] = T_dst T_src^-1``.
+
+        A pixel ``p`` of these cameras with z-depth ``d`` lands at the homogeneous point ``d M [p, 1] + b`` of ``dst``
+        (divide with :func:`perspective_divide`): :meth:`unproject` then ``dst.project``, folded into one matrix.
+        """
+        rel = dst.w2c @ self.c2w
+        rot, trans = rel[:, :3, :3], rel[:, :3, 3]
+        m = dst.K @ rot @ torch.linalg.inv(self.K)
+        b = (dst.K @ trans.unsqueeze(-1)).squeeze(-1)
+        return m, b
+
+
+def perspective_divide(p: torch.Tensor, *, dim: int = -1, min_depth: float = MIN_DEPTH
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Divides homogeneous image points ``(u z, v z, z)`` by their depth, the one z ≈ 0 rule of v2g.
+
+    Args:
+        p: homogeneous image points with the three coordinates along ``dim``.
+        dim: the coordinate axis.
+        min_depth: a point is in front of the camera when ``z > min_depth`` (:data:`MIN_DEPTH`).
+
+    Returns:
+        ``(uv, z, in_front)`` with size 2, 1 and 1 along ``dim``: pixel coordinates, z and the bool mask. Where a
+        point is not in front, ``uv`` is its first two coordinates divided by 1 (finite for finite ``p``, gradients
+        stay finite) and meaningless: mask it with ``in_front``.
+
+    Example:
+        >>> uv, z, ok = perspective_divide(torch.tensor([[4.0, 6.0, 2.0], [1.0, 1.0, 0.0]]))
+        >>> uv.tolist(), ok[:, 0].tolist()
+        ([[2.0, 3.0], [1.0, 1.0]], [True, False])
+    """
+    z = p.narrow(dim, 2, 1)
+    in_front = z > min_depth
+    uv = p.narrow(dim, 0, 2) / torch.where(in_front, z, torch.ones_like(z))
+    return uv, z, in_front
+
+
+def project_points(points: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor, *, min_depth: float = MIN_DEPTH
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Projects world points into B pinhole cameras (no argument checks: :class:`Cameras` and
+    :func:`v2g.eval.project_points` check theirs).
+
+    Args:
+        points: (N, 3) world points shared by all cameras, or (B, N, 3).
+        K: (B, 3, 3) intrinsics in pixels; w2c: (B, 4, 4) world-to-camera, OpenCV axes. Cast to ``points``' dtype.
+        min_depth: see :func:`perspective_divide`.
+
+    Returns:
+        ``uv`` (B, N, 2) continuous pixel coordinates (meaningless where ``z <= min_depth``) and ``z`` (B, N).
+    """
+    pts = points if points.ndim == 3 else points.unsqueeze(0).expand(K.shape[0], -1, -1)
+    rot, t, Kd = w2c[:, :3, :3].to(pts.dtype), w2c[:, :3, 3].to(pts.dtype), K.to(pts.dtype)
+    cam = pts @ rot.transpose(1, 2) + t[:, None, :]
+    uv, z, _ = perspective_divide(cam @ Kd.transpose(1, 2), min_depth=min_depth)
+    return uv, z[..., 0]
+
+
+def backproject_points(uv: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor) -> torch.Tensor:
+    """Lifts pixels with camera z-depth (not ray length) to world points; the inverse of :func:`project_points`
+    where ``depth > MIN_DEPTH``.
+
+    Args:
+        uv: (B, N, 2) continuous pixel coordinates (pixel centres at j + 0.5).
+        depth: (B, N) camera z-depth.
+        K: (B, 3, 3) intrinsics in pixels; w2c: (B, 4, 4) world-to-camera, OpenCV axes.
+
+    Returns:
+        (B, N, 3) world points, in the promoted dtype of ``uv`` and ``depth``.
+    """
+    dt = torch.promote_types(uv.dtype, depth.dtype)
+    uv, depth, Kd, T = uv.to(dt), depth.to(dt), K.to(dt), w2c.to(dt)
+    rays = torch.linalg.solve(Kd[:, None], torch.cat([uv, torch.ones_like(uv[..., :1])], dim=-1)[..., None])[..., 0]
+    cam = rays * depth[..., None]  # z-normalised rays times z
+    return (cam - T[:, None, :3, 3]) @ T[:, :3, :3]  # R^T (X_cam - t), row-vector form
 
 
 def _rigid_inverse(m: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 
 from v2g._checks import check_float, check_map, check_same_device, check_spatial
-from v2g.cameras import Cameras
+from v2g.cameras import MIN_DEPTH, Cameras, perspective_divide
 from v2g.errors import ShapeError
 
 __all__ = ["DEFAULT_OCCLUSION_RTOL", "geometry_induced_flow", "nearest_index", "occluded_in_target", "pair_rays",
@@ -116,13 +116,10 @@ def full_precision(device: torch.device) -> contextlib.AbstractContextManager[No
 def _pair_projection(cameras_src: Cameras, cameras_dst: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
     """M = K_dst R K_src^-1 (B, 3, 3) and b = K_dst t (B, 3) for the relative pose [R | t] = T_dst T_src^-1.
 
-    A source pixel p with depth d then projects to homogeneous ``d M [p, 1] + b`` in the target image.
+    A source pixel p with depth d then projects to homogeneous ``d M [p, 1] + b`` in the target image
+    (:meth:`Cameras.pair_projection`).
     """
-    rel = cameras_dst.w2c @ cameras_src.c2w
-    rot, trans = rel[:, :3, :3], rel[:, :3, 3]
-    m = cameras_dst.K @ rot @ torch.linalg.inv(cameras_src.K)
-    b = (cameras_dst.K @ trans.unsqueeze(-1)).squeeze(-1)
-    return m, b
+    return cameras_src.pair_projection(cameras_dst)
 
 
 def homogeneous_grid(height: int, width: int, *, device: torch.device | str | None = None,
@@ -157,7 +154,7 @@ def geometry_induced_flow(
     depth_dst: torch.Tensor | None = None,
     *,
     occlusion_rtol: float = DEFAULT_OCCLUSION_RTOL,
-    min_depth: float = 1e-6,
+    min_depth: float = MIN_DEPTH,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Flow from view i to view j induced by depth and known cameras (paper equation 1), and the mask M^G.
 
@@ -216,10 +213,7 @@ def _geometry_induced_flow(depth_src: torch.Tensor, cameras_src: Cameras, camera
     rays, offset = pair_rays(cameras_src.to(dtype=dtype), cameras_dst.to(dtype=dtype), homog=homog)
     grid = homog[:, :2].view(1, 2, height, width)
     proj = depth * rays + offset
-    z = proj[:, 2:3]
-    in_front = z > min_depth
-    safe_z = torch.where(in_front, z, torch.ones_like(z))
-    uv = proj[:, :2] / safe_z
+    uv, z, in_front = perspective_divide(proj, dim=1, min_depth=min_depth)
     flow = uv - grid
 
     h_dst, w_dst = cameras_dst.height, cameras_dst.width

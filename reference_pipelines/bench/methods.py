@@ -1,10 +1,13 @@
-"""The methods a bench compares, as short specs, and the restorer wrapper that applies one artefact set.
+"""The methods a bench compares, as short specs (restored by ``restorers.registry.DegradingRestorer``).
 
 Spec grammar (``--methods``)::
 
     3dgs                                  3DGS on the real views only (no pseudo-views, no V2G)
     pseudo:RESTORER[+FAMILIES]            pseudo-views from RESTORER, no V2G
-    v2g:RESTORER[+FAMILIES][@lam=L][@raw] pseudo-views + V2G (lambda L; @raw: V2GConfig(reference_width=None))
+    v2g:RESTORER[+FAMILIES][@lam=L][@raw][@paper][@FIELD=VALUE]...
+                                          pseudo-views + V2G (lambda L; @raw: V2GConfig(reference_width=None);
+                                          @paper: V2GConfig.paper(); @FIELD=VALUE: any other V2GConfig field,
+                                          VALUE a number, true/false or none, e.g. @bidirectional=false)
 
 ``RESTORER`` is any name :func:`~..restorers.registry.make_restorer` knows (``none``, ``classical``,
 ``oracle``, ``g2v``, ...). ``FAMILIES`` is a comma-separated list of :data:`~..restorers.degrade.FAMILIES` (or
@@ -20,14 +23,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any
-
-from torch import Tensor
 
 from v2g.errors import ConfigError
 
-from ..restorers.degrade import degrade, parse_families
-from ..restorers.protocol import ClipToRestore
+from ..restorers.degrade import parse_families
+from ..restorers.registry import DegradingRestorer  # the one restore-then-degrade; re-exported for the bench
 
 __all__ = ["DEFAULT_METHODS", "DegradingRestorer", "MethodSpec", "expand_methods", "parse_method"]
 
@@ -45,6 +45,8 @@ class MethodSpec:
         families: artefact families applied at the bench's degrade level (empty: clean restorer output).
         lambda_v2g: V2G weight (None: the core default, 0.014).
         raw_pixels: ``V2GConfig(reference_width=None)`` (no resolution normalisation of the flows).
+        v2g_overrides: ``(field, value text)`` pairs for :class:`v2g.V2GConfig` (``("paper", "")`` = the paper
+            preset), applied in order (:func:`~.runner.v2g_config`).
     """
 
     kind: str
@@ -52,6 +54,7 @@ class MethodSpec:
     families: tuple[str, ...] = ()
     lambda_v2g: float | None = None
     raw_pixels: bool = False
+    v2g_overrides: tuple[tuple[str, str], ...] = ()
 
     @property
     def name(self) -> str:
@@ -61,7 +64,8 @@ class MethodSpec:
         s = f"{self.kind}:{self.restorer}" + (f"+{','.join(self.families)}" if self.families else "")
         if self.lambda_v2g is not None:
             s += f"@lam={self.lambda_v2g:g}"
-        return s + ("@raw" if self.raw_pixels else "")
+        s += "@raw" if self.raw_pixels else ""
+        return s + "".join(f"@{k}" + (f"={v}" if v else "") for k, v in self.v2g_overrides)
 
     @property
     def oracle(self) -> bool:
@@ -103,7 +107,7 @@ def parse_method(spec: str) -> MethodSpec:
         )
     restorer, _, fams = rest.partition("+")
     families = parse_families(fams) if fams else ()
-    lam, raw = None, False
+    lam, raw, overrides = None, False, []
     for o in opts:
         if kind != "v2g":
             raise ConfigError(f"--methods: {spec!r}: @-options only apply to v2g: methods.", actual=spec)
@@ -118,9 +122,23 @@ def parse_method(spec: str) -> MethodSpec:
                 ) from None
             if not lam >= 0:
                 raise ConfigError(f"--methods: {spec!r}: expected lambda >= 0, got {lam}.", actual=spec)
+        elif o == "paper":
+            overrides.append(("paper", ""))
+        elif "=" in o and o.split("=", 1)[0] in _v2g_fields():
+            key, value = o.split("=", 1)
+            overrides.append((key, value))
         else:
-            raise ConfigError(f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw).", actual=spec)
-    return MethodSpec(kind, restorer, families, lam, raw)
+            raise ConfigError(f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw, @paper, "
+                              f"@FIELD=VALUE with FIELD one of {sorted(_v2g_fields())}).", actual=spec)
+    return MethodSpec(kind, restorer, families, lam, raw, tuple(overrides))
+
+
+def _v2g_fields() -> set[str]:
+    from dataclasses import fields
+
+    import v2g
+
+    return {f.name for f in fields(v2g.V2GConfig)} - {"seed", "lambda_v2g", "reference_width"}
 
 
 def expand_methods(
@@ -162,53 +180,3 @@ def expand_methods(
     for m in out:
         seen.setdefault(m.name, m)
     return list(seen.values())
-
-
-class DegradingRestorer:
-    """A restorer followed by :func:`~..restorers.degrade.degrade` with a chosen family set.
-
-    The surface-attached families stick to the inner restorer's own depth when it has one (the oracle's true
-    depth), else to the rendered depth, exactly as :func:`~..restorers.registry.restore_clip` does. Each
-    restored clip is kept in :attr:`clips` (frames, cameras, the depth used, whether that depth is the truth)
-    for the bench's teacher diagnostics.
-
-    Args:
-        inner: the restorer.
-        families: artefact families (empty: none).
-        level: degrade level in [0, 1].
-        seed: the run's seed (the artefacts are deterministic per ``(seed, clip_id)``).
-    """
-
-    def __init__(self, inner: Any, families: Sequence[str], level: float, seed: int) -> None:
-        self.inner, self.families, self.level, self.seed = inner, tuple(families), float(level), int(seed)
-        self.name = getattr(inner, "name", type(inner).__name__)
-        self.is_oracle = bool(getattr(inner, "is_oracle", False))
-        self.clips: dict[str, dict[str, Any]] = {}
-
-    def restore_with_depth(self, clip: ClipToRestore) -> tuple[Tensor, Tensor]:
-        """Restored (and degraded) frames (T, 3, H, W) and the depth the artefacts were attached to."""
-        if hasattr(self.inner, "restore_with_depth"):
-            frames, depth = self.inner.restore_with_depth(clip)
-            true_depth = self.is_oracle
-        else:
-            frames, depth, true_depth = self.inner.restore(clip), clip.depths, False
-        if self.families and self.level > 0:
-            frames = degrade(
-                frames,
-                self.level,
-                self.families,
-                seed=self.seed,
-                clip_id=clip.clip_id,
-                depths=depth,
-                cameras=clip.cameras,
-            )
-        self.clips[clip.clip_id] = {
-            "frames": frames.detach().cpu(),
-            "cameras": clip.cameras,
-            "depth": depth.detach().cpu(),
-            "true_depth": true_depth,
-        }
-        return frames, depth
-
-    def restore(self, clip: ClipToRestore) -> Tensor:
-        return self.restore_with_depth(clip)[0]
