@@ -355,12 +355,7 @@ class V2GRegularizer:
                           magnitude_sigma=cfg.magnitude_sigma_px / scale)
         for start in range(0, len(pairs), _TEACHER_CHUNK):
             nonfinite += self._store_chunk(store, frames, pairs[start:start + _TEACHER_CHUNK], clip_id, fine_cameras,
-                                           rel_kwargs, (height, width))
-        kept = None
-        if cfg.arbitration_margin is not None:  # the arbitration reads the restored frames at step time
-            kept = (resize_frames(frames, height, width).clamp(0, 1) * 255).round().to(torch.uint8).cpu()
-        del frames
-        release_freed_memory()  # the teacher's transients would otherwise stay resident (glibc keeps freed pages)
+                                           (height, width), rel_kwargs)
         keys = list(store.records)
         rows = {key: r for r, key in enumerate(keys)}
         if keys:
@@ -368,6 +363,11 @@ class V2GRegularizer:
         else:
             projection, offset = torch.zeros(0, 3, 3, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64)
         given = cams.to(device=cameras.device, dtype=cameras.dtype)
+        kept = None
+        if cfg.arbitration_margin is not None:  # the arbitration reads the restored frames at step time
+            kept = (resize_frames(frames, height, width).clamp(0, 1) * 255).round().to(torch.uint8).cpu()
+        del frames
+        release_freed_memory()  # the teacher's transients would otherwise stay resident (glibc keeps freed pages)
         self._clips.pop(clip_id, None)  # a replaced clip moves to the end, as its pairs do
         self._clips[clip_id] = _Clip(cams, given, store.records, rows, projection, offset, nonfinite, zero_baseline,
                                      rotation_only, {}, kept)
@@ -391,13 +391,12 @@ class V2GRegularizer:
         self._by_source = None
 
     def _store_chunk(self, store: Any, frames: torch.Tensor, chunk: list[tuple[int, int]], clip_id: str,
-                     cameras: Cameras, rel_kwargs: dict[str, Any], grid: tuple[int, int]) -> int:
-        """Teacher flows of one chunk of pairs, both directions, computed on ``frames`` (at the restorer's resolution,
-        ``cameras`` for that size), resampled to the render ``grid`` (H, W) and packed into ``store``; returns the
-        non-finite count."""
+                     cameras: Cameras, size: tuple[int, int], rel_kwargs: dict[str, Any]) -> int:
+        """Teacher flows of one chunk of pairs, both directions (at the frames' resolution, resampled to ``size``),
+        packed into ``store``; returns the non-finite count."""
         firsts, seconds = [p[0] for p in chunk], [p[1] for p in chunk]
         flows = self._teacher(frames, firsts + seconds, seconds + firsts, clip_id, cameras).detach().float().cpu()
-        flows = resample_flow(flows, *grid)
+        flows = resample_flow(flows, *size)
         nonfinite = int((~torch.isfinite(flows)).sum())
         fw, bw = flows[: len(chunk)], flows[len(chunk):]
         valid_f, conf_f = teacher_reliability(fw, bw, **rel_kwargs)
