@@ -160,14 +160,9 @@ def test_the_allowed_layers_are_acyclic() -> None:
     assert cycles(ALLOWED) == []
 
 
-#: Cycles whose removal belongs to another part of the redesign (the data layer), listed so that no new one
-#: appears meanwhile; the test below fails only for cycles not listed here.
-KNOWN_CYCLES = [["v2g.reference_pipelines.data.colmap", "v2g.reference_pipelines.data.scene"]]
-
-
 def test_no_import_cycle() -> None:
-    new = [c for c in cycles(import_graph()) if c not in KNOWN_CYCLES]
-    assert new == [], f"import cycles (break them; see docs/architecture.md): {new}"
+    found = cycles(import_graph())
+    assert found == [], f"import cycles (break them; see docs/architecture.md): {found}"
 
 
 def test_imports_go_down_the_layers() -> None:

@@ -48,8 +48,7 @@ def test_bad_train_options(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.
 def test_missing_data_folder_and_oracle(tmp_path: Path, tiny_scene_dir: Path,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     assert main(_train(tmp_path / "nowhere", tmp_path / "run")) == 2
-    err = capsys.readouterr().err
-    assert "--data:" in err and str(tmp_path / "nowhere") in err and "neither a scene folder" in err
+    assert f"--data: the scene folder {tmp_path / 'nowhere'} does not exist" in capsys.readouterr().err
     assert main(_train(tiny_scene_dir, tmp_path / "run") + ["--restorer", "oracle"]) == 2
     assert "--restorer oracle needs --oracle MODULE:CALLABLE" in capsys.readouterr().err
 
