@@ -846,7 +846,8 @@ class V2GRegularizer:
                       "pairs": [[i, j] for (i, j) in c.records],
                       "flows": [r.flow for r in c.records.values()], "codes": [r.code for r in c.records.values()],
                       "nonfinite_teacher": c.nonfinite_teacher, "zero_baseline_pairs": c.zero_baseline_pairs,
-                      "rotation_only_pairs": c.rotation_only_pairs}
+                      "rotation_only_pairs": c.rotation_only_pairs,
+                      "frames": c.frames}  # uint8, kept for the arbitration (None when it is off)
                 for cid, c in self._clips.items()}
         return state
 
@@ -890,7 +891,7 @@ class V2GRegularizer:
                 given = cams.to(_resolve_device(c["device"], map_location), getattr(torch, c["dtype"]))
                 self._clips[cid] = _Clip(cams, given, store.records, {k: r for r, k in enumerate(keys)}, projection,
                                          offset, int(c["nonfinite_teacher"]), int(c["zero_baseline_pairs"]),
-                                         int(c.get("rotation_only_pairs", 0)), {})
+                                         int(c.get("rotation_only_pairs", 0)), {}, c.get("frames"))
             self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
         elif "clip_pairs" in state:
             # another rank's checkpoint lists its own shard: this rank re-adds its clips and computes its own
