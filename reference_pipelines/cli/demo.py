@@ -1,5 +1,6 @@
 """``bi-flowgs demo``: the embedded demo scene, baseline (``--no-v2g``) and +V2G, then a table of PSNR, SSIM and
-depth error on the test views against ground truth."""
+depth error on the test views against ground truth, and ``comparison.png``: ground truth, baseline and +V2G side by
+side (RGB, depth, depth error) on the first test view."""
 
 from __future__ import annotations
 
@@ -70,8 +71,10 @@ def _run_parallel(jobs: dict[str, list[str]], outs: dict[str, Path], total: int,
         while any(p.poll() is None for p, _ in procs.values()):
             time.sleep(2.0)
             if bar is not None:
-                done = sum(_last_step(outs[n]) for n in jobs)
+                done = sum(_last_step(outs[n], total) for n in jobs)
                 bar.update(max(0, done - bar.n))
+        if bar is not None and all(p.returncode == 0 for p, _ in procs.values()):
+            bar.update(max(0, bar.total - bar.n))  # the last steps are not logged (log_every): finished runs are 100 %
     finally:
         if bar is not None:
             bar.close()
@@ -96,7 +99,10 @@ def child_command() -> list[str]:
     return [sys.executable, "-c", code]
 
 
-def _last_step(run: Path) -> int:
+def _last_step(run: Path, total: int) -> int:
+    """Steps done by a child run: ``total`` once it wrote ``metrics.json``, else the last logged step + 1."""
+    if (run / "metrics.json").is_file():
+        return total
     log = run / "log.jsonl"
     if not log.is_file():
         return 0
@@ -127,6 +133,28 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     for name, m in rows:
         print(f"{name:<10} {m['psnr']:7.2f} {m['ssim']:7.4f} {m.get('depth_abs_rel', float('nan')):8.4f} "
               f"{m.get('depth_coverage', float('nan')):9.3f} {m['seconds']:8.0f}")
+    figure = _write_comparison(outs, data, args, label)
     print(f"(the demo scene's {int(rows[0][1]['views'])} test views; depth AbsRel against exact ground-truth depth "
           f"where the render's alpha > 0.05; wall time {time.perf_counter() - start:.0f} s; runs in {args.out})")
+    print(f"side-by-side figure (ground truth, baseline, +V2G): {figure}")
     return 0
+
+
+def _write_comparison(outs: dict[str, Path], data: Path, args: argparse.Namespace, label: str) -> Path:
+    """``OUT/comparison.png``: ground truth and both runs on the first test view (:mod:`..viz.compare`)."""
+    from ..evaluate.views import EvalScene, render_views
+    from ..runs import RunFolder
+    from ..viz.compare import write_comparison_figure
+
+    runs = {name: RunFolder(out).load(data, args.device) for name, out in outs.items()}
+    first = next(iter(runs.values()))
+    view = first.split.test[:1]  # the same split in both runs (same scene, views and seed)
+    ev = EvalScene.from_scene(first.scene, view)
+    methods = {}
+    for name, run in runs.items():
+        r = render_views(run.trainer, run.scene, view)
+        methods[name] = {"rgb": r.rgb[0], "depth": r.depth[0, 0], "alpha": r.alpha[0, 0]}
+    path = Path(args.out) / "comparison.png"
+    write_comparison_figure(path, ev.images[0], None if ev.depth_gt is None else ev.depth_gt[0, 0], methods,
+                            title=f"demo, test view {ev.names[0]}, {args.views} training views, restorer {label}")
+    return path

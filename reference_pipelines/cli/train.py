@@ -65,7 +65,8 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
     atomic_write_text(out / "config.json", json.dumps(config, indent=1))
     run = CoRefinement(scene, split.train, cfg, make_renderer_for(device), restorer, out, device=device,
                        degrade=args.degrade, families=families(args.families), v2g_config=v2g_cfg,
-                       progress=not args.quiet)
+                       progress=not args.quiet, eval_views=split.test,
+                       viewer_layout=bool(getattr(args, "viewer_layout", False)))
     if args.resume:
         run.resume()
     start = time.perf_counter()
@@ -99,6 +100,9 @@ def add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True)
                    help="V2G's occlusion-mask depth: a fresh no-grad render, or the frame's latest render (no extra "
                         "render); default: the config's")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--viewer-layout", action="store_true",
+                   help="also write graphdeco's point_cloud/iteration_N/point_cloud.ply, cameras.json and cfg_args "
+                        "(SIBR, SuperSplat)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
     from ..g2v.restorer import add_cli_args as add_g2v_args  # light: diffusers is imported only when G2V runs

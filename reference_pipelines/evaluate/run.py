@@ -1,4 +1,5 @@
-"""``bi-flowgs eval`` on one run folder: ``metrics.json``, ``metrics.md``, renders and heat maps."""
+"""``bi-flowgs eval`` on one run folder: ``metrics.json``, ``metrics.md``, renders, colour-mapped depth, depth-error
+maps and ground-truth copies (:mod:`..viz.views`; in ``renders/``) and reprojection heat maps."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from v2g.errors import MissingDependencyError
 
 from ..data.scene import SceneData
 from ..runs import RunFolder
+from ..viz.views import write_view_pictures
 from .fscore import gt_points_from_depth, read_points
 from .methods import EVAL_COLUMNS, evaluate_methods, write_reprojection_maps
 from .views import EvalScene, render_views
@@ -61,8 +63,6 @@ def evaluate_run(
     Returns:
         The metrics dict written to ``metrics.json``.
     """
-    import cv2
-
     run = RunFolder(Path(run_dir)).load(Path(data), device)
     trainer, scene, split, config = run.trainer, run.scene, run.split, run.config
     out_dir = Path(out) if out is not None else Path(run_dir) / "eval"
@@ -90,10 +90,9 @@ def evaluate_run(
         metrics["fscore_gaussians"] = fscore_of_model(trainer.model, scene, gt, float(tau))
     vmax, _ = write_reprojection_maps({name: r}, ev, out_dir / "reprojection")
     metrics["reproj_vmax"] = vmax
-    (out_dir / "renders").mkdir(exist_ok=True)
     for k, n in enumerate(ev.names):
-        img = (r.rgb[k].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
-        cv2.imwrite(str(out_dir / "renders" / f"{Path(n).stem}.png"), img[..., ::-1])
+        write_view_pictures(out_dir / "renders", Path(n).stem, r.rgb[k], r.depth[k], r.alpha[k], gt_rgb=ev.images[k],
+                            gt_depth=None if ev.depth_gt is None else ev.depth_gt[k])
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1, default=_json_default))
     table = ve.metrics_table({name: metrics}, [c for c in EVAL_COLUMNS if c != "geo_avg"])
     summary = (

@@ -1,9 +1,7 @@
-"""Atomic files and training checkpoints.
+"""Training checkpoints (and, re-exported from :mod:`..files`, the atomic writes of run folders).
 
-Every file of a run folder that a later step depends on is written atomically: to a temporary file in the same
-folder, flushed and fsynced, then moved over the target with ``os.replace`` (atomic on POSIX and Windows). A run killed
-at any moment leaves either the previous checkpoint or the new one, never a torn file, so ``--resume`` always finds a
-consistent state.
+A checkpoint is written atomically (:func:`..files.atomic_write_bytes`): a run killed at any moment leaves either the
+previous checkpoint or the new one, never a torn file, so ``--resume`` always finds a consistent state.
 
 A checkpoint (see :mod:`.corefine` for its contents) is written at the end of the initial phase and of every round,
 before the next round starts (so a finished round is never lost), and every ``loop.checkpoint_every`` steps.
@@ -12,8 +10,6 @@ before the next round starts (so a finished round is never lost), and every ``lo
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -21,32 +17,12 @@ import torch
 
 from v2g.errors import ConfigError
 
+from ..files import atomic_write_bytes, atomic_write_text
+
 __all__ = ["CHECKPOINT_NAME", "atomic_write_bytes", "atomic_write_text", "load_checkpoint", "save_checkpoint"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 CHECKPOINT_VERSION = 1
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder + fsync + ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """:func:`atomic_write_bytes` for UTF-8 text."""
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:

@@ -38,13 +38,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 from torch import Tensor
@@ -58,27 +56,14 @@ from ..gs.checkpoint import CHECKPOINT_NAME, atomic_write_text, load_checkpoint,
 from ..gs.gaussians import GaussianModel, initial_points
 from ..gs.ply import write_ply
 from ..gs.trainer import SceneTrainer, StepResult
+from ..gs.viewer import write_graphdeco_layout
 from ..render.protocol import Renderer, RenderOutput
 from ..restorers.protocol import ClipToRestore, Restorer
+from ..viz.video import write_video
+from .tensorboard import ScalarLog
 from .trajectories import Trajectory, ellipse_trajectory, gsfixer_clips, pca_circle_trajectory
 
-__all__ = ["CoRefinement", "PseudoViews", "dataset_frame_model", "evaluate_views", "write_mp4"]
-
-def write_mp4(path: Path, frames: Tensor, fps: int = 8) -> None:
-    """Write (T, 3, H, W) frames in [0, 1] as an mp4 (OpenCV ``mp4v``), atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _, _, h, w = frames.shape
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mp4", dir=path.parent)
-    os.close(fd)
-    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-    try:
-        data = (frames.detach().clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy() * 255.0 + 0.5).astype(np.uint8)
-        for frame in data:
-            writer.write(np.ascontiguousarray(frame[..., ::-1]))
-    finally:
-        writer.release()
-    os.replace(tmp, path)
+__all__ = ["CoRefinement", "PseudoViews", "dataset_frame_model", "evaluate_views"]
 
 
 def dataset_frame_model(model: GaussianModel, scene: SceneData) -> GaussianModel:
@@ -158,7 +143,12 @@ class CoRefinement:
         teacher: the flow teacher (default :class:`v2g.DISTeacher`).
         scene_extent: the scene radius for the 3DGS thresholds (default: 1.1 x the largest distance of a training
             camera from their centroid, the 3DGS rule).
-        progress: show a tqdm progress bar.
+        progress: show a tqdm progress bar (restoration rounds show their clips on it).
+        eval_views: held-out image indices scored at the evaluation points (end of the initial phase, of each round
+            and of training) into tensorboard's ``test/*`` and ``log.jsonl`` (``"event": "eval"``); None: none.
+        tensorboard: write tensorboard scalars into ``out_dir`` (:mod:`.tensorboard`).
+        viewer_layout: also write graphdeco's ``point_cloud/iteration_N/point_cloud.ply``, ``cameras.json`` and
+            ``cfg_args`` at the end (:mod:`..gs.viewer`; SIBR and SuperSplat open the run folder directly).
     """
 
     def __init__(
@@ -177,6 +167,9 @@ class CoRefinement:
         teacher: Any = None,
         scene_extent: float | None = None,
         progress: bool = True,
+        eval_views: Sequence[int] | None = None,
+        tensorboard: bool = True,
+        viewer_layout: bool = False,
     ) -> None:
         if not train:
             raise ConfigError("CoRefinement: the training split is empty; pass at least one training view.")
@@ -188,6 +181,12 @@ class CoRefinement:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
+        self.eval_views = list(eval_views) if eval_views else []
+        self.tb = ScalarLog(self.out_dir) if tensorboard else None
+        self.viewer_layout = viewer_layout
+        self._evaluated_steps: set[int] = set()
+        #: ``(k, n)`` callback while a round restores clip k of n (``run`` shows it on the progress bar)
+        self.restore_progress: Callable[[int, int], None] | None = None
         self.height, self.width = scene.height, scene.width
         seed = cfg.seed * 1000
         self.real_gen = torch.Generator().manual_seed(seed + 1)
@@ -254,7 +253,10 @@ class CoRefinement:
 
     # -- one round of restoration -----------------------------------------------------------------------------------
     def restore_round(self, round_index: int) -> None:
-        """Render, restore and install the clips of ``round_index`` (pseudo-views and V2G teacher clips)."""
+        """Render, restore and install the clips of ``round_index`` (pseudo-views and V2G teacher clips);
+        ``self.restore_progress(k, n)``, when set, is called before clip ``k`` of ``n`` (and with ``k = n`` at the
+        end)."""
+        progress = self.restore_progress
         h, w = self.height, self.width
         from ..restorers.registry import restore_clip  # restorers import their own optional pieces lazily
 
@@ -263,7 +265,10 @@ class CoRefinement:
         if self.reg is not None:
             self.reg.clear()
         self._depth_cache = {}
-        for k, traj in enumerate(self.trajectories(round_index)):
+        trajectories = self.trajectories(round_index)
+        for k, traj in enumerate(trajectories):
+            if progress is not None:
+                progress(k, len(trajectories))
             clip_id = f"r{round_index}c{k}"
             K, w2c = traj.K.float(), traj.w2c.float()
             render = self.trainer.render_chunked(K, w2c, w, h)
@@ -276,8 +281,8 @@ class CoRefinement:
                                seed=self.cfg.seed)
             restored = out.frames.float().clamp(0, 1)
             labels = out.metadata
-            write_mp4(self.out_dir / "clips" / f"{clip_id}_rendered.mp4", clip.frames)
-            write_mp4(self.out_dir / "clips" / f"{clip_id}_restored.mp4", restored)
+            write_video(self.out_dir / "clips" / f"{clip_id}_rendered.mp4", clip.frames)
+            write_video(self.out_dir / "clips" / f"{clip_id}_restored.mp4", restored)
             if self.reg is not None:
                 self.reg.add_clip(restored, cams, clip_id=clip_id)
                 if self.cfg.loop.v2g_target_depth == "cached":
@@ -287,6 +292,8 @@ class CoRefinement:
             w2cs.append(w2c)
             ids += [clip_id] * len(traj)
             idx += list(range(len(traj)))
+        if progress is not None:
+            progress(len(trajectories), len(trajectories))
         self.pseudo = PseudoViews(torch.cat(frames), torch.cat(Ks), torch.cat(w2cs), ids, idx)
         self.restored_round = round_index
         self._log({"event": "restored", "round": round_index, "clips": len(Ks), "frames": len(ids), **labels})
@@ -365,8 +372,10 @@ class CoRefinement:
                     return
                 r = self.round_at(tr.step)
                 if r >= 0 and self.restored_round < r:
+                    self.evaluate_point()  # the initial phase or round r - 1 is done
                     if r == 0:
                         self.save()  # the initial phase is done
+                    self.restore_progress = self._restore_progress(bar, r)
                     self.restore_round(r)
                     self.save()
                 res = self.step_once()
@@ -375,14 +384,54 @@ class CoRefinement:
                     if res.step % 5 == 0:
                         bar.set_postfix(self._postfix(res), refresh=False)
                 if res.step % cfg.loop.log_every == 0:
-                    self._log({**self._record(res), "views": list(self.last_views)})
+                    record = self._record(res)
+                    self._log({**record, "views": list(self.last_views)})
+                    if self.tb is not None:
+                        self.tb.train(record)
                 if cfg.loop.checkpoint_every and tr.step % cfg.loop.checkpoint_every == 0 and tr.step < total:
                     self.save()
             self.save()
-            write_ply(self.out_dir / "point_cloud.ply", dataset_frame_model(tr.model, self.scene))
+            final = dataset_frame_model(tr.model, self.scene)
+            write_ply(self.out_dir / "point_cloud.ply", final)
+            if self.viewer_layout:
+                self._write_viewer_layout(final)
+            self.evaluate_point()
         finally:
             if bar is not None:
                 bar.close()
+            if self.tb is not None:
+                self.tb.close()
+
+    def _write_viewer_layout(self, model: GaussianModel) -> None:
+        """graphdeco's model-folder layout (:mod:`..gs.viewer`), every camera of the scene in the dataset frame."""
+        sc = self.scene
+        w2c = sc.w2c.double() if sc.normalization is None else sc.normalization.w2c_to_dataset(sc.w2c.double())
+        write_graphdeco_layout(self.out_dir, model, self.trainer.step, sc.names, sc.K, w2c, sc.width, sc.height,
+                               source_path=sc.root)
+
+    def evaluate_point(self) -> dict[str, float] | None:
+        """Score the ``eval_views`` now (:func:`evaluate_views`) into ``log.jsonl`` and tensorboard; None without
+        them."""
+        if not self.eval_views or self.trainer.step in self._evaluated_steps:
+            return None  # a resumed run does not score a step twice
+        self._evaluated_steps.add(self.trainer.step)
+        scores = evaluate_views(self.trainer, self.scene, self.eval_views)
+        self._log({"event": "eval", **scores})
+        if self.tb is not None:
+            self.tb.test(self.trainer.step, scores)
+        return scores
+
+    def _restore_progress(self, bar: Any, round_index: int) -> Callable[[int, int], None] | None:
+        """Show ``round r: restoring clip k/n`` on the bar while a round's clips are restored."""
+        if bar is None:
+            return None
+        name = bar.desc
+
+        def show(k: int, n: int) -> None:
+            bar.set_description_str(name if k >= n else f"{name} round {round_index}: restoring clip {k + 1}/{n}")
+            bar.refresh()
+
+        return show
 
     @staticmethod
     def _postfix(res: StepResult) -> dict[str, Any]:
@@ -459,10 +508,15 @@ class CoRefinement:
             def kept(rec: dict[str, Any]) -> bool:
                 if rec.get("event") == "restored":  # a restoration in the checkpoint is not redone
                     return int(rec["round"]) <= self.restored_round
+                if rec.get("event") == "eval":  # the scores of the checkpoint's own step are not redone
+                    return int(rec["step"]) <= self.trainer.step
                 return int(rec.get("step", 0)) < self.trainer.step
 
             keep = [ln for ln in log.read_text(encoding="utf-8").splitlines() if ln.strip() and kept(json.loads(ln))]
             atomic_write_text(log, "".join(ln + "\n" for ln in keep))
+            self._evaluated_steps = {int(r["step"]) for r in map(json.loads, keep) if r.get("event") == "eval"}
+        if self.tb is not None:  # hide the events an earlier attempt wrote after the checkpoint
+            self.tb = ScalarLog(self.out_dir, purge_step=self.trainer.step + 1)
 
 
 @torch.no_grad()

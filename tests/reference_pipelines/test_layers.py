@@ -22,17 +22,19 @@ ALLOWED: dict[str, set[str]] = {
     "adapters": {"core"},
     "pipeline": {"core"},  # v2g.reference_pipelines/__init__.py
     "config": {"core"},
+    "files": {"core"},
+    "viz": {"core", "files"},
     "render": {"core"},
     "data": {"core"},
     "restorers": {"core", "data"},
-    "gs": {"core", "config", "render"},
+    "gs": {"core", "config", "files", "render"},
     "g2v": {"core", "data", "restorers"},
-    "loop": {"core", "config", "data", "gs", "render", "restorers"},
+    "loop": {"core", "config", "data", "files", "gs", "render", "restorers", "viz"},
     "demo_scene": {"core", "data", "loop"},
     "session": {"core", "data", "g2v", "render", "restorers"},
     "runs": {"core", "config", "gs", "session"},
-    "evaluate": {"core", "data", "gs", "loop", "runs", "session"},
-    "bench": {"core", "config", "data", "evaluate", "gs", "loop", "restorers", "runs", "session"},
+    "evaluate": {"core", "data", "files", "gs", "loop", "runs", "session", "viz"},
+    "bench": {"core", "config", "data", "evaluate", "files", "gs", "loop", "restorers", "runs", "session", "viz"},
 }
 ALLOWED["cli"] = set(ALLOWED) - {"adapters", "pipeline"}  # the leaf: every layer of the pipeline
 

@@ -75,7 +75,10 @@ def test_train_then_render(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.
     out = tmp_path / "renders"
     assert main(["render", "--run", str(run), "--data", str(tiny_scene_dir), "--split", "test", "--out", str(out),
                  "--frames", "6"]) == 0
-    assert sorted(p.stem for p in (out / "rgb").glob("*.png")) == sorted(Path(n).stem for n in config["run"]["test_names"])
+    test_stems = sorted(Path(n).stem for n in config["run"]["test_names"])
+    assert sorted(p.stem for p in (out / "rgb").glob("*.png")) == test_stems
+    for sub in ("depth", "depth_error", "gt/rgb", "gt/depth"):  # colour-mapped depth, error maps, ground truth
+        assert sorted(p.stem for p in (out / sub).glob("*.png")) == test_stems, sub
     assert main(["render", "--run", str(run), "--data", str(tiny_scene_dir), "--split", "train", "--out", str(out),
                  "--frames", "6"]) == 0
     for stem in sorted(Path(n).stem for n in config["run"]["train_names"]):
@@ -88,7 +91,10 @@ def test_train_then_render(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.
         both = (gt > 0) & (alpha > 0.2) & (depth > 0)
         assert both.mean() > 0.3
         assert 0.8 < float(np.median(depth[both] / gt[both])) < 1.25
-    assert (out / "trajectory.mp4").stat().st_size > 0
+    from v2g.reference_pipelines.viz.video import read_video
+
+    frames, meta = read_video(out / "trajectory.mp4")
+    assert "h264" in meta["codec"] and frames.shape == (6, 24, 32, 3)
     assert main(["render", "--run", str(tmp_path / "none"), "--data", str(tiny_scene_dir), "--out", str(out)]) == 2
     assert "is not a run folder" in capsys.readouterr().err
 
@@ -96,7 +102,8 @@ def test_train_then_render(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.
 def test_classical_restorer_with_degrade_is_labelled(tiny_scene_dir: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     assert main(_train(tiny_scene_dir, run) + ["--restorer", "classical", "--degrade", "0.3"]) == 0
-    events = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines() if '"event"' in ln]
+    records = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines()]
+    events = [e for e in records if e.get("event") == "restored"]
     assert [e["round"] for e in events] == [0, 1]
     for e in events:
         assert e["restorer"] == "classical" and e["oracle"] is False and e["degrade"]["level"] == 0.3

@@ -41,9 +41,12 @@ def test_demo_runs_from_another_working_folder(tmp_path: Path, shadow: bool) -> 
     out = _run(["demo", "--iterations", "8", "--quiet", "--out", "runs"], tmp_path)
     assert out.returncode == 0, out.stderr[-3000:] + out.stdout[-3000:]
     assert "+V2G" in out.stdout and "baseline" in out.stdout
-    for run in (tmp_path / "runs").iterdir():
+    runs = sorted(p for p in (tmp_path / "runs").iterdir() if p.is_dir())
+    assert len(runs) == 2
+    for run in runs:
         assert run.name != "v2g"  # no run folder is named after the package
         assert json.loads((run / "metrics.json").read_text())
+    assert (tmp_path / "runs" / "comparison.png").stat().st_size > 0 and "side-by-side figure" in out.stdout
 
 
 @pytest.mark.slow

@@ -42,7 +42,9 @@ def test_eval_run_writes_metrics_json_and_table(tiny_run: Path, bench_scene: Pat
     assert len(m["reproj_pairs"]) == 3 and math.isfinite(m["reproj_mean"])
     table = (tmp_path / "metrics.md").read_text()
     assert "| Method | PSNR↑ | SSIM↑ | LPIPS↓ | AbsRel↓" in table and "| n/a |" in table
-    assert sorted(p.name for p in (tmp_path / "renders").iterdir()) == ["v00.png", "v04.png", "v07.png"]
+    stems = ["v00.png", "v04.png", "v07.png"]
+    for sub in ("rgb", "depth", "depth_error", "gt/rgb", "gt/depth"):  # the tiny scene has depth_gt
+        assert sorted(p.name for p in (tmp_path / "renders" / sub).iterdir()) == stems, sub
     assert len(list((tmp_path / "reprojection").iterdir())) == 3
     # the dense AbsRel is the pipeline's own depth_abs_rel (an independent implementation of the same rule)
     from v2g.reference_pipelines.loop.corefine import evaluate_views

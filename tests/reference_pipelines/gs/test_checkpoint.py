@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from v2g.reference_pipelines import files
 from v2g.reference_pipelines.gs import checkpoint as ck
 
 from v2g.errors import ConfigError
@@ -27,7 +28,7 @@ def test_a_failed_write_keeps_the_previous_file(tmp_path: Path, monkeypatch: pyt
     def boom(src: str, dst: str) -> None:
         raise OSError("disk full")
 
-    monkeypatch.setattr(ck.os, "replace", boom)
+    monkeypatch.setattr(files.os, "replace", boom)  # the atomic-write helper's final move
     with pytest.raises(OSError, match="disk full"):
         ck.save_checkpoint(target, {"step": 2})
     monkeypatch.undo()
