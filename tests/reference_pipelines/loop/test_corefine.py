@@ -32,16 +32,16 @@ class RenderedAsRestored:
         return clip.frames
 
 
-def _scene(root: Path) -> tuple[Any, list[int]]:
+def _scene(root: Path) -> tuple[Any, list[int], list[int]]:
     scene = read_colmap(root)
     split = load_split(scene, 3)
-    return normalize_scene(scene, indices=split.train), split.train
+    return normalize_scene(scene, indices=split.train), split.train, split.test
 
 
 def _make(root: Path, out: Path, **loop: Any) -> CoRefinement:
-    scene, train = _scene(root)
+    scene, train, test = _scene(root)
     return CoRefinement(scene, train, tiny_config(**loop), make_renderer("cpu"), RenderedAsRestored(), out,
-                        progress=False)
+                        progress=False, eval_views=test, viewer_layout=True)
 
 
 def _train_loss(run: CoRefinement) -> float:
@@ -76,6 +76,16 @@ def test_training_reduces_the_loss_and_writes_the_run_folder(runs: dict[str, Any
             "r0c0_rendered.mp4", "r0c0_restored.mp4", "r1c0_rendered.mp4", "r1c0_restored.mp4"]
         ply = read_ply(out / "point_cloud.ply")
         assert len(ply) == len(r["run"].trainer.model)
+        # graphdeco's layout beside it: the same PLY in point_cloud/iteration_N, every camera in cameras.json
+        total = tiny_config().total_iterations
+        assert (out / "point_cloud" / f"iteration_{total}" / "point_cloud.ply").read_bytes() == \
+            (out / "point_cloud.ply").read_bytes()
+        cams = json.loads((out / "cameras.json").read_text())
+        assert [c["img_name"] for c in cams] == [Path(n).stem for n in r["run"].scene.names]
+        # the evaluation points: end of the initial phase, of round 0, and of training (round 1)
+        evals = [e["step"] for e in r["log"] if e.get("event") == "eval"]
+        loop = tiny_config().loop
+        assert evals == [loop.iterations_initial, loop.iterations_initial + loop.iterations_per_round, total]
     # the PLY is in the dataset's own frame: mapping the trained centres back reproduces it
     run = runs["v2g"]["run"]
     expected = run.scene.normalization.points_to_dataset(run.trainer.model.means.detach().double()).float()
@@ -97,7 +107,9 @@ def test_no_v2g_differs_only_in_the_v2g_term(runs: dict[str, Any]) -> None:
     assert any(r["v2g"]["term"] > 0 for r in steps_v[first:])
     # the pseudo render was reused as V2G's source depth whenever the pair could start there
     assert all(r["v2g"]["reused_render"] for r in steps_v[first:])
-    assert [e for e in v if "event" in e] == [e for e in b if "event" in e]
+    assert [e for e in v if e.get("event") == "restored"] == [e for e in b if e.get("event") == "restored"]
+    # before any V2G step both runs score the test views identically
+    assert [e for e in v if e.get("event") == "eval"][0] == [e for e in b if e.get("event") == "eval"][0]
 
 
 def test_killed_run_resumes_to_the_same_result(runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path) -> None:
@@ -110,7 +122,7 @@ def test_killed_run_resumes_to_the_same_result(runs: dict[str, Any], tiny_scene_
     full = runs["v2g"]["run"].trainer.model
     for k, p in resumed.trainer.model.params.items():
         assert torch.equal(p.detach(), full.params[k].detach()), k
-    assert _log(tmp_path) == runs["v2g"]["log"]
+    assert _log(tmp_path) == runs["v2g"]["log"]  # the evaluation points too: none lost, none scored twice
 
 
 def test_resume_errors(runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path) -> None:
