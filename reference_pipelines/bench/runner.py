@@ -23,6 +23,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -70,6 +71,9 @@ class RunResult:
         gaussians: the final number of Gaussians.
         fscore: the T&T F-scores of the final model (:func:`~..evaluate.fscore.model_fscores`; empty without a
             reference).
+        pair: the maps of one V2G pair after training (:func:`.pair_figure.pair_maps`; empty without V2G).
+        load: the machine's 1-minute load average before and after the training (the report flags ms/step
+            measured on a busy machine); empty for runs cached by an older version.
     """
 
     method: str
@@ -86,6 +90,8 @@ class RunResult:
     fingerprint: dict[str, str] = field(default_factory=dict)
     gaussians: int = 0
     fscore: dict[str, Any] = field(default_factory=dict)
+    load: list[float] = field(default_factory=list)
+    pair: dict[str, Any] = field(default_factory=dict)
 
     def to_state(self) -> dict[str, Any]:
         d = dict(self.__dict__)
@@ -283,6 +289,7 @@ def run_method(
     """
     from ..gs.checkpoint import CHECKPOINT_NAME
     from ..loop.corefine import CoRefinement
+    from .pair_figure import pair_maps
 
     cfg = method_config(base_config, spec, seed)
     vcfg = v2g_config(spec, seed) if spec.use_v2g else None
@@ -363,6 +370,7 @@ def run_method(
         )
 
     evaluate(0)
+    load = [_load_average()]
     train_time = 0.0
     for mark in _eval_marks(total, eval_every):
         t0 = time.perf_counter()
@@ -391,9 +399,19 @@ def run_method(
         fingerprint=_fingerprint(run, ev, log),
         gaussians=len(run.trainer.model),
         fscore=model_fscores(run.trainer, scene, fscore_reference) if fscore_reference is not None else {},
+        load=[*load, _load_average()],
+        pair=pair_maps(run),
     )
     torch.save({"key": key, "result": result.to_state()}, cache)
     return result
+
+
+def _load_average() -> float:
+    """The 1-minute load average (NaN where the platform has none, e.g. Windows)."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return float("nan")
 
 
 class _NoRestorer:

@@ -350,6 +350,7 @@ def aggregate(
             "teacher": r.teacher,
             "fingerprint": r.fingerprint,
             "gaussians": r.gaussians,
+            "load": r.load,
             "curve": r.curve,
         }
         for (v, s, n), r in runs.items()

@@ -27,7 +27,8 @@ def add_demo_parser(sub: Any) -> None:
     p.add_argument("--degrade", type=float, default=0.5, metavar="L",
                    help="simulated restoration artefacts (default 0.5): the situation V2G is designed for")
     p.add_argument("--iterations", type=int, default=600, metavar="N",
-                   help="total steps per run (default 600: the train schedule compressed to fit ~10 min on 2 cores)")
+                   help="total steps per run (default 600: the train schedule compressed so that the demo takes under "
+                        "2 minutes on an idle 2-core machine)")
     p.add_argument("--downscale", type=float, default=2.0, metavar="F")
     p.add_argument("--views", type=int, default=3)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
