@@ -97,7 +97,8 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
     before = folder.read_metrics() if resume else None
     run = CoRefinement(scene, split.train, cfg, make_renderer_for(device), restorer, folder.path, device=device,
                        degrade=args.degrade, families=families(args.families), v2g_config=v2g_cfg,
-                       progress=not args.quiet)
+                       progress=not args.quiet, eval_views=split.test, score_views=evaluate_views,
+                       viewer_layout=bool(getattr(args, "viewer_layout", False)))
     if resume:
         run.resume()
     start = time.perf_counter()
@@ -132,6 +133,9 @@ def add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True)
                    help="V2G's occlusion-mask depth: a fresh no-grad render, or the frame's latest render (no extra "
                         "render); default: the config's")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--viewer-layout", action="store_true",
+                   help="also write graphdeco's point_cloud/iteration_N/point_cloud.ply, cameras.json and cfg_args "
+                        "(SIBR, SuperSplat)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads, >= 1 (default: torch's choice)")
     add_data_arguments(p)  # --depth-scale

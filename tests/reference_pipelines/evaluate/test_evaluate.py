@@ -42,7 +42,9 @@ def test_eval_run_writes_metrics_json_and_table(tiny_run: Path, bench_scene: Pat
     assert len(m["reproj_pairs"]) == 3 and math.isfinite(m["reproj_mean"])
     table = (tmp_path / "metrics.md").read_text()
     assert "| Method | PSNR↑ | SSIM↑ | LPIPS↓ | AbsRel↓" in table and "| n/a |" in table
-    assert sorted(p.name for p in (tmp_path / "renders").iterdir()) == ["v00.png", "v04.png", "v07.png"]
+    stems = ["v00.png", "v04.png", "v07.png"]
+    for sub in ("rgb", "depth", "depth_error", "gt/rgb", "gt/depth"):  # the tiny scene has depth_gt
+        assert sorted(p.name for p in (tmp_path / "renders" / sub).iterdir()) == stems, sub
     assert len(list((tmp_path / "reprojection").iterdir())) == 3
     # one SSIM, one PSNR, one dense AbsRel: train's metrics.json and eval report the same numbers for one model
     from v2g.reference_pipelines.evaluate.views import evaluate_views
