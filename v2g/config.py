@@ -72,19 +72,27 @@ class V2GConfig:
     min_baseline: float = 1e-6
     bidirectional: bool = True
     seed: int = 0
-    arbitration_margin: float | None = 0.01
+    arbitration_margin: float | None = None
     arbitration_window: int = 3
-    edge_rtol: float | None = 0.1
+    edge_rtol: float | None = None
     edge_radius: int = 1
-    reliability_weight: bool = True
+    reliability_weight: bool = False
+
+    @classmethod
+    def trust(cls, **overrides: Any) -> V2GConfig:
+        """The trust gates on (measured in docs/bench.md): arbitration margin 0.01, edge band (10 %, 1 px) and the
+        reliability weight; ``overrides`` set any other field."""
+        base: dict[str, Any] = {"arbitration_margin": 0.01, "edge_rtol": 0.1, "reliability_weight": True}
+        base.update(overrides)
+        return cls(**base)
 
     @classmethod
     def paper(cls, **overrides: Any) -> V2GConfig:
         """Appendix B exactly: flows in raw pixels, forward flow as the only teacher (the reverse flow serves the
         cycle check), no trust gates, no reliability weight, and the confidence calibrated so that the 0.08
         min(H, W) cycle limit and the 0.4 minimum confidence coincide at zero flow (``cycle_sigma_ratio=None``)."""
-        base: dict[str, Any] = dict(reference_width=None, bidirectional=False, arbitration_margin=None,
-                                    edge_rtol=None, reliability_weight=False, cycle_sigma_ratio=None)
+        base: dict[str, Any] = {"reference_width": None, "bidirectional": False, "arbitration_margin": None,
+                                "edge_rtol": None, "reliability_weight": False, "cycle_sigma_ratio": None}
         base.update(overrides)
         return cls(**base)
 

@@ -335,7 +335,7 @@ class V2GRegularizer:
         # the teacher at the restorer's resolution: frames may be larger than the cameras' (render) grid
         fine_cameras = _restorer_cameras(frames, cameras)
         frames = check_restored_frames(frames, source=fn, cameras=fine_cameras, min_frames=2)
-        count, height, width = frames.shape[0], cameras.height, cameras.width
+        height, width = cameras.height, cameras.width
         clip_id = clip_id if clip_id is not None else f"clip{len(self._clips)}"
         cams = cameras.to(device="cpu", dtype=torch.float64)
         cfg = self.config

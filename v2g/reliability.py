@@ -16,8 +16,6 @@ remains the safety net. Everything here is detached: the gates select pixels, th
 
 from __future__ import annotations
 
-from typing import Any
-
 import torch
 
 from v2g.arbitration import arbitration_weight, photometric_residual

@@ -194,7 +194,7 @@ def test_regularizer_takes_restorer_resolution_frames():
 
 # -- the gates in the regularizer --------------------------------------------------------------------------------
 def test_gates_trust_the_teacher_only_where_it_beats_the_geometry():
-    cfg = v2g.V2GConfig(reference_width=None, warmup_updates=0, edge_rtol=None)
+    cfg = v2g.V2GConfig.trust(reference_width=None, warmup_updates=0, edge_rtol=None)
     reg, world, cams = _plane_regularizer(cfg)
     _, depth = world.render(cams)
     assert reg.cache_nbytes() == reg.num_pairs * 24 * 32 * 5 + 3 * 3 * 24 * 32  # + the uint8 frames
@@ -274,6 +274,8 @@ def test_paper_preset_is_appendix_b():
     assert p.arbitration_margin is None and p.edge_rtol is None and p.reliability_weight is False
     assert p.cycle_sigma_ratio is None  # the 0.08 min(H, W) limit is the one that bites
     assert v2g.V2GConfig.paper(seed=3).seed == 3
+    t = v2g.V2GConfig.trust()
+    assert (t.arbitration_margin, t.edge_rtol, t.reliability_weight) == (0.01, 0.1, True)
     assert v2g.V2GConfig.from_dict(p.to_dict()) == p
     with pytest.raises(v2g.ConfigError, match="arbitration_window"):
         v2g.V2GConfig(arbitration_window=2)

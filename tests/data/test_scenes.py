@@ -46,7 +46,7 @@ def test_layout_readable_by_pycolmap_and_depth_is_the_ray_cast(generated, name):
     assert meta["scene"] == name and meta["oracle"].endswith(f":{name}_oracle")
     oracle = {"orbit": scenes.orbit_oracle, "forward": scenes.forward_oracle}[name]
     for k in (0, 13):
-        rgb, depth = oracle(K[k : k + 1], w2c[k : k + 1], 192, 256, supersample=1)
+        _, depth = oracle(K[k : k + 1], w2c[k : k + 1], 192, 256, supersample=1)
         np.testing.assert_array_equal(depth[0], scene.depth_gt[k].numpy())
         # an independent check on the ground plane z = 0: t = -o_z / d_z
         d = _dirs(K[k], w2c[k], 192, 256)
