@@ -20,8 +20,12 @@ H, W = 24, 32
 CX_SHIFT = 2.0
 GSFIXER_CAMERA_SIZE = (30, 45)  # GSFixer: full-resolution cameras, restored frames at (H, W)
 VIDEO_SIZE = (20, 28)  # guidedvd: the video model's resolution, below the training size
-# lambda is large because these runs are short (tens of steps, no warm-up) and the cap still applies; raw pixels
-V2G_CONFIG = v2g.V2GConfig(lambda_v2g=10.0, warmup_updates=0, reference_width=None)
+# The paper's method (V2GConfig.paper: raw pixels, no trust gates, no reliability weight) with a large lambda and no
+# warm-up, because these runs are tens of steps long (the cap still applies). On these 24 x 32 blurred oracle clips
+# the trust gate finds the perturbed geometry explains the frames about as well as the teacher and drops (nearly)
+# every pixel; the loops test the adapters' wiring, the gates are tested in tests/core.
+V2G_CONFIG = v2g.V2GConfig.paper(lambda_v2g=10.0, warmup_updates=0)
+GUIDEDVD_CONFIG = V2G_CONFIG
 
 
 @dataclass
@@ -55,13 +59,13 @@ MODES = ("off", "install", "manual")
 
 
 def _attach(run: Run, mode: str, module: Any, adapter_cls: Any, install: Any, plugins: tuple[Any, ...],
-            drift_guard: Any, start_iteration: int) -> None:
+            drift_guard: Any, start_iteration: int, config: v2g.V2GConfig = V2G_CONFIG) -> None:
     """Adds V2G the way ``mode`` says: not at all, ``install()`` (run-time wrapping) or the manual patch."""
     if mode not in MODES:
         raise ValueError(mode)
     if mode == "off":
         return
-    run.regularizer = v2g.V2GRegularizer(V2G_CONFIG, teacher=run.teacher)
+    run.regularizer = v2g.V2GRegularizer(config, teacher=run.teacher)
     if mode == "install":
         run.adapter = install(run.regularizer, drift_guard=drift_guard)
     else:
@@ -126,7 +130,7 @@ def guidedvd(mode: str = "off", *, iterations: int = 24, every: int = 8, seed: i
     run = Run(model, truth, None, teacher)
     options = {"wrapper_cls": gv.ViewCrafterWrapper, **(install_options or {})}
     _attach(run, mode, gv, viewcrafter.ViewCrafterAdapter, lambda reg, **kw: viewcrafter.install(
-        reg, train_module=gv, **options, **kw), plugins, None, GUIDEDVD_START)
+        reg, train_module=gv, **options, **kw), plugins, None, GUIDEDVD_START, GUIDEDVD_CONFIG)
     try:
         run.counts = gv.training(model, train_cams, list(rgb), wrapper, args)
     finally:

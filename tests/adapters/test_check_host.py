@@ -12,6 +12,7 @@ import torch
 from v2g.adapters import check_host as ch
 from v2g.adapters.host_import import host_modules, import_host_module, is_stub
 
+import v2g
 from v2g.errors import ConfigError
 
 from .hosts import genfusion_like as gl
@@ -72,10 +73,12 @@ def test_genfusion_rotation_is_a_mode_with_its_own_capture() -> None:
 
 
 def test_cache_size_matches_its_formula() -> None:
-    """2 bytes x 2 (fp16 flow) + 1 byte (confidence code) per pixel and directed pair."""
+    """2 bytes x 2 (fp16 flow) + 1 byte (confidence code) per pixel and directed pair, plus the clip's frames as uint8
+    when the trust gate (arbitration) keeps them."""
     report = run("gsfixer")
     h, w = ch._scaled(ch.HOSTS["gsfixer"].frame_size, SCALE)
-    expected = 2 * (48 + 47 - 2) * h * w * 5 / 1e6
+    frames = 49 * 3 * h * w if v2g.V2GConfig().arbitration_margin is not None else 0
+    expected = (2 * (48 + 47 - 2) * h * w * 5 + frames) / 1e6
     assert f"{expected:.1f} MB CPU (186 directed pairs" in rows(report, "teacher cache per clip")[0].detail
 
 

@@ -145,7 +145,8 @@ def test_capture_in_frame_order_with_cameras(runs: dict[str, Any]) -> None:
         torch.testing.assert_close(cams.w2c[32], cams.w2c[33])
         torch.testing.assert_close(cams.w2c[0], torch.tensor(run.host.scene.train_items[0]["cam_info"].w2c))
         stats = run.regularizer.clip_stats("r2/c0")
-        assert stats["zero_baseline_pairs"] == 2 and stats["pairs"] == 2 * (48 + 47 - 2)
+        directions = 2 if loops.V2G_CONFIG.bidirectional else 1
+        assert stats["zero_baseline_pairs"] == 2 and stats["pairs"] == directions * (48 + 47 - 2)
         assert run.adapter.clip_meta["r2/c0"] == {"reference_frames": (0, 48)}
     else:
         assert ids == ["r1/c0", "r2/c0", "r3/c0"]
