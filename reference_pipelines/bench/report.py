@@ -27,6 +27,7 @@ import v2g.eval as ve
 from v2g.eval.table import COLUMNS, DEFAULT_COLUMNS
 
 from ..evaluate import write_reprojection_maps
+from .aggregate import scenes_markdown
 from .plots import colorize_depth, label_tile, line_chart, tile_grid
 from .suite import BenchSettings, to_json
 
@@ -176,6 +177,16 @@ def write_report(result: dict[str, Any], settings: BenchSettings, out: Path | No
     """Write the report folder of a :func:`~.suite.run_bench` result; returns the path of ``report.md``."""
     out = Path(out) if out is not None else settings.out
     out.mkdir(parents=True, exist_ok=True)
+    # -- several scenes: each scene's own report in scenes/<label>, then the aggregate (bench/aggregate.py) --
+    if result.get("multi_scene"):
+        for label, res in result["_per_scene"].items():
+            write_report(res, res["_settings"], out / "scenes" / label)
+        text = scenes_markdown(result)
+        (out / "report.md").write_text(text, encoding="utf-8")
+        (out / "results.json").write_text(to_json(result), encoding="utf-8")
+        (out / "index.html").write_text(_html(text), encoding="utf-8")
+        return out / "report.md"
+    # -- one scene --
     cfg = settings.base_config
     lines = [f"# bi-flowgs bench: {Path(settings.data).name}", ""]
     lines.append(

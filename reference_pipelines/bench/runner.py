@@ -43,7 +43,18 @@ from ..evaluate.methods import sparse_abs_rel
 from ..evaluate.views import EvalScene, ViewRenders, render_views
 from .methods import DegradingRestorer, MethodSpec
 
-__all__ = ["Progress", "RunResult", "identity_checks", "run_method", "stderr_progress", "teacher_diagnostics", "v2g_statistics"]
+__all__ = [
+    "Progress",
+    "RunResult",
+    "identity_checks",
+    "load_cached",
+    "run_key",
+    "run_method",
+    "scene_fingerprint",
+    "stderr_progress",
+    "teacher_diagnostics",
+    "v2g_statistics",
+]
 
 Progress = Callable[[str], None]
 
@@ -217,6 +228,83 @@ def teacher_diagnostics(
     }
 
 
+def scene_fingerprint(scene: SceneData) -> str:
+    """A hash of what identifies a loaded scene: image names, cameras (at the loaded resolution, normalised
+    frame) and SfM points. Not its path, so a cache stays valid where the data is mounted elsewhere."""
+    return _hash([_hash(scene.names), _hash(scene.K), _hash(scene.w2c), _hash(scene.points)])
+
+
+def run_key(
+    spec: MethodSpec,
+    scene: SceneData,
+    train: Sequence[int],
+    test: Sequence[int],
+    base_config: PipelineConfig,
+    seed: int,
+    degrade_level: float,
+    eval_every: int,
+    fscore_reference: FScoreReference | None,
+) -> dict[str, Any]:
+    """Everything that determines one run's result (its cache key), in the JSON form it is stored in.
+
+    The scene enters as its name (folder name) and :func:`scene_fingerprint`, with the loaded resolution.
+    """
+    cfg = method_config(base_config, spec, seed)
+    vcfg = v2g_config(spec, seed) if spec.use_v2g else None
+    key = {
+        "method": spec.name,
+        "seed": seed,
+        "config": cfg.to_dict(),
+        "v2g": vcfg.to_dict() if vcfg else None,
+        "degrade": degrade_level if spec.families else 0.0,
+        "train": list(train),
+        "test": list(test),
+        "scene": {"name": Path(scene.root).name, "fingerprint": scene_fingerprint(scene)},
+        "hw": [scene.height, scene.width],
+        "eval_every": eval_every,
+        "fscore": fscore_reference.key() if fscore_reference is not None else None,
+    }
+    return json.loads(json.dumps(key))  # the form it is stored and compared in (tuples become lists)
+
+
+def load_cached(
+    out_dir: Path, key: dict[str, Any], *, report_only: bool = False
+) -> tuple[RunResult, bool, str] | None:
+    """The finished run in ``out_dir`` when its key is ``key``; with ``report_only`` also one whose key differs
+    (an earlier code version) as long as it is the same method, seed, split and scene.
+
+    Returns:
+        ``(result, exact, note)`` (``exact``: the key matched; ``note``: the differing entries), or None.
+
+    Raises:
+        ConfigError: with ``report_only``, the folder holds a run of another method, seed, split or scene.
+    """
+    cache = Path(out_dir) / "result.pt"
+    if not cache.is_file():
+        return None
+    saved = torch.load(cache, weights_only=False)
+    if saved.get("key") == key:
+        return RunResult.from_state(saved["result"]), True, ""
+    if not report_only:
+        return None
+    old = saved.get("key", {})
+    for k in ("method", "seed", "train", "test"):
+        if old.get(k) != key[k]:
+            raise ConfigError(f"--report-only: {cache} is a run of {k}={old.get(k)!r}, expected {key[k]!r}.")
+    old_scene = old.get("scene")
+    if isinstance(old_scene, dict) and old_scene.get("fingerprint") != key["scene"]["fingerprint"]:
+        raise ConfigError(
+            f"--report-only: {cache} is a run of another scene ({old_scene.get('name')!r}, other cameras or "
+            f"points), expected {key['scene']['name']!r}."
+        )
+    diff = sorted(k for k in key if old.get(k) != key[k])
+    return (
+        RunResult.from_state(saved["result"]),
+        False,
+        f" (entries that differ from the current settings: {diff})",
+    )
+
+
 def _fingerprint(run: Any, ev: EvalScene, log: Sequence[dict[str, Any]]) -> dict[str, str]:
     cfg = run.cfg
     trajs = [run.trajectories(r) for r in range(cfg.loop.rounds)]
@@ -286,38 +374,13 @@ def run_method(
 
     cfg = method_config(base_config, spec, seed)
     vcfg = v2g_config(spec, seed) if spec.use_v2g else None
-    key = {
-        "method": spec.name,
-        "seed": seed,
-        "config": cfg.to_dict(),
-        "v2g": vcfg.to_dict() if vcfg else None,
-        "degrade": degrade_level if spec.families else 0.0,
-        "train": list(train),
-        "test": list(test),
-        "scene": str(scene.root),
-        "hw": [scene.height, scene.width],
-        "eval_every": eval_every,
-        "fscore": fscore_reference.key() if fscore_reference is not None else None,
-    }
-    key = json.loads(json.dumps(key))  # the form it is stored and compared in (tuples become lists)
+    key = run_key(spec, scene, train, test, base_config, seed, degrade_level, eval_every, fscore_reference)
     cache = out_dir / "result.pt"
-    if cache.is_file():
-        saved = torch.load(cache, weights_only=False)
-        if saved.get("key") == key:
-            if progress:
-                progress(f"{tag} cached ({out_dir})")
-            return RunResult.from_state(saved["result"])
-        if report_only:
-            old = saved.get("key", {})
-            for k in ("method", "seed", "train", "test"):
-                if old.get(k) != key[k]:
-                    raise ConfigError(
-                        f"--report-only: {cache} is a run of {k}={old.get(k)!r}, expected {key[k]!r}."
-                    )
-            if progress:
-                diff = sorted(k for k in key if old.get(k) != key[k])
-                progress(f"{tag} reused from {cache} (entries that differ from the current settings: {diff})")
-            return RunResult.from_state(saved["result"])
+    saved = load_cached(out_dir, key, report_only=report_only)
+    if saved is not None:
+        if progress:
+            progress(f"{tag} cached ({out_dir})" if saved[1] else f"{tag} reused from {cache}{saved[2]}")
+        return saved[0]
     if report_only:
         raise ConfigError(
             f"--report-only: no finished run at {cache}; run the bench without --report-only first."

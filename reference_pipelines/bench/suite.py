@@ -10,12 +10,11 @@ shown without ``±``).
 from __future__ import annotations
 
 import json
-import math
 import os
 import platform
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,12 +25,15 @@ import v2g.eval as ve
 from v2g.errors import ConfigError
 
 from ..config import PipelineConfig
-from ..evaluate.fscore import fscore_cells, fscore_reference, reference_summary
+from ..evaluate.fscore import fscore_cells, reference_summary
 from ..evaluate.methods import evaluate_methods, slug
-from ..evaluate.views import EvalScene
-from ..session import load_scene, make_device, make_renderer_for, make_restorer_for
+from .aggregate import aggregate_scenes
+from .aggregate import mean_spread as _mean_spread
+from .executors import Executor, LocalExecutor, run_jobs
+from .jobs import BenchJob, SceneContext, SceneSetup, restorer_factory, run_job
 from .methods import MethodSpec
-from .runner import Progress, RunResult, identity_checks, run_method, stderr_progress
+from .runner import Progress, RunResult, identity_checks, load_cached, stderr_progress
+from .scene_list import BenchScene
 
 __all__ = ["BenchSettings", "aggregate", "run_bench"]
 
@@ -73,6 +75,10 @@ class BenchSettings:
         fscore_icp: their alignment refinement (:data:`~..evaluate.fscore.ICP_MODES`).
         progress: a line printer (None: silent).
         report_only: build the report from the finished runs only (see :func:`~.runner.run_method`).
+        scenes: several scenes (:class:`~.scene_list.BenchScene`, each with optional per-scene options); empty:
+            the one scene ``data``. With more than one, each scene's runs and report live in
+            ``out/scenes/<label>`` and ``out`` holds the aggregate.
+        threads: torch CPU threads of each job's process (None: leave as is; the local pool divides the CPUs).
     """
 
     data: Path
@@ -95,6 +101,27 @@ class BenchSettings:
     fscore_icp: str = "auto"
     progress: Progress | None = stderr_progress
     report_only: bool = False
+    scenes: list[BenchScene] = field(default_factory=list)
+    threads: int | None = None
+
+    def scene_list(self) -> list[BenchScene]:
+        """The bench's scenes: :attr:`scenes`, or ``data`` alone."""
+        return list(self.scenes) if self.scenes else [BenchScene(Path(self.data).name, Path(self.data))]
+
+    def for_scene(self, scene: BenchScene) -> BenchSettings:
+        """The settings of one scene: its folder, its options over the bench's, and its report folder
+        (``out/scenes/<label>`` when the bench has several scenes, else ``out``)."""
+        multi = len(self.scene_list()) > 1
+        return replace(
+            self,
+            data=scene.data,
+            out=self.out / "scenes" / scene.label if multi else self.out,
+            views=list(scene.views) if scene.views else list(self.views),
+            downscale=scene.downscale if scene.downscale is not None else self.downscale,
+            gt_points=scene.gt_points if scene.gt_points is not None else self.gt_points,
+            tau=scene.tau if scene.tau is not None else self.tau,
+            scenes=[],
+        )
 
     def resolved_baseline(self) -> str:
         names = [m.name for m in self.methods]
@@ -109,79 +136,143 @@ class BenchSettings:
         return "3dgs" if "3dgs" in names else names[0]
 
 
-def _restorer_factory(scene: Any) -> Any:
-    return lambda name: make_restorer_for(name, None, scene)
-
-
-def run_bench(settings: BenchSettings) -> dict[str, Any]:
-    """Run and evaluate every method, view setting and seed; returns the aggregated results (see
-    :func:`aggregate`) with the per-run results under ``"runs"`` and the per-seed evaluations under
-    ``"per_seed"``. Writes nothing but the run folders (the report is :func:`~.report.write_report`).
-
-    Raises:
-        ConfigError: no methods, a bad baseline, or a scene/split error (from the data layer).
-    """
+def _check_methods(settings: BenchSettings) -> str:
     if not settings.methods:
         raise ConfigError("bench: expected at least one method, got none.")
     names = [m.name for m in settings.methods]
     if len(set(names)) != len(names):
         raise ConfigError(f"bench: methods must be distinct, got {names}.", actual=names)
-    baseline = settings.resolved_baseline()
-    device = make_device(settings.device)
-    renderer = make_renderer_for(device)
-    lp, reason = ve.load_lpips_or_reason(settings.lpips_backbone, settings.lpips_linear, settings.lpips_net)
-    runs: dict[tuple[int, int, str], RunResult] = {}
-    per_seed: dict[tuple[int, int], dict[str, Any]] = {}
-    scenes: dict[int, dict[str, Any]] = {}
+    return settings.resolved_baseline()
+
+
+def run_bench(
+    settings: BenchSettings, executor: Executor | None = None, *, retries: int = 2, per_task: int = 1
+) -> dict[str, Any]:
+    """Run and evaluate every scene, method, view setting and seed; returns the aggregated results.
+
+    Every (scene, views, seed, method) is a job (:mod:`.jobs`) cached in its run folder; only the jobs without a
+    finished run go to ``executor`` (default: :class:`~.executors.LocalExecutor`, this process), which may run
+    them anywhere (``retries``, ``per_task``: :func:`~.executors.run_jobs`). Then the runs are evaluated per scene, view setting and seed, together (appendix C).
+
+    With one scene the result is that scene's (see :func:`aggregate`) with the per-run results under
+    ``"runs"`` and the per-seed evaluations under ``"per_seed"``; with several it is
+    :func:`~.aggregate.aggregate_scenes` of the per-scene results. With ``report_only`` nothing trains: the
+    groups (scene, views, seed) whose methods have all finished are reported, the others are listed under
+    ``"pending"``. Writes nothing but the run folders (the report is :func:`~.report.write_report`).
+
+    Raises:
+        ConfigError: no methods, a bad baseline, a scene/split error (from the data layer), or with
+            ``report_only`` no finished group at all.
+        BenchJobsFailed: some jobs failed after ``retries`` resubmissions (the finished ones are kept).
+    """
+    baseline = _check_methods(settings)
     start = time.perf_counter()
-    for views in settings.views:
-        scene, split = load_scene(Path(settings.data), views, settings.downscale)
-        ev = EvalScene.from_scene(scene, split.test)
-        scenes[views] = {
-            "ev": ev,
-            "train_names": [scene.names[i] for i in split.train],
-            "test_names": ev.names,
-            "height": scene.height,
-            "width": scene.width,
-        }
-        reference = (
-            fscore_reference(scene, gt_points=settings.gt_points, tau=settings.tau, icp=settings.fscore_icp)
-            if settings.fscore
-            else "not computed (--no-fscore)"
+    entries = settings.scene_list()
+    per_settings = {e.label: settings.for_scene(e) for e in entries}
+    total = settings.base_config.total_iterations
+    every = settings.eval_every if settings.eval_every > 0 else max(1, total // 10)
+    contexts: dict[tuple[str, int], SceneContext] = {}
+    runs: dict[tuple[str, int, int, str], RunResult] = {}
+    jobs: list[BenchJob] = []
+    missing: list[Path] = []
+    for e in entries:
+        s = per_settings[e.label]
+        for views in s.views:
+            setup = SceneSetup(
+                e.label, s.data, views, s.downscale, s.gt_points, s.tau, s.fscore, s.fscore_icp
+            )
+            contexts[(e.label, views)] = ctx = setup.load()
+            make = restorer_factory(ctx.scene)
+            for name in dict.fromkeys(m.restorer for m in s.methods if m.restorer is not None):
+                make(name)  # fail before any training when a restorer cannot be built (e.g. no oracle)
+            for seed in s.seeds:
+                for spec in s.methods:
+                    job = _job(s, ctx, seed, spec, every)
+                    found = load_cached(job.out_dir, job.key, report_only=s.report_only)
+                    if found is not None:
+                        runs[(e.label, views, seed, spec.name)] = found[0]
+                        if s.progress:
+                            where = (
+                                f"cached ({job.out_dir})"
+                                if found[1]
+                                else f"reused from {job.out_dir / 'result.pt'}"
+                            )
+                            s.progress(f"[bench {job.label}] {where}{found[2]}")
+                    elif s.report_only:
+                        missing.append(job.out_dir / "result.pt")
+                    else:
+                        jobs.append(job)
+    if jobs:
+        ex = executor or LocalExecutor()
+        run_jobs(ex, run_job, jobs, retries=retries, per_task=per_task, progress=settings.progress)
+        for j in jobs:
+            found = load_cached(j.out_dir, j.key)
+            if found is None:
+                raise ConfigError(
+                    f"bench job {j.label} finished without a result at {j.out_dir / 'result.pt'}."
+                )
+            runs[(j.setup.label, j.setup.views, j.seed, j.method.name)] = found[0]
+    lp, reason = ve.load_lpips_or_reason(settings.lpips_backbone, settings.lpips_linear, settings.lpips_net)
+    results, pending = {}, []
+    for e in entries:
+        s = per_settings[e.label]
+        scene_runs = {(v, sd, n): r for (lab, v, sd, n), r in runs.items() if lab == e.label}
+        res, left = _scene_result(s, contexts, e.label, scene_runs, baseline, lp, reason)
+        pending += [f"{e.label}/{p}" for p in left]
+        if res is not None:
+            results[e.label] = res
+    if not results:
+        raise ConfigError(
+            f"--report-only: no finished run at {missing[0] if missing else settings.out}; run the bench without "
+            "--report-only first."
         )
-        scenes[views]["fscore_reference"] = reference
-        make = _restorer_factory(scene)
-        for name in dict.fromkeys(m.restorer for m in settings.methods if m.restorer is not None):
-            make(
-                name
-            )  # fail before any training when a restorer cannot be built (e.g. no oracle for the scene)
-        total = settings.base_config.total_iterations
-        every = settings.eval_every if settings.eval_every > 0 else max(1, total // 10)
-        for seed in settings.seeds:
-            for k, spec in enumerate(settings.methods):
-                tag = (
-                    f"[bench {Path(settings.data).name} {views} views seed {seed}] "
-                    f"method {k + 1}/{len(settings.methods)} {spec.label}:"
-                )
-                runs[(views, seed, spec.name)] = run_method(
-                    spec,
-                    scene,
-                    split.train,
-                    ev,
-                    split.test,
-                    settings.base_config,
-                    seed,
-                    settings.out / "runs" / f"{views}views" / f"seed{seed}" / slug(spec.name),
-                    make_restorer=make,
-                    degrade_level=settings.degrade,
-                    renderer=renderer,
-                    device=device,
-                    eval_every=every,
-                    progress=settings.progress,
-                    tag=tag,
-                    report_only=settings.report_only,
-                    fscore_reference=None if isinstance(reference, str) else reference,
-                )
+    seconds = time.perf_counter() - start
+    if len(entries) == 1:
+        result = results[entries[0].label]
+        result["seconds"], result["pending"] = seconds, pending
+        return result
+    multi = aggregate_scenes(settings, results, baseline)
+    multi["seconds"], multi["pending"] = seconds, pending
+    return multi
+
+
+def _job(s: BenchSettings, ctx: SceneContext, seed: int, spec: MethodSpec, every: int) -> BenchJob:
+    """The job of one run of one scene's settings ``s``; its folder ``out/runs/<V>views/seed<S>/<method>``."""
+    views = ctx.setup.views
+    return BenchJob(
+        setup=ctx.setup,
+        seed=seed,
+        method=spec,
+        base_config=s.base_config.to_dict(),
+        degrade=s.degrade,
+        eval_every=every,
+        device=s.device,
+        out_dir=s.out / "runs" / f"{views}views" / f"seed{seed}" / slug(spec.name),
+        key=ctx.key(spec, seed, s.base_config, s.degrade, every),
+        threads=s.threads,
+        verbose=s.progress is not None,
+    )
+
+
+def _scene_result(
+    s: BenchSettings,
+    contexts: dict[tuple[str, int], SceneContext],
+    label: str,
+    runs: dict[tuple[int, int, str], RunResult],
+    baseline: str,
+    lp: Any,
+    reason: str | None,
+) -> tuple[dict[str, Any] | None, list[str]]:
+    """One scene's evaluation of the groups (views, seed) whose methods all finished, and the others' names."""
+    names = [m.name for m in s.methods]
+    per_seed: dict[tuple[int, int], dict[str, Any]] = {}
+    pending = []
+    for views in s.views:
+        ev = contexts[(label, views)].ev
+        for seed in s.seeds:
+            if any((views, seed, n) not in runs for n in names):
+                pending.append(f"{views}views/seed{seed}")
+                continue
             group = [runs[(views, seed, n)] for n in names]
             metrics = evaluate_methods(
                 {r.method: r.renders for r in group},
@@ -196,21 +287,29 @@ def run_bench(settings: BenchSettings) -> dict[str, Any]:
                 metrics[r.method]["fscore"] = r.fscore
             per_seed[(views, seed)] = {
                 "metrics": metrics,
-                "vs_no_v2g": _vs_counterparts(settings.methods, metrics),
+                "vs_no_v2g": _vs_counterparts(s.methods, metrics),
                 "identical": identity_checks(group),
             }
-    result = aggregate(settings, runs, per_seed)
+    done_views = [v for v in s.views if any((v, sd) in per_seed for sd in s.seeds)]
+    if not done_views:
+        return None, pending
+    s = replace(s, views=done_views)
+    result = aggregate(s, {k: r for k, r in runs.items() if (k[0], k[1]) in per_seed}, per_seed)
     result["scenes"] = {
         v: {
-            **{k: s[k] for k in ("train_names", "test_names", "height", "width")},
-            "fscore_reference": reference_summary(s["fscore_reference"]),
+            "train_names": [contexts[(label, v)].scene.names[i] for i in contexts[(label, v)].split.train],
+            "test_names": contexts[(label, v)].ev.names,
+            "height": contexts[(label, v)].scene.height,
+            "width": contexts[(label, v)].scene.width,
+            "fscore_reference": reference_summary(contexts[(label, v)].reference),
         }
-        for v, s in scenes.items()
+        for v in done_views
     }
-    result["_eval_scenes"] = {v: s["ev"] for v, s in scenes.items()}
+    result["_eval_scenes"] = {v: contexts[(label, v)].ev for v in done_views}
+    result["_settings"] = s
     result["lpips_unavailable"] = reason
-    result["seconds"] = time.perf_counter() - start
-    return result
+    result["seconds"] = sum(r.seconds for r in runs.values())  # its runs' training (a bench's: its wall time)
+    return result, pending
 
 
 def _vs_counterparts(methods: Sequence[MethodSpec], metrics: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -238,18 +337,6 @@ def _vs_counterparts(methods: Sequence[MethodSpec], metrics: dict[str, dict[str,
             row["dense_geo_avg"] = ve.geo_avg(a["dense"], b["dense"]).value
         out[m.name] = row
     return out
-
-
-def _mean_spread(values: Sequence[float | None]) -> tuple[float, float] | float | None:
-    vals = [float(v) for v in values if v is not None]
-    if not vals:
-        return None
-    finite = [v for v in vals if math.isfinite(v)]
-    if len(finite) != len(vals):
-        return float("nan")
-    if len(vals) == 1:
-        return vals[0]
-    return float(np.mean(vals)), float(np.std(vals, ddof=1))
 
 
 def aggregate(
@@ -283,7 +370,7 @@ def aggregate(
         "machine": _machine(),
     }
     for views in settings.views:
-        seeds = settings.seeds
+        seeds = [s for s in settings.seeds if (views, s) in per_seed]  # report-only: the finished seeds
         ms = {s: per_seed[(views, s)]["metrics"] for s in seeds}
         out["table"][views] = {
             n: {k: _mean_spread([ms[s][n].get(k) for s in seeds]) for k in SUMMARY_KEYS} for n in names
@@ -355,9 +442,9 @@ def aggregate(
         for (v, s, n), r in runs.items()
     }
     out["per_seed"] = {f"{v}/{s}": p for (v, s), p in per_seed.items()}
+    first = {v: min(sd for (w, sd) in per_seed if w == v) for v in settings.views}
     out["per_view"] = {
-        v: {n: per_seed[(v, settings.seeds[0])]["metrics"][n]["per_view"] for n in names}
-        for v in settings.views
+        v: {n: per_seed[(v, first[v])]["metrics"][n]["per_view"] for n in names} for v in settings.views
     }
     out["_runs"] = runs
     return out
@@ -385,7 +472,13 @@ def _machine() -> dict[str, Any]:
     }
 
 
+def _public(obj: Any) -> Any:
+    """``obj`` without private (``_``) keys at any depth."""
+    if isinstance(obj, dict):
+        return {k: _public(v) for k, v in obj.items() if not (isinstance(k, str) and k.startswith("_"))}
+    return obj
+
+
 def to_json(result: dict[str, Any]) -> str:
-    """The JSON form of :func:`run_bench`'s result (private ``_`` keys dropped, tuples as lists)."""
-    clean = {k: v for k, v in result.items() if not k.startswith("_")}
-    return json.dumps(clean, indent=1, default=lambda x: x.item() if hasattr(x, "item") else str(x))
+    """The JSON form of :func:`run_bench`'s result (private ``_`` keys dropped at any depth, tuples as lists)."""
+    return json.dumps(_public(result), indent=1, default=lambda x: x.item() if hasattr(x, "item") else str(x))

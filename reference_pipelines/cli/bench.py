@@ -10,11 +10,12 @@ import torch
 
 from v2g.errors import ConfigError
 
+from ..bench.executors import EXECUTORS
 from ..bench.methods import DEFAULT_METHODS, expand_methods
 from ..bench.runner import stderr_progress
 from .eval import add_lpips_options
 
-__all__ = ["add_bench_parser", "settings_from_args"]
+__all__ = ["add_bench_parser", "add_scale_options", "executor_from_args", "settings_from_args"]
 
 
 def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -27,8 +28,11 @@ def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--data",
+        nargs="+",
         default=None,
-        help="scene folder in the COLMAP layout, or a generated scene: demo, orbit, forward (default: demo)",
+        metavar="SCENE",
+        help="scene folders in the COLMAP layout, or generated scenes: demo, orbit, forward (default: demo); "
+        "several scenes give one aggregated report (each scene's own in OUT/scenes/NAME)",
     )
     p.add_argument("--out", default="bi-flowgs-bench", help="report folder (runs under OUT/runs)")
     p.add_argument("--views", type=int, nargs="+", default=[3], help="training-view settings (e.g. 3 6 9)")
@@ -94,8 +98,56 @@ def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
         action="store_true",
         help="never train: report from the finished runs in OUT/runs (also those of an older version)",
     )
+    add_scale_options(p)
     p.set_defaults(func=_cmd_bench)
     return p
+
+
+def add_scale_options(p: argparse.ArgumentParser) -> None:
+    """The options of multi-scene benches and of where their jobs run (``--scenes``, ``--executor`` ...)."""
+    g = p.add_argument_group("scenes and executors (docs/scale.md)")
+    g.add_argument(
+        "--scenes",
+        default=None,
+        metavar="FILE",
+        help="a scenes file: one folder or generated-scene name per line with optional name=, downscale=, "
+        "views=3,6,9, gt_points=, tau= (instead of --data)",
+    )
+    g.add_argument(
+        "--executor", choices=EXECUTORS, default="local", help="where the runs go (default: local)"
+    )
+    g.add_argument("--jobs", type=int, default=1, metavar="N", help="local: parallel processes (default 1)")
+    g.add_argument(
+        "--retries",
+        type=int,
+        default=2,
+        metavar="N",
+        help="resubmissions of a failed or killed job (default 2)",
+    )
+    g.add_argument(
+        "--jobs-per-task",
+        type=int,
+        default=1,
+        metavar="K",
+        help="runs per task, one after the other (fewer, longer Slurm jobs; Python and torch start once each)",
+    )
+    g.add_argument("--partition", default=None, help="slurm: the partition")
+    g.add_argument("--gpus-per-job", type=int, default=0, metavar="N", help="slurm/ray: GPUs per job")
+    g.add_argument("--cpus-per-job", type=int, default=1, metavar="N", help="slurm/ray: CPUs per job")
+    g.add_argument("--mem-gb", type=float, default=None, metavar="GB", help="slurm: memory per job")
+    g.add_argument("--time-min", type=int, default=60, metavar="MIN", help="slurm: time limit per job")
+    g.add_argument(
+        "--array-parallelism", type=int, default=64, metavar="N", help="slurm: at most N array jobs at once"
+    )
+    g.add_argument(
+        "--slurm-cluster",
+        choices=("auto", "slurm", "local"),
+        default="auto",
+        help="slurm: submitit's cluster (local: separate processes on this machine, for testing)",
+    )
+    g.add_argument(
+        "--ray-address", default=None, help="ray: a running cluster (auto, ray://HOST:10001); default local"
+    )
 
 
 def settings_from_args(args: argparse.Namespace) -> Any:
@@ -126,11 +178,20 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     cfg = PipelineConfig()
     if args.iterations is not None:
         cfg.set_total_iterations(args.iterations)
+    from ..bench.scene_list import read_scenes_file, scenes_from_data
     from ..demo_scene.scenes import resolve_data
 
-    data = resolve_data(args.data)  # a folder, a generated scene's name, or None: the demo scene
+    if args.scenes is not None and args.data:
+        raise ConfigError("--scenes and --data: give the scenes one way, not both.")
+    if args.scenes is not None:
+        scenes = read_scenes_file(args.scenes, resolve=resolve_data)
+    else:  # folders or generated scenes' names; none: the demo scene
+        scenes = scenes_from_data(args.data, resolve=resolve_data) if args.data else []
+    data = scenes[0].data if scenes else resolve_data(None)
     return BenchSettings(
         data=data,
+        scenes=scenes if len(scenes) > 1 or args.scenes is not None else [],
+        threads=args.threads,
         out=Path(args.out),
         methods=methods,
         views=list(args.views),
@@ -153,6 +214,28 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     )
 
 
+def executor_from_args(args: argparse.Namespace, out: Path) -> Any:
+    """The executor of ``--executor`` and its options (submitit's folder: ``OUT/submitit``)."""
+    from ..bench.executors import LocalExecutor, RayExecutor, SubmititExecutor
+
+    if args.executor == "slurm":
+        return SubmititExecutor(
+            folder=out / "submitit",
+            cluster=None if args.slurm_cluster == "auto" else args.slurm_cluster,
+            partition=args.partition,
+            gpus_per_job=args.gpus_per_job,
+            cpus_per_job=args.cpus_per_job,
+            mem_gb=args.mem_gb,
+            time_min=args.time_min,
+            array_parallelism=args.array_parallelism,
+        )
+    if args.executor == "ray":
+        return RayExecutor(
+            address=args.ray_address, cpus_per_job=args.cpus_per_job, gpus_per_job=args.gpus_per_job
+        )
+    return LocalExecutor(jobs=args.jobs, threads=args.threads)
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from ..bench.report import write_report
     from ..bench.suite import run_bench
@@ -162,7 +245,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             raise ConfigError(f"--threads: expected >= 1, got {args.threads}.", actual=args.threads)
         torch.set_num_threads(args.threads)
     settings = settings_from_args(args)
-    result = run_bench(settings)
-    path = write_report(result, settings)
+    result = run_bench(
+        settings, executor_from_args(args, settings.out), retries=args.retries, per_task=args.jobs_per_task
+    )
+    path = write_report(result, result.get("_settings", settings))
+    if result.get("pending"):
+        print(f"bench: not finished, left out of the report: {', '.join(result['pending'])}")
     print(f"bench report: {path} (also index.html, results.json, PNG figures in {settings.out})")
     return 0

@@ -77,3 +77,40 @@ def tiny_config(**loop: object) -> PipelineConfig:
         setattr(cfg.loop, k, v)
     cfg.validate()
     return cfg
+
+
+# three scenes for multi-scene benches: the tiny scene with three train / test splits (so their figures differ)
+THREE_SPLITS = {
+    "a": {"train_3": ["v01.png", "v03.png", "v06.png"], "test": ["v00.png", "v04.png", "v07.png"]},
+    "b": {"train_3": ["v00.png", "v02.png", "v05.png"], "test": ["v01.png", "v04.png", "v07.png"]},
+    "c": {"train_3": ["v02.png", "v04.png", "v07.png"], "test": ["v00.png", "v03.png", "v06.png"]},
+}
+TIMING_KEYS = {"ms_per_step", "ms_per_step_base", "seconds", "restore_seconds", "machine"}
+
+
+def build_three_tiny_scenes(root: Path) -> list[Path]:
+    """Folders ``root/a``, ``root/b``, ``root/c``: the tiny scene with the splits of :data:`THREE_SPLITS`."""
+    import json
+    import shutil
+
+    first = build_tiny_scene(root / "a")
+    out = []
+    for name, split in THREE_SPLITS.items():
+        d = root / name
+        if not d.exists():
+            shutil.copytree(first, d)
+        (d / "split.json").write_text(json.dumps(split))
+        out.append(d)
+    return out
+
+
+def timing_free_reports(out: Path) -> dict[str, object]:
+    """Every ``results.json`` under a bench report folder (the aggregate and each scene's), timings removed."""
+    import json
+
+    def strip(obj: object) -> object:
+        if isinstance(obj, dict):
+            return {k: strip(v) for k, v in obj.items() if k not in TIMING_KEYS}
+        return [strip(v) for v in obj] if isinstance(obj, list) else obj
+
+    return {str(f.relative_to(out)): strip(json.loads(f.read_text())) for f in sorted(out.rglob("results.json"))}
