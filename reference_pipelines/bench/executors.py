@@ -235,7 +235,8 @@ class SubmititExecutor:
 
     Attributes:
         folder: submitit's folder (job scripts, logs, pickled jobs and results).
-        cluster: ``None`` (Slurm when available), ``"slurm"``, or ``"local"`` (separate processes here).
+        cluster: ``None`` or ``"slurm"`` (Slurm; an error where there is none), or ``"local"`` (separate
+            processes here, submitit's local executor).
         partition: Slurm partition (None: the cluster's default).
         gpus_per_job: GPUs per job; cpus_per_job: CPUs per job; mem_gb: memory per job (None: the default).
         time_min: time limit per job in minutes.
@@ -265,7 +266,12 @@ class SubmititExecutor:
     def executor(self) -> Any:
         """The configured ``submitit.AutoExecutor``."""
         submitit = _require("submitit", "slurm")
-        ex = submitit.AutoExecutor(folder=str(self.folder), cluster=self.cluster)
+        if self.cluster != "local" and submitit.SlurmExecutor.affinity() < 0:
+            raise ConfigError(
+                "--executor slurm: no Slurm on this machine (no srun on PATH); run the bench where sbatch works "
+                "(a login node), or --slurm-cluster local to try it with local processes."
+            )
+        ex = submitit.AutoExecutor(folder=str(self.folder), cluster=self.cluster or "slurm")
         params: dict[str, Any] = {
             "name": "bi-flowgs-bench",
             "timeout_min": int(self.time_min),

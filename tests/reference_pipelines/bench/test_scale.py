@@ -284,6 +284,9 @@ def test_submitit_slurm_script(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
         assert line in script, line
     with pytest.raises(ConfigError, match="--time-min"):
         SubmititExecutor(folder=tmp_path, time_min=0)
+    monkeypatch.setattr(submitit.SlurmExecutor, "affinity", classmethod(lambda cls: -1))  # no srun
+    with pytest.raises(ConfigError, match="no Slurm on this machine"):
+        SubmititExecutor(folder=tmp_path).executor()
 
 
 # -- scenes -----------------------------------------------------------------------------------------------------
