@@ -56,11 +56,12 @@ def load_scene(data: str | Path, views: int, downscale: float) -> tuple[Any, Any
     from .data.colmap import read_colmap
     from .data.scene import normalize_scene
     from .data.splits import load_split
-    from .demo_scene.scenes import resolve_data
+    from .demo_scene.scenes import SCENES, resolve_data
 
     data = resolve_data(data)
     if not data.is_dir():
-        raise ConfigError(f"--data: the scene folder {data} does not exist.", actual=str(data))
+        raise ConfigError(f"--data: the scene folder {data} does not exist (nor is it a generated scene: "
+                          f"{', '.join(sorted(SCENES))}).", actual=str(data))
     if views < 1:
         raise ConfigError(f"--views: expected at least 1 training view, got {views}.", expected=">= 1", actual=views)
     scene = read_colmap(data, downscale=downscale)

@@ -161,5 +161,6 @@ def run_job(job: BenchJob) -> dict[str, Any]:
         progress=stderr_progress if job.verbose else None,
         tag=f"[bench {job.label}]",
         fscore_reference=ctx.fscore_reference,
+        downscale=job.setup.downscale,
     )
     return {"job": job.label, "run": str(job.out_dir), "seconds": time.perf_counter() - t0}
