@@ -413,11 +413,8 @@ def run_method(
     folder = RunFolder(out_dir)
     folder.clear()  # a fresh run, never a resume of other settings
     folder.start(_run_config(spec, scene, train, test, cfg, vcfg, degrade_level, seed, downscale), resume=False)
-    restorer = None
-    if spec.restorer is not None:
-        restorer = DegradingRestorer(make_restorer(spec.restorer), spec.families, degrade_level, seed)
-    if restorer is None:
-        restorer = DegradingRestorer(_NoRestorer(), (), 0.0, seed)  # never called: 3dgs has no rounds
+    # 3dgs has no restoration rounds: "none", the one no-op restorer, stands in for it and is never called.
+    restorer = DegradingRestorer(make_restorer(spec.restorer or "none"), spec.families, degrade_level, seed)
     restore_time = [0.0]
 
     def timed_restore(round_index: int, seconds: float) -> None:
@@ -495,13 +492,6 @@ def _run_config(spec: MethodSpec, scene: SceneData, train: Sequence[int], test: 
         "train_names": [scene.names[i] for i in train], "test_names": [scene.names[i] for i in test],
     }
     return {"pipeline": cfg.to_dict(), "run": settings, "v2g": vcfg.to_dict() if vcfg is not None else None}
-
-
-class _NoRestorer:
-    name = "none"
-
-    def restore(self, clip: Any) -> torch.Tensor:
-        raise ConfigError("3dgs has no restoration rounds; this restorer must never be called.")
 
 
 def identity_checks(results: Sequence[RunResult]) -> dict[str, bool]:

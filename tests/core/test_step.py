@@ -25,9 +25,11 @@ class Tracked(torch.Tensor):
         return super().__torch_function__(func, types, args, kwargs or {})
 
 
-def _reg(n: int = 5, **config) -> v2g.V2GRegularizer:
+def _reg(n: int = 5, *, paper: bool = True, **config) -> v2g.V2GRegularizer:
     cams = look_cameras(n, dtype=torch.float32)
-    cfg = v2g.V2GConfig(reference_width=None, **config)
+    # the paper's numbers without trust gates (both directions drawn), or the default configuration
+    cfg = (v2g.V2GConfig.paper(reference_width=None, bidirectional=True, **config) if paper
+           else v2g.V2GConfig(reference_width=None, **config))
     reg = v2g.V2GRegularizer(cfg, teacher=ExactTeacher(cams, 3.0))
     reg.add_clip(indexed_frames(n), cams, clip_id="c")
     return reg
@@ -82,8 +84,9 @@ class TestSeveralPairs:
 
 
 class TestSyncs:
-    def test_one_read_per_step_and_none_with_sync_false(self):
-        reg = _reg()
+    @pytest.mark.parametrize("paper", [True, False])
+    def test_one_read_per_step_and_none_with_sync_false(self, paper):
+        reg = _reg(paper=paper)  # the default configuration's trust gates included
         base = torch.tensor(1.0).as_subclass(Tracked)
         for k in (1, 3):
             Tracked.reads.clear()
