@@ -44,17 +44,24 @@ class Patch:
         ConfigError: the attribute is missing, is not callable, or is already wrapped by a v2g adapter.
     """
 
-    def __init__(self, owner: Any, name: str, make_wrapper: Callable[[Callable[..., Any]], Callable[..., Any]]) -> None:
+    def __init__(
+        self, owner: Any, name: str, make_wrapper: Callable[[Callable[..., Any]], Callable[..., Any]]
+    ) -> None:
         if not hasattr(owner, name):
-            raise ConfigError(f"install: {getattr(owner, '__name__', owner)!r} has no attribute {name!r}; check "
-                              "that the host version matches docs/integration (or patch manually).", actual=name)
+            raise ConfigError(
+                f"install: {getattr(owner, '__name__', owner)!r} has no attribute {name!r}; check "
+                "that the host version matches docs/integration (or patch manually).",
+                actual=name,
+            )
         own = vars(owner)
         self.owner, self.name = owner, name
         self._had_own = name in own
         raw = own[name] if self._had_own else _inherited(owner, name)
         if getattr(raw, _MARK, False) or getattr(getattr(raw, "__func__", None), _MARK, False):
-            raise ConfigError(f"install: {getattr(owner, '__name__', owner)}.{name} is already wrapped by a v2g "
-                              "adapter; uninstall() the first adapter before installing another.")
+            raise ConfigError(
+                f"install: {getattr(owner, '__name__', owner)}.{name} is already wrapped by a v2g "
+                "adapter; uninstall() the first adapter before installing another."
+            )
         self._raw = raw
         descriptor = type(raw) if isinstance(raw, (staticmethod, classmethod)) else None
         func = raw.__func__ if descriptor is not None else raw
@@ -72,8 +79,10 @@ class Patch:
             return
         current = vars(self.owner).get(self.name)
         if current is not self._installed:
-            raise ConfigError(f"uninstall: {getattr(self.owner, '__name__', self.owner)}.{self.name} was replaced "
-                              "after the v2g adapter wrapped it; undo the later patch first.")
+            raise ConfigError(
+                f"uninstall: {getattr(self.owner, '__name__', self.owner)}.{self.name} was replaced "
+                "after the v2g adapter wrapped it; undo the later patch first."
+            )
         if self._had_own:
             setattr(self.owner, self.name, self._raw)
         else:
@@ -87,7 +96,9 @@ class Installation:
     def __init__(self) -> None:
         self.patches: list[Patch] = []
 
-    def wrap(self, owner: Any, name: str, make_wrapper: Callable[[Callable[..., Any]], Callable[..., Any]]) -> None:
+    def wrap(
+        self, owner: Any, name: str, make_wrapper: Callable[[Callable[..., Any]], Callable[..., Any]]
+    ) -> None:
         """Adds one :class:`Patch`; on failure every patch made so far is undone before the error propagates."""
         try:
             self.patches.append(Patch(owner, name, make_wrapper))
@@ -118,13 +129,20 @@ def loss_scope(extra_term: Callable[[torch.Tensor], torch.Tensor | None]) -> Ite
     through untouched. ``torch.Tensor.backward`` is restored on exit, also after an exception.
     """
     original = vars(torch.Tensor)["backward"]
-    if getattr(original, _MARK, False):  # re-entered (a host training function calling itself): one term per step
+    if getattr(
+        original, _MARK, False
+    ):  # re-entered (a host training function calling itself): one term per step
         yield
         return
     state = _ScopeState()
 
-    def backward(self: torch.Tensor, gradient: Any = None, retain_graph: Any = None, create_graph: bool = False,
-                 inputs: Any = None) -> Any:
+    def backward(
+        self: torch.Tensor,
+        gradient: Any = None,
+        retain_graph: Any = None,
+        create_graph: bool = False,
+        inputs: Any = None,
+    ) -> Any:
         target = self
         if gradient is None and not state.busy and self.requires_grad and self.ndim == 0:
             state.busy = True

@@ -42,7 +42,8 @@ class V2GAdapterWarning(UserWarning):
 SPARSE_ADAM_MESSAGE = (
     "graphdeco's SparseGaussianAdam steps only the Gaussians visible in the main view (visible=radii>0): V2G's "
     "gradients for Gaussians outside the main view are dropped. Train with the default Adam "
-    "(--optimizer_type default) to let V2G move them, or accept the reduced effect.")
+    "(--optimizer_type default) to let V2G move them, or accept the reduced effect."
+)
 
 
 class HostAdapter:
@@ -77,17 +78,31 @@ class HostAdapter:
     reset_point = "adapter.pseudo_views_reset()"
     capture_hint = "the host's capture class or method"
 
-    def __init__(self, regularizer: V2GRegularizer | None = None, *,
-                 plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
-                 start_iteration: int | None = None, no_clip_warn_steps: int = 50,
-                 no_update_warn_steps: int = 200) -> None:
-        for name, value in (("no_clip_warn_steps", no_clip_warn_steps), ("no_update_warn_steps", no_update_warn_steps)):
+    def __init__(
+        self,
+        regularizer: V2GRegularizer | None = None,
+        *,
+        plugin_manager: pluggy.PluginManager | None = None,
+        drift_guard: Any = None,
+        start_iteration: int | None = None,
+        no_clip_warn_steps: int = 50,
+        no_update_warn_steps: int = 200,
+    ) -> None:
+        for name, value in (
+            ("no_clip_warn_steps", no_clip_warn_steps),
+            ("no_update_warn_steps", no_update_warn_steps),
+        ):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"{type(self).__name__}: expected {name} to be a positive int, got {value!r}.")
-        if start_iteration is not None and (isinstance(start_iteration, bool) or not isinstance(start_iteration, int)
-                                            or start_iteration < 0):
-            raise ConfigError(f"{type(self).__name__}: expected start_iteration to be None or an int >= 0, got "
-                              f"{start_iteration!r}.")
+                raise ConfigError(
+                    f"{type(self).__name__}: expected {name} to be a positive int, got {value!r}."
+                )
+        if start_iteration is not None and (
+            isinstance(start_iteration, bool) or not isinstance(start_iteration, int) or start_iteration < 0
+        ):
+            raise ConfigError(
+                f"{type(self).__name__}: expected start_iteration to be None or an int >= 0, got "
+                f"{start_iteration!r}."
+            )
         pm = plugin_manager if plugin_manager is not None else get_plugin_manager(autoload=False)
         if regularizer is not None and not pm.is_registered(regularizer):
             pm.register(regularizer)
@@ -118,8 +133,9 @@ class HostAdapter:
         return self.render_depth(cameras, requires_grad)
 
     # -- lifecycle announcements ---------------------------------------------------------------------------------
-    def clip_restored(self, frames: torch.Tensor, cameras: Cameras, clip_id: str | None = None,
-                      **meta: Any) -> list[str]:
+    def clip_restored(
+        self, frames: torch.Tensor, cameras: Cameras, clip_id: str | None = None, **meta: Any
+    ) -> list[str]:
         """Announces one restored clip in frame order; returns the clip id(s) announced.
 
         Args:
@@ -131,8 +147,11 @@ class HostAdapter:
         fn = f"{type(self).__name__}.clip_restored"
         if not isinstance(frames, torch.Tensor) or frames.ndim != 4 or frames.shape[1] != 3:
             shape = tuple(frames.shape) if isinstance(frames, torch.Tensor) else type(frames).__name__
-            raise ShapeError(f"{fn}: expected frames of shape (T, 3, H, W), got {shape}.", expected="(T, 3, H, W)",
-                             actual=shape)
+            raise ShapeError(
+                f"{fn}: expected frames of shape (T, 3, H, W), got {shape}.",
+                expected="(T, 3, H, W)",
+                actual=shape,
+            )
         if not isinstance(cameras, Cameras):
             raise ConfigError(f"{fn}: expected cameras to be v2g.Cameras, got {type(cameras).__name__}.")
         if clip_id is None:
@@ -142,22 +161,30 @@ class HostAdapter:
         pieces = [(frames, cameras, clip_id)]
         if self.drift_guard is not None:
             if self.render_depth is None:
-                self.warn_once("drift-no-depth", "PoseDriftGuard: no depth source is known yet (the host has not "
-                               "rendered); the clip is announced unchecked.")
+                self.warn_once(
+                    "drift-no-depth",
+                    "PoseDriftGuard: no depth source is known yet (the host has not "
+                    "rendered); the clip is announced unchecked.",
+                )
             else:
                 pieces = self.drift_guard.split(frames, cameras, clip_id, render_depth=self.render_depth)
         announced = []
         for piece_frames, piece_cameras, piece_id in pieces:
-            self.plugin_manager.hook.v2g_clip_restored(frames=piece_frames, cameras=piece_cameras, clip_id=piece_id)
+            self.plugin_manager.hook.v2g_clip_restored(
+                frames=piece_frames, cameras=piece_cameras, clip_id=piece_id
+            )
             self.clip_meta[piece_id] = dict(meta)
             announced.append(piece_id)
         self.clips_captured += 1
         self._awaiting_clip_since = None
         if self.round >= 2 and self.steps_seen == 0:
-            self.warn_once("no-loss", f"clips of {self.round} restoration rounds were captured but the loss hook has "
-                           "never run: the host's training step did not reach adapter.loss (with install(): no "
-                           "scalar loss.backward() inside the wrapped training function; a host that calls "
-                           "torch.autograd.backward or backs up twice per step needs the manual patch).")
+            self.warn_once(
+                "no-loss",
+                f"clips of {self.round} restoration rounds were captured but the loss hook has "
+                "never run: the host's training step did not reach adapter.loss (with install(): no "
+                "scalar loss.backward() inside the wrapped training function; a host that calls "
+                "torch.autograd.backward or backs up twice per step needs the manual patch).",
+            )
         return announced
 
     def pseudo_views_reset(self) -> None:
@@ -182,8 +209,13 @@ class HostAdapter:
             return self.host_start_iteration
         return self.default_start_iteration
 
-    def loss(self, base_loss: torch.Tensor, render_depth: RenderDepthFn | None = None, *,
-             iteration: int | None = None) -> torch.Tensor:
+    def loss(
+        self,
+        base_loss: torch.Tensor,
+        render_depth: RenderDepthFn | None = None,
+        *,
+        iteration: int | None = None,
+    ) -> torch.Tensor:
         """The V2G term to add to the host's loss just before its ``backward()``.
 
         Args:
@@ -203,8 +235,14 @@ class HostAdapter:
         term = self.step_term(base_loss, render_depth, iteration=iteration, require_depth=True)
         return term if term is not None else torch.zeros((), dtype=base_loss.dtype, device=base_loss.device)
 
-    def step_term(self, base_loss: torch.Tensor, render_depth: RenderDepthFn | None = None, *,
-                  iteration: int | None = None, require_depth: bool = False) -> torch.Tensor | None:
+    def step_term(
+        self,
+        base_loss: torch.Tensor,
+        render_depth: RenderDepthFn | None = None,
+        *,
+        iteration: int | None = None,
+        require_depth: bool = False,
+    ) -> torch.Tensor | None:
         """One host step: counts it, runs the no-op watch and returns the V2G term (None before the start or, unless
         ``require_depth``, without a depth source)."""
         self.iteration = int(iteration) if iteration is not None else self.iteration + 1
@@ -213,9 +251,11 @@ class HostAdapter:
         total = None
         if self.iteration > self.active_start:
             if render is None and require_depth:
-                raise ConfigError(f"{type(self).__name__}.loss: no depth source; pass render_depth=fn(cameras, "
-                                  "requires_grad) or set adapter.render_depth (install() sets it from the host's "
-                                  "render calls).")
+                raise ConfigError(
+                    f"{type(self).__name__}.loss: no depth source; pass render_depth=fn(cameras, "
+                    "requires_grad) or set adapter.render_depth (install() sets it from the host's "
+                    "render calls)."
+                )
             if render is not None:
                 total = self._hook_terms(base_loss, render)
         self._watch()
@@ -223,42 +263,62 @@ class HostAdapter:
 
     def _hook_terms(self, base_loss: torch.Tensor, render: RenderDepthFn) -> torch.Tensor:
         before = self.regularizer.valid_updates if self.regularizer is not None else None
-        results = self.plugin_manager.hook.v2g_before_backward(base_loss=base_loss.detach(), render_depth=render)
+        results = self.plugin_manager.hook.v2g_before_backward(
+            base_loss=base_loss.detach(), render_depth=render
+        )
         total = torch.zeros((), dtype=base_loss.dtype, device=base_loss.device)
         grad = False
         for term in results:
             if term is not None:
                 total = total + term.to(device=base_loss.device)
                 grad = grad or bool(term.requires_grad)
-        updated = self.regularizer.valid_updates > before if self.regularizer is not None and before is not None \
+        updated = (
+            self.regularizer.valid_updates > before
+            if self.regularizer is not None and before is not None
             else grad
+        )
         self.updates += int(bool(updated))
         return total
 
     def _watch(self) -> None:
         """The no-op warnings: a reset without a clip, and no V2G update after the host's pseudo-view start."""
         it = self.iteration
-        if self._awaiting_clip_since is not None and it - self._awaiting_clip_since >= self.no_clip_warn_steps:
-            self.warn_once("no-clip", f"{it - self._awaiting_clip_since} training steps ago (iteration "
-                           f"{self._awaiting_clip_since}) the host dropped its pseudo-views or prepared a new "
-                           f"trajectory ({self.reset_point}), and no restored clip has reached V2G since: "
-                           f"{self.capture_point} was not called. A restoration mode whose class overrides the "
-                           f"capture method without being wrapped, or a fork that moved it, does this; pass "
-                           f"{self.capture_hint} to install() (`v2g check-host {self.host} <checkout>` lists the "
-                           "points it finds).")
+        if (
+            self._awaiting_clip_since is not None
+            and it - self._awaiting_clip_since >= self.no_clip_warn_steps
+        ):
+            self.warn_once(
+                "no-clip",
+                f"{it - self._awaiting_clip_since} training steps ago (iteration "
+                f"{self._awaiting_clip_since}) the host dropped its pseudo-views or prepared a new "
+                f"trajectory ({self.reset_point}), and no restored clip has reached V2G since: "
+                f"{self.capture_point} was not called. A restoration mode whose class overrides the "
+                f"capture method without being wrapped, or a fork that moved it, does this; pass "
+                f"{self.capture_hint} to install() (`v2g check-host {self.host} <checkout>` lists the "
+                "points it finds).",
+            )
         start = self.active_start
         if self.updates == 0 and it - start >= self.no_update_warn_steps:
             if self.clips_captured == 0:
-                why = (f"no restored clip has reached V2G ({self.capture_point} was never called; pass "
-                       f"{self.capture_hint} to install())")
+                why = (
+                    f"no restored clip has reached V2G ({self.capture_point} was never called; pass "
+                    f"{self.capture_hint} to install())"
+                )
             elif self.render_depth is None:
-                why = ("no depth source: the host's render() was never seen (pass render_name= to install(), or "
-                       "call adapter.remember(render, gaussians, pipe, background) in a manual patch)")
+                why = (
+                    "no depth source: the host's render() was never seen (pass render_name= to install(), or "
+                    "call adapter.remember(render, gaussians, pipe, background) in a manual patch)"
+                )
             else:
-                why = (f"{self.clips_captured} clips were captured but every V2G step was skipped (see the "
-                       "regularizer's step info 'reason': e.g. no valid pixels, zero-baseline pairs)")
-            self.warn_once("no-update", f"V2G has not updated once in the {it - start} steps since the host's "
-                           f"pseudo-view phase began (after iteration {start}): {why}.")
+                why = (
+                    f"{self.clips_captured} clips were captured but every V2G step was skipped (see the "
+                    "regularizer's step info 'reason': e.g. no valid pixels, zero-baseline pairs)"
+                )
+            self.warn_once(
+                "no-update",
+                f"V2G has not updated once in the {it - start} steps since the host's "
+                f"pseudo-view phase began (after iteration {start}): {why}.",
+            )
 
     # -- installation ------------------------------------------------------------------------------------------------
     @property
@@ -274,8 +334,11 @@ class HostAdapter:
     def uninstall(self) -> None:
         """Restores every wrapped host function exactly (idempotent). The adapter stays usable manually."""
         if self.installed and self.clips_captured and self.steps_seen == 0:
-            self.warn_once("no-loss", f"{self.clips_captured} clips were captured but the loss hook never ran (no "
-                           "scalar loss.backward() inside the wrapped training function).")
+            self.warn_once(
+                "no-loss",
+                f"{self.clips_captured} clips were captured but the loss hook never ran (no "
+                "scalar loss.backward() inside the wrapped training function).",
+            )
         if self._installation is not None:
             self._installation.uninstall()
             self._installation = None
@@ -289,6 +352,8 @@ class HostAdapter:
     def check_gaussians(self, gaussians: Any) -> None:
         """Warns once when the host's optimiser drops V2G gradients (graphdeco ``SparseGaussianAdam``)."""
         optimizer = getattr(gaussians, "optimizer", None)
-        if (getattr(gaussians, "optimizer_type", None) == "sparse_adam"
-                or type(optimizer).__name__ == "SparseGaussianAdam"):
+        if (
+            getattr(gaussians, "optimizer_type", None) == "sparse_adam"
+            or type(optimizer).__name__ == "SparseGaussianAdam"
+        ):
             self.warn_once("sparse-adam", SPARSE_ADAM_MESSAGE)

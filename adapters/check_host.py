@@ -77,35 +77,75 @@ class HostKind:
 
 
 _GENFUSION_TARGETS = {
-    "train_module": "train", "trainer": "train:TrainManager", "train_method": "train:TrainManager.train",
-    "render": "train:render", "outpaint_base": "extrapolation.outpaint.base:OutpaintBase",
-    "regset": "datasets.regset:RegSet", "camera_info": "utils.camera_utils:CameraInfo",
+    "train_module": "train",
+    "trainer": "train:TrainManager",
+    "train_method": "train:TrainManager.train",
+    "render": "train:render",
+    "outpaint_base": "extrapolation.outpaint.base:OutpaintBase",
+    "regset": "datasets.regset:RegSet",
+    "camera_info": "utils.camera_utils:CameraInfo",
     "host_camera": "utils.camera_utils:SampleCamera",
 }
 HOSTS: dict[str, HostKind] = {
     # GenFusion: 16-frame clips at the crop size (960 x 512), K already crop-shifted; 7 clips per sparse round
-    "genfusion": HostKind("genfusion", "genfusion", ("Reconstruction",), _GENFUSION_TARGETS,
-                          ("diff_surfel_rasterization", "simple_knn"), 16, (512, 960), (512, 960), 7),
+    "genfusion": HostKind(
+        "genfusion",
+        "genfusion",
+        ("Reconstruction",),
+        _GENFUSION_TARGETS,
+        ("diff_surfel_rasterization", "simple_knn"),
+        16,
+        (512, 960),
+        (512, 960),
+        7,
+    ),
     # GSFixer: 49-frame clips at 480 x 720, full-resolution CameraInfo (Mip-NeRF 360 at factor 4); 7 clips per round
-    "gsfixer": HostKind("gsfixer", "gsfixer", ("Reconstruction",),
-                        {**_GENFUSION_TARGETS, "outpaint_base": "gsfixer.extrapolation.outpaint.base:OutpaintBase"},
-                        ("diff_gaussian_rasterization", "simple_knn", "fused_ssim"), 49, (480, 720), (822, 1237), 7),
+    "gsfixer": HostKind(
+        "gsfixer",
+        "gsfixer",
+        ("Reconstruction",),
+        {**_GENFUSION_TARGETS, "outpaint_base": "gsfixer.extrapolation.outpaint.base:OutpaintBase"},
+        ("diff_gaussian_rasterization", "simple_knn", "fused_ssim"),
+        49,
+        (480, 720),
+        (822, 1237),
+        7,
+    ),
     # guidedvd: 25-frame clips from the video model at 320 x 512, resized to the training size; 1 clip per round
-    "guidedvd": HostKind("guidedvd", "viewcrafter", (), {
-        "train_module": "train_guidedvd", "training": "train_guidedvd:training", "render": "train_guidedvd:render",
-        "wrapper_cls": "utils.viewcrafter_wrapper:ViewCrafterWrapper", "host_camera": "scene.cameras:PseudoCamera",
-        "camera_info": "scene.dataset_readers:CameraInfo"},
-        ("diff_gaussian_rasterization", "simple_knn"), 25, (320, 512), (480, 640), 1),
+    "guidedvd": HostKind(
+        "guidedvd",
+        "viewcrafter",
+        (),
+        {
+            "train_module": "train_guidedvd",
+            "training": "train_guidedvd:training",
+            "render": "train_guidedvd:render",
+            "wrapper_cls": "utils.viewcrafter_wrapper:ViewCrafterWrapper",
+            "host_camera": "scene.cameras:PseudoCamera",
+            "camera_info": "scene.dataset_readers:CameraInfo",
+        },
+        ("diff_gaussian_rasterization", "simple_knn"),
+        25,
+        (320, 512),
+        (480, 640),
+        1,
+    ),
 }
 HOSTS["viewcrafter"] = HOSTS["guidedvd"]
 
 # the install() argument that names each role, for the hint of a missing point
-_HINTS = {"train_module": "train_module=<the training module>", "trainer": "trainer='<class name>'",
-          "train_method": "train_method='<method name>'", "render": "render_name='<render function name>'",
-          "outpaint_base": "outpaint_base=<the class with add_trainset>", "regset": "regset=<the class with clear()>",
-          "training": "training='<training function name>'", "wrapper_cls": "wrapper_cls=<the ViewCrafterWrapper class>",
-          "camera_info": "(a --target camera_info=module:Class for the check)",
-          "host_camera": "(a --target host_camera=module:Class for the check)"}
+_HINTS = {
+    "train_module": "train_module=<the training module>",
+    "trainer": "trainer='<class name>'",
+    "train_method": "train_method='<method name>'",
+    "render": "render_name='<render function name>'",
+    "outpaint_base": "outpaint_base=<the class with add_trainset>",
+    "regset": "regset=<the class with clear()>",
+    "training": "training='<training function name>'",
+    "wrapper_cls": "wrapper_cls=<the ViewCrafterWrapper class>",
+    "camera_info": "(a --target camera_info=module:Class for the check)",
+    "host_camera": "(a --target host_camera=module:Class for the check)",
+}
 
 
 @dataclass
@@ -137,10 +177,15 @@ class Report:
 
     def table(self) -> str:
         """Markdown table of the rows, then the stubbed modules and the install() hints."""
-        lines = [f"v2g check-host {self.kind} {self.root}", "", "| check | result | detail |", "|---|---|---|"]
+        lines = [
+            f"v2g check-host {self.kind} {self.root}",
+            "",
+            "| check | result | detail |",
+            "|---|---|---|",
+        ]
         lines += [f"| {r.check} | {r.status} | {r.detail} |" for r in self.rows]
         if self.stubbed:
-            lines += ["", "stubbed modules: " + ", ".join(sorted({s.split('.')[0] for s in self.stubbed}))]
+            lines += ["", "stubbed modules: " + ", ".join(sorted({s.split(".")[0] for s in self.stubbed}))]
         hints = [r.hint for r in self.rows if r.status == "FAIL" and r.hint]
         if hints:
             lines += ["", "pass to install() (or to the check): " + "; ".join(dict.fromkeys(hints))]
@@ -174,11 +219,18 @@ def _calls(func: Any, attr: str) -> list[tuple[int, int]]:
     except (OSError, TypeError):
         return []
     tree = ast.parse(textwrap.dedent("".join(lines)))
-    return [(start + node.lineno - 1, len(node.args) + len(node.keywords)) for node in ast.walk(tree)
-            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == attr]
+    return [
+        (start + node.lineno - 1, len(node.args) + len(node.keywords))
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == attr
+    ]
 
 
-_ADAPTER_CLASSES = {"genfusion": "GenFusionAdapter", "gsfixer": "GSFixerAdapter", "viewcrafter": "ViewCrafterAdapter"}
+_ADAPTER_CLASSES = {
+    "genfusion": "GenFusionAdapter",
+    "gsfixer": "GSFixerAdapter",
+    "viewcrafter": "ViewCrafterAdapter",
+}
 
 
 def _start_row(report: Report, func: Any, name: str, adapter_module: Any) -> None:
@@ -190,9 +242,13 @@ def _start_row(report: Report, func: Any, name: str, adapter_module: Any) -> Non
     found = f".{name}" in source
     adapter_cls = getattr(adapter_module, _ADAPTER_CLASSES[adapter_module.__name__.rpartition(".")[2]])
     default = adapter_cls.default_start_iteration
-    report.add("V2G start", found, f"after args.{name} (read from the training call; the pseudo-view term "
-               f"{'tests it' if found else 'does NOT test it here'}); without it: {default}",
-               "start_iteration=<the iteration your pseudo-view term starts after>")
+    report.add(
+        "V2G start",
+        found,
+        f"after args.{name} (read from the training call; the pseudo-view term "
+        f"{'tests it' if found else 'does NOT test it here'}); without it: {default}",
+        "start_iteration=<the iteration your pseudo-view term starts after>",
+    )
 
 
 def _arity_bugs(klass: type, method: str) -> list[str]:
@@ -204,20 +260,29 @@ def _arity_bugs(klass: type, method: str) -> list[str]:
         return []
     bugs = []
     for node in ast.walk(ast.parse(textwrap.dedent("".join(lines)))):
-        if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
-                and isinstance(node.func.value, ast.Name) and node.func.value.id == "self"):
+        if not (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and isinstance(node.func.value, ast.Name)
+            and node.func.value.id == "self"
+        ):
             continue
         target = inspect.getattr_static(klass, node.func.attr, None)
-        if not inspect.isfunction(target) or any(isinstance(a, ast.Starred) for a in node.args) \
-                or any(k.arg is None for k in node.keywords):
+        if (
+            not inspect.isfunction(target)
+            or any(isinstance(a, ast.Starred) for a in node.args)
+            or any(k.arg is None for k in node.keywords)
+        ):
             continue
         try:
             inspect.signature(target).bind(None, *node.args, **{k.arg: None for k in node.keywords if k.arg})
         except TypeError:
             params = list(inspect.signature(target).parameters)[1:]
-            bugs.append(f"{klass.__name__}.{method} (line {start + node.lineno - 1}) calls {node.func.attr} with "
-                        f"{len(node.args) + len(node.keywords)} arguments, {_where(inspect.unwrap(target))} takes "
-                        f"({', '.join(params)})")
+            bugs.append(
+                f"{klass.__name__}.{method} (line {start + node.lineno - 1}) calls {node.func.attr} with "
+                f"{len(node.args) + len(node.keywords)} arguments, {_where(inspect.unwrap(target))} takes "
+                f"({', '.join(params)})"
+            )
     return bugs
 
 
@@ -270,12 +335,17 @@ def _look_at_c2w(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def _arc(count: int, *, radius: float = 3.0, span: float = 0.8, phase: float = 0.0) -> list[np.ndarray]:
-    return [_look_at_c2w(np.array([radius * math.sin(a), -0.3 + 0.1 * math.cos(3 * a), -radius * math.cos(a)]),
-                         np.zeros(3)) for a in np.linspace(phase - span / 2, phase + span / 2, count)]
+    return [
+        _look_at_c2w(
+            np.array([radius * math.sin(a), -0.3 + 0.1 * math.cos(3 * a), -radius * math.cos(a)]), np.zeros(3)
+        )
+        for a in np.linspace(phase - span / 2, phase + span / 2, count)
+    ]
 
 
-def _points_in_view(c2w: np.ndarray, K: np.ndarray, size: tuple[int, int], n: int = 64, seed: int = 0
-                    ) -> torch.Tensor:
+def _points_in_view(
+    c2w: np.ndarray, K: np.ndarray, size: tuple[int, int], n: int = 64, seed: int = 0
+) -> torch.Tensor:
     """(n, 3) world points inside the camera's image, at depths 0.5 to 8."""
     rng = np.random.default_rng(seed)
     h, w = size
@@ -352,41 +422,77 @@ def _scaled(size: tuple[int, int], scale: float) -> tuple[int, int]:
     return max(8, round(size[0] * scale)), max(8, round(size[1] * scale))
 
 
-def _memory_rows(report: Report, kind: HostKind, reg: Any, stats: dict[str, Any], frames: torch.Tensor,
-                 per_clip: int) -> None:
-    report.add("teacher cache per clip", None,
-               f"{per_clip / 1e6:.1f} MB CPU ({stats['pairs']} directed pairs, {frames.shape[0]} frames at "
-               f"{frames.shape[-2]}x{frames.shape[-1]}; {stats.get('zero_baseline_pairs', 0)} zero-baseline pairs "
-               "skipped)")
+def _memory_rows(
+    report: Report, kind: HostKind, reg: Any, stats: dict[str, Any], frames: torch.Tensor, per_clip: int
+) -> None:
+    report.add(
+        "teacher cache per clip",
+        None,
+        f"{per_clip / 1e6:.1f} MB CPU ({stats['pairs']} directed pairs, {frames.shape[0]} frames at "
+        f"{frames.shape[-2]}x{frames.shape[-1]}; {stats.get('zero_baseline_pairs', 0)} zero-baseline pairs "
+        "skipped)",
+    )
     memory: dict[str, Any] = getattr(reg, "cache_memory", dict)()
     budget = memory.get("budget_bytes")
-    in_ram = kind.clips_per_round if budget is None or per_clip == 0 else min(kind.clips_per_round,
-                                                                               budget // per_clip)
-    spill = (f"; with the regularizer's cache_budget_bytes={budget} ({budget / 2**30:.2f} GiB) {in_ram} stay in RAM, "
-             f"{kind.clips_per_round - in_ram} are memory-mapped from spill_dir") if budget is not None else ""
-    report.add("teacher cache per round", None, f"{per_clip * kind.clips_per_round / 1e6:.1f} MB CPU "
-               f"({kind.clips_per_round} clip{'s' if kind.clips_per_round > 1 else ''} per restoration round{spill})")
+    in_ram = (
+        kind.clips_per_round
+        if budget is None or per_clip == 0
+        else min(kind.clips_per_round, budget // per_clip)
+    )
+    spill = (
+        (
+            f"; with the regularizer's cache_budget_bytes={budget} ({budget / 2**30:.2f} GiB) {in_ram} stay in RAM, "
+            f"{kind.clips_per_round - in_ram} are memory-mapped from spill_dir"
+        )
+        if budget is not None
+        else ""
+    )
+    report.add(
+        "teacher cache per round",
+        None,
+        f"{per_clip * kind.clips_per_round / 1e6:.1f} MB CPU "
+        f"({kind.clips_per_round} clip{'s' if kind.clips_per_round > 1 else ''} per restoration round{spill})",
+    )
 
 
-def _check_clip(report: Report, label: str, recorder: Any, before: int, frames: torch.Tensor,
-                host_cams: list[Any], scale_to_frames: tuple[float, float], world_points: list[torch.Tensor],
-                tol: float, hint: str) -> tuple[str, Any] | None:
+def _check_clip(
+    report: Report,
+    label: str,
+    recorder: Any,
+    before: int,
+    frames: torch.Tensor,
+    host_cams: list[Any],
+    scale_to_frames: tuple[float, float],
+    world_points: list[torch.Tensor],
+    tol: float,
+    hint: str,
+) -> tuple[str, Any] | None:
     """Compares the clip V2G received with the frames the host holds and its cameras' projection."""
     clips = recorder.clips()[before:]
     if len(clips) != 1:
-        report.add(f"{label}: clip reaches V2G", False, f"{len(clips)} clips announced for one add (expected 1)",
-                   hint)
+        report.add(
+            f"{label}: clip reaches V2G",
+            False,
+            f"{len(clips)} clips announced for one add (expected 1)",
+            hint,
+        )
         return None
     got_frames, cams, clip_id = clips[0]
-    same = tuple(got_frames.shape) == tuple(frames.shape) and torch.equal(got_frames.cpu(), frames.clamp(0, 1))
+    same = tuple(got_frames.shape) == tuple(frames.shape) and torch.equal(
+        got_frames.cpu(), frames.clamp(0, 1)
+    )
     worst = 0.0
     for t, (cam, pts) in enumerate(zip(host_cams, world_points)):
         host = _host_pixels(cam, pts) * torch.tensor(scale_to_frames, dtype=torch.float64)
         worst = max(worst, float((host - _v2g_pixels(cams, t, pts)).abs().max()))
     ok = same and worst <= tol and (cams.height, cams.width) == tuple(frames.shape[-2:])
-    report.add(f"{label}: clip reaches V2G", ok,
-               f"{clip_id}: {frames.shape[0]} frames {'identical, in order' if same else 'DIFFER'}, "
-               f"{cams.height}x{cams.width}; host camera vs V2G max {worst:.1e} px (tol {tol:g})", hint)
+    report.add(
+        f"{label}: clip reaches V2G",
+        ok,
+        f"{clip_id}: {frames.shape[0]} frames {'identical, in order' if same else 'DIFFER'}, "
+        f"{cams.height}x{cams.width}; host camera vs V2G max {worst:.1e} px (tol {tol:g})",
+        hint,
+    )
     return clip_id, got_frames
 
 
@@ -403,8 +509,9 @@ def _mode_classes(base: type) -> list[Any]:
     return found or [base]
 
 
-def _genfusion_data(kind: HostKind, camera_info: Any, layout: str, scale: float, seed: int
-                    ) -> tuple[list[Any], torch.Tensor, list[np.ndarray], np.ndarray, tuple[int, int]]:
+def _genfusion_data(
+    kind: HostKind, camera_info: Any, layout: str, scale: float, seed: int
+) -> tuple[list[Any], torch.Tensor, list[np.ndarray], np.ndarray, tuple[int, int]]:
     """One host-shaped clip: CameraInfo list, the host's frame tensor, c2ws, K and the camera size."""
     T = kind.clip_length
     fh, fw = _scaled(kind.frame_size, scale)
@@ -418,8 +525,20 @@ def _genfusion_data(kind: HostKind, camera_info: Any, layout: str, scale: float,
         c2ws = _arc(T, phase=0.1 * seed)
     tensor_size = layout == "CTHW"  # GenFusion's pseudo-views carry 0-d tensors, GSFixer's ints
     size = (torch.tensor(cw), torch.tensor(ch)) if tensor_size else (cw, ch)
-    infos = [_camera_info(camera_info, uid=None, colmapid=None, K=K.copy(), w2c=np.linalg.inv(c), image_name=None,
-                          image_path=None, width=size[0], height=size[1]) for c in c2ws]
+    infos = [
+        _camera_info(
+            camera_info,
+            uid=None,
+            colmapid=None,
+            K=K.copy(),
+            w2c=np.linalg.inv(c),
+            image_name=None,
+            image_path=None,
+            width=size[0],
+            height=size[1],
+        )
+        for c in c2ws
+    ]
     gen = torch.Generator().manual_seed(seed)
     frames = torch.rand(T, 3, fh, fw, generator=gen)
     return infos, frames, c2ws, K, (ch, cw)
@@ -436,7 +555,9 @@ def _interp(a: np.ndarray, b: np.ndarray, count: int) -> list[np.ndarray]:
     return out
 
 
-def _check_genfusion_family(report: Report, kind: HostKind, found: dict[str, Any], scale: float, tol: float) -> None:
+def _check_genfusion_family(
+    report: Report, kind: HostKind, found: dict[str, Any], scale: float, tol: float
+) -> None:
     from v2g.adapters.genfusion import capture_classes
 
     adapter_module = importlib.import_module(f"v2g.adapters.{kind.adapter}")
@@ -444,21 +565,33 @@ def _check_genfusion_family(report: Report, kind: HostKind, found: dict[str, Any
     report_method = found["names"]["train_method"]
     backward = _calls(found["train_method"], "backward")
     file = Path(inspect.getsourcefile(trainer) or "?").name
-    report.add("loss hook", len(backward) == 1,
-               f"{trainer.__name__}.{report_method} calls .backward() {len(backward)}x "
-               f"({', '.join(f'{file}:{ln}' for ln, _ in backward)}); V2G is added to that scalar loss",
-               "the manual patch (docs/integration) if not exactly 1")
+    report.add(
+        "loss hook",
+        len(backward) == 1,
+        f"{trainer.__name__}.{report_method} calls .backward() {len(backward)}x "
+        f"({', '.join(f'{file}:{ln}' for ln, _ in backward)}); V2G is added to that scalar loss",
+        "the manual patch (docs/integration) if not exactly 1",
+    )
     _start_row(report, found["train_method"], "start_diffusion_iter", adapter_module)
     own = capture_classes(base)
     modes = _mode_classes(base)
-    report.add("capture points", True, ", ".join(f"{k.__name__}.add_trainset ({_where(vars(k)['add_trainset'])})"
-                                                 for k in own))
+    report.add(
+        "capture points",
+        True,
+        ", ".join(f"{k.__name__}.add_trainset ({_where(vars(k)['add_trainset'])})" for k in own),
+    )
     owners = [train, trainer, regset, torch.Tensor, *own]
     snapshot = _snapshot(owners)
     reg, recorder = _regularizer(), _recorder_plugin()
-    adapter = adapter_module.install(reg, train_module=train, outpaint_base=base, regset=regset,
-                                     trainer=found["names"]["trainer"], train_method=found["names"]["train_method"],
-                                     render_name=found["names"]["render"])
+    adapter = adapter_module.install(
+        reg,
+        train_module=train,
+        outpaint_base=base,
+        regset=regset,
+        trainer=found["names"]["trainer"],
+        train_method=found["names"]["train_method"],
+        render_name=found["names"]["render"],
+    )
     adapter.plugin_manager.register(recorder)
     memory = None
     try:
@@ -469,9 +602,14 @@ def _check_genfusion_family(report: Report, kind: HostKind, found: dict[str, Any
                 layout = "CTHW" if len(params) >= 4 else "THWC"
                 bugs = _arity_bugs(mode, "run")
                 if bugs:
-                    report.add(f"mode {mode.__name__}", None, f"host bug, this mode cannot run in the host: "
-                               f"{'; '.join(bugs)}")
-                infos, frames, c2ws, K, cam_size = _genfusion_data(kind, found["camera_info"], layout, scale, seed)
+                    report.add(
+                        f"mode {mode.__name__}",
+                        None,
+                        f"host bug, this mode cannot run in the host: {'; '.join(bugs)}",
+                    )
+                infos, frames, c2ws, K, cam_size = _genfusion_data(
+                    kind, found["camera_info"], layout, scale, seed
+                )
                 outpaint = mode.__new__(mode)
                 outpaint.scene = SimpleNamespace(regset=regset())
                 outpaint.args = SimpleNamespace()
@@ -480,32 +618,57 @@ def _check_genfusion_family(report: Report, kind: HostKind, found: dict[str, Any
                 reset_ok = sum(e[0] == "reset" for e in recorder.events) == before_resets + 1
                 before, nbytes = len(recorder.clips()), reg.cache_nbytes()
                 if layout == "CTHW":
-                    args: tuple[Any, ...] = (infos, frames.permute(1, 0, 2, 3).clone(), frames[:, :1].permute(1, 0, 2, 3),
-                                             0)
+                    args: tuple[Any, ...] = (
+                        infos,
+                        frames.permute(1, 0, 2, 3).clone(),
+                        frames[:, :1].permute(1, 0, 2, 3),
+                        0,
+                    )
                 else:
                     args = (infos, frames.permute(0, 2, 3, 1).clone())
                 try:
                     method(outpaint, *args)
                 except Exception as e:  # noqa: BLE001 - reported as a row
-                    report.add(f"mode {mode.__name__}", False, f"add_trainset raised {type(e).__name__}: {e}",
-                               "outpaint_classes=[...]")
+                    report.add(
+                        f"mode {mode.__name__}",
+                        False,
+                        f"add_trainset raised {type(e).__name__}: {e}",
+                        "outpaint_classes=[...]",
+                    )
                     continue
                 host_cams = [found["host_camera"](info) for info in infos]
                 ch, cw = cam_size
                 fh, fw = frames.shape[-2:]
                 points = [_points_in_view(c, K, cam_size, seed=t) for t, c in enumerate(c2ws)]
-                result = _check_clip(report, f"mode {mode.__name__} ({layout})", recorder, before, frames, host_cams,
-                                     (fw / cw, fh / ch), points, tol, "outpaint_classes=[...]")
-                report.add(f"mode {mode.__name__}: reset", reset_ok, f"{regset.__name__}.clear announced a reset",
-                           "regset=<the class with clear()>")
+                result = _check_clip(
+                    report,
+                    f"mode {mode.__name__} ({layout})",
+                    recorder,
+                    before,
+                    frames,
+                    host_cams,
+                    (fw / cw, fh / ch),
+                    points,
+                    tol,
+                    "outpaint_classes=[...]",
+                )
+                report.add(
+                    f"mode {mode.__name__}: reset",
+                    reset_ok,
+                    f"{regset.__name__}.clear announced a reset",
+                    "regset=<the class with clear()>",
+                )
                 if result is not None and memory is None:
                     memory = (reg.clip_stats(result[0]), result[1], reg.cache_nbytes() - nbytes)
                     adapter.plugin_manager.unregister(reg)  # measured once: the other modes skip the teacher
     finally:
         adapter.uninstall()
     bad = _exact(snapshot)
-    report.add("uninstall exact", not bad, "every wrapped entry restored by identity" if not bad else
-               f"changed: {', '.join(bad)}")
+    report.add(
+        "uninstall exact",
+        not bad,
+        "every wrapped entry restored by identity" if not bad else f"changed: {', '.join(bad)}",
+    )
     if memory is not None:
         _memory_rows(report, kind, reg, *memory)
 
@@ -516,9 +679,13 @@ def _check_guidedvd(report: Report, kind: HostKind, found: dict[str, Any], scale
 
     wrapper_cls, training = found["wrapper_cls"], found["training"]
     backward = _calls(training, "backward")
-    report.add("loss hook", len(backward) == 1, f"{training.__name__} calls .backward() {len(backward)}x (line "
-               f"{', '.join(str(ln) for ln, _ in backward)}); V2G is added to that scalar loss",
-               "the manual patch (docs/integration/viewcrafter.md) if not exactly 1")
+    report.add(
+        "loss hook",
+        len(backward) == 1,
+        f"{training.__name__} calls .backward() {len(backward)}x (line "
+        f"{', '.join(str(ln) for ln, _ in backward)}); V2G is added to that scalar loss",
+        "the manual patch (docs/integration/viewcrafter.md) if not exactly 1",
+    )
     _start_row(report, training, "start_sample_pseudo", viewcrafter)
     real = {}
     for name in ("preprocess_video_diffusion", "run_video_diffusion"):
@@ -526,16 +693,24 @@ def _check_guidedvd(report: Report, kind: HostKind, found: dict[str, Any], scale
         ok = callable(fn)
         real[name] = fn
         sig = str(inspect.signature(fn)) if ok else ""
-        report.add(f"capture point {wrapper_cls.__name__}.{name}", ok, f"{_where(fn)} {sig}" if ok else "missing",
-                   "wrapper_cls=<the class holding it>")
+        report.add(
+            f"capture point {wrapper_cls.__name__}.{name}",
+            ok,
+            f"{_where(fn)} {sig}" if ok else "missing",
+            "wrapper_cls=<the class holding it>",
+        )
     if not all(callable(f) for f in real.values()):
         return
     first = list(inspect.signature(real["preprocess_video_diffusion"]).parameters)[1:2]
     init_src = inspect.getsource(wrapper_cls.__init__) if "__init__" in vars(wrapper_cls) else ""
     has_train_cams = "self.train_cams" in init_src
-    report.add("K source", has_train_cams, f"preprocess_video_diffusion({', '.join(first)}, ...): an index into "
-               f"wrapper.train_cams ({'set' if has_train_cams else 'NOT set'} in {wrapper_cls.__name__}.__init__)",
-               "intrinsics=fn(wrapper, *args, **kwargs) -> (K, H, W)")
+    report.add(
+        "K source",
+        has_train_cams,
+        f"preprocess_video_diffusion({', '.join(first)}, ...): an index into "
+        f"wrapper.train_cams ({'set' if has_train_cams else 'NOT set'} in {wrapper_cls.__name__}.__init__)",
+        "intrinsics=fn(wrapper, *args, **kwargs) -> (K, H, W)",
+    )
     T = kind.clip_length
     vh, vw = _scaled(kind.frame_size, scale)
     th, tw = _scaled(kind.camera_size, scale)
@@ -545,8 +720,9 @@ def _check_guidedvd(report: Report, kind: HostKind, found: dict[str, Any], scale
     clip = torch.rand(T, 3, vh, vw, generator=gen)
 
     @functools.wraps(real["preprocess_video_diffusion"])
-    def preprocess(self: Any, which_train_view: Any = 0, defined_camera_traj_c2ws: Any = None, *a: Any, **k: Any
-                   ) -> Any:  # host-shaped: renders [T, H, W, 3], camera_traj_c2ws [T, 4, 4] (torch)
+    def preprocess(
+        self: Any, which_train_view: Any = 0, defined_camera_traj_c2ws: Any = None, *a: Any, **k: Any
+    ) -> Any:  # host-shaped: renders [T, H, W, 3], camera_traj_c2ws [T, 4, 4] (torch)
         return torch.zeros(T, vh, vw, 3), torch.as_tensor(defined_camera_traj_c2ws, dtype=torch.float32)
 
     @functools.wraps(real["run_video_diffusion"])
@@ -559,49 +735,114 @@ def _check_guidedvd(report: Report, kind: HostKind, found: dict[str, Any], scale
     try:
         snapshot = _snapshot(owners)
         reg, recorder = _regularizer(), _recorder_plugin()
-        adapter = viewcrafter.install(reg, train_module=found["train_module"], wrapper_cls=wrapper_cls,
-                                      training=found["names"]["training"], render_name=found["names"]["render"])
+        adapter = viewcrafter.install(
+            reg,
+            train_module=found["train_module"],
+            wrapper_cls=wrapper_cls,
+            training=found["names"]["training"],
+            render_name=found["names"]["render"],
+        )
         adapter.plugin_manager.register(recorder)
         try:
             wrapper = wrapper_cls.__new__(wrapper_cls)
-            wrapper.train_cams = [_camera_info(found["camera_info"], fid=0, uid=i, R=np.eye(3), T=np.zeros(3),
-                                               FovX=fov_x, FovY=fov_y, width=tw, height=th) for i in range(3)]
+            wrapper.train_cams = [
+                _camera_info(
+                    found["camera_info"],
+                    fid=0,
+                    uid=i,
+                    R=np.eye(3),
+                    T=np.zeros(3),
+                    FovX=fov_x,
+                    FovY=fov_y,
+                    width=tw,
+                    height=th,
+                )
+                for i in range(3)
+            ]
             which_train_view = [0, 2, 1].pop()  # vd_generated_indices.pop(): a python int
             pc_render_results, camera_traj_c2ws = wrapper.preprocess_video_diffusion(
-                which_train_view, torch.from_numpy(c2ws), pc_render_single_view=True)
+                which_train_view, torch.from_numpy(c2ws), pc_render_single_view=True
+            )
             camera_traj_c2ws = camera_traj_c2ws.cpu().numpy()  # the host turns it into numpy here
             resets_before, nbytes = sum(e[0] == "reset" for e in recorder.events), reg.cache_nbytes()
-            result = wrapper.run_video_diffusion(pc_render_results, guidance_images=torch.zeros(T, 3, th, tw),
-                                                 guidance_masks=None, guidance_depths=None, no_guidance=False)
+            result = wrapper.run_video_diffusion(
+                pc_render_results,
+                guidance_images=torch.zeros(T, 3, th, tw),
+                guidance_masks=None,
+                guidance_depths=None,
+                no_guidance=False,
+            )
             order = [e[0] for e in recorder.events]
-            reset_ok = sum(e == "reset" for e in order) == resets_before + 1 and order[-2:] == ["reset", "clip"]
-            host_frames = F.interpolate(result.to(torch.float32), size=(th, tw), mode="bilinear",
-                                        align_corners=False)
+            reset_ok = sum(e == "reset" for e in order) == resets_before + 1 and order[-2:] == [
+                "reset",
+                "clip",
+            ]
+            host_frames = F.interpolate(
+                result.to(torch.float32), size=(th, tw), mode="bilinear", align_corners=False
+            )
             with _cpu_cuda():
                 host_cams = []
                 for c2w in camera_traj_c2ws:
                     w2c = np.linalg.inv(c2w)
-                    host_cams.append(found["host_camera"](R=w2c[:3, :3].T, T=w2c[:3, 3], FoVx=fov_x, FoVy=fov_y,
-                                                          width=tw, height=th, pseudo_gt=None))
-            K = np.array([[tw / (2 * math.tan(fov_x / 2)), 0, tw / 2], [0, th / (2 * math.tan(fov_y / 2)), th / 2],
-                          [0, 0, 1]])
-            points = [_points_in_view(c.astype(np.float64), K, (th, tw), seed=t) for t, c in enumerate(camera_traj_c2ws)]
-            got = _check_clip(report, f"trajectory of train view {which_train_view}", recorder, 0, host_frames,
-                              host_cams, (1.0, 1.0), points, tol, "intrinsics=, c2ws_from=, frames_from=")
+                    host_cams.append(
+                        found["host_camera"](
+                            R=w2c[:3, :3].T,
+                            T=w2c[:3, 3],
+                            FoVx=fov_x,
+                            FoVy=fov_y,
+                            width=tw,
+                            height=th,
+                            pseudo_gt=None,
+                        )
+                    )
+            K = np.array(
+                [
+                    [tw / (2 * math.tan(fov_x / 2)), 0, tw / 2],
+                    [0, th / (2 * math.tan(fov_y / 2)), th / 2],
+                    [0, 0, 1],
+                ]
+            )
+            points = [
+                _points_in_view(c.astype(np.float64), K, (th, tw), seed=t)
+                for t, c in enumerate(camera_traj_c2ws)
+            ]
+            got = _check_clip(
+                report,
+                f"trajectory of train view {which_train_view}",
+                recorder,
+                0,
+                host_frames,
+                host_cams,
+                (1.0, 1.0),
+                points,
+                tol,
+                "intrinsics=, c2ws_from=, frames_from=",
+            )
             per_clip = reg.cache_nbytes() - nbytes
             stats = reg.clip_stats(got[0]) if got is not None else {}
-            report.add("reset", reset_ok, "announced once the new clip was extracted (after run_video_diffusion), "
-                       "not at preprocess_video_diffusion", "")
+            report.add(
+                "reset",
+                reset_ok,
+                "announced once the new clip was extracted (after run_video_diffusion), "
+                "not at preprocess_video_diffusion",
+                "",
+            )
         finally:
             adapter.uninstall()
         bad = _exact(snapshot)
-        report.add("uninstall exact", not bad, "every wrapped entry restored by identity" if not bad else
-                   f"changed: {', '.join(bad)}")
+        report.add(
+            "uninstall exact",
+            not bad,
+            "every wrapped entry restored by identity" if not bad else f"changed: {', '.join(bad)}",
+        )
     finally:
         for name, fn in real.items():
             setattr(wrapper_cls, name, fn)
-    report.add("real wrapper methods back", all(vars(wrapper_cls)[n] is f for n, f in real.items()),
-               "the check's host-shaped bodies were removed again")
+    report.add(
+        "real wrapper methods back",
+        all(vars(wrapper_cls)[n] is f for n, f in real.items()),
+        "the check's host-shaped bodies were removed again",
+    )
     if got is not None:
         _memory_rows(report, kind, reg, stats, got[1], per_clip)
 
@@ -615,8 +856,16 @@ def _root_for(kind: HostKind, path: Path) -> Path:
     return path
 
 
-def check_host(kind: str, path: str | Path, *, targets: dict[str, str] | None = None, stub: Sequence[str] = (),
-               scale: float = 1.0, tol: float = 1e-3, code_root: str | Path | None = None) -> Report:
+def check_host(
+    kind: str,
+    path: str | Path,
+    *,
+    targets: dict[str, str] | None = None,
+    stub: Sequence[str] = (),
+    scale: float = 1.0,
+    tol: float = 1e-3,
+    code_root: str | Path | None = None,
+) -> Report:
     """Runs the checks on the checkout at ``path``; returns the :class:`Report` (``report.ok``, ``report.table()``).
 
     Args:
@@ -635,22 +884,32 @@ def check_host(kind: str, path: str | Path, *, targets: dict[str, str] | None = 
         raise ConfigError(f"check_host: expected scale in (0, 4], got {scale!r}.", actual=scale)
     base = Path(path)
     if not base.is_dir():
-        raise ConfigError(f"check_host: {str(base)!r} is not a folder; pass the host checkout.", actual=str(base))
+        raise ConfigError(
+            f"check_host: {str(base)!r} is not a folder; pass the host checkout.", actual=str(base)
+        )
     root = _root_for(spec, base)
     wanted = {**spec.targets, **(targets or {})}
     report = Report(spec.name, str(root))
     with contextlib.ExitStack() as stack:
         stack.enter_context(warnings.catch_warnings())
-        warnings.simplefilter("ignore", V2GAdapterWarning)  # "the loss hook never ran": the check drives no training
+        warnings.simplefilter(
+            "ignore", V2GAdapterWarning
+        )  # "the loss hook never ran": the check drives no training
         stack.enter_context(contextlib.redirect_stdout(sys.stderr))  # the host's prints stay out of the table
         state = stack.enter_context(host_modules(root, stub=(*spec.stub, *stub), code_root=code_root))
         # the attribute names install() looks up (a function's __name__ may differ from the name it is imported as)
-        found: dict[str, Any] = {"names": {k: v.rpartition(":")[2].rpartition(".")[2] for k, v in wanted.items()}}
+        found: dict[str, Any] = {
+            "names": {k: v.rpartition(":")[2].rpartition(".")[2] for k, v in wanted.items()}
+        }
         try:
             import_host_module(state, wanted["train_module"].partition(":")[0])
         except Exception as e:  # noqa: BLE001 - the first row says why
-            report.add(f"import {wanted['train_module']}", False, f"{type(e).__name__}: {e}",
-                       "--stub <module> for a dependency that cannot be imported here")
+            report.add(
+                f"import {wanted['train_module']}",
+                False,
+                f"{type(e).__name__}: {e}",
+                "--stub <module> for a dependency that cannot be imported here",
+            )
             report.stubbed = list(state.stubbed)
             return report
         for role, target in wanted.items():
@@ -684,15 +943,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = sub.add_parser("check-host", help="check that a v2g adapter fits a host checkout (e.g. your fork)")
     p.add_argument("kind", choices=sorted(HOSTS))
     p.add_argument("path", help="the host checkout (root, or the folder of its training module)")
-    p.add_argument("--target", action="append", type=_target, default=[],
-                   help=f"override where a patch point lives, ROLE=module:Attr (roles: {', '.join(_HINTS)})")
+    p.add_argument(
+        "--target",
+        action="append",
+        type=_target,
+        default=[],
+        help=f"override where a patch point lives, ROLE=module:Attr (roles: {', '.join(_HINTS)})",
+    )
     p.add_argument("--stub", action="append", default=[], help="a further module to stub")
     p.add_argument("--scale", type=float, default=1.0, help="frame sizes times this (default 1: the host's)")
     p.add_argument("--tol", type=float, default=1e-3, help="camera agreement tolerance in pixels")
     args = parser.parse_args(argv)
     try:
-        report = check_host(args.kind, args.path, targets=dict(args.target), stub=args.stub, scale=args.scale,
-                            tol=args.tol)
+        report = check_host(
+            args.kind, args.path, targets=dict(args.target), stub=args.stub, scale=args.scale, tol=args.tol
+        )
     except ConfigError as e:
         print(f"v2g check-host: {e}", file=sys.stderr)
         return 2

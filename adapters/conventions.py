@@ -60,8 +60,11 @@ def _as_f64(fn: str, name: str, value: Any) -> torch.Tensor:
     try:
         return torch.as_tensor(np.asarray(value, dtype=np.float64))
     except (TypeError, ValueError) as e:
-        raise ShapeError(f"{fn}: expected {name} to be an array or tensor, got {type(value).__name__}.",
-                         expected="array or tensor", actual=type(value).__name__) from e
+        raise ShapeError(
+            f"{fn}: expected {name} to be an array or tensor, got {type(value).__name__}.",
+            expected="array or tensor",
+            actual=type(value).__name__,
+        ) from e
 
 
 def _as_int(fn: str, name: str, value: Any) -> int:
@@ -69,8 +72,11 @@ def _as_int(fn: str, name: str, value: Any) -> int:
     if isinstance(value, (torch.Tensor, np.ndarray)):
         count = value.size if isinstance(value, np.ndarray) else value.numel()
         if count != 1:
-            raise ShapeError(f"{fn}: expected {name} to hold one number, got shape {tuple(value.shape)}.",
-                             expected="one element", actual=tuple(value.shape))
+            raise ShapeError(
+                f"{fn}: expected {name} to hold one number, got shape {tuple(value.shape)}.",
+                expected="one element",
+                actual=tuple(value.shape),
+            )
         value = value.item()
     try:
         return round(float(value))
@@ -83,8 +89,11 @@ def _squeeze_to(fn: str, name: str, x: torch.Tensor, shape: tuple[int, ...]) -> 
     while x.ndim > len(shape) and x.shape[0] == 1:
         x = x[0]
     if tuple(x.shape) != shape:
-        raise ShapeError(f"{fn}: expected {name} of shape {shape}, got {tuple(x.shape)}.", expected=shape,
-                         actual=tuple(x.shape))
+        raise ShapeError(
+            f"{fn}: expected {name} of shape {shape}, got {tuple(x.shape)}.",
+            expected=shape,
+            actual=tuple(x.shape),
+        )
     return x
 
 
@@ -95,14 +104,18 @@ def _as_list(items: Any) -> list[Any]:
     return [items]
 
 
-def _finish(fn: str, K: torch.Tensor, w2c: torch.Tensor, sizes: list[tuple[int, int]],
-            size: tuple[int, int] | None) -> Cameras:
+def _finish(
+    fn: str, K: torch.Tensor, w2c: torch.Tensor, sizes: list[tuple[int, int]], size: tuple[int, int] | None
+) -> Cameras:
     """Cameras at one resolution: each camera's K rescaled from its own size to ``size`` (or the common size)."""
     if size is None:
         if len(set(sizes)) != 1:
-            raise ShapeError(f"{fn}: the cameras have different image sizes {sorted(set(sizes))}; pass size=(height, "
-                             "width) of the frames they are used with.", expected="one size",
-                             actual=sorted(set(sizes)))
+            raise ShapeError(
+                f"{fn}: the cameras have different image sizes {sorted(set(sizes))}; pass size=(height, "
+                "width) of the frames they are used with.",
+                expected="one size",
+                actual=sorted(set(sizes)),
+            )
         size = sizes[0]
     height, width = _as_int(fn, "size[0]", size[0]), _as_int(fn, "size[1]", size[1])
     if height <= 0 or width <= 0:
@@ -121,32 +134,46 @@ def _image_size(fn: str, cam: Any) -> tuple[int, int]:
     for h_name, w_name in (("image_height", "image_width"), ("height", "width")):
         if hasattr(cam, h_name) and hasattr(cam, w_name):
             return _as_int(fn, h_name, getattr(cam, h_name)), _as_int(fn, w_name, getattr(cam, w_name))
-    raise ConfigError(f"{fn}: the camera object {type(cam).__name__} has neither image_height/image_width nor "
-                      "height/width; pass an object with the graphdeco Camera fields.", actual=type(cam).__name__)
+    raise ConfigError(
+        f"{fn}: the camera object {type(cam).__name__} has neither image_height/image_width nor "
+        "height/width; pass an object with the graphdeco Camera fields.",
+        actual=type(cam).__name__,
+    )
 
 
 def _graphdeco_one(fn: str, cam: Any) -> tuple[torch.Tensor, torch.Tensor, tuple[int, int]]:
     """(K (3, 3), w2c (4, 4), (H, W)) of one graphdeco-style camera."""
     for attr in ("world_view_transform", "full_proj_transform"):
         if not hasattr(cam, attr):
-            raise ConfigError(f"{fn}: the camera object {type(cam).__name__} has no {attr}; pass a graphdeco-style "
-                              "camera (Camera, MiniCam, SampleCamera, PseudoCamera).", actual=type(cam).__name__)
-    wvt = _squeeze_to(fn, "world_view_transform", _as_f64(fn, "world_view_transform", cam.world_view_transform), (4, 4))
-    fpt = _squeeze_to(fn, "full_proj_transform", _as_f64(fn, "full_proj_transform", cam.full_proj_transform), (4, 4))
+            raise ConfigError(
+                f"{fn}: the camera object {type(cam).__name__} has no {attr}; pass a graphdeco-style "
+                "camera (Camera, MiniCam, SampleCamera, PseudoCamera).",
+                actual=type(cam).__name__,
+            )
+    wvt = _squeeze_to(
+        fn, "world_view_transform", _as_f64(fn, "world_view_transform", cam.world_view_transform), (4, 4)
+    )
+    fpt = _squeeze_to(
+        fn, "full_proj_transform", _as_f64(fn, "full_proj_transform", cam.full_proj_transform), (4, 4)
+    )
     # Row-vector layout keeps the translation in the last row; a translation in the last column means the matrix is
     # already a column-vector w2c (not transposed), and reading it as graphdeco's would invert the pose.
     if wvt[:3, 3].abs().max() > _TOL:
-        raise ConfigError(f"{fn}: world_view_transform has a non-zero last column {wvt[:3, 3].tolist()}: it is not in "
-                          "graphdeco's transposed (row-vector) layout. Pass w2c matrices to v2g.Cameras directly, or "
-                          "use world_view_transform = w2c.T.")
+        raise ConfigError(
+            f"{fn}: world_view_transform has a non-zero last column {wvt[:3, 3].tolist()}: it is not in "
+            "graphdeco's transposed (row-vector) layout. Pass w2c matrices to v2g.Cameras directly, or "
+            "use world_view_transform = w2c.T."
+        )
     height, width = _image_size(fn, cam)
     w2c = wvt.T.contiguous()
     proj = fpt.T @ torch.linalg.inv(w2c)  # = projection_matrix.T, the column-vector projection
     expected_zero = [proj[0, 1], proj[1, 0], proj[3, 0], proj[3, 1], proj[3, 3]]
     if abs(float(proj[3, 2]) - 1.0) > 1e-4 or max(abs(float(v)) for v in expected_zero) > 1e-4:
-        raise ConfigError(f"{fn}: full_proj_transform is not world_view_transform @ a graphdeco projection matrix "
-                          f"(z-forward, y-down NDC; got projection {proj.tolist()}). Both matrices must be stored "
-                          "transposed, as graphdeco does (clip = [x, y, z, 1] @ full_proj_transform).")
+        raise ConfigError(
+            f"{fn}: full_proj_transform is not world_view_transform @ a graphdeco projection matrix "
+            f"(z-forward, y-down NDC; got projection {proj.tolist()}). Both matrices must be stored "
+            "transposed, as graphdeco does (clip = [x, y, z, 1] @ full_proj_transform)."
+        )
     fx, fy = float(proj[0, 0]) * width / 2.0, float(proj[1, 1]) * height / 2.0
     cx, cy = (float(proj[0, 2]) + 1.0) * width / 2.0, (float(proj[1, 2]) + 1.0) * height / 2.0
     K = torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float64)
@@ -196,11 +223,14 @@ def K_from_fov(fov_x: float, fov_y: float, height: int, width: int) -> torch.Ten
     """
     fx = width / (2.0 * math.tan(float(fov_x) / 2.0))
     fy = height / (2.0 * math.tan(float(fov_y) / 2.0))
-    return torch.tensor([[fx, 0.0, width / 2.0], [0.0, fy, height / 2.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    return torch.tensor(
+        [[fx, 0.0, width / 2.0], [0.0, fy, height / 2.0], [0.0, 0.0, 1.0]], dtype=torch.float64
+    )
 
 
-def graphdeco_projection(K: torch.Tensor, height: int, width: int, znear: float = 0.01, zfar: float = 100.0
-                         ) -> torch.Tensor:
+def graphdeco_projection(
+    K: torch.Tensor, height: int, width: int, znear: float = 0.01, zfar: float = 100.0
+) -> torch.Tensor:
     """(4, 4) column-vector graphdeco projection (z forward, y-down NDC, depth to [0, 1]) for any principal point.
 
     ``P[0,0] = 2 fx / W``, ``P[1,1] = 2 fy / H``, ``P[0,2] = 2 cx / W - 1``, ``P[1,2] = 2 cy / H - 1``,
@@ -245,8 +275,14 @@ class GraphdecoView:
     camera_center: torch.Tensor
 
 
-def graphdeco_view(cameras: Cameras, index: int = 0, *, znear: float = 0.01, zfar: float = 100.0,
-                   dtype: torch.dtype = torch.float32) -> GraphdecoView:
+def graphdeco_view(
+    cameras: Cameras,
+    index: int = 0,
+    *,
+    znear: float = 0.01,
+    zfar: float = 100.0,
+    dtype: torch.dtype = torch.float32,
+) -> GraphdecoView:
     """A graphdeco-style camera for ``cameras[index]``, on the cameras' device (inverse of cameras_from_graphdeco)."""
     if not isinstance(cameras, Cameras):
         raise ConfigError(f"graphdeco_view: expected v2g.Cameras, got {type(cameras).__name__}.")
@@ -257,8 +293,18 @@ def graphdeco_view(cameras: Cameras, index: int = 0, *, znear: float = 0.01, zfa
     proj_t = graphdeco_projection(K, height, width, znear, zfar).T.contiguous()
     full = wvt @ proj_t
     fov_x, fov_y = fov_from_K(K, height, width)
-    return GraphdecoView(width, height, fov_x, fov_y, znear, zfar, wvt.to(dtype), proj_t.to(dtype), full.to(dtype),
-                         torch.linalg.inv(wvt)[3, :3].to(dtype))
+    return GraphdecoView(
+        width,
+        height,
+        fov_x,
+        fov_y,
+        znear,
+        zfar,
+        wvt.to(dtype),
+        proj_t.to(dtype),
+        full.to(dtype),
+        torch.linalg.inv(wvt)[3, :3].to(dtype),
+    )
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -283,8 +329,10 @@ def cameras_from_camera_info(infos: Any, *, size: tuple[int, int] | None = None)
     for info in _as_list(infos):
         for attr in ("K", "w2c", "width", "height"):
             if not hasattr(info, attr):
-                raise ConfigError(f"{fn}: the record {type(info).__name__} has no field {attr!r}; expected a "
-                                  "CameraInfo(uid, colmapid, K, w2c, image_name, image_path, width, height).")
+                raise ConfigError(
+                    f"{fn}: the record {type(info).__name__} has no field {attr!r}; expected a "
+                    "CameraInfo(uid, colmapid, K, w2c, image_name, image_path, width, height)."
+                )
         Ks.append(_squeeze_to(fn, "K", _as_f64(fn, "K", info.K), (3, 3)))
         w2cs.append(_squeeze_to(fn, "w2c", _as_f64(fn, "w2c", info.w2c), (4, 4)))
         sizes.append((_as_int(fn, "height", info.height), _as_int(fn, "width", info.width)))
@@ -298,9 +346,12 @@ def camera_info_kwargs(cameras: Cameras, index: int = 0) -> dict[str, Any]:
 
     Example: ``CameraInfo(uid=0, colmapid=0, image_name="", image_path="", **camera_info_kwargs(cams, 3))``.
     """
-    return {"K": cameras.K[index].detach().to("cpu", torch.float64).numpy(),
-            "w2c": cameras.w2c[index].detach().to("cpu", torch.float64).numpy(),
-            "width": cameras.width, "height": cameras.height}
+    return {
+        "K": cameras.K[index].detach().to("cpu", torch.float64).numpy(),
+        "w2c": cameras.w2c[index].detach().to("cpu", torch.float64).numpy(),
+        "width": cameras.width,
+        "height": cameras.height,
+    }
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -320,8 +371,11 @@ def pytorch3d_to_w2c(R: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
     if T.ndim == 1:
         T = T.unsqueeze(0)
     if R.ndim != 3 or R.shape[-2:] != (3, 3) or T.shape != (R.shape[0], 3):
-        raise ShapeError(f"{fn}: expected R (B, 3, 3) and T (B, 3), got {tuple(R.shape)} and {tuple(T.shape)}.",
-                         expected="(B, 3, 3), (B, 3)", actual=(tuple(R.shape), tuple(T.shape)))
+        raise ShapeError(
+            f"{fn}: expected R (B, 3, 3) and T (B, 3), got {tuple(R.shape)} and {tuple(T.shape)}.",
+            expected="(B, 3, 3), (B, 3)",
+            actual=(tuple(R.shape), tuple(T.shape)),
+        )
     w2c = torch.zeros(R.shape[0], 4, 4, dtype=torch.float64)
     w2c[:, :3, :3] = _LUF_TO_RDF @ R.transpose(1, 2)
     w2c[:, :3, 3] = T @ _LUF_TO_RDF.T
@@ -340,13 +394,17 @@ def _per_camera_pair(fn: str, name: str, x: torch.Tensor, count: int) -> torch.T
     if x.shape[0] == 1 and count > 1:
         x = x.expand(count, 2)
     if tuple(x.shape) != (count, 2):
-        raise ShapeError(f"{fn}: expected {name} of shape ({count}, 2) or ({count}, 1), got {tuple(x.shape)}.",
-                         expected=(count, 2), actual=tuple(x.shape))
+        raise ShapeError(
+            f"{fn}: expected {name} of shape ({count}, 2) or ({count}, 1), got {tuple(x.shape)}.",
+            expected=(count, 2),
+            actual=tuple(x.shape),
+        )
     return x
 
 
-def cameras_from_pytorch3d(cameras: Any, *, size: tuple[int, int] | None = None,
-                           image_size: tuple[int, int] | None = None) -> Cameras:
+def cameras_from_pytorch3d(
+    cameras: Any, *, size: tuple[int, int] | None = None, image_size: tuple[int, int] | None = None
+) -> Cameras:
     """Cameras from a PyTorch3D ``PerspectiveCameras`` (ViewCrafter's, at DUSt3R resolution).
 
     Reads ``R`` (B, 3, 3), ``T`` (B, 3), ``focal_length`` (B, 2) or (B, 1), ``principal_point`` (B, 2),
@@ -366,20 +424,27 @@ def cameras_from_pytorch3d(cameras: Any, *, size: tuple[int, int] | None = None,
     fn = "cameras_from_pytorch3d"
     for attr in ("R", "T", "focal_length", "principal_point"):
         if not hasattr(cameras, attr):
-            raise ConfigError(f"{fn}: the cameras object {type(cameras).__name__} has no {attr}; pass a PyTorch3D "
-                              "PerspectiveCameras.")
+            raise ConfigError(
+                f"{fn}: the cameras object {type(cameras).__name__} has no {attr}; pass a PyTorch3D "
+                "PerspectiveCameras."
+            )
     w2c = pytorch3d_to_w2c(cameras.R, cameras.T)
     count = w2c.shape[0]
     focal = _per_camera_pair(fn, "focal_length", _as_f64(fn, "focal_length", cameras.focal_length), count)
-    pp = _per_camera_pair(fn, "principal_point", _as_f64(fn, "principal_point", cameras.principal_point), count)
+    pp = _per_camera_pair(
+        fn, "principal_point", _as_f64(fn, "principal_point", cameras.principal_point), count
+    )
     if image_size is None:
         stored = getattr(cameras, "image_size", None)
         if stored is None:
-            raise ConfigError(f"{fn}: the cameras carry no image_size; pass image_size=(height, width) they are "
-                              "defined at.")
+            raise ConfigError(
+                f"{fn}: the cameras carry no image_size; pass image_size=(height, width) they are defined at."
+            )
         hw = _as_f64(fn, "image_size", stored).reshape(-1, 2)
         if not torch.all(hw == hw[0]):
-            raise ShapeError(f"{fn}: the cameras have different image sizes {hw.tolist()}; convert them separately.")
+            raise ShapeError(
+                f"{fn}: the cameras have different image sizes {hw.tolist()}; convert them separately."
+            )
         image_size = (int(hw[0, 0]), int(hw[0, 1]))
     height, width = int(image_size[0]), int(image_size[1])
     in_ndc = getattr(cameras, "in_ndc", False)
@@ -410,14 +475,18 @@ def cameras_from_nerfstudio(cameras: Any, *, size: tuple[int, int] | None = None
     fn = "cameras_from_nerfstudio"
     for attr in ("camera_to_worlds", "fx", "fy", "cx", "cy", "width", "height"):
         if not hasattr(cameras, attr):
-            raise ConfigError(f"{fn}: the cameras object {type(cameras).__name__} has no {attr}; pass nerfstudio "
-                              "Cameras.")
+            raise ConfigError(
+                f"{fn}: the cameras object {type(cameras).__name__} has no {attr}; pass nerfstudio Cameras."
+            )
     c2w = _as_f64(fn, "camera_to_worlds", cameras.camera_to_worlds)
     if c2w.ndim == 2:
         c2w = c2w.unsqueeze(0)
     if c2w.ndim != 3 or c2w.shape[-2:] not in ((3, 4), (4, 4)):
-        raise ShapeError(f"{fn}: expected camera_to_worlds of shape (N, 3, 4), got {tuple(c2w.shape)}.",
-                         expected="(N, 3, 4)", actual=tuple(c2w.shape))
+        raise ShapeError(
+            f"{fn}: expected camera_to_worlds of shape (N, 3, 4), got {tuple(c2w.shape)}.",
+            expected="(N, 3, 4)",
+            actual=tuple(c2w.shape),
+        )
     count = c2w.shape[0]
     if c2w.shape[-2] == 3:
         bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64).expand(count, 1, 4)
@@ -427,8 +496,11 @@ def cameras_from_nerfstudio(cameras: Any, *, size: tuple[int, int] | None = None
         v = _as_f64(fn, attr, getattr(cameras, attr)).reshape(-1)
         fields[attr] = v.expand(count) if v.numel() == 1 else v
         if fields[attr].numel() != count:
-            raise ShapeError(f"{fn}: expected {attr} with {count} values, got {v.numel()}.", expected=count,
-                             actual=v.numel())
+            raise ShapeError(
+                f"{fn}: expected {attr} with {count} values, got {v.numel()}.",
+                expected=count,
+                actual=v.numel(),
+            )
     K = torch.zeros(count, 3, 3, dtype=torch.float64)
     K[:, 0, 0], K[:, 1, 1] = fields["fx"], fields["fy"]
     K[:, 0, 2], K[:, 1, 2] = fields["cx"], fields["cy"]
@@ -439,8 +511,15 @@ def cameras_from_nerfstudio(cameras: Any, *, size: tuple[int, int] | None = None
     return _finish(fn, cams.K, cams.w2c, sizes, size)
 
 
-def cameras_from_gsplat(Ks: Any, width: int, height: int, *, viewmats: Any = None, camtoworlds: Any = None,
-                        size: tuple[int, int] | None = None) -> Cameras:
+def cameras_from_gsplat(
+    Ks: Any,
+    width: int,
+    height: int,
+    *,
+    viewmats: Any = None,
+    camtoworlds: Any = None,
+    size: tuple[int, int] | None = None,
+) -> Cameras:
     """Cameras from gsplat's ``Ks`` (C, 3, 3) and ``viewmats`` (world-to-camera) or ``camtoworlds`` (C, 4, 4).
 
     Raises:
@@ -458,4 +537,3 @@ def cameras_from_gsplat(Ks: Any, width: int, height: int, *, viewmats: Any = Non
         c2w = _as_f64(fn, "camtoworlds", camtoworlds)
         w2c = Cameras.from_c2w(K, c2w, int(height), int(width)).w2c
     return _finish(fn, K, w2c, [(int(height), int(width))] * K.shape[0], size)
-

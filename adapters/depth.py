@@ -49,7 +49,9 @@ DepthAlpha = tuple[torch.Tensor, torch.Tensor]
 def _map(fn: str, name: str, x: Any) -> torch.Tensor:
     """(1, 1, H, W) from a host's (1, H, W) or (H, W) map."""
     if not isinstance(x, torch.Tensor):
-        raise ShapeError(f"{fn}: expected {name} to be a tensor, got {type(x).__name__}.", actual=type(x).__name__)
+        raise ShapeError(
+            f"{fn}: expected {name} to be a tensor, got {type(x).__name__}.", actual=type(x).__name__
+        )
     if x.ndim == 2:
         x = x[None]
     if x.ndim == 3 and x.shape[0] == 1:
@@ -57,20 +59,28 @@ def _map(fn: str, name: str, x: Any) -> torch.Tensor:
     if x.ndim == 4 and x.shape[:2] == (1, 1):
         return x
     hint = " It looks channels-last (H, W, 1): permute(2, 0, 1)." if x.ndim == 3 and x.shape[-1] == 1 else ""
-    raise ShapeError(f"{fn}: expected {name} of shape (1, H, W), got {tuple(x.shape)}.{hint}", expected="(1, H, W)",
-                     actual=tuple(x.shape))
+    raise ShapeError(
+        f"{fn}: expected {name} of shape (1, H, W), got {tuple(x.shape)}.{hint}",
+        expected="(1, H, W)",
+        actual=tuple(x.shape),
+    )
 
 
 def _key(fn: str, pkg: Any, key: str) -> Any:
     if not isinstance(pkg, dict) or key not in pkg:
         keys = sorted(pkg) if isinstance(pkg, dict) else type(pkg).__name__
-        raise ConfigError(f"{fn}: the render output has no {key!r} (got {keys}); name the host's key with "
-                          f"the depth_key/alpha_key arguments.", expected=key, actual=keys)
+        raise ConfigError(
+            f"{fn}: the render output has no {key!r} (got {keys}); name the host's key with "
+            f"the depth_key/alpha_key arguments.",
+            expected=key,
+            actual=keys,
+        )
     return pkg[key]
 
 
-def surfel_depth(render_pkg: dict[str, Any], *, depth_key: str = "surf_depth", alpha_key: str = "rend_alpha"
-                 ) -> DepthAlpha:
+def surfel_depth(
+    render_pkg: dict[str, Any], *, depth_key: str = "surf_depth", alpha_key: str = "rend_alpha"
+) -> DepthAlpha:
     """2DGS (GenFusion): ``surf_depth`` is already alpha-normalised camera z (expected, or the median with
     ``depth_ratio=1``); ``rend_alpha`` is the accumulated opacity.
 
@@ -81,7 +91,9 @@ def surfel_depth(render_pkg: dict[str, Any], *, depth_key: str = "surf_depth", a
         depth, alpha: (1, 1, H, W) each, with the host's gradients.
     """
     fn = "surfel_depth"
-    return _map(fn, depth_key, _key(fn, render_pkg, depth_key)), _map(fn, alpha_key, _key(fn, render_pkg, alpha_key))
+    return _map(fn, depth_key, _key(fn, render_pkg, depth_key)), _map(
+        fn, alpha_key, _key(fn, render_pkg, alpha_key)
+    )
 
 
 def accumulated_depth(depth: torch.Tensor, alpha: torch.Tensor, *, eps: float = 1e-6) -> DepthAlpha:
@@ -103,8 +115,9 @@ def accumulated_depth(depth: torch.Tensor, alpha: torch.Tensor, *, eps: float = 
     return torch.where(covered, depth / torch.where(covered, alpha, torch.ones_like(alpha)), 0.0), alpha
 
 
-def gsplat_depth(render_colors: torch.Tensor, render_alphas: torch.Tensor, *, render_mode: str = "RGB+ED"
-                 ) -> DepthAlpha:
+def gsplat_depth(
+    render_colors: torch.Tensor, render_alphas: torch.Tensor, *, render_mode: str = "RGB+ED"
+) -> DepthAlpha:
     """gsplat ``rasterization`` outputs (channels last) -> expected z-depth and alpha, channels first.
 
     Args:
@@ -118,14 +131,24 @@ def gsplat_depth(render_colors: torch.Tensor, render_alphas: torch.Tensor, *, re
     fn = "gsplat_depth"
     modes = {"RGB+ED": 4, "ED": 1, "RGB+D": 4, "D": 1}
     if render_mode not in modes:
-        raise ConfigError(f"{fn}: expected render_mode in {sorted(modes)} (z-depth modes), got {render_mode!r}; "
-                          "'d'/'Ed' are ray distances, not z-depth.", expected=sorted(modes), actual=render_mode)
+        raise ConfigError(
+            f"{fn}: expected render_mode in {sorted(modes)} (z-depth modes), got {render_mode!r}; "
+            "'d'/'Ed' are ray distances, not z-depth.",
+            expected=sorted(modes),
+            actual=render_mode,
+        )
     if render_colors.ndim != 4 or render_colors.shape[-1] != modes[render_mode]:
-        raise ShapeError(f"{fn}: expected render_colors of shape (C, H, W, {modes[render_mode]}) for "
-                         f"{render_mode!r}, got {tuple(render_colors.shape)}.", actual=tuple(render_colors.shape))
+        raise ShapeError(
+            f"{fn}: expected render_colors of shape (C, H, W, {modes[render_mode]}) for "
+            f"{render_mode!r}, got {tuple(render_colors.shape)}.",
+            actual=tuple(render_colors.shape),
+        )
     if render_alphas.shape != (*render_colors.shape[:3], 1):
-        raise ShapeError(f"{fn}: expected render_alphas of shape {(*render_colors.shape[:3], 1)}, got "
-                         f"{tuple(render_alphas.shape)}.", actual=tuple(render_alphas.shape))
+        raise ShapeError(
+            f"{fn}: expected render_alphas of shape {(*render_colors.shape[:3], 1)}, got "
+            f"{tuple(render_alphas.shape)}.",
+            actual=tuple(render_alphas.shape),
+        )
     depth = render_colors[..., -1:].permute(0, 3, 1, 2)
     alpha = render_alphas.permute(0, 3, 1, 2)
     if render_mode.endswith("+D") or render_mode == "D":
@@ -134,8 +157,9 @@ def gsplat_depth(render_colors: torch.Tensor, render_alphas: torch.Tensor, *, re
     return depth, alpha
 
 
-def override_colours(means: torch.Tensor, world_view_transform: torch.Tensor, *, near: float = 0.0
-                     ) -> tuple[torch.Tensor, torch.Tensor]:
+def override_colours(
+    means: torch.Tensor, world_view_transform: torch.Tensor, *, near: float = 0.0
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-Gaussian override colours ``[z / s, 1, 0]`` for the depth-and-alpha pass of a colour-only rasterizer.
 
     Args:
@@ -150,12 +174,17 @@ def override_colours(means: torch.Tensor, world_view_transform: torch.Tensor, *,
     """
     fn = "override_colours"
     if means.ndim != 2 or means.shape[1] != 3:
-        raise ShapeError(f"{fn}: expected means of shape (N, 3), got {tuple(means.shape)}.", expected="(N, 3)",
-                         actual=tuple(means.shape))
+        raise ShapeError(
+            f"{fn}: expected means of shape (N, 3), got {tuple(means.shape)}.",
+            expected="(N, 3)",
+            actual=tuple(means.shape),
+        )
     if tuple(world_view_transform.shape) != (4, 4):
-        raise ShapeError(f"{fn}: expected world_view_transform of shape (4, 4), got "
-                         f"{tuple(world_view_transform.shape)}.", expected=(4, 4),
-                         actual=tuple(world_view_transform.shape))
+        raise ShapeError(
+            f"{fn}: expected world_view_transform of shape (4, 4), got {tuple(world_view_transform.shape)}.",
+            expected=(4, 4),
+            actual=tuple(world_view_transform.shape),
+        )
     wvt = world_view_transform.to(means)
     z = means @ wvt[:3, 2] + wvt[3, 2]
     front = z > near
@@ -179,16 +208,26 @@ def depth_from_override(image: torch.Tensor, scale: torch.Tensor | float, *, eps
     fn = "depth_from_override"
     if not isinstance(image, torch.Tensor) or image.ndim != 3 or image.shape[0] != 3:
         shape = tuple(image.shape) if isinstance(image, torch.Tensor) else type(image).__name__
-        raise ShapeError(f"{fn}: expected image of shape (3, H, W), got {shape}.", expected="(3, H, W)",
-                         actual=shape)
+        raise ShapeError(
+            f"{fn}: expected image of shape (3, H, W), got {shape}.", expected="(3, H, W)", actual=shape
+        )
     alpha = image[1:2][None]
     covered = alpha > eps
-    depth = torch.where(covered, image[0:1][None] * scale / torch.where(covered, alpha, torch.ones_like(alpha)), 0.0)
+    depth = torch.where(
+        covered, image[0:1][None] * scale / torch.where(covered, alpha, torch.ones_like(alpha)), 0.0
+    )
     return depth, alpha
 
 
-def override_pass(render: Callable[..., Any], view: Any, gaussians: Any, pipe: Any, background: Any,
-                  means: torch.Tensor, **render_kwargs: Any) -> DepthAlpha:
+def override_pass(
+    render: Callable[..., Any],
+    view: Any,
+    gaussians: Any,
+    pipe: Any,
+    background: Any,
+    means: torch.Tensor,
+    **render_kwargs: Any,
+) -> DepthAlpha:
     """graphdeco dr_aa depth and alpha: the host's ``render()`` with :func:`override_colours` on a black background.
 
     Args:

@@ -58,7 +58,9 @@ def _split_depth(result: object) -> tuple[torch.Tensor, torch.Tensor | None]:
         return result[0], (result[1] if len(result) > 1 else None)
     if isinstance(result, torch.Tensor):
         return result, None
-    raise ConfigError(f"PoseDriftGuard: render_depth must return depth or (depth, alpha), got {type(result).__name__}.")
+    raise ConfigError(
+        f"PoseDriftGuard: render_depth must return depth or (depth, alpha), got {type(result).__name__}."
+    )
 
 
 class PoseDriftGuard:
@@ -76,22 +78,34 @@ class PoseDriftGuard:
         reports: the :class:`DriftReport` list of the last clip checked.
     """
 
-    def __init__(self, teacher: FlowTeacher | None = None, *, abs_px: float = 3.0, rel: float = 0.5,
-                 reference_width: float = 720.0, min_valid_fraction: float = 0.05, min_alpha: float = 0.5) -> None:
+    def __init__(
+        self,
+        teacher: FlowTeacher | None = None,
+        *,
+        abs_px: float = 3.0,
+        rel: float = 0.5,
+        reference_width: float = 720.0,
+        min_valid_fraction: float = 0.05,
+        min_alpha: float = 0.5,
+    ) -> None:
         for name, value in (("abs_px", abs_px), ("rel", rel), ("reference_width", reference_width)):
             if not value > 0:
-                raise ConfigError(f"PoseDriftGuard: expected {name} > 0, got {value!r}.", expected="> 0",
-                                  actual=value)
+                raise ConfigError(
+                    f"PoseDriftGuard: expected {name} > 0, got {value!r}.", expected="> 0", actual=value
+                )
         if not 0.0 <= min_valid_fraction <= 1.0:
-            raise ConfigError(f"PoseDriftGuard: expected min_valid_fraction in [0, 1], got {min_valid_fraction!r}.")
+            raise ConfigError(
+                f"PoseDriftGuard: expected min_valid_fraction in [0, 1], got {min_valid_fraction!r}."
+            )
         self.teacher: FlowTeacher = teacher if teacher is not None else DISTeacher()
         self.abs_px, self.rel, self.reference_width = float(abs_px), float(rel), float(reference_width)
         self.min_valid_fraction, self.min_alpha = float(min_valid_fraction), float(min_alpha)
         self.reports: list[DriftReport] = []
 
     @torch.no_grad()
-    def assess(self, frames: torch.Tensor, cameras: Cameras, render_depth: RenderDepthFn, clip_id: str = "clip"
-               ) -> list[DriftReport]:
+    def assess(
+        self, frames: torch.Tensor, cameras: Cameras, render_depth: RenderDepthFn, clip_id: str = "clip"
+    ) -> list[DriftReport]:
         """Judges every consecutive pair of one clip.
 
         Args:
@@ -102,8 +116,10 @@ class PoseDriftGuard:
         """
         count, _, height, width = frames.shape
         if len(cameras) != count or (cameras.height, cameras.width) != (height, width):
-            raise ConfigError(f"PoseDriftGuard.assess: {count} frames of {height}x{width} but {len(cameras)} cameras "
-                              f"at {cameras.height}x{cameras.width}.")
+            raise ConfigError(
+                f"PoseDriftGuard.assess: {count} frames of {height}x{width} but {len(cameras)} cameras "
+                f"at {cameras.height}x{cameras.width}."
+            )
         scale = self.reference_width / width
         depths, alphas = [], []
         for i in range(count):
@@ -123,7 +139,7 @@ class PoseDriftGuard:
             src = cameras[i].to(device=device, dtype=torch.float32)
             dst = cameras[i + 1].to(device=device, dtype=torch.float32)
             geo, valid = geometry_induced_flow(depths[i], src, dst, depths[i + 1])
-            tflow = teacher_flow[i:i + 1].to(geo.device)
+            tflow = teacher_flow[i : i + 1].to(geo.device)
             valid = valid & torch.isfinite(tflow).all(dim=1, keepdim=True)
             alpha = alphas[i]
             if alpha is not None:
@@ -141,8 +157,9 @@ class PoseDriftGuard:
         self.reports = reports
         return reports
 
-    def split(self, frames: torch.Tensor, cameras: Cameras, clip_id: str, *, render_depth: RenderDepthFn
-              ) -> list[tuple[torch.Tensor, Cameras, str]]:
+    def split(
+        self, frames: torch.Tensor, cameras: Cameras, clip_id: str, *, render_depth: RenderDepthFn
+    ) -> list[tuple[torch.Tensor, Cameras, str]]:
         """The clip's pieces between drifted pairs, as (frames, cameras, clip id); the whole clip when none drifted."""
         reports = self.assess(frames, cameras, render_depth, clip_id)
         cuts = [r.pair[1] for r in reports if r.drifted]

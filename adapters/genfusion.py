@@ -81,9 +81,14 @@ class GenFusionAdapter(RenderHostAdapter):
         """GenFusion's ``repaired_rgb`` [3, T, H, W] in [0, 1] -> (T, 3, H, W)."""
         fn = f"{type(self).__name__}.capture"
         if not isinstance(repaired_rgb, torch.Tensor) or repaired_rgb.ndim != 4 or repaired_rgb.shape[0] != 3:
-            shape = tuple(repaired_rgb.shape) if isinstance(repaired_rgb, torch.Tensor) else type(repaired_rgb)
-            raise ShapeError(f"{fn}: expected GenFusion's repaired_rgb of shape (3, T, H, W), got {shape}.",
-                             expected="(3, T, H, W)", actual=shape)
+            shape = (
+                tuple(repaired_rgb.shape) if isinstance(repaired_rgb, torch.Tensor) else type(repaired_rgb)
+            )
+            raise ShapeError(
+                f"{fn}: expected GenFusion's repaired_rgb of shape (3, T, H, W), got {shape}.",
+                expected="(3, T, H, W)",
+                actual=shape,
+            )
         return repaired_rgb.permute(1, 0, 2, 3)
 
     def capture(self, novel_views: Any, repaired_rgb: Any, **meta: Any) -> list[str]:
@@ -91,14 +96,18 @@ class GenFusionAdapter(RenderHostAdapter):
         frames = self.frames_from_host(repaired_rgb)
         views = list(novel_views)
         if len(views) != frames.shape[0]:
-            raise ShapeError(f"{type(self).__name__}.capture: {frames.shape[0]} frames but {len(views)} cameras.",
-                             expected=frames.shape[0], actual=len(views))
+            raise ShapeError(
+                f"{type(self).__name__}.capture: {frames.shape[0]} frames but {len(views)} cameras.",
+                expected=frames.shape[0],
+                actual=len(views),
+            )
         cameras = cameras_from_camera_info(views, size=(frames.shape[-2], frames.shape[-1]))
         return self.clip_restored(frames, cameras, **meta)
 
     # -- install -----------------------------------------------------------------------------------------------------
     def _capture_wrapper(self, original: Any) -> Any:
         """``add_trainset`` that captures after the host's code ran, once per outermost call."""
+
         def run(outpaint: Any, novel_views: Any, repaired_rgb: Any, *args: Any, **kwargs: Any) -> Any:
             self._capture_depth += 1
             try:
@@ -108,11 +117,21 @@ class GenFusionAdapter(RenderHostAdapter):
             if self._capture_depth == 0:
                 self.capture(novel_views, repaired_rgb)
             return result
+
         return run
 
-    def install(self, *, train_module: Any, outpaint_base: Any, regset: Any, trainer: str = "TrainManager",
-                train_method: str = "train", render_name: str = "render", outpaint_classes: Any = (),
-                capture_method: str = "add_trainset") -> GenFusionAdapter:
+    def install(
+        self,
+        *,
+        train_module: Any,
+        outpaint_base: Any,
+        regset: Any,
+        trainer: str = "TrainManager",
+        train_method: str = "train",
+        render_name: str = "render",
+        outpaint_classes: Any = (),
+        capture_method: str = "add_trainset",
+    ) -> GenFusionAdapter:
         """Wraps the host at run time; :meth:`uninstall` restores it exactly.
 
         Args:
@@ -130,7 +149,9 @@ class GenFusionAdapter(RenderHostAdapter):
         """
         trainer_cls = getattr(train_module, trainer, None)
         if trainer_cls is None:
-            raise ConfigError(f"{type(self).__name__}.install: train_module has no {trainer!r}; pass trainer=.")
+            raise ConfigError(
+                f"{type(self).__name__}.install: train_module has no {trainer!r}; pass trainer=."
+            )
         inst = self._begin_install()
         self._capture_depth = 0
         self.capture_classes = capture_classes(outpaint_base, outpaint_classes, method=capture_method)
@@ -144,10 +165,20 @@ class GenFusionAdapter(RenderHostAdapter):
         return self
 
 
-def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, outpaint_base: Any, regset: Any,
-            plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
-            camera_factory: CameraFactory | None = None, start_iteration: int | None = None,
-            no_clip_warn_steps: int = 50, no_update_warn_steps: int = 200, **names: Any) -> GenFusionAdapter:
+def install(
+    regularizer: V2GRegularizer | None = None,
+    *,
+    train_module: Any,
+    outpaint_base: Any,
+    regset: Any,
+    plugin_manager: pluggy.PluginManager | None = None,
+    drift_guard: Any = None,
+    camera_factory: CameraFactory | None = None,
+    start_iteration: int | None = None,
+    no_clip_warn_steps: int = 50,
+    no_update_warn_steps: int = 200,
+    **names: Any,
+) -> GenFusionAdapter:
     """Adds V2G to a GenFusion run without editing its code; returns the adapter (``adapter.uninstall()`` undoes it).
 
     ``start_iteration`` (default: the host's ``args.start_diffusion_iter``) and the warning thresholds are those of
@@ -164,14 +195,24 @@ def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, out
         ...                             regset=RegSet)                         # doctest: +SKIP
         >>> train.TrainManager(config_args()).run()                            # doctest: +SKIP
     """
-    adapter = GenFusionAdapter(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
-                               camera_factory=camera_factory, start_iteration=start_iteration,
-                               no_clip_warn_steps=no_clip_warn_steps, no_update_warn_steps=no_update_warn_steps)
+    adapter = GenFusionAdapter(
+        regularizer,
+        plugin_manager=plugin_manager,
+        drift_guard=drift_guard,
+        camera_factory=camera_factory,
+        start_iteration=start_iteration,
+        no_clip_warn_steps=no_clip_warn_steps,
+        no_update_warn_steps=no_update_warn_steps,
+    )
     return adapter.install(train_module=train_module, outpaint_base=outpaint_base, regset=regset, **names)
 
 
 @hookimpl
 def v2g_adapter_info() -> dict[str, str]:
     """Entry-point discovery (group ``v2g``): what this adapter covers and where its guide is."""
-    return {"name": "genfusion", "host": "GenFusion (2DGS renderer)", "install": "v2g.adapters.genfusion:install",
-            "docs": "docs/integration/genfusion.md"}
+    return {
+        "name": "genfusion",
+        "host": "GenFusion (2DGS renderer)",
+        "install": "v2g.adapters.genfusion:install",
+        "docs": "docs/integration/genfusion.md",
+    }

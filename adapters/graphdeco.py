@@ -47,13 +47,25 @@ class GraphdecoAdapter(RenderHostAdapter):
 
     host = "graphdeco"
 
-    def __init__(self, regularizer: V2GRegularizer | None = None, *,
-                 plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
-                 camera_factory: CameraFactory | None = None, render_kwargs: dict[str, Any] | None = None,
-                 means_of: Callable[[Any], torch.Tensor] = means_of_graphdeco, **watch: Any) -> None:
-        super().__init__(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
-                         camera_factory=camera_factory, render_kwargs={"separate_sh": False, **(render_kwargs or {})},
-                         **watch)
+    def __init__(
+        self,
+        regularizer: V2GRegularizer | None = None,
+        *,
+        plugin_manager: pluggy.PluginManager | None = None,
+        drift_guard: Any = None,
+        camera_factory: CameraFactory | None = None,
+        render_kwargs: dict[str, Any] | None = None,
+        means_of: Callable[[Any], torch.Tensor] = means_of_graphdeco,
+        **watch: Any,
+    ) -> None:
+        super().__init__(
+            regularizer,
+            plugin_manager=plugin_manager,
+            drift_guard=drift_guard,
+            camera_factory=camera_factory,
+            render_kwargs={"separate_sh": False, **(render_kwargs or {})},
+            **watch,
+        )
         self.means_of = means_of
 
     def capture_views(self, frames: torch.Tensor, views: Any, **meta: Any) -> list[str]:
@@ -61,14 +73,26 @@ class GraphdecoAdapter(RenderHostAdapter):
         cameras = cameras_from_graphdeco(views, size=(frames.shape[-2], frames.shape[-1]))
         return self.clip_restored(frames, cameras, **meta)
 
-    def _render_one(self, render: Callable[..., Any], gaussians: Any, pipe: Any, background: Any,
-                    cameras: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
-        return override_pass(render, self.camera_factory(cameras), gaussians, pipe, background,
-                             self.means_of(gaussians), **self.render_kwargs)
+    def _render_one(
+        self, render: Callable[..., Any], gaussians: Any, pipe: Any, background: Any, cameras: Cameras
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        return override_pass(
+            render,
+            self.camera_factory(cameras),
+            gaussians,
+            pipe,
+            background,
+            self.means_of(gaussians),
+            **self.render_kwargs,
+        )
 
 
 @hookimpl
 def v2g_adapter_info() -> dict[str, str]:
     """Entry-point discovery (group ``v2g``): what this adapter covers and where its guide is."""
-    return {"name": "graphdeco", "host": "graphdeco-inria gaussian-splatting (manual patch)", "install": "",
-            "docs": "docs/integration/graphdeco.md"}
+    return {
+        "name": "graphdeco",
+        "host": "graphdeco-inria gaussian-splatting (manual patch)",
+        "install": "",
+        "docs": "docs/integration/graphdeco.md",
+    }

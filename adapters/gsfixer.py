@@ -53,8 +53,12 @@ class GSFixerAdapter(GenFusionAdapter, GraphdecoAdapter):
         if isinstance(repaired_rgb, torch.Tensor) and repaired_rgb.ndim == 4 and repaired_rgb.shape[0] == 3:
             return repaired_rgb.permute(1, 0, 2, 3)
         shape = tuple(repaired_rgb.shape) if isinstance(repaired_rgb, torch.Tensor) else type(repaired_rgb)
-        raise ShapeError(f"{fn}: expected GSFixer's repaired_rgb of shape (T, H, W, 3) (or GenFusion's (3, T, H, "
-                         f"W)), got {shape}.", expected="(T, H, W, 3)", actual=shape)
+        raise ShapeError(
+            f"{fn}: expected GSFixer's repaired_rgb of shape (T, H, W, 3) (or GenFusion's (3, T, H, "
+            f"W)), got {shape}.",
+            expected="(T, H, W, 3)",
+            actual=shape,
+        )
 
     def capture(self, novel_views: Any, repaired_rgb: Any, **meta: Any) -> list[str]:
         """One 49-frame clip; frames 0 and T - 1 are recorded as the real reference images."""
@@ -63,16 +67,32 @@ class GSFixerAdapter(GenFusionAdapter, GraphdecoAdapter):
         return super().capture(views, repaired_rgb, **meta)
 
 
-def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, outpaint_base: Any, regset: Any,
-            plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
-            camera_factory: CameraFactory | None = None, start_iteration: int | None = None,
-            no_clip_warn_steps: int = 50, no_update_warn_steps: int = 200, **names: Any) -> GSFixerAdapter:
+def install(
+    regularizer: V2GRegularizer | None = None,
+    *,
+    train_module: Any,
+    outpaint_base: Any,
+    regset: Any,
+    plugin_manager: pluggy.PluginManager | None = None,
+    drift_guard: Any = None,
+    camera_factory: CameraFactory | None = None,
+    start_iteration: int | None = None,
+    no_clip_warn_steps: int = 50,
+    no_update_warn_steps: int = 200,
+    **names: Any,
+) -> GSFixerAdapter:
     """Adds V2G to a GSFixer run without editing its code (same targets and options as
     :func:`v2g.adapters.genfusion.install`: the ``train`` module, ``gsfixer.extrapolation.outpaint.base.OutpaintBase``
     and ``RegSet``; V2G starts after the host's ``args.start_diffusion_iter``)."""
-    adapter = GSFixerAdapter(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
-                             camera_factory=camera_factory, start_iteration=start_iteration,
-                             no_clip_warn_steps=no_clip_warn_steps, no_update_warn_steps=no_update_warn_steps)
+    adapter = GSFixerAdapter(
+        regularizer,
+        plugin_manager=plugin_manager,
+        drift_guard=drift_guard,
+        camera_factory=camera_factory,
+        start_iteration=start_iteration,
+        no_clip_warn_steps=no_clip_warn_steps,
+        no_update_warn_steps=no_update_warn_steps,
+    )
     adapter.install(train_module=train_module, outpaint_base=outpaint_base, regset=regset, **names)
     return adapter
 
@@ -80,5 +100,9 @@ def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, out
 @hookimpl
 def v2g_adapter_info() -> dict[str, str]:
     """Entry-point discovery (group ``v2g``): what this adapter covers and where its guide is."""
-    return {"name": "gsfixer", "host": "GSFixer (graphdeco renderer, 49-frame clips)", "install": "v2g.adapters.gsfixer:install",
-            "docs": "docs/integration/gsfixer.md"}
+    return {
+        "name": "gsfixer",
+        "host": "GSFixer (graphdeco renderer, 49-frame clips)",
+        "install": "v2g.adapters.gsfixer:install",
+        "docs": "docs/integration/gsfixer.md",
+    }

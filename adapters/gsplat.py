@@ -27,9 +27,14 @@ from .depth import gsplat_depth
 __all__ = ["GsplatAdapter", "render_depth_from_rasterize", "render_depth_from_runner"]
 
 
-def render_depth_from_rasterize(rasterize: Callable[..., Any], *, device: torch.device | str | None = None,
-                                dtype: torch.dtype = torch.float32, render_mode: str = "RGB+ED",
-                                **kwargs: Any) -> RenderDepthFn:
+def render_depth_from_rasterize(
+    rasterize: Callable[..., Any],
+    *,
+    device: torch.device | str | None = None,
+    dtype: torch.dtype = torch.float32,
+    render_mode: str = "RGB+ED",
+    **kwargs: Any,
+) -> RenderDepthFn:
     """v2g ``render_depth`` over ``rasterize(camtoworlds=, Ks=, width=, height=, render_mode=, **kwargs)``.
 
     Args:
@@ -43,8 +48,14 @@ def render_depth_from_rasterize(rasterize: Callable[..., Any], *, device: torch.
     def render_depth(cameras: Cameras, requires_grad: bool) -> tuple[torch.Tensor, torch.Tensor]:
         cams = cameras.to(device=device, dtype=dtype)
         with torch.set_grad_enabled(bool(requires_grad)):
-            colors, alphas, _ = rasterize(camtoworlds=cams.c2w, Ks=cams.K, width=cams.width, height=cams.height,
-                                          render_mode=render_mode, **kwargs)
+            colors, alphas, _ = rasterize(
+                camtoworlds=cams.c2w,
+                Ks=cams.K,
+                width=cams.width,
+                height=cams.height,
+                render_mode=render_mode,
+                **kwargs,
+            )
             return gsplat_depth(colors, alphas, render_mode=render_mode)
 
     return render_depth
@@ -65,5 +76,9 @@ class GsplatAdapter(HostAdapter):
 @hookimpl
 def v2g_adapter_info() -> dict[str, str]:
     """Entry-point discovery (group ``v2g``): what this adapter covers and where its guide is."""
-    return {"name": "gsplat", "host": "gsplat simple_trainer (manual patch)", "install": "",
-            "docs": "docs/integration/gsplat.md"}
+    return {
+        "name": "gsplat",
+        "host": "gsplat simple_trainer (manual patch)",
+        "install": "",
+        "docs": "docs/integration/gsplat.md",
+    }

@@ -150,8 +150,11 @@ class HostImport:
         frame: types.FrameType | None = sys._getframe(2)
         while frame is not None:
             name = frame.f_code.co_filename
-            if not name.startswith(_IMPORTLIB_FILES[0]) and not name.startswith(_IMPORTLIB_FILES[1]) \
-                    and name != __file__:
+            if (
+                not name.startswith(_IMPORTLIB_FILES[0])
+                and not name.startswith(_IMPORTLIB_FILES[1])
+                and name != __file__
+            ):
                 return self._in_root(name, self.code_root)
             frame = frame.f_back
         return False
@@ -165,8 +168,11 @@ class HostImport:
             if fullname.split(".")[0] in owner.always or self.owner._parent_is_stub(fullname):
                 return owner._spec(fullname)
             spec = importlib.machinery.PathFinder.find_spec(fullname, path)
-            if (spec is not None and isinstance(spec.loader, importlib.machinery.ExtensionFileLoader)
-                    and owner._in_root(spec.origin)):
+            if (
+                spec is not None
+                and isinstance(spec.loader, importlib.machinery.ExtensionFileLoader)
+                and owner._in_root(spec.origin)
+            ):
                 return owner._spec(fullname)  # a compiled extension shipped in (or built into) the checkout
             return None
 
@@ -191,8 +197,13 @@ def _top_level_names(root: Path) -> set[str]:
 
 
 @contextlib.contextmanager
-def host_modules(root: str | os.PathLike[str], *, stub: Sequence[str] = (), chdir: bool = True,
-                 code_root: str | os.PathLike[str] | None = None) -> Iterator[HostImport]:
+def host_modules(
+    root: str | os.PathLike[str],
+    *,
+    stub: Sequence[str] = (),
+    chdir: bool = True,
+    code_root: str | os.PathLike[str] | None = None,
+) -> Iterator[HostImport]:
     """A block inside which the host checkout at ``root`` imports with its extensions and missing deps stubbed.
 
     Args:
@@ -207,8 +218,11 @@ def host_modules(root: str | os.PathLike[str], *, stub: Sequence[str] = (), chdi
     state = HostImport(Path(root), stub, Path(code_root) if code_root is not None else None)
     before = dict(sys.modules)
     for name in _top_level_names(state.root) | set(stub):  # e.g. a `datasets` already imported from elsewhere
-        if any(not state._in_root(getattr(m, "__file__", None)) for k, m in sys.modules.items()
-               if k == name or k.startswith(name + ".")):
+        if any(
+            not state._in_root(getattr(m, "__file__", None))
+            for k, m in sys.modules.items()
+            if k == name or k.startswith(name + ".")
+        ):
             state.hide(name)
     front, back = HostImport.Front(state), HostImport.Back(state)
     path_before, cwd = list(sys.path), os.getcwd()

@@ -45,8 +45,11 @@ def _host_dir(kind: HostKind, path: Path) -> Path:
     for candidate in (*(path / s for s in kind.subdirs), path):
         if (candidate / module).exists():
             return candidate
-    raise ConfigError(f"launch: no {module} in {str(path)!r}{' or its ' + '/'.join(kind.subdirs) if kind.subdirs else ''}"
-                      "; pass --host-dir <the host checkout>.", actual=str(path))
+    raise ConfigError(
+        f"launch: no {module} in {str(path)!r}{' or its ' + '/'.join(kind.subdirs) if kind.subdirs else ''}"
+        "; pass --host-dir <the host checkout>.",
+        actual=str(path),
+    )
 
 
 def run_main_block(module: Any) -> None:
@@ -55,12 +58,20 @@ def run_main_block(module: Any) -> None:
     if not file:
         raise ConfigError(f"run_main_block: {module.__name__} has no source file.")
     tree = ast.parse(Path(file).read_text(), filename=file)
-    blocks = [node for node in tree.body if isinstance(node, ast.If) and isinstance(node.test, ast.Compare)
-              and isinstance(node.test.left, ast.Name) and node.test.left.id == "__name__"
-              and any(isinstance(c, ast.Constant) and c.value == "__main__" for c in node.test.comparators)]
+    blocks = [
+        node
+        for node in tree.body
+        if isinstance(node, ast.If)
+        and isinstance(node.test, ast.Compare)
+        and isinstance(node.test.left, ast.Name)
+        and node.test.left.id == "__name__"
+        and any(isinstance(c, ast.Constant) and c.value == "__main__" for c in node.test.comparators)
+    ]
     if len(blocks) != 1:
-        raise ConfigError(f"run_main_block: expected one `if __name__ == \"__main__\":` block in {file}, found "
-                          f"{len(blocks)}; call the host's training function yourself (docs/integration).")
+        raise ConfigError(
+            f'run_main_block: expected one `if __name__ == "__main__":` block in {file}, found '
+            f"{len(blocks)}; call the host's training function yourself (docs/integration)."
+        )
     code = compile(ast.Module(body=blocks[0].body, type_ignores=[]), file, "exec")
     exec(code, vars(module))  # noqa: S102 - the host's own __main__ code, from the user's checkout
 
@@ -81,21 +92,42 @@ def _in_host(folder: Path, argv: Sequence[str], script: str) -> Iterator[None]:
 
 def _install(kind: HostKind, regularizer: Any, start_iteration: int | None, targets: dict[str, str]) -> Any:
     module = importlib.import_module(f"v2g.adapters.{kind.adapter}")
-    found = {role: _attr(target) for role, target in targets.items()
-             if role not in ("camera_info", "host_camera", "train_method")}
+    found = {
+        role: _attr(target)
+        for role, target in targets.items()
+        if role not in ("camera_info", "host_camera", "train_method")
+    }
     names = {k: v.rpartition(":")[2].rpartition(".")[2] for k, v in targets.items()}
     if kind.adapter == "viewcrafter":
-        return module.install(regularizer, train_module=found["train_module"], wrapper_cls=found["wrapper_cls"],
-                              training=names["training"], render_name=names["render"],
-                              start_iteration=start_iteration)
-    return module.install(regularizer, train_module=found["train_module"], outpaint_base=found["outpaint_base"],
-                          regset=found["regset"], trainer=names["trainer"], train_method=names["train_method"],
-                          render_name=names["render"], start_iteration=start_iteration)
+        return module.install(
+            regularizer,
+            train_module=found["train_module"],
+            wrapper_cls=found["wrapper_cls"],
+            training=names["training"],
+            render_name=names["render"],
+            start_iteration=start_iteration,
+        )
+    return module.install(
+        regularizer,
+        train_module=found["train_module"],
+        outpaint_base=found["outpaint_base"],
+        regset=found["regset"],
+        trainer=names["trainer"],
+        train_method=names["train_method"],
+        render_name=names["render"],
+        start_iteration=start_iteration,
+    )
 
 
-def launch(kind: str, host_args: Sequence[str], *, host_dir: str | os.PathLike[str] = ".",
-           regularizer: Any = None, start_iteration: int | None = None,
-           targets: dict[str, str] | None = None) -> Any:
+def launch(
+    kind: str,
+    host_args: Sequence[str],
+    *,
+    host_dir: str | os.PathLike[str] = ".",
+    regularizer: Any = None,
+    start_iteration: int | None = None,
+    targets: dict[str, str] | None = None,
+) -> Any:
     """Runs the host's training script with V2G installed; returns the (uninstalled) adapter.
 
     Args:
@@ -128,22 +160,32 @@ def launch(kind: str, host_args: Sequence[str], *, host_dir: str | os.PathLike[s
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m v2g.adapters.launch KIND [--host-dir DIR] [--lambda-v2g X] [--start-iteration N] -- ARGS``."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    ours, host = (argv[:argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
-    parser = argparse.ArgumentParser(prog="python -m v2g.adapters.launch",
-                                     description="run a host's training script with V2G (arguments after -- go to "
-                                                 "the host)")
+    ours, host = (argv[: argv.index("--")], argv[argv.index("--") + 1 :]) if "--" in argv else (argv, [])
+    parser = argparse.ArgumentParser(
+        prog="python -m v2g.adapters.launch",
+        description="run a host's training script with V2G (arguments after -- go to the host)",
+    )
     parser.add_argument("kind", choices=sorted(HOSTS))
     parser.add_argument("--host-dir", default=".", help="the host checkout (default: the working folder)")
     parser.add_argument("--lambda-v2g", type=float, default=None, help="V2G weight (default: the paper's)")
-    parser.add_argument("--start-iteration", type=int, default=None,
-                        help="V2G starts after this iteration (default: the host's pseudo-view start)")
+    parser.add_argument(
+        "--start-iteration",
+        type=int,
+        default=None,
+        help="V2G starts after this iteration (default: the host's pseudo-view start)",
+    )
     args = parser.parse_args(ours)
     import v2g
 
     config = v2g.V2GConfig() if args.lambda_v2g is None else v2g.V2GConfig(lambda_v2g=args.lambda_v2g)
     try:
-        launch(args.kind, host, host_dir=args.host_dir, regularizer=v2g.V2GRegularizer(config),
-               start_iteration=args.start_iteration)
+        launch(
+            args.kind,
+            host,
+            host_dir=args.host_dir,
+            regularizer=v2g.V2GRegularizer(config),
+            start_iteration=args.start_iteration,
+        )
     except ConfigError as e:
         print(f"v2g launch: {e}", file=sys.stderr)
         return 2

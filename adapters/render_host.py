@@ -53,23 +53,33 @@ class RenderHostAdapter(HostAdapter):
             :class:`~v2g.adapters.base.HostAdapter`.
     """
 
-    def __init__(self, regularizer: V2GRegularizer | None = None, *,
-                 plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
-                 camera_factory: CameraFactory | None = None, render_kwargs: dict[str, Any] | None = None,
-                 **watch: Any) -> None:
+    def __init__(
+        self,
+        regularizer: V2GRegularizer | None = None,
+        *,
+        plugin_manager: pluggy.PluginManager | None = None,
+        drift_guard: Any = None,
+        camera_factory: CameraFactory | None = None,
+        render_kwargs: dict[str, Any] | None = None,
+        **watch: Any,
+    ) -> None:
         super().__init__(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard, **watch)
         self.camera_factory: CameraFactory = camera_factory if camera_factory is not None else graphdeco_view
         self.render_kwargs = dict(render_kwargs or {})
         self._context: tuple[Any, ...] | None = None
 
     # -- depth -----------------------------------------------------------------------------------------------------
-    def _render_one(self, render: Callable[..., Any], gaussians: Any, pipe: Any, background: Any,
-                    cameras: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
+    def _render_one(
+        self, render: Callable[..., Any], gaussians: Any, pipe: Any, background: Any, cameras: Cameras
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Depth and alpha (1, 1, H, W) of one camera; default 2DGS ``surf_depth`` / ``rend_alpha``."""
-        return surfel_depth(render(self.camera_factory(cameras), gaussians, pipe, background, **self.render_kwargs))
+        return surfel_depth(
+            render(self.camera_factory(cameras), gaussians, pipe, background, **self.render_kwargs)
+        )
 
-    def depth_source(self, render: Callable[..., Any], gaussians: Any, pipe: Any, background: Any
-                     ) -> HostRenderDepth:
+    def depth_source(
+        self, render: Callable[..., Any], gaussians: Any, pipe: Any, background: Any
+    ) -> HostRenderDepth:
         """v2g ``render_depth`` from the host's ``render`` and its current Gaussians, ``pipe`` and background."""
         device = _device_of(background, getattr(gaussians, "get_xyz", None))
 
@@ -95,7 +105,7 @@ class RenderHostAdapter(HostAdapter):
             names = []
 
         def render(*args: Any, **kwargs: Any) -> Any:
-            values = list(args[:4]) + [kwargs.get(n) for n in names[len(args):4]]
+            values = list(args[:4]) + [kwargs.get(n) for n in names[len(args) : 4]]
             if len(values) == 4 and all(v is not None for v in values[1:]):
                 self.remember(original, values[1], values[2], values[3])
             return original(*args, **kwargs)

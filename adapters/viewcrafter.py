@@ -41,8 +41,9 @@ __all__ = ["ViewCrafterAdapter", "install", "viewcrafter_clips"]
 CLIP_LENGTH = 25
 
 
-def viewcrafter_clips(frames: torch.Tensor, cameras: Cameras, clip_length: int = CLIP_LENGTH
-                      ) -> list[tuple[torch.Tensor, Cameras]]:
+def viewcrafter_clips(
+    frames: torch.Tensor, cameras: Cameras, clip_length: int = CLIP_LENGTH
+) -> list[tuple[torch.Tensor, Cameras]]:
     """Splits ViewCrafter's concatenated clips: frame k of clip c belongs to pose ``c (L - 1) + k``.
 
     Args:
@@ -55,28 +56,46 @@ def viewcrafter_clips(frames: torch.Tensor, cameras: Cameras, clip_length: int =
     """
     fn = "viewcrafter_clips"
     if frames.ndim != 4 or frames.shape[0] % clip_length:
-        raise ShapeError(f"{fn}: expected frames (C*{clip_length}, 3, H, W), got {tuple(frames.shape)}.",
-                         actual=tuple(frames.shape))
+        raise ShapeError(
+            f"{fn}: expected frames (C*{clip_length}, 3, H, W), got {tuple(frames.shape)}.",
+            actual=tuple(frames.shape),
+        )
     count = frames.shape[0] // clip_length
     if len(cameras) != count * (clip_length - 1) + 1:
-        raise ShapeError(f"{fn}: {count} clips of {clip_length} frames need {count * (clip_length - 1) + 1} poses, "
-                         f"got {len(cameras)}.", expected=count * (clip_length - 1) + 1, actual=len(cameras))
+        raise ShapeError(
+            f"{fn}: {count} clips of {clip_length} frames need {count * (clip_length - 1) + 1} poses, "
+            f"got {len(cameras)}.",
+            expected=count * (clip_length - 1) + 1,
+            actual=len(cameras),
+        )
     clips = []
     for c in range(count):
         start = c * (clip_length - 1)
-        clips.append((frames[c * clip_length:(c + 1) * clip_length], cameras[list(range(start, start + clip_length))]))
+        clips.append(
+            (
+                frames[c * clip_length : (c + 1) * clip_length],
+                cameras[list(range(start, start + clip_length))],
+            )
+        )
     return clips
 
 
 def _first_matching(fn: str, result: Any, ndim: int, tail: tuple[int, ...], what: str) -> torch.Tensor:
     """The unique tensor or numpy array of ``result`` (one, or a tuple/list) with ``ndim`` axes ending in ``tail``."""
     items = result if isinstance(result, (tuple, list)) else [result]
-    found = [torch.as_tensor(x) if isinstance(x, np.ndarray) else x for x in items
-             if isinstance(x, (torch.Tensor, np.ndarray)) and x.ndim == ndim
-             and tuple(x.shape[ndim - len(tail):]) == tail]
+    found = [
+        torch.as_tensor(x) if isinstance(x, np.ndarray) else x
+        for x in items
+        if isinstance(x, (torch.Tensor, np.ndarray))
+        and x.ndim == ndim
+        and tuple(x.shape[ndim - len(tail) :]) == tail
+    ]
     if len(found) != 1:
-        raise ConfigError(f"{fn}: cannot tell the {what} in the host's return value ({len(found)} candidates); pass "
-                          f"the extractor argument of install().", actual=len(found))
+        raise ConfigError(
+            f"{fn}: cannot tell the {what} in the host's return value ({len(found)} candidates); pass "
+            f"the extractor argument of install().",
+            actual=len(found),
+        )
     return found[0]
 
 
@@ -88,13 +107,17 @@ def _default_frames(result: Any) -> torch.Tensor:
     items = result if isinstance(result, (tuple, list)) else [result]
     found = [x for x in items if isinstance(x, torch.Tensor) and x.ndim == 4]
     if len(found) != 1:
-        raise ConfigError("ViewCrafterAdapter: cannot tell the restored frames in run_video_diffusion's return "
-                          "value; pass frames_from= to install().")
+        raise ConfigError(
+            "ViewCrafterAdapter: cannot tell the restored frames in run_video_diffusion's return "
+            "value; pass frames_from= to install()."
+        )
     return found[0]
 
 
-_FOV_SIZE_FIELDS = (("FoVx", "FoVy", "image_height", "image_width"),  # graphdeco Camera / PseudoCamera
-                    ("FovX", "FovY", "height", "width"))  # graphdeco CameraInfo (the wrapper's train_cams)
+_FOV_SIZE_FIELDS = (
+    ("FoVx", "FoVy", "image_height", "image_width"),  # graphdeco Camera / PseudoCamera
+    ("FovX", "FovY", "height", "width"),
+)  # graphdeco CameraInfo (the wrapper's train_cams)
 
 
 def _fov_size(camera: Any) -> tuple[float, float, int, int] | None:
@@ -119,20 +142,28 @@ def _default_intrinsics(wrapper: Any, *args: Any, **kwargs: Any) -> tuple[torch.
         if isinstance(which, torch.Tensor) and which.numel() == 1:
             which = which.item()
         if not isinstance(which, (int, np.integer)):
-            raise ConfigError(f"{fn}: preprocess_video_diffusion's which_train_view is neither a training-view index "
-                              f"nor a camera (got {type(which).__name__}); pass intrinsics=fn(wrapper, *args, "
-                              "**kwargs) -> (K (3, 3), H, W) to install().", actual=type(which).__name__)
+            raise ConfigError(
+                f"{fn}: preprocess_video_diffusion's which_train_view is neither a training-view index "
+                f"nor a camera (got {type(which).__name__}); pass intrinsics=fn(wrapper, *args, "
+                "**kwargs) -> (K (3, 3), H, W) to install().",
+                actual=type(which).__name__,
+            )
         cams = getattr(wrapper, "train_cams", None)
         if cams is None or not 0 <= int(which) < len(cams):
-            raise ConfigError(f"{fn}: the wrapper has no train_cams[{int(which)}] to take the training view's FoV "
-                              "and size from; pass intrinsics=fn(wrapper, *args, **kwargs) -> (K (3, 3), H, W) to "
-                              "install().", actual=int(which))
+            raise ConfigError(
+                f"{fn}: the wrapper has no train_cams[{int(which)}] to take the training view's FoV "
+                "and size from; pass intrinsics=fn(wrapper, *args, **kwargs) -> (K (3, 3), H, W) to "
+                "install().",
+                actual=int(which),
+            )
         camera = cams[int(which)]
     fields = _fov_size(camera)
     if fields is None:
-        raise ConfigError(f"{fn}: the training view {type(camera).__name__} has neither (FoVx, FoVy, image_height, "
-                          "image_width) nor (FovX, FovY, height, width); pass intrinsics=fn(wrapper, *args, **kwargs)"
-                          " -> (K (3, 3), H, W) to install().")
+        raise ConfigError(
+            f"{fn}: the training view {type(camera).__name__} has neither (FoVx, FoVy, image_height, "
+            "image_width) nor (FovX, FovY, height, width); pass intrinsics=fn(wrapper, *args, **kwargs)"
+            " -> (K (3, 3), H, W) to install()."
+        )
     fov_x, fov_y, h, w = fields
     return K_from_fov(fov_x, fov_y, h, w), h, w
 
@@ -166,18 +197,40 @@ class ViewCrafterAdapter(RenderHostAdapter):
     reset_point = "ViewCrafterWrapper.preprocess_video_diffusion"
     capture_hint = "wrapper_cls= (the class whose run_video_diffusion returns the clip) or frames_from="
 
-    def __init__(self, regularizer: V2GRegularizer | None = None, *,
-                 plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
-                 camera_factory: CameraFactory | None = None, render_kwargs: dict[str, Any] | None = None,
-                 depth_key: str = "depth", alpha_key: str = "alpha", **watch: Any) -> None:
-        super().__init__(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
-                         camera_factory=camera_factory, render_kwargs=render_kwargs, **watch)
+    def __init__(
+        self,
+        regularizer: V2GRegularizer | None = None,
+        *,
+        plugin_manager: pluggy.PluginManager | None = None,
+        drift_guard: Any = None,
+        camera_factory: CameraFactory | None = None,
+        render_kwargs: dict[str, Any] | None = None,
+        depth_key: str = "depth",
+        alpha_key: str = "alpha",
+        **watch: Any,
+    ) -> None:
+        super().__init__(
+            regularizer,
+            plugin_manager=plugin_manager,
+            drift_guard=drift_guard,
+            camera_factory=camera_factory,
+            render_kwargs=render_kwargs,
+            **watch,
+        )
         self.depth_key, self.alpha_key = depth_key, alpha_key
         self._trajectory: tuple[torch.Tensor, torch.Tensor, int, int] | None = None
 
     # -- capture -------------------------------------------------------------------------------------------------
-    def capture_video(self, frames: torch.Tensor, c2ws: Any, K: Any, size: tuple[int, int], *,
-                      resize: bool = True, **meta: Any) -> list[str]:
+    def capture_video(
+        self,
+        frames: torch.Tensor,
+        c2ws: Any,
+        K: Any,
+        size: tuple[int, int],
+        *,
+        resize: bool = True,
+        **meta: Any,
+    ) -> list[str]:
         """One clip from guidedvd's wrapper: frames (T, 3, h, w) in [0, 1], OpenCV ``c2ws`` (T, 4, 4), K at ``size``.
 
         Args:
@@ -201,16 +254,20 @@ class ViewCrafterAdapter(RenderHostAdapter):
         c2ws = torch.as_tensor(np.asarray(c2ws) if isinstance(c2ws, np.ndarray) else c2ws)
         c2ws = c2ws.detach().to("cpu", torch.float64)
         if tuple(c2ws.shape) != (count, 4, 4):
-            raise ShapeError(f"{fn}: expected c2ws of shape ({count}, 4, 4) for {count} frames, got "
-                             f"{tuple(c2ws.shape)}.", expected=(count, 4, 4), actual=tuple(c2ws.shape))
+            raise ShapeError(
+                f"{fn}: expected c2ws of shape ({count}, 4, 4) for {count} frames, got {tuple(c2ws.shape)}.",
+                expected=(count, 4, 4),
+                actual=tuple(c2ws.shape),
+            )
         K = torch.as_tensor(K).detach().to("cpu", torch.float64).expand(count, 3, 3)
         cameras = Cameras.from_c2w(K.clone(), c2ws, int(size[0]), int(size[1]))
         cameras = cameras.resize(frames.shape[-2], frames.shape[-1])
         meta.setdefault("train_view_frame", 0)
         return self.clip_restored(frames, cameras, **meta)
 
-    def capture_guidedvd(self, diffusion_results: torch.Tensor, camera_traj_c2ws: Any, view: Any, *,
-                         resize: bool = True) -> list[str]:
+    def capture_guidedvd(
+        self, diffusion_results: torch.Tensor, camera_traj_c2ws: Any, view: Any, *, resize: bool = True
+    ) -> list[str]:
         """guidedvd's manual patch, one call right after ``run_video_diffusion``: reset, then the clip.
 
         Args:
@@ -222,30 +279,45 @@ class ViewCrafterAdapter(RenderHostAdapter):
         """
         fields = _fov_size(view)
         if fields is None:
-            raise ConfigError(f"{type(self).__name__}.capture_guidedvd: expected view to be a camera with (FoVx, FoVy, "
-                              "image_height, image_width) or (FovX, FovY, height, width), got "
-                              f"{type(view).__name__}.", actual=type(view).__name__)
+            raise ConfigError(
+                f"{type(self).__name__}.capture_guidedvd: expected view to be a camera with (FoVx, FoVy, "
+                "image_height, image_width) or (FovX, FovY, height, width), got "
+                f"{type(view).__name__}.",
+                actual=type(view).__name__,
+            )
         fov_x, fov_y, h, w = fields
         self.pseudo_views_reset()  # guidedvd replaces its pseudo stack with each new clip
-        return self.capture_video(diffusion_results, camera_traj_c2ws, K_from_fov(fov_x, fov_y, h, w), (h, w),
-                                  resize=resize)
+        return self.capture_video(
+            diffusion_results, camera_traj_c2ws, K_from_fov(fov_x, fov_y, h, w), (h, w), resize=resize
+        )
 
-    def capture_pytorch3d(self, frames: torch.Tensor, cameras: Any, *, clip_length: int = CLIP_LENGTH,
-                          value_range: tuple[float, float] = (-1.0, 1.0)) -> list[str]:
+    def capture_pytorch3d(
+        self,
+        frames: torch.Tensor,
+        cameras: Any,
+        *,
+        clip_length: int = CLIP_LENGTH,
+        value_range: tuple[float, float] = (-1.0, 1.0),
+    ) -> list[str]:
         """Official ViewCrafter output: frames ((N-1) L, H, W, 3) in ``value_range`` and PyTorch3D cameras."""
         fn = f"{type(self).__name__}.capture_pytorch3d"
         if frames.ndim != 4 or frames.shape[-1] != 3:
-            raise ShapeError(f"{fn}: expected frames of shape (T, H, W, 3) (ViewCrafter's HWC), got "
-                             f"{tuple(frames.shape)}.", actual=tuple(frames.shape))
+            raise ShapeError(
+                f"{fn}: expected frames of shape (T, H, W, 3) (ViewCrafter's HWC), got "
+                f"{tuple(frames.shape)}.",
+                actual=tuple(frames.shape),
+            )
         low, high = value_range
-        chw = ((frames.permute(0, 3, 1, 2).float() - low) / (high - low))
+        chw = (frames.permute(0, 3, 1, 2).float() - low) / (high - low)
         cams = cameras_from_pytorch3d(cameras, size=(chw.shape[-2], chw.shape[-1]))
         ids = []
         for clip_frames, clip_cams in viewcrafter_clips(chw, cams, clip_length):
             ids += self.clip_restored(clip_frames, clip_cams, train_view_frame=0)
         return ids
 
-    def capture_pseudo_stack(self, pseudo_stack: Sequence[Any], *, image_attr: str = "pseudo_gt") -> list[str]:
+    def capture_pseudo_stack(
+        self, pseudo_stack: Sequence[Any], *, image_attr: str = "pseudo_gt"
+    ) -> list[str]:
         """guidedvd's rebuilt ``pseudo_stack`` (frames 1..24 in order, graphdeco cameras with ``pseudo_gt``)."""
         views = list(pseudo_stack)
         if not views:
@@ -255,22 +327,32 @@ class ViewCrafterAdapter(RenderHostAdapter):
         return self.clip_restored(frames, cameras)
 
     # -- depth -----------------------------------------------------------------------------------------------------
-    def _render_one(self, render: Callable[..., Any], gaussians: Any, pipe: Any, background: Any,
-                    cameras: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
+    def _render_one(
+        self, render: Callable[..., Any], gaussians: Any, pipe: Any, background: Any, cameras: Cameras
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         pkg = render(self.camera_factory(cameras), gaussians, pipe, background, **self.render_kwargs)
         for key in (self.depth_key, self.alpha_key):
             if not isinstance(pkg, dict) or key not in pkg:
-                raise ConfigError(f"{type(self).__name__}: the host's render output has no {key!r}; pass "
-                                  "depth_key/alpha_key.", expected=key)
+                raise ConfigError(
+                    f"{type(self).__name__}: the host's render output has no {key!r}; pass "
+                    "depth_key/alpha_key.",
+                    expected=key,
+                )
         return accumulated_depth(pkg[self.depth_key], pkg[self.alpha_key])
 
     # -- install -----------------------------------------------------------------------------------------------------
-    def install_guidedvd(self, *, train_module: Any, wrapper_cls: Any, training: str = "training",
-                         render_name: str = "render",
-                         intrinsics: Callable[..., tuple[Any, int, int]] = _default_intrinsics,
-                         c2ws_from: Callable[[Any], Any] = _default_c2ws,
-                         frames_from: Callable[[Any], torch.Tensor] = _default_frames,
-                         resize_to_train: bool = True) -> ViewCrafterAdapter:
+    def install_guidedvd(
+        self,
+        *,
+        train_module: Any,
+        wrapper_cls: Any,
+        training: str = "training",
+        render_name: str = "render",
+        intrinsics: Callable[..., tuple[Any, int, int]] = _default_intrinsics,
+        c2ws_from: Callable[[Any], Any] = _default_c2ws,
+        frames_from: Callable[[Any], torch.Tensor] = _default_frames,
+        resize_to_train: bool = True,
+    ) -> ViewCrafterAdapter:
         """Wraps a guidedvd-style host at run time; :meth:`uninstall` restores it exactly.
 
         Args:
@@ -290,24 +372,32 @@ class ViewCrafterAdapter(RenderHostAdapter):
             def run(wrapper: Any, *args: Any, **kwargs: Any) -> Any:
                 result = original(wrapper, *args, **kwargs)
                 K, h, w = intrinsics(wrapper, *args, **kwargs)
-                self._trajectory = (c2ws_from(result), torch.as_tensor(np.asarray(K) if isinstance(K, np.ndarray)
-                                                                        else K), int(h), int(w))
+                self._trajectory = (
+                    c2ws_from(result),
+                    torch.as_tensor(np.asarray(K) if isinstance(K, np.ndarray) else K),
+                    int(h),
+                    int(w),
+                )
                 self.expect_clip()
                 return result
+
             return run
 
         def on_diffusion(original: Callable[..., Any]) -> Callable[..., Any]:
             def run(wrapper: Any, *args: Any, **kwargs: Any) -> Any:
                 result = original(wrapper, *args, **kwargs)
                 if self._trajectory is None:
-                    raise ConfigError("ViewCrafterAdapter: run_video_diffusion ran before preprocess_video_diffusion; "
-                                      "the clip's cameras are unknown.")
+                    raise ConfigError(
+                        "ViewCrafterAdapter: run_video_diffusion ran before preprocess_video_diffusion; "
+                        "the clip's cameras are unknown."
+                    )
                 frames = frames_from(result)
                 c2ws, K, h, w = self._trajectory
                 self._trajectory = None
                 self.pseudo_views_reset()  # guidedvd replaces its pseudo stack with each new clip
                 self.capture_video(frames, c2ws, K, (h, w), resize=resize_to_train)
                 return result
+
             return run
 
         inst.wrap(train_module, render_name, self._spy_render)
@@ -317,10 +407,19 @@ class ViewCrafterAdapter(RenderHostAdapter):
         return self
 
 
-def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, wrapper_cls: Any,
-            plugin_manager: pluggy.PluginManager | None = None, drift_guard: Any = None,
-            camera_factory: CameraFactory | None = None, start_iteration: int | None = None,
-            no_clip_warn_steps: int = 50, no_update_warn_steps: int = 200, **options: Any) -> ViewCrafterAdapter:
+def install(
+    regularizer: V2GRegularizer | None = None,
+    *,
+    train_module: Any,
+    wrapper_cls: Any,
+    plugin_manager: pluggy.PluginManager | None = None,
+    drift_guard: Any = None,
+    camera_factory: CameraFactory | None = None,
+    start_iteration: int | None = None,
+    no_clip_warn_steps: int = 50,
+    no_update_warn_steps: int = 200,
+    **options: Any,
+) -> ViewCrafterAdapter:
     """Adds V2G to a guidedvd-style ViewCrafter loop without editing its code; returns the adapter.
 
     V2G starts after the host's ``args.start_sample_pseudo`` unless ``start_iteration`` is given; ``**options`` go
@@ -335,14 +434,24 @@ def install(regularizer: V2GRegularizer | None = None, *, train_module: Any, wra
         >>> adapter = viewcrafter.install(v2g.V2GRegularizer(), train_module=train_guidedvd,
         ...                               wrapper_cls=ViewCrafterWrapper)       # doctest: +SKIP
     """
-    adapter = ViewCrafterAdapter(regularizer, plugin_manager=plugin_manager, drift_guard=drift_guard,
-                                 camera_factory=camera_factory, start_iteration=start_iteration,
-                                 no_clip_warn_steps=no_clip_warn_steps, no_update_warn_steps=no_update_warn_steps)
+    adapter = ViewCrafterAdapter(
+        regularizer,
+        plugin_manager=plugin_manager,
+        drift_guard=drift_guard,
+        camera_factory=camera_factory,
+        start_iteration=start_iteration,
+        no_clip_warn_steps=no_clip_warn_steps,
+        no_update_warn_steps=no_update_warn_steps,
+    )
     return adapter.install_guidedvd(train_module=train_module, wrapper_cls=wrapper_cls, **options)
 
 
 @hookimpl
 def v2g_adapter_info() -> dict[str, str]:
     """Entry-point discovery (group ``v2g``): what this adapter covers and where its guide is."""
-    return {"name": "viewcrafter", "host": "ViewCrafter-style loops (guidedvd-3dgs, official ViewCrafter output)", "install": "v2g.adapters.viewcrafter:install",
-            "docs": "docs/integration/viewcrafter.md"}
+    return {
+        "name": "viewcrafter",
+        "host": "ViewCrafter-style loops (guidedvd-3dgs, official ViewCrafter output)",
+        "install": "v2g.adapters.viewcrafter:install",
+        "docs": "docs/integration/viewcrafter.md",
+    }

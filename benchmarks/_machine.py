@@ -20,5 +20,7 @@ def describe_machine() -> str:
     except OSError:
         pass
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return (f"machine: {cpu}; {os.cpu_count()} cores; torch {torch.__version__} with {torch.get_num_threads()} "
-            f"threads; {gpu}; python {platform.python_version()}")
+    return (
+        f"machine: {cpu}; {os.cpu_count()} cores; torch {torch.__version__} with {torch.get_num_threads()} "
+        f"threads; {gpu}; python {platform.python_version()}"
+    )

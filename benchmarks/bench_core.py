@@ -20,17 +20,19 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import describe_machine  # noqa: E402
+from _machine import describe_machine
 
-import v2g  # noqa: E402
-from v2g.demo import demo_clip  # noqa: E402
+import v2g
+from v2g.demo import demo_clip
 
 
 def _clip(num_frames: int, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor, v2g.Cameras]:
     return demo_clip(num_frames=num_frames, height=height, width=width)
 
 
-def bench_step(device: str, frames: torch.Tensor, depth: torch.Tensor, cams: v2g.Cameras, repeats: int) -> float:
+def bench_step(
+    device: str, frames: torch.Tensor, depth: torch.Tensor, cams: v2g.Cameras, repeats: int
+) -> float:
     """Median milliseconds of one V2G update from given depths, forward + backward."""
     reg = v2g.V2GRegularizer(v2g.V2GConfig(), teacher=v2g.DISTeacher())
     reg.add_clip(frames[:3], cams[:3], clip_id="bench")
@@ -39,8 +41,8 @@ def bench_step(device: str, frames: torch.Tensor, depth: torch.Tensor, cams: v2g
     times = []
     for k in range(repeats + 5):
         pair = reg.sample_pair()
-        src = depth_dev[pair.src:pair.src + 1].clone().requires_grad_()
-        dst = depth_dev[pair.dst:pair.dst + 1]
+        src = depth_dev[pair.src : pair.src + 1].clone().requires_grad_()
+        dst = depth_dev[pair.dst : pair.dst + 1]
         pair.cameras_src, pair.cameras_dst = pair.cameras_src.to(device), pair.cameras_dst.to(device)
         if device == "cuda":
             torch.cuda.synchronize()
@@ -67,7 +69,9 @@ def main() -> None:
     print(describe_machine())
     t0 = time.perf_counter()
     frames, depth, cams = _clip(args.frames, height, width)
-    print(f"synthetic {args.frames}-frame clip at {height}x{width} ray-cast in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"synthetic {args.frames}-frame clip at {height}x{width} ray-cast in {time.perf_counter() - t0:.1f} s"
+    )
 
     for device in ["cpu"] + (["cuda"] if torch.cuda.is_available() else []):
         ms = bench_step(device, frames, depth, cams, args.repeats)
@@ -78,10 +82,14 @@ def main() -> None:
     reg.add_clip(frames, cams, clip_id="clip")
     seconds = time.perf_counter() - start
     stats = reg.clip_stats("clip")
-    print(f"teacher precompute, {args.frames} frames, strides 1+2, both directions ({stats['pairs']} directed pairs, "
-          f"DIS MEDIUM): {seconds:.2f} s; mean teacher coverage {stats['teacher_coverage']:.2f}")
+    print(
+        f"teacher precompute, {args.frames} frames, strides 1+2, both directions ({stats['pairs']} directed pairs, "
+        f"DIS MEDIUM): {seconds:.2f} s; mean teacher coverage {stats['teacher_coverage']:.2f}"
+    )
     per_pair = reg.cache_nbytes() / max(reg.num_pairs, 1)
-    print(f"teacher cache: {per_pair / 1e6:.3f} MB per directed pair ({reg.cache_nbytes() / 1e6:.1f} MB per clip)")
+    print(
+        f"teacher cache: {per_pair / 1e6:.3f} MB per directed pair ({reg.cache_nbytes() / 1e6:.1f} MB per clip)"
+    )
     if not math.isfinite(per_pair):
         raise SystemExit(1)
 

@@ -23,10 +23,10 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import describe_machine  # noqa: E402
+from _machine import describe_machine
 
-import v2g.eval as ve  # noqa: E402
-from v2g.errors import MissingDependencyError  # noqa: E402
+import v2g.eval as ve
+from v2g.errors import MissingDependencyError
 
 
 def _median_ms(fn: Callable[[], object], repeats: int) -> float:

@@ -22,18 +22,18 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import describe_machine  # noqa: E402
+from _machine import describe_machine
+from v2g.reference_pipelines.data.colmap import read_colmap
+from v2g.reference_pipelines.data.splits import load_split
+from v2g.reference_pipelines.demo_scene.generate import ensure_demo_scene
+from v2g.reference_pipelines.demo_scene.oracle import demo_oracle
+from v2g.reference_pipelines.loop.trajectories import gsfixer_clips
+from v2g.reference_pipelines.restorers.classical import ClassicalRestorer
+from v2g.reference_pipelines.restorers.degrade import FAMILIES, degrade
+from v2g.reference_pipelines.restorers.oracle import call_oracle
+from v2g.reference_pipelines.restorers.protocol import ClipToRestore
 
-import v2g  # noqa: E402
-from v2g.reference_pipelines.data.colmap import read_colmap  # noqa: E402
-from v2g.reference_pipelines.data.splits import load_split  # noqa: E402
-from v2g.reference_pipelines.demo_scene.generate import ensure_demo_scene  # noqa: E402
-from v2g.reference_pipelines.demo_scene.oracle import demo_oracle  # noqa: E402
-from v2g.reference_pipelines.restorers.classical import ClassicalRestorer  # noqa: E402
-from v2g.reference_pipelines.restorers.degrade import FAMILIES, degrade  # noqa: E402
-from v2g.reference_pipelines.restorers.oracle import call_oracle  # noqa: E402
-from v2g.reference_pipelines.restorers.protocol import ClipToRestore  # noqa: E402
-from v2g.reference_pipelines.loop.trajectories import gsfixer_clips  # noqa: E402
+import v2g
 
 
 def _gt_flow(depth: torch.Tensor, cams: v2g.Cameras) -> tuple[torch.Tensor, torch.Tensor]:

@@ -30,8 +30,10 @@ import torch
 def _machine() -> str:
     cpu = platform.processor() or platform.machine()
     dev = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return (f"{platform.system()} {platform.machine()} ({cpu}), {os.cpu_count()} logical CPUs, torch "
-            f"{torch.__version__} with {torch.get_num_threads()} threads, {dev}, python {platform.python_version()}")
+    return (
+        f"{platform.system()} {platform.machine()} ({cpu}), {os.cpu_count()} logical CPUs, torch "
+        f"{torch.__version__} with {torch.get_num_threads()} threads, {dev}, python {platform.python_version()}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,7 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup-steps", type=int, default=60, help="real-view steps before the first round")
     ap.add_argument("--steps", type=int, default=30, help="timed steps per mode")
     ap.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
+    ap.add_argument(
+        "--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)"
+    )
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -61,8 +65,12 @@ def main(argv: list[str] | None = None) -> int:
         import v2g
 
         no_gates = v2g.V2GConfig(arbitration_margin=None, edge_rtol=None, reliability_weight=False)
-        modes = (("baseline", False, "render", None), ("+V2G", True, "render", None),
-                 ("+V2G cached", True, "cached", None), ("cached, no trust gates", True, "cached", no_gates))
+        modes = (
+            ("baseline", False, "render", None),
+            ("+V2G", True, "render", None),
+            ("+V2G cached", True, "cached", None),
+            ("cached, no trust gates", True, "cached", no_gates),
+        )
         for name, use_v2g, target, v2g_config in modes:
             cfg = PipelineConfig(seed=0)
             cfg.loop.v2g_target_depth = target
@@ -70,9 +78,17 @@ def main(argv: list[str] | None = None) -> int:
             cfg.loop.rounds, cfg.loop.iterations_per_round = 1, args.steps + 10
             cfg.loop.use_v2g = use_v2g
             cfg.loop.checkpoint_every = 0
-            run = CoRefinement(scene, split.train, cfg, make_renderer_for(device), make_restorer("none"),
-                               Path(tmp) / name.replace(" ", "_").replace(",", ""), device=device, progress=False,
-                               v2g_config=v2g_config)
+            run = CoRefinement(
+                scene,
+                split.train,
+                cfg,
+                make_renderer_for(device),
+                make_restorer("none"),
+                Path(tmp) / name.replace(" ", "_").replace(",", ""),
+                device=device,
+                progress=False,
+                v2g_config=v2g_config,
+            )
             run.run(stop_at=args.warmup_steps)
             run.restore_round(0)
             for _ in range(3):  # untimed: first-call allocations
@@ -92,13 +108,21 @@ def main(argv: list[str] | None = None) -> int:
                 reused[name] += int(bool(res.extra.get("reused_render")))
     base = statistics.median(times["baseline"])
     print(f"machine: {_machine()}")
-    print(f"scene: {data} at {scene.width}x{scene.height}, {args.views} views; Gaussians: "
-          + ", ".join(f"{n} {len(r.trainer.model)}" for n, r in runs.items()))
+    print(
+        f"scene: {data} at {scene.width}x{scene.height}, {args.views} views; Gaussians: "
+        + ", ".join(f"{n} {len(r.trainer.model)}" for n, r in runs.items())
+    )
     print(f"step = 1 real + 1 pseudo view; median of {args.steps} interleaved steps per mode")
     for name in runs:
         med = statistics.median(times[name])
-        extra = "" if name == "baseline" else (f"  ratio {med / base:.3f} (target <= 1.25), pseudo render reused as "
-                                               f"V2G source in {reused[name]}/{args.steps} steps")
+        extra = (
+            ""
+            if name == "baseline"
+            else (
+                f"  ratio {med / base:.3f} (target <= 1.25), pseudo render reused as "
+                f"V2G source in {reused[name]}/{args.steps} steps"
+            )
+        )
         print(f"  {name:<22} {1e3 * med:8.1f} ms{extra}")
     return 0
 

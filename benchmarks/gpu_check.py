@@ -38,7 +38,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import describe_machine  # noqa: E402
+from _machine import describe_machine  # noqa: E402 - found through the path set just above
 
 import v2g  # noqa: E402
 
@@ -67,8 +67,9 @@ def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
 
 
 # -- renderer --------------------------------------------------------------------------------------------------------
-def _demo_gaussians(max_points: int, device: torch.device, downscale: float
-                    ) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor, int, int]:
+def _demo_gaussians(
+    max_points: int, device: torch.device, downscale: float
+) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor, int, int]:
     from v2g.reference_pipelines.data.colmap import read_colmap
     from v2g.reference_pipelines.demo_scene.generate import ensure_demo_scene
 
@@ -89,8 +90,9 @@ def _demo_gaussians(max_points: int, device: torch.device, downscale: float
 def check_renderer(device: torch.device, smoke: bool) -> list[Row]:
     from v2g.reference_pipelines.render import make_renderer
 
-    params, Ks, viewmats, width, height = _demo_gaussians(300 if smoke else 200_000, torch.device("cpu"),
-                                                          4.0 if smoke else 1.0)
+    params, Ks, viewmats, width, height = _demo_gaussians(
+        300 if smoke else 200_000, torch.device("cpu"), 4.0 if smoke else 1.0
+    )
     cpu = make_renderer("cpu")
 
     def run(render: Any, dev: torch.device) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
@@ -100,22 +102,32 @@ def check_renderer(device: torch.device, smoke: bool) -> list[Row]:
         weights = [torch.rand(t.shape, generator=g).to(dev) for t in (out.rgb, out.depth, out.alpha)]
         loss = sum((t * w).sum() for t, w in zip((out.rgb, out.depth, out.alpha), weights))
         loss.backward()
-        return [out.rgb.detach().cpu(), out.depth.detach().cpu(), out.alpha.detach().cpu()], \
-            [p.grad.detach().cpu() for p in leaves]
+        return [out.rgb.detach().cpu(), out.depth.detach().cpu(), out.alpha.detach().cpu()], [
+            p.grad.detach().cpu() for p in leaves
+        ]
 
     start = time.perf_counter()
     images_cpu, grads_cpu = run(cpu, torch.device("cpu"))
     cpu_s = time.perf_counter() - start
-    rows: list[Row] = [("renderer: CPU rasterizer, demo scene", f"{params[0].shape[0]} Gaussians, {width}x{height}, "
-                        f"2 views: forward + backward {cpu_s:.2f} s", "runs")]
+    rows: list[Row] = [
+        (
+            "renderer: CPU rasterizer, demo scene",
+            f"{params[0].shape[0]} Gaussians, {width}x{height}, 2 views: forward + backward {cpu_s:.2f} s",
+            "runs",
+        )
+    ]
     if device.type != "cuda":
         rows.append(("renderer: CPU vs gsplat", "skipped (no CUDA device)", "rgb/depth/alpha/grads close"))
         return rows
     images_gs, grads_gs = run(make_renderer("cuda"), device)
     names = ("rgb", "depth", "alpha")
-    image_diff = ", ".join(f"{n} {float((a - b).abs().max()):.2e}" for n, a, b in zip(names, images_gs, images_cpu))
-    grad_diff = ", ".join(f"{n} {_rel(a, b):.2e}" for n, a, b in
-                          zip(("means", "quats", "scales", "opacities", "colors"), grads_gs, grads_cpu))
+    image_diff = ", ".join(
+        f"{n} {float((a - b).abs().max()):.2e}" for n, a, b in zip(names, images_gs, images_cpu)
+    )
+    grad_diff = ", ".join(
+        f"{n} {_rel(a, b):.2e}"
+        for n, a, b in zip(("means", "quats", "scales", "opacities", "colors"), grads_gs, grads_cpu)
+    )
     rows.append(("renderer: gsplat vs CPU, max |diff|", image_diff, "<= 1e-3 (float32 summation order)"))
     rows.append(("renderer: gsplat vs CPU, gradient rel. L2 error", grad_diff, "<= 1e-2"))
     return rows
@@ -154,8 +166,14 @@ class _Scene:
 def _geometric_teacher(scene: _Scene) -> Any:
     class Teacher:
         @v2g.hookimpl
-        def v2g_teacher_flow(self, clip_id: str, index_a: list[int], index_b: list[int], cameras_a: v2g.Cameras,
-                             cameras_b: v2g.Cameras) -> torch.Tensor:
+        def v2g_teacher_flow(
+            self,
+            clip_id: str,
+            index_a: list[int],
+            index_b: list[int],
+            cameras_a: v2g.Cameras,
+            cameras_b: v2g.Cameras,
+        ) -> torch.Tensor:
             return v2g.geometry_induced_flow(scene.depths[index_a], cameras_a, cameras_b)[0]
 
     pm = v2g.get_plugin_manager(autoload=False)
@@ -172,8 +190,8 @@ def check_v2g(device: torch.device, smoke: bool, repeats: int) -> list[Row]:
 
     # the update alone, from given depths (bench_core's measure)
     pair = reg.sample_pair(source=("check", 1))
-    exact = scene.depths[pair.src:pair.src + 1]
-    target = scene.depths[pair.dst:pair.dst + 1]
+    exact = scene.depths[pair.src : pair.src + 1]
+    target = scene.depths[pair.dst : pair.dst + 1]
     wrong = (exact * 0.9).clone()
 
     def update(dtype: torch.dtype | None = None, depth: torch.Tensor = wrong) -> tuple[float, torch.Tensor]:
@@ -187,30 +205,48 @@ def check_v2g(device: torch.device, smoke: bool, repeats: int) -> list[Row]:
         return out.info["raw_loss"], d.grad
 
     ms = _median_ms(lambda: update(), device, repeats)
-    rows.append((f"V2G update {height}x{width} (from given depths, fwd + bwd)", f"{ms:.2f} ms median",
-                 "<= 3 ms on an H100; <= 10 ms on 2 CPU cores"))
+    rows.append(
+        (
+            f"V2G update {height}x{width} (from given depths, fwd + bwd)",
+            f"{ms:.2f} ms median",
+            "<= 3 ms on an H100; <= 10 ms on 2 CPU cores",
+        )
+    )
 
     # autocast bf16 against float32
     loss32, grad32 = update()
     loss16, grad16 = update(torch.bfloat16)
     exact32, _ = update(None, exact)
     exact16, _ = update(torch.bfloat16, exact)
-    rows.append(("autocast bf16: loss at the rendered depth", f"{exact16:.2e} (fp32 {exact32:.2e})", "~ fp32"))
-    rows.append(("autocast bf16: loss / gradient vs fp32 (0.9 x depth)",
-                 f"rel. diff {abs(loss16 - loss32) / max(abs(loss32), 1e-12):.1e} / {_rel(grad16, grad32):.1e}",
-                 "<= 1e-6 / <= 1e-6"))
+    rows.append(
+        ("autocast bf16: loss at the rendered depth", f"{exact16:.2e} (fp32 {exact32:.2e})", "~ fp32")
+    )
+    rows.append(
+        (
+            "autocast bf16: loss / gradient vs fp32 (0.9 x depth)",
+            f"rel. diff {abs(loss16 - loss32) / max(abs(loss32), 1e-12):.1e} / {_rel(grad16, grad32):.1e}",
+            "<= 1e-6 / <= 1e-6",
+        )
+    )
 
     # step ratio: a pseudo-view step (render, L1, backward) with and without V2G (its render reused as the source)
     def base_step(with_v2g: bool) -> None:
         view = int(torch.randint(len(scene.cameras), (1,)))
         out = scene.render_views(scene.cameras[view])
-        loss = (out.rgb - scene.frames[view:view + 1]).abs().mean()
+        loss = (out.rgb - scene.frames[view : view + 1]).abs().mean()
         if with_v2g:
             p = reg.sample_pair(source=("check", view))
             with torch.no_grad():
                 dst = scene.render_views(p.cameras_dst).depth
-            src = out.depth if (p.clip_id, p.src) == ("check", view) else scene.render_views(p.cameras_src).depth
-            loss = loss + reg.loss_from_depths(p, src, dst, alpha_src=None, base_loss=loss.detach(), sync=False).loss
+            src = (
+                out.depth
+                if (p.clip_id, p.src) == ("check", view)
+                else scene.render_views(p.cameras_src).depth
+            )
+            loss = (
+                loss
+                + reg.loss_from_depths(p, src, dst, alpha_src=None, base_loss=loss.detach(), sync=False).loss
+            )
         loss.backward()
         for t in scene.params:
             t.grad = None
@@ -221,17 +257,31 @@ def check_v2g(device: torch.device, smoke: bool, repeats: int) -> list[Row]:
         plain.append(_median_ms(lambda: base_step(False), device, per_round, warmup=1))
         with_v2g.append(_median_ms(lambda: base_step(True), device, per_round, warmup=1))
     t0, t1 = statistics.median(plain), statistics.median(with_v2g)
-    rows.append(("step ratio with V2G (renderer: " + ("gsplat" if device.type == "cuda" else "CPU") + ")",
-                 f"{t1 / t0:.3f} ({t0:.1f} -> {t1:.1f} ms, +{t1 - t0:.1f} ms)", "<= 1.10 (paper hosts: +21.7-26.5 ms)"))
+    rows.append(
+        (
+            "step ratio with V2G (renderer: " + ("gsplat" if device.type == "cuda" else "CPU") + ")",
+            f"{t1 / t0:.3f} ({t0:.1f} -> {t1:.1f} ms, +{t1 - t0:.1f} ms)",
+            "<= 1.10 (paper hosts: +21.7-26.5 ms)",
+        )
+    )
 
-    rows.append(("device-to-host syncs per step", _count_syncs(reg, scene, device), "<= 1 (sync=True), 0 (sync=False)"))
+    rows.append(
+        (
+            "device-to-host syncs per step",
+            _count_syncs(reg, scene, device),
+            "<= 1 (sync=True), 0 (sync=False)",
+        )
+    )
     return rows
 
 
 def _count_syncs(reg: v2g.V2GRegularizer, scene: _Scene, device: torch.device) -> str:
     def step(sync: bool) -> None:
-        out = reg.step(render_depth=lambda cams, grad: scene.render_views(cams).depth, base_loss=torch.ones(
-            (), device=device), sync=sync)
+        out = reg.step(
+            render_depth=lambda cams, grad: scene.render_views(cams).depth,
+            base_loss=torch.ones((), device=device),
+            sync=sync,
+        )
         out.loss.backward()
 
     if device.type == "cuda":
@@ -255,18 +305,28 @@ def _count_syncs(reg: v2g.V2GRegularizer, scene: _Scene, device: torch.device) -
     counts = []
     for sync in (True, False):
         Tracked.reads.clear()
-        out = reg.step(render_depth=lambda cams, grad: scene.render_views(cams).depth.as_subclass(Tracked),
-                       base_loss=torch.ones(()).as_subclass(Tracked), sync=sync)
+        out = reg.step(
+            render_depth=lambda cams, grad: scene.render_views(cams).depth.as_subclass(Tracked),
+            base_loss=torch.ones(()).as_subclass(Tracked),
+            sync=sync,
+        )
         out.loss.backward()
         counts.append(len(Tracked.reads))
-    return f"sync=True: {counts[0]}, sync=False: {counts[1]} (reads of tensors derived from depth / base loss)"
+    return (
+        f"sync=True: {counts[0]}, sync=False: {counts[1]} (reads of tensors derived from depth / base loss)"
+    )
 
 
 # -- G2V and memory --------------------------------------------------------------------------------------------------
 def check_g2v(device: torch.device, smoke: bool, run_g2v: bool) -> list[Row]:
     if device.type != "cuda" and not run_g2v:
-        return [("G2V block overhead, CogVideoX-5B sizes", "skipped on the CPU (pass --g2v for the tiny smoke run)",
-                 "reported")]
+        return [
+            (
+                "G2V block overhead, CogVideoX-5B sizes",
+                "skipped on the CPU (pass --g2v for the tiny smoke run)",
+                "reported",
+            )
+        ]
     cmd = [sys.executable, str(ROOT / "benchmarks" / "bench_g2v_blocks.py"), "--blocks", "2"]
     if device.type != "cuda":
         cmd += ["--allow-cpu", "--small", "--frames", "5", "--blocks", "1", "--repeats", "1"]
@@ -275,24 +335,41 @@ def check_g2v(device: torch.device, smoke: bool, run_g2v: bool) -> list[Row]:
     except subprocess.TimeoutExpired:
         return [("G2V block overhead, CogVideoX-5B sizes", "timed out after 300 s", "reported")]
     lines = [ln.strip() for ln in (done.stdout + done.stderr).splitlines() if ln.strip()]
-    result = " | ".join(lines[-3:]) if done.returncode == 0 else f"failed (exit {done.returncode}): {lines[-1:]}"
-    return [("G2V block overhead, CogVideoX-5B sizes" + (" (tiny smoke)" if device.type != "cuda" else ""),
-             result, "reported")]
+    result = (
+        " | ".join(lines[-3:]) if done.returncode == 0 else f"failed (exit {done.returncode}): {lines[-1:]}"
+    )
+    return [
+        (
+            "G2V block overhead, CogVideoX-5B sizes" + (" (tiny smoke)" if device.type != "cuda" else ""),
+            result,
+            "reported",
+        )
+    ]
 
 
 def peak_memory(device: torch.device) -> Row:
     if device.type == "cuda":
         return ("peak GPU memory", f"{torch.cuda.max_memory_allocated(device) / 2**30:.2f} GiB", "reported")
-    return ("peak resident set (CPU)", f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.2f} GiB",
-            "reported")
+    return (
+        "peak resident set (CPU)",
+        f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.2f} GiB",
+        "reported",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu",
-                    help="cuda (the full check) or cpu (smoke mode at reduced sizes)")
-    ap.add_argument("--repeats", type=int, default=None, help="timed repeats (default 50 on CUDA, 5 on the CPU)")
-    ap.add_argument("--g2v", action="store_true", help="on the CPU, also run the tiny G2V smoke (slow to import)")
+    ap.add_argument(
+        "--device",
+        default="cuda" if torch.cuda.is_available() else "cpu",
+        help="cuda (the full check) or cpu (smoke mode at reduced sizes)",
+    )
+    ap.add_argument(
+        "--repeats", type=int, default=None, help="timed repeats (default 50 on CUDA, 5 on the CPU)"
+    )
+    ap.add_argument(
+        "--g2v", action="store_true", help="on the CPU, also run the tiny G2V smoke (slow to import)"
+    )
     ap.add_argument("--threads", type=int, default=None)
     args = ap.parse_args(argv)
     device = torch.device(args.device)
@@ -306,8 +383,11 @@ def main(argv: list[str] | None = None) -> int:
     print(describe_machine())
     print("mode: " + ("CPU smoke (reduced sizes; figures are not the GPU's)" if smoke else "full GPU check"))
     rows: list[Row] = []
-    for section in (lambda: check_renderer(device, smoke), lambda: check_v2g(device, smoke, repeats),
-                    lambda: check_g2v(device, smoke, args.g2v)):
+    for section in (
+        lambda: check_renderer(device, smoke),
+        lambda: check_v2g(device, smoke, repeats),
+        lambda: check_g2v(device, smoke, args.g2v),
+    ):
         rows.extend(section())
     rows.append(peak_memory(device))
     width = max(len(r[0]) for r in rows)

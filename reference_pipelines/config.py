@@ -236,47 +236,95 @@ class PipelineConfig:
     def validate(self) -> None:
         """Raise :class:`~v2g.errors.ConfigError` naming the first value out of its range."""
         checks: list[tuple[str, Any, bool, str]] = [
-            ("init.method", self.init.method, self.init.method in ("sfm-train", "sfm-all", "random"),
-             "'sfm-train', 'sfm-all' or 'random'"),
+            (
+                "init.method",
+                self.init.method,
+                self.init.method in ("sfm-train", "sfm-all", "random"),
+                "'sfm-train', 'sfm-all' or 'random'",
+            ),
             ("init.min_views", self.init.min_views, self.init.min_views >= 1, ">= 1"),
             ("init.max_points", self.init.max_points, self.init.max_points >= 1, ">= 1"),
             ("init.random_points", self.init.random_points, self.init.random_points >= 1, ">= 1"),
             ("init.opacity", self.init.opacity, 0.0 < self.init.opacity < 1.0, "in (0, 1)"),
             ("init.knn", self.init.knn, self.init.knn >= 1, ">= 1"),
-            ("init.scale_max", self.init.scale_max, 0.0 < self.init.scale_min <= self.init.scale_max,
-             "> init.scale_min > 0"),
+            (
+                "init.scale_max",
+                self.init.scale_max,
+                0.0 < self.init.scale_min <= self.init.scale_max,
+                "> init.scale_min > 0",
+            ),
             ("optim.sh_degree", self.optim.sh_degree, self.optim.sh_degree in (0, 1, 2, 3), "0, 1, 2 or 3"),
-            ("optim.means_lr_final", self.optim.means_lr_final,
-             0.0 < self.optim.means_lr_final <= self.optim.means_lr_init, "in (0, optim.means_lr_init]"),
+            (
+                "optim.means_lr_final",
+                self.optim.means_lr_final,
+                0.0 < self.optim.means_lr_final <= self.optim.means_lr_init,
+                "in (0, optim.means_lr_init]",
+            ),
             ("optim.sh_degree_every", self.optim.sh_degree_every, self.optim.sh_degree_every >= 1, ">= 1"),
             ("densify.every", self.densify.every, self.densify.every >= 1, ">= 1"),
             ("densify.reset_every", self.densify.reset_every, self.densify.reset_every >= 0, ">= 0"),
             ("densify.split_factor", self.densify.split_factor, self.densify.split_factor > 1.0, "> 1"),
             ("densify.max_gaussians", self.densify.max_gaussians, self.densify.max_gaussians >= 1, ">= 1"),
-            ("loop.iterations_initial", self.loop.iterations_initial, self.loop.iterations_initial >= 1, ">= 1"),
+            (
+                "loop.iterations_initial",
+                self.loop.iterations_initial,
+                self.loop.iterations_initial >= 1,
+                ">= 1",
+            ),
             ("loop.rounds", self.loop.rounds, self.loop.rounds >= 0, ">= 0"),
-            ("loop.iterations_per_round", self.loop.iterations_per_round, self.loop.iterations_per_round >= 1,
-             ">= 1"),
-            ("loop.trajectory", self.loop.trajectory, self.loop.trajectory in ("gsfixer", "ellipse", "pca_circle"),
-             "'gsfixer', 'ellipse' or 'pca_circle'"),
-            ("loop.v2g_target_depth", self.loop.v2g_target_depth, self.loop.v2g_target_depth in ("render", "cached"),
-             "'render' or 'cached'"),
+            (
+                "loop.iterations_per_round",
+                self.loop.iterations_per_round,
+                self.loop.iterations_per_round >= 1,
+                ">= 1",
+            ),
+            (
+                "loop.trajectory",
+                self.loop.trajectory,
+                self.loop.trajectory in ("gsfixer", "ellipse", "pca_circle"),
+                "'gsfixer', 'ellipse' or 'pca_circle'",
+            ),
+            (
+                "loop.v2g_target_depth",
+                self.loop.v2g_target_depth,
+                self.loop.v2g_target_depth in ("render", "cached"),
+                "'render' or 'cached'",
+            ),
             ("loop.log_every", self.loop.log_every, self.loop.log_every >= 1, ">= 1"),
             ("loop.clips_per_round", self.loop.clips_per_round, self.loop.clips_per_round >= 1, ">= 1"),
-            ("loop.clip_frames", self.loop.clip_frames, self.loop.clip_frames >= 3, ">= 3 (V2G pairs use stride 2)"),
+            (
+                "loop.clip_frames",
+                self.loop.clip_frames,
+                self.loop.clip_frames >= 3,
+                ">= 3 (V2G pairs use stride 2)",
+            ),
             ("loop.lambda_ssim", self.loop.lambda_ssim, 0.0 <= self.loop.lambda_ssim <= 1.0, "in [0, 1]"),
-            ("loop.lambda_pseudo_start", self.loop.lambda_pseudo_start, self.loop.lambda_pseudo_start >= 0.0,
-             ">= 0"),
-            ("loop.lambda_pseudo_end", self.loop.lambda_pseudo_end, self.loop.lambda_pseudo_end >= 0.0, ">= 0"),
+            (
+                "loop.lambda_pseudo_start",
+                self.loop.lambda_pseudo_start,
+                self.loop.lambda_pseudo_start >= 0.0,
+                ">= 0",
+            ),
+            (
+                "loop.lambda_pseudo_end",
+                self.loop.lambda_pseudo_end,
+                self.loop.lambda_pseudo_end >= 0.0,
+                ">= 0",
+            ),
             ("loop.checkpoint_every", self.loop.checkpoint_every, self.loop.checkpoint_every >= 0, ">= 0"),
-            ("loop.background", self.loop.background,
-             len(self.loop.background) == 3 and all(0.0 <= float(c) <= 1.0 for c in self.loop.background),
-             "three floats in [0, 1]"),
+            (
+                "loop.background",
+                self.loop.background,
+                len(self.loop.background) == 3 and all(0.0 <= float(c) <= 1.0 for c in self.loop.background),
+                "three floats in [0, 1]",
+            ),
         ]
         for name, value, ok, expected in checks:
             if not ok:
                 raise ConfigError(
-                    f"PipelineConfig: expected {name} {expected}, got {value!r}.", expected=expected, actual=value
+                    f"PipelineConfig: expected {name} {expected}, got {value!r}.",
+                    expected=expected,
+                    actual=value,
                 )
 
     def to_dict(self) -> dict[str, Any]:
@@ -326,4 +374,6 @@ def lambda_pseudo(step: int, cfg: LoopConfig) -> float:
     """
     total = max(1, cfg.rounds * cfg.iterations_per_round - 1)
     t = min(max(step, 0), total) / total
-    return cfg.lambda_pseudo_end + 0.5 * (cfg.lambda_pseudo_start - cfg.lambda_pseudo_end) * (1.0 + math.cos(math.pi * t))
+    return cfg.lambda_pseudo_end + 0.5 * (cfg.lambda_pseudo_start - cfg.lambda_pseudo_end) * (
+        1.0 + math.cos(math.pi * t)
+    )

@@ -76,7 +76,9 @@ class RunFolder:
             ConfigError: the folder has none.
         """
         if not self.config_path.is_file():
-            raise ConfigError(f"--run: {self.path} is not a run folder (no {CONFIG_NAME}).", actual=str(self.path))
+            raise ConfigError(
+                f"--run: {self.path} is not a run folder (no {CONFIG_NAME}).", actual=str(self.path)
+            )
         return dict(json.loads(self.config_path.read_text()))
 
     def start(self, config: dict[str, Any], *, resume: bool) -> None:
@@ -87,23 +89,33 @@ class RunFolder:
                 files; ``resume`` with a ``config.json`` of other settings.
         """
         if self.path.exists() and not self.path.is_dir():
-            raise ConfigError(f"--out: {self.path} is a file, not a folder; choose a folder for the run.",
-                              actual=str(self.path))
+            raise ConfigError(
+                f"--out: {self.path} is a file, not a folder; choose a folder for the run.",
+                actual=str(self.path),
+            )
         try:
             self.path.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise ConfigError(f"--out: cannot create the run folder {self.path} ({e.strerror}); choose a writable "
-                              "folder.", actual=str(self.path)) from e
+            raise ConfigError(
+                f"--out: cannot create the run folder {self.path} ({e.strerror}); choose a writable folder.",
+                actual=str(self.path),
+            ) from e
         held = sorted(n for n in RUN_FILES if (self.path / n).exists())
         if not resume and held:
-            raise ConfigError(f"--out: {self.path} already holds a run ({', '.join(held)}); pass --resume to continue "
-                              "it, or choose a new or empty folder.", actual=str(self.path))
+            raise ConfigError(
+                f"--out: {self.path} already holds a run ({', '.join(held)}); pass --resume to continue "
+                "it, or choose a new or empty folder.",
+                actual=str(self.path),
+            )
         if resume and self.config_path.is_file():
             old = self.read_config()
             if old != json.loads(json.dumps(config)):
-                raise ConfigError(f"--resume: {self.config_path} was written with other settings; resume with the "
-                                  "same options or start a new --out folder.", expected=old.get("run"),
-                                  actual=config.get("run"))
+                raise ConfigError(
+                    f"--resume: {self.config_path} was written with other settings; resume with the "
+                    "same options or start a new --out folder.",
+                    expected=old.get("run"),
+                    actual=config.get("run"),
+                )
         self.remove_orphans()
         self.write_json(CONFIG_NAME, config)
 
@@ -124,8 +136,11 @@ class RunFolder:
         for p in found:
             p.unlink(missing_ok=True)
         if found:
-            warnings.warn(f"{self.path}: removed {len(found)} temporary file(s) left by an interrupted write.",
-                          RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                f"{self.path}: removed {len(found)} temporary file(s) left by an interrupted write.",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         return found
 
     def write_json(self, name: str, payload: dict[str, Any]) -> None:
@@ -137,8 +152,11 @@ class RunFolder:
         try:
             atomic_write_text(self.path / name, json.dumps(payload, indent=1, default=str))
         except OSError as e:
-            raise ConfigError(f"--out: cannot write {self.path / name} ({e.strerror}); free space or choose a "
-                              "writable folder.", actual=str(self.path)) from e
+            raise ConfigError(
+                f"--out: cannot write {self.path / name} ({e.strerror}); free space or choose a "
+                "writable folder.",
+                actual=str(self.path),
+            ) from e
 
     def read_metrics(self) -> dict[str, Any] | None:
         """The run's ``metrics.json``, or None before the run finished."""
@@ -166,7 +184,10 @@ class RunFolder:
         config = self.read_config()
         settings = config["run"]
         scene, split = load_scene(
-            Path(data), int(settings["views"]), float(settings["downscale"]), depth_scale=settings.get("depth_scale")
+            Path(data),
+            int(settings["views"]),
+            float(settings["downscale"]),
+            depth_scale=settings.get("depth_scale"),
         )
         train_names = [scene.names[i] for i in split.train]
         if train_names != settings["train_names"]:

@@ -30,7 +30,8 @@ def make_device(name: str) -> torch.device:
         raise DeviceError(
             "--device cuda: no CUDA device is available to PyTorch (torch.cuda.is_available() is False); use "
             "--device cpu, or install a CUDA build of torch and the 'cuda' extra (pip install 'v2g[cuda]').",
-            expected="cuda", actual="cpu only",
+            expected="cuda",
+            actual="cpu only",
         )
     return torch.device(name)
 
@@ -63,10 +64,15 @@ def load_scene(
 
     data = resolve_data(data)
     if not data.is_dir():
-        raise ConfigError(f"--data: the scene folder {data} does not exist (nor is it a generated scene: "
-                          f"{', '.join(sorted(SCENES))}).", actual=str(data))
+        raise ConfigError(
+            f"--data: the scene folder {data} does not exist (nor is it a generated scene: "
+            f"{', '.join(sorted(SCENES))}).",
+            actual=str(data),
+        )
     if views < 1:
-        raise ConfigError(f"--views: expected at least 1 training view, got {views}.", expected=">= 1", actual=views)
+        raise ConfigError(
+            f"--views: expected at least 1 training view, got {views}.", expected=">= 1", actual=views
+        )
     scene = read_colmap(data, downscale=downscale, depth_scale=depth_scale)
     split = load_split(scene, views)
     if not split.test:
@@ -74,7 +80,9 @@ def load_scene(
     return normalize_scene(scene, indices=split.train), split
 
 
-def make_restorer_for(name: str, oracle: str | None, scene: Any, args: argparse.Namespace | None = None) -> Any:
+def make_restorer_for(
+    name: str, oracle: str | None, scene: Any, args: argparse.Namespace | None = None
+) -> Any:
     """The restorer ``--restorer name`` (``--oracle``; the scene's own oracle from its ``scene.json``).
 
     Raises:
@@ -83,7 +91,9 @@ def make_restorer_for(name: str, oracle: str | None, scene: Any, args: argparse.
     from .restorers.registry import make_restorer
 
     if oracle is not None and name != "oracle":
-        raise ConfigError(f"--oracle is only used with --restorer oracle (got --restorer {name}).", actual=name)
+        raise ConfigError(
+            f"--oracle is only used with --restorer oracle (got --restorer {name}).", actual=name
+        )
     if name == "g2v":
         from .g2v.restorer import G2VRestorer
 

@@ -11,8 +11,15 @@ from v2g._version import __version__
 from v2g.cache import TeacherCache, TeacherRecord
 from v2g.cameras import Cameras
 from v2g.config import V2GConfig
-from v2g.errors import (ConfigError, DeviceError, InputError, MissingDependencyError, MissingWeightsError, ShapeError,
-                        V2GError)
+from v2g.errors import (
+    ConfigError,
+    DeviceError,
+    InputError,
+    MissingDependencyError,
+    MissingWeightsError,
+    ShapeError,
+    V2GError,
+)
 from v2g.flow import DEFAULT_OCCLUSION_RTOL, geometry_induced_flow, pair_rays, pixel_grid, sample_at
 from v2g.frames import check_restored_frames
 from v2g.hookspecs import hookimpl, hookspec
@@ -24,9 +31,9 @@ from v2g.schedule import cap_scale, warmup_weight
 from v2g.teacher import DISTeacher, FlowTeacher, TorchFlowTeacher
 
 __all__ = [
+    "DEFAULT_OCCLUSION_RTOL",
     "Cameras",
     "ConfigError",
-    "DEFAULT_OCCLUSION_RTOL",
     "DISTeacher",
     "DeviceError",
     "FlowTeacher",

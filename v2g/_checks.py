@@ -10,16 +10,22 @@ from v2g.errors import DeviceError, ShapeError
 def check_tensor(func: str, name: str, x: object) -> torch.Tensor:
     """Raises unless ``x`` is a tensor; returns it."""
     if not isinstance(x, torch.Tensor):
-        raise ShapeError(f"{func}: expected {name} to be a torch.Tensor, got {type(x).__name__}.",
-                         expected="torch.Tensor", actual=type(x).__name__)
+        raise ShapeError(
+            f"{func}: expected {name} to be a torch.Tensor, got {type(x).__name__}.",
+            expected="torch.Tensor",
+            actual=type(x).__name__,
+        )
     return x
 
 
 def check_float(func: str, name: str, x: torch.Tensor) -> None:
     """Raises unless ``x`` has a floating dtype."""
     if not x.is_floating_point():
-        raise ShapeError(f"{func}: expected {name} with a floating dtype, got {x.dtype}; convert with .float().",
-                         expected="floating dtype", actual=str(x.dtype))
+        raise ShapeError(
+            f"{func}: expected {name} with a floating dtype, got {x.dtype}; convert with .float().",
+            expected="floating dtype",
+            actual=str(x.dtype),
+        )
 
 
 def check_map(func: str, name: str, x: object, channels: int, *, hint: str = "") -> torch.Tensor:
@@ -38,8 +44,11 @@ def check_map(func: str, name: str, x: object, channels: int, *, hint: str = "")
         fix = " It has no channel axis: pass x.unsqueeze(1)."
     elif x.ndim == 3 and x.shape[0] == channels:
         fix = " It has no batch axis: pass x.unsqueeze(0)."
-    raise ShapeError(f"{func}: expected {name} of shape (B, {channels}, H, W), got {tuple(x.shape)}.{fix}",
-                     expected=f"(B, {channels}, H, W)", actual=tuple(x.shape))
+    raise ShapeError(
+        f"{func}: expected {name} of shape (B, {channels}, H, W), got {tuple(x.shape)}.{fix}",
+        expected=f"(B, {channels}, H, W)",
+        actual=tuple(x.shape),
+    )
 
 
 def check_same_device(func: str, **tensors: torch.Tensor) -> None:
@@ -47,8 +56,11 @@ def check_same_device(func: str, **tensors: torch.Tensor) -> None:
     devices = {name: t.device for name, t in tensors.items()}
     if len(set(devices.values())) > 1:
         listing = ", ".join(f"{n} on {d}" for n, d in devices.items())
-        raise DeviceError(f"{func}: expected all tensors on one device, got {listing}; move them with .to(device).",
-                          expected="one device", actual=devices)
+        raise DeviceError(
+            f"{func}: expected all tensors on one device, got {listing}; move them with .to(device).",
+            expected="one device",
+            actual=devices,
+        )
 
 
 def check_spatial(func: str, name: str, x: torch.Tensor, batch: int, height: int, width: int) -> None:
@@ -57,4 +69,6 @@ def check_spatial(func: str, name: str, x: torch.Tensor, batch: int, height: int
         raise ShapeError(
             f"{func}: expected {name} with batch {batch} and size (H, W) = ({height}, {width}) to match the cameras, "
             f"got shape {tuple(x.shape)}. Resize the cameras with cameras.resize(H, W) to the image resolution.",
-            expected=(batch, height, width), actual=tuple(x.shape))
+            expected=(batch, height, width),
+            actual=tuple(x.shape),
+        )

@@ -27,10 +27,20 @@ __all__ = ["fused_v2g_loss", "fused_v2g_terms"]
 
 class _FusedV2GTerms(torch.autograd.Function):
     @staticmethod
-    def forward(ctx: Any, depth: torch.Tensor, rays: torch.Tensor, offset: torch.Tensor, target: torch.Tensor,
-                teacher_weight: torch.Tensor, depth_dst: torch.Tensor | None, scale: float, beta: float,
-                rtol: float, min_depth: float, dst_size: tuple[int, int]
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(
+        ctx: Any,
+        depth: torch.Tensor,
+        rays: torch.Tensor,
+        offset: torch.Tensor,
+        target: torch.Tensor,
+        teacher_weight: torch.Tensor,
+        depth_dst: torch.Tensor | None,
+        scale: float,
+        beta: float,
+        rtol: float,
+        min_depth: float,
+        dst_size: tuple[int, int],
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         height_dst, width_dst = dst_size
         finite = torch.isfinite(depth)
         nonfinite = finite.numel() - finite.sum()
@@ -65,10 +75,20 @@ class _FusedV2GTerms(torch.autograd.Function):
         return (grad_depth * grad_numerator,) + (None,) * 10
 
 
-def fused_v2g_terms(depth_src: torch.Tensor, rays: torch.Tensor, offset: torch.Tensor, target: torch.Tensor,
-                    teacher_weight: torch.Tensor, dst_size: tuple[int, int], depth_dst: torch.Tensor | None, *,
-                    scale: float, beta: float, occlusion_rtol: float, min_depth: float = 1e-6
-                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def fused_v2g_terms(
+    depth_src: torch.Tensor,
+    rays: torch.Tensor,
+    offset: torch.Tensor,
+    target: torch.Tensor,
+    teacher_weight: torch.Tensor,
+    dst_size: tuple[int, int],
+    depth_dst: torch.Tensor | None,
+    *,
+    scale: float,
+    beta: float,
+    occlusion_rtol: float,
+    min_depth: float = 1e-6,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The pooled pieces of the V2G loss of B pairs of one size: ``N = sum(W rho)`` and ``sum W``.
 
     All tensors share one floating dtype (float32 or float64) and device; the caller disables autocast.
@@ -90,14 +110,36 @@ def fused_v2g_terms(depth_src: torch.Tensor, rays: torch.Tensor, offset: torch.T
         count: number of pixels with positive weight.
         nonfinite: number of non-finite source depths (masked out).
     """
-    return _FusedV2GTerms.apply(depth_src, rays, offset, target, teacher_weight, depth_dst, float(scale),
-                                float(beta), float(occlusion_rtol), float(min_depth), dst_size)
+    return _FusedV2GTerms.apply(
+        depth_src,
+        rays,
+        offset,
+        target,
+        teacher_weight,
+        depth_dst,
+        float(scale),
+        float(beta),
+        float(occlusion_rtol),
+        float(min_depth),
+        dst_size,
+    )
 
 
-def fused_v2g_loss(depth_src: torch.Tensor, rays: torch.Tensor, offset: torch.Tensor, target: torch.Tensor,
-                   teacher_weight: torch.Tensor, dst_size: tuple[int, int], depth_dst: torch.Tensor | None, *,
-                   scale: float, beta: float, eps: float, occlusion_rtol: float, min_depth: float = 1e-6
-                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def fused_v2g_loss(
+    depth_src: torch.Tensor,
+    rays: torch.Tensor,
+    offset: torch.Tensor,
+    target: torch.Tensor,
+    teacher_weight: torch.Tensor,
+    dst_size: tuple[int, int],
+    depth_dst: torch.Tensor | None,
+    *,
+    scale: float,
+    beta: float,
+    eps: float,
+    occlusion_rtol: float,
+    min_depth: float = 1e-6,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Weighted V2G loss ``sum(W rho) / clamp(sum W, eps)`` pooled over B pairs, the number of weighted pixels and
     of non-finite source depths (arguments as :func:`fused_v2g_terms`).
 
@@ -107,6 +149,16 @@ def fused_v2g_loss(depth_src: torch.Tensor, rays: torch.Tensor, offset: torch.Te
         nonfinite: number of non-finite source depths (masked out).
     """
     numerator, total, count, nonfinite = fused_v2g_terms(
-        depth_src, rays, offset, target, teacher_weight, dst_size, depth_dst, scale=scale, beta=beta,
-        occlusion_rtol=occlusion_rtol, min_depth=min_depth)
+        depth_src,
+        rays,
+        offset,
+        target,
+        teacher_weight,
+        dst_size,
+        depth_dst,
+        scale=scale,
+        beta=beta,
+        occlusion_rtol=occlusion_rtol,
+        min_depth=min_depth,
+    )
     return numerator / total.clamp_min(eps), count, nonfinite

@@ -21,8 +21,9 @@ from v2g.flow import sample_at
 __all__ = ["arbitration_weight", "photometric_residual"]
 
 
-def photometric_residual(source: torch.Tensor, target: torch.Tensor, landing: torch.Tensor, *, window: int = 3
-                         ) -> tuple[torch.Tensor, torch.Tensor]:
+def photometric_residual(
+    source: torch.Tensor, target: torch.Tensor, landing: torch.Tensor, *, window: int = 3
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Residual of explaining ``source`` by ``target`` warped with a correspondence field.
 
     ``r(p) = box_window( mean_c | source_c(p) - target_c(landing(p)) | )``: the target is sampled bilinearly at the
@@ -41,15 +42,21 @@ def photometric_residual(source: torch.Tensor, target: torch.Tensor, landing: to
         inside: (B, 1, H, W) bool, the landing point lies inside ``[0, W') x [0, H')``.
     """
     if source.dim() != 4 or target.dim() != 4 or landing.dim() != 4 or landing.shape[1] != 2:
-        raise ShapeError(f"photometric_residual: expected source (B,C,H,W), target (B,C,H',W') and landing "
-                         f"(B,2,H,W), got {tuple(source.shape)}, {tuple(target.shape)}, {tuple(landing.shape)}.")
+        raise ShapeError(
+            f"photometric_residual: expected source (B,C,H,W), target (B,C,H',W') and landing "
+            f"(B,2,H,W), got {tuple(source.shape)}, {tuple(target.shape)}, {tuple(landing.shape)}."
+        )
     if landing.shape[-2:] != source.shape[-2:] or source.shape[:2] != target.shape[:2]:
-        raise ShapeError(f"photometric_residual: source {tuple(source.shape)}, target {tuple(target.shape)} and "
-                         f"landing {tuple(landing.shape)} do not match.")
+        raise ShapeError(
+            f"photometric_residual: source {tuple(source.shape)}, target {tuple(target.shape)} and "
+            f"landing {tuple(landing.shape)} do not match."
+        )
     if window < 1 or window % 2 == 0:
         raise ConfigError(f"photometric_residual: expected an odd window >= 1, got {window}.", actual=window)
     height, width = target.shape[-2:]
-    inside = ((landing[:, :1] >= 0) & (landing[:, :1] < width) & (landing[:, 1:] >= 0) & (landing[:, 1:] < height))
+    inside = (
+        (landing[:, :1] >= 0) & (landing[:, :1] < width) & (landing[:, 1:] >= 0) & (landing[:, 1:] < height)
+    )
     # read as with border padding: a landing point within half a pixel of the edge must not mix in zeros
     clamped = torch.stack([landing[:, 0].clamp(0.5, width - 0.5), landing[:, 1].clamp(0.5, height - 0.5)], 1)
     warped = sample_at(target, clamped)
@@ -64,8 +71,9 @@ def photometric_residual(source: torch.Tensor, target: torch.Tensor, landing: to
     return torch.where(count > 0, total / count.clamp_min(1e-12), torch.zeros_like(total)), inside
 
 
-def arbitration_weight(residual_teacher: torch.Tensor, residual_geometry: torch.Tensor, *, margin: float
-                       ) -> torch.Tensor:
+def arbitration_weight(
+    residual_teacher: torch.Tensor, residual_geometry: torch.Tensor, *, margin: float
+) -> torch.Tensor:
     """Trust in the teacher from the two residuals: ``clamp((r_G - r_T - margin) / margin, 0, 1)``.
 
     Zero unless the teacher's residual is lower than the geometry's by more than ``margin``; full trust once it is
@@ -83,6 +91,8 @@ def arbitration_weight(residual_teacher: torch.Tensor, residual_geometry: torch.
     if not margin > 0:
         raise ConfigError(f"arbitration_weight: expected margin > 0, got {margin}.", actual=margin)
     if residual_teacher.shape != residual_geometry.shape:
-        raise ShapeError(f"arbitration_weight: residuals {tuple(residual_teacher.shape)} and "
-                         f"{tuple(residual_geometry.shape)} differ.")
+        raise ShapeError(
+            f"arbitration_weight: residuals {tuple(residual_teacher.shape)} and "
+            f"{tuple(residual_geometry.shape)} differ."
+        )
     return ((residual_geometry - residual_teacher - margin) / margin).clamp(0.0, 1.0)

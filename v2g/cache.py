@@ -33,8 +33,9 @@ def encode_confidence(valid: torch.Tensor, confidence: torch.Tensor) -> torch.Te
     return torch.where(valid, code, torch.zeros_like(code)).to(torch.uint8)
 
 
-def weight_table(gamma: float, *, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
-                 ) -> torch.Tensor:
+def weight_table(
+    gamma: float, *, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
     """(256,) ``C^gamma`` for every confidence code, 0 for the invalid code 0: the decoder of
     :func:`encode_confidence` (``gamma = 1`` gives C itself; one lookup replaces a pow per pixel)."""
     codes = torch.arange(256, dtype=torch.float64)
@@ -58,8 +59,10 @@ class TeacherRecord:
     def pack(cls, flow: torch.Tensor, valid: torch.Tensor, confidence: torch.Tensor) -> TeacherRecord:
         """From (2, H, W) flow, (1, H, W) valid and confidence; invalid flow values are zeroed before fp16."""
         flow = torch.where(valid, flow, torch.zeros_like(flow))
-        return cls(flow.detach().to("cpu", torch.float16).contiguous(),
-                   encode_confidence(valid.cpu(), confidence.detach().cpu()).contiguous())
+        return cls(
+            flow.detach().to("cpu", torch.float16).contiguous(),
+            encode_confidence(valid.cpu(), confidence.detach().cpu()).contiguous(),
+        )
 
     def weights_and_target(self, grid: torch.Tensor, lut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The fast path's inputs: (1, 1, H, W) ``M^T C^gamma`` and (1, 2, H, W) landing points ``p + F^T``.
@@ -95,10 +98,15 @@ class _ClipStore:
         self.pin = pin
         self._rows = 0
         if path is not None:
-            self._flows = np.memmap(path.with_suffix(".flow"), dtype=np.float16, mode="w+",
-                                    shape=(max(count, 1), 2, height, width))
-            self._codes = np.memmap(path.with_suffix(".code"), dtype=np.uint8, mode="w+",
-                                    shape=(max(count, 1), 1, height, width))
+            self._flows = np.memmap(
+                path.with_suffix(".flow"),
+                dtype=np.float16,
+                mode="w+",
+                shape=(max(count, 1), 2, height, width),
+            )
+            self._codes = np.memmap(
+                path.with_suffix(".code"), dtype=np.uint8, mode="w+", shape=(max(count, 1), 1, height, width)
+            )
 
     def put(self, key: tuple[int, int], record: TeacherRecord) -> None:
         if self.path is None:
@@ -138,11 +146,15 @@ class TeacherCache:
             is dropped and when the cache is garbage-collected.
     """
 
-    def __init__(self, budget_bytes: int | None = DEFAULT_CACHE_BUDGET,
-                 spill_dir: str | os.PathLike[str] | None = None) -> None:
+    def __init__(
+        self, budget_bytes: int | None = DEFAULT_CACHE_BUDGET, spill_dir: str | os.PathLike[str] | None = None
+    ) -> None:
         if budget_bytes is not None and not (isinstance(budget_bytes, int) and budget_bytes >= 0):
-            raise ConfigError(f"TeacherCache: expected budget_bytes to be an int >= 0 or None, got {budget_bytes!r}.",
-                              expected="int >= 0 or None", actual=budget_bytes)
+            raise ConfigError(
+                f"TeacherCache: expected budget_bytes to be an int >= 0 or None, got {budget_bytes!r}.",
+                expected="int >= 0 or None",
+                actual=budget_bytes,
+            )
         self.budget_bytes = budget_bytes
         self._spill_dir = Path(spill_dir) if spill_dir is not None else None
         self._stores: dict[str, _ClipStore] = {}
@@ -153,19 +165,25 @@ class TeacherCache:
         if self._spill_dir is None:
             self._spill_dir = Path(tempfile.mkdtemp(prefix="v2g-teacher-"))
             self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._spill_dir), True)
-            warnings.warn(f"v2g: the teacher cache exceeds its RAM budget of {self.budget_bytes / 2**20:.0f} MiB; "
-                          f"further clips are memory-mapped from {self._spill_dir}. Pass spill_dir= (a fast local "
-                          "disk) to choose the folder, or cache_budget_bytes=None to keep everything in RAM.",
-                          ResourceWarning, stacklevel=4)
+            warnings.warn(
+                f"v2g: the teacher cache exceeds its RAM budget of {(self.budget_bytes or 0) / 2**20:.0f} MiB; "
+                f"further clips are memory-mapped from {self._spill_dir}. Pass spill_dir= (a fast local "
+                "disk) to choose the folder, or cache_budget_bytes=None to keep everything in RAM.",
+                ResourceWarning,
+                stacklevel=4,
+            )
         self._spill_dir.mkdir(parents=True, exist_ok=True)
         self._serial += 1
         path = self._spill_dir / f"v2g-teacher-{os.getpid()}-{id(self):x}-{self._serial}"
         if self._finalizer is None:  # a host-named folder: remove only our own files
-            self._finalizer = weakref.finalize(self, _remove_files, str(self._spill_dir),
-                                               f"v2g-teacher-{os.getpid()}-{id(self):x}-")
+            self._finalizer = weakref.finalize(
+                self, _remove_files, str(self._spill_dir), f"v2g-teacher-{os.getpid()}-{id(self):x}-"
+            )
         return path
 
-    def open_clip(self, clip_id: str, count: int, height: int, width: int, *, pin: bool = False) -> _ClipStore:
+    def open_clip(
+        self, clip_id: str, count: int, height: int, width: int, *, pin: bool = False
+    ) -> _ClipStore:
         """A new, empty store for ``count`` records of ``height`` x ``width`` (replacing ``clip_id``'s)."""
         self.drop(clip_id)
         need = count * height * width * 5

@@ -44,8 +44,10 @@ def _rigidity_error(w2c: torch.Tensor) -> str | None:
     eye = torch.eye(3, dtype=torch.float64, device=m.device)
     ortho = (rot @ rot.transpose(1, 2) - eye).abs().amax(dim=(1, 2))
     if ortho.max() > tol * 10:
-        return (f"its rotation block is not orthonormal (max |R R^T - I| = {ortho.max().item():.3g}); a scaled or "
-                "projection matrix is not a pose")
+        return (
+            f"its rotation block is not orthonormal (max |R R^T - I| = {ortho.max().item():.3g}); a scaled or "
+            "projection matrix is not a pose"
+        )
     det = torch.linalg.det(rot)
     if (det < 0).any():
         return "its rotation has determinant -1 (a reflection): an axis flip is missing on the pose"
@@ -81,34 +83,54 @@ class Cameras:
         if w2c.ndim == 2:
             w2c = w2c.unsqueeze(0)
         if K.ndim != 3 or K.shape[-2:] != (3, 3):
-            raise ShapeError(f"Cameras: expected K of shape (B, 3, 3), got {tuple(K.shape)}.",
-                             expected="(B, 3, 3)", actual=tuple(K.shape))
+            raise ShapeError(
+                f"Cameras: expected K of shape (B, 3, 3), got {tuple(K.shape)}.",
+                expected="(B, 3, 3)",
+                actual=tuple(K.shape),
+            )
         if w2c.ndim != 3 or w2c.shape[-2:] != (4, 4):
             hint = " A 3x4 [R|t] needs the row [0, 0, 0, 1] appended." if w2c.shape[-2:] == (3, 4) else ""
-            raise ShapeError(f"Cameras: expected w2c of shape (B, 4, 4), got {tuple(w2c.shape)}.{hint}",
-                             expected="(B, 4, 4)", actual=tuple(w2c.shape))
+            raise ShapeError(
+                f"Cameras: expected w2c of shape (B, 4, 4), got {tuple(w2c.shape)}.{hint}",
+                expected="(B, 4, 4)",
+                actual=tuple(w2c.shape),
+            )
         if K.shape[0] != w2c.shape[0]:
-            raise ShapeError(f"Cameras: K has batch {K.shape[0]} but w2c has batch {w2c.shape[0]}.",
-                             expected=K.shape[0], actual=w2c.shape[0])
+            raise ShapeError(
+                f"Cameras: K has batch {K.shape[0]} but w2c has batch {w2c.shape[0]}.",
+                expected=K.shape[0],
+                actual=w2c.shape[0],
+            )
         if not (K.is_floating_point() and w2c.is_floating_point()):
-            raise ShapeError(f"Cameras: expected floating K and w2c, got {K.dtype} and {w2c.dtype}.",
-                             expected="floating", actual=(str(K.dtype), str(w2c.dtype)))
+            raise ShapeError(
+                f"Cameras: expected floating K and w2c, got {K.dtype} and {w2c.dtype}.",
+                expected="floating",
+                actual=(str(K.dtype), str(w2c.dtype)),
+            )
         if K.device != w2c.device:
-            raise ShapeError(f"Cameras: K is on {K.device} but w2c on {w2c.device}.", expected=K.device,
-                             actual=w2c.device)
+            raise ShapeError(
+                f"Cameras: K is on {K.device} but w2c on {w2c.device}.", expected=K.device, actual=w2c.device
+            )
         height, width = int(height), int(width)
         if height <= 0 or width <= 0:
-            raise ConfigError(f"Cameras: expected a positive image size, got height={height}, width={width}.",
-                              expected="> 0", actual=(height, width))
+            raise ConfigError(
+                f"Cameras: expected a positive image size, got height={height}, width={width}.",
+                expected="> 0",
+                actual=(height, width),
+            )
         if K.shape[0] > 0:
             if not torch.isfinite(K).all() or (K[:, 0, 0] <= 0).any() or (K[:, 1, 1] <= 0).any():
-                raise ConfigError("Cameras: expected finite K with positive focal lengths fx = K[0,0], fy = K[1,1]; "
-                                  f"got fx={K[:, 0, 0].tolist()}, fy={K[:, 1, 1].tolist()}.")
+                raise ConfigError(
+                    "Cameras: expected finite K with positive focal lengths fx = K[0,0], fy = K[1,1]; "
+                    f"got fx={K[:, 0, 0].tolist()}, fy={K[:, 1, 1].tolist()}."
+                )
             problem = _rigidity_error(w2c)
             if problem is not None:
-                raise ConfigError(f"Cameras: w2c is not a rigid world-to-camera transform: {problem}. Poses must be "
-                                  "4x4 [R t; 0 1] with R a rotation; OpenGL-axis poses go through "
-                                  "Cameras.from_opengl_c2w.")
+                raise ConfigError(
+                    f"Cameras: w2c is not a rigid world-to-camera transform: {problem}. Poses must be "
+                    "4x4 [R t; 0 1] with R a rotation; OpenGL-axis poses go through "
+                    "Cameras.from_opengl_c2w."
+                )
         self.K = K
         self.w2c = w2c
         self.height = height
@@ -122,8 +144,11 @@ class Cameras:
         if c2w.ndim == 2:
             c2w = c2w.unsqueeze(0)
         if c2w.ndim != 3 or c2w.shape[-2:] != (4, 4):
-            raise ShapeError(f"Cameras.from_c2w: expected c2w of shape (B, 4, 4), got {tuple(c2w.shape)}.",
-                             expected="(B, 4, 4)", actual=tuple(c2w.shape))
+            raise ShapeError(
+                f"Cameras.from_c2w: expected c2w of shape (B, 4, 4), got {tuple(c2w.shape)}.",
+                expected="(B, 4, 4)",
+                actual=tuple(c2w.shape),
+            )
         problem = _rigidity_error(c2w) if c2w.is_floating_point() and c2w.shape[0] else None
         if problem is not None:
             raise ConfigError(f"Cameras.from_c2w: c2w is not a rigid transform: {problem}.")
@@ -143,11 +168,15 @@ class Cameras:
             raise ConfigError("Cameras.cat: expected at least one Cameras object, got none.")
         sizes = {(c.height, c.width) for c in cameras}
         if len(sizes) != 1:
-            raise ShapeError(f"Cameras.cat: all cameras must share one image size, got {sorted(sizes)}; resize first.",
-                             expected="one size", actual=sorted(sizes))
+            raise ShapeError(
+                f"Cameras.cat: all cameras must share one image size, got {sorted(sizes)}; resize first.",
+                expected="one size",
+                actual=sorted(sizes),
+            )
         first = cameras[0]
-        return Cameras(torch.cat([c.K for c in cameras]), torch.cat([c.w2c for c in cameras]), first.height,
-                       first.width)
+        return Cameras(
+            torch.cat([c.K for c in cameras]), torch.cat([c.w2c for c in cameras]), first.height, first.width
+        )
 
     # -- views ----------------------------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -167,8 +196,10 @@ class Cameras:
         return new
 
     def __repr__(self) -> str:
-        return (f"Cameras(n={len(self)}, height={self.height}, width={self.width}, dtype={self.K.dtype}, "
-                f"device={self.K.device})")
+        return (
+            f"Cameras(n={len(self)}, height={self.height}, width={self.width}, dtype={self.K.dtype}, "
+            f"device={self.K.device})"
+        )
 
     @property
     def device(self) -> torch.device:
@@ -203,24 +234,30 @@ class Cameras:
         With pixel centres at j + 0.5, this maps the image rectangle [0, W] x [0, H] onto [0, width] x [0, height].
         """
         if int(height) <= 0 or int(width) <= 0:
-            raise ConfigError(f"Cameras.resize: expected a positive size, got height={height}, width={width}.")
-        scale = torch.tensor([width / self.width, height / self.height, 1.0], dtype=self.K.dtype,
-                             device=self.K.device)
+            raise ConfigError(
+                f"Cameras.resize: expected a positive size, got height={height}, width={width}."
+            )
+        scale = torch.tensor(
+            [width / self.width, height / self.height, 1.0], dtype=self.K.dtype, device=self.K.device
+        )
         return Cameras(self.K * scale.view(1, 3, 1), self.w2c, int(height), int(width))
 
     def crop(self, x0: int, y0: int, height: int, width: int) -> Cameras:
         """Cameras for the crop of ``height`` x ``width`` pixels whose top-left pixel is (x0, y0): ``cx -= x0``, ``cy -= y0``."""
         if not (0 <= x0 and 0 <= y0 and x0 + width <= self.width and y0 + height <= self.height):
-            raise ConfigError(f"Cameras.crop: crop x0={x0}, y0={y0}, {height}x{width} leaves the {self.height}x"
-                              f"{self.width} image.")
+            raise ConfigError(
+                f"Cameras.crop: crop x0={x0}, y0={y0}, {height}x{width} leaves the {self.height}x"
+                f"{self.width} image."
+            )
         K = self.K.clone()
         K[:, 0, 2] -= x0
         K[:, 1, 2] -= y0
         return Cameras(K, self.w2c, int(height), int(width))
 
     # -- projection ------------------------------------------------------------------------------------------------
-    def project(self, points_world: torch.Tensor, *, min_depth: float = MIN_DEPTH
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+    def project(
+        self, points_world: torch.Tensor, *, min_depth: float = MIN_DEPTH
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Projects world points into every camera (:func:`project_points` with these cameras).
 
         Args:
@@ -261,8 +298,9 @@ class Cameras:
         return m, b
 
 
-def perspective_divide(p: torch.Tensor, *, dim: int = -1, min_depth: float = MIN_DEPTH
-                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def perspective_divide(
+    p: torch.Tensor, *, dim: int = -1, min_depth: float = MIN_DEPTH
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Divides homogeneous image points ``(u z, v z, z)`` by their depth, the one z ≈ 0 rule of v2g.
 
     Args:
@@ -286,8 +324,9 @@ def perspective_divide(p: torch.Tensor, *, dim: int = -1, min_depth: float = MIN
     return uv, z, in_front
 
 
-def project_points(points: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor, *, min_depth: float = MIN_DEPTH
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
+def project_points(
+    points: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor, *, min_depth: float = MIN_DEPTH
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Projects world points into B pinhole cameras (no argument checks: :class:`Cameras` and
     :func:`v2g.eval.project_points` check theirs).
 
@@ -306,7 +345,9 @@ def project_points(points: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor, *, 
     return uv, z[..., 0]
 
 
-def backproject_points(uv: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor) -> torch.Tensor:
+def backproject_points(
+    uv: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor
+) -> torch.Tensor:
     """Lifts pixels with camera z-depth (not ray length) to world points; the inverse of :func:`project_points`
     where ``depth > MIN_DEPTH``.
 
@@ -320,7 +361,9 @@ def backproject_points(uv: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, w
     """
     dt = torch.promote_types(uv.dtype, depth.dtype)
     uv, depth, Kd, T = uv.to(dt), depth.to(dt), K.to(dt), w2c.to(dt)
-    rays = torch.linalg.solve(Kd[:, None], torch.cat([uv, torch.ones_like(uv[..., :1])], dim=-1)[..., None])[..., 0]
+    rays = torch.linalg.solve(Kd[:, None], torch.cat([uv, torch.ones_like(uv[..., :1])], dim=-1)[..., None])[
+        ..., 0
+    ]
     cam = rays * depth[..., None]  # z-normalised rays times z
     return (cam - T[:, None, :3, 3]) @ T[:, :3, :3]  # R^T (X_cam - t), row-vector form
 

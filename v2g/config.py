@@ -91,8 +91,14 @@ class V2GConfig:
         """Appendix B exactly: flows in raw pixels, forward flow as the only teacher (the reverse flow serves the
         cycle check), no trust gates, no reliability weight, and the confidence calibrated so that the 0.08
         min(H, W) cycle limit and the 0.4 minimum confidence coincide at zero flow (``cycle_sigma_ratio=None``)."""
-        base: dict[str, Any] = {"reference_width": None, "bidirectional": False, "arbitration_margin": None,
-                                "edge_rtol": None, "reliability_weight": False, "cycle_sigma_ratio": None}
+        base: dict[str, Any] = {
+            "reference_width": None,
+            "bidirectional": False,
+            "arbitration_margin": None,
+            "edge_rtol": None,
+            "reliability_weight": False,
+            "cycle_sigma_ratio": None,
+        }
         base.update(overrides)
         return cls(**base)
 
@@ -102,23 +108,42 @@ class V2GConfig:
         ``cycle_ratio / ln(1 / min_confidence)``, so that ``C = min_confidence`` exactly at the cycle limit."""
         if self.cycle_sigma_ratio is not None:
             return float(self.cycle_sigma_ratio)
-        return float(self.cycle_ratio) / math.log(1.0 / self.min_confidence) if 0 < self.min_confidence < 1 \
+        return (
+            float(self.cycle_ratio) / math.log(1.0 / self.min_confidence)
+            if 0 < self.min_confidence < 1
             else float(self.cycle_ratio)
+        )
 
     def __post_init__(self) -> None:
-        positive = ("cap_ratio", "beta", "eps", "max_flow_px", "cycle_ratio", "magnitude_sigma_px")
-        positive += tuple(n for n in ("cycle_sigma_ratio", "arbitration_margin", "edge_rtol")
-                          if getattr(self, n) is not None)
+        positive: tuple[str, ...] = (
+            "cap_ratio",
+            "beta",
+            "eps",
+            "max_flow_px",
+            "cycle_ratio",
+            "magnitude_sigma_px",
+        )
+        positive += tuple(
+            n
+            for n in ("cycle_sigma_ratio", "arbitration_margin", "edge_rtol")
+            if getattr(self, n) is not None
+        )
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"V2GConfig: expected {name} > 0, got {value!r}.", expected="> 0", actual=value)
+                raise ConfigError(
+                    f"V2GConfig: expected {name} > 0, got {value!r}.", expected="> 0", actual=value
+                )
         for name in ("lambda_v2g", "gamma", "occlusion_rtol", "min_alpha", "min_baseline"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ConfigError(f"V2GConfig: expected {name} >= 0, got {value!r}.", expected=">= 0", actual=value)
+                raise ConfigError(
+                    f"V2GConfig: expected {name} >= 0, got {value!r}.", expected=">= 0", actual=value
+                )
         if not (isinstance(self.warmup_updates, int) and self.warmup_updates >= 0):
-            raise ConfigError(f"V2GConfig: expected warmup_updates to be an int >= 0, got {self.warmup_updates!r}.")
+            raise ConfigError(
+                f"V2GConfig: expected warmup_updates to be an int >= 0, got {self.warmup_updates!r}."
+            )
         if not 0.0 <= self.min_confidence <= 1.0:
             raise ConfigError(f"V2GConfig: expected min_confidence in [0, 1], got {self.min_confidence!r}.")
         strides = tuple(self.strides)
@@ -128,12 +153,18 @@ class V2GConfig:
         for name in ("arbitration_window", "edge_radius"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= (1 if name == "arbitration_window" else 0)):
-                raise ConfigError(f"V2GConfig: expected {name} to be an int >= "
-                                  f"{1 if name == 'arbitration_window' else 0}, got {value!r}.")
+                raise ConfigError(
+                    f"V2GConfig: expected {name} to be an int >= "
+                    f"{1 if name == 'arbitration_window' else 0}, got {value!r}."
+                )
         if self.arbitration_window % 2 == 0:
-            raise ConfigError(f"V2GConfig: expected an odd arbitration_window, got {self.arbitration_window}.")
+            raise ConfigError(
+                f"V2GConfig: expected an odd arbitration_window, got {self.arbitration_window}."
+            )
         if self.reference_width is not None and not (self.reference_width > 0):
-            raise ConfigError(f"V2GConfig: expected reference_width > 0 or None, got {self.reference_width!r}.")
+            raise ConfigError(
+                f"V2GConfig: expected reference_width > 0 or None, got {self.reference_width!r}."
+            )
 
     def flow_scale(self, width: int) -> float:
         """Factor from pixels of a ``width``-wide frame to reference pixels (1 without a reference width)."""

@@ -41,13 +41,16 @@ def _texture(points: torch.Tensor) -> torch.Tensor:
 def _raycast(cameras: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
     """Exact RGB (B, 3, H, W) and z-depth (B, 1, H, W) of the demo scene (OpenCV axes: y down, z forward)."""
     height, width = cameras.height, cameras.width
-    v, u = torch.meshgrid(torch.arange(height, dtype=torch.float64) + 0.5,
-                          torch.arange(width, dtype=torch.float64) + 0.5, indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(height, dtype=torch.float64) + 0.5,
+        torch.arange(width, dtype=torch.float64) + 0.5,
+        indexing="ij",
+    )
     pix = torch.stack([u, v, torch.ones_like(u)], dim=-1).reshape(-1, 3)
     rgbs, depths = [], []
     for b in range(len(cameras)):
         K, c2w = cameras.K[b].double(), cameras.c2w[b].double()
-        rays_cam = pix @ torch.linalg.inv(K).T                     # z = 1 in camera space
+        rays_cam = pix @ torch.linalg.inv(K).T  # z = 1 in camera space
         dirs = rays_cam @ c2w[:3, :3].T
         origin = c2w[:3, 3]
         t_best = torch.full((dirs.shape[0],), math.inf, dtype=torch.float64)
@@ -59,7 +62,7 @@ def _raycast(cameras: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
         oc = origin - centre
         a = (dirs * dirs).sum(1)
         bq = 2.0 * (dirs @ oc)
-        c = oc @ oc - 0.8 ** 2
+        c = oc @ oc - 0.8**2
         disc = bq * bq - 4 * a * c
         t_sph = (-bq - disc.clamp_min(0).sqrt()) / (2 * a)
         t_best = torch.where((disc > 0) & (t_sph > 0) & (t_sph < t_best), t_sph, t_best)
@@ -69,7 +72,9 @@ def _raycast(cameras: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.stack(rgbs).float(), torch.stack(depths).float()
 
 
-def demo_clip(num_frames: int = 5, height: int = 96, width: int = 128) -> tuple[torch.Tensor, torch.Tensor, Cameras]:
+def demo_clip(
+    num_frames: int = 5, height: int = 96, width: int = 128
+) -> tuple[torch.Tensor, torch.Tensor, Cameras]:
     """The demo clip: frames (T, 3, H, W), exact depths (T, 1, H, W) and cameras on a sideways arc."""
     f = 0.9 * width
     K = torch.tensor([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
@@ -90,8 +95,9 @@ class _SourceViewZero:
     """Plugin that keeps the pair's source at frame 0: the demo optimises only that view's depth."""
 
     @hookimpl
-    def v2g_select_pair(self, candidates: list[tuple[str, int, int]], generator: torch.Generator, step: int
-                        ) -> tuple[str, int, int] | None:
+    def v2g_select_pair(
+        self, candidates: list[tuple[str, int, int]], generator: torch.Generator, step: int
+    ) -> tuple[str, int, int] | None:
         mine = [c for c in candidates if c[1] == 0]
         return mine[int(torch.randint(len(mine), (1,), generator=generator))] if mine else None
 
@@ -100,8 +106,15 @@ def _abs_rel(pred: torch.Tensor, gt: torch.Tensor) -> float:
     return float(((pred - gt).abs() / gt).mean())
 
 
-def run_demo(iterations: int = 300, *, height: int = 96, width: int = 128, seed: int = 0, log_every: int = 50,
-             verbose: bool = True) -> dict[str, float]:
+def run_demo(
+    iterations: int = 300,
+    *,
+    height: int = 96,
+    width: int = 128,
+    seed: int = 0,
+    log_every: int = 50,
+    verbose: bool = True,
+) -> dict[str, float]:
     """Fits frame 0's depth to the clip's teacher flow; returns the initial and final AbsRel against the truth."""
     torch.manual_seed(seed)
     start = time.perf_counter()
@@ -120,7 +133,9 @@ def run_demo(iterations: int = 300, *, height: int = 96, width: int = 128, seed:
 
     initial = _abs_rel(log_depth.detach().exp(), depth_gt[:1])
     if verbose:
-        print(f"v2g core demo: {height}x{width}, {len(cams)} frames, {reg.num_pairs} directed pairs, DIS teacher")
+        print(
+            f"v2g core demo: {height}x{width}, {len(cams)} frames, {reg.num_pairs} directed pairs, DIS teacher"
+        )
         print(f"  step    0  AbsRel {initial:.4f}")
     for it in range(1, iterations + 1):
         optim.zero_grad()
@@ -130,8 +145,10 @@ def run_demo(iterations: int = 300, *, height: int = 96, width: int = 128, seed:
         optim.step()
         if verbose and (it % log_every == 0 or it == iterations):
             err = _abs_rel(log_depth.detach().exp(), depth_gt[:1])
-            print(f"  step {it:4d}  AbsRel {err:.4f}  raw V2G loss {out.info['raw_loss']:.3f}  "
-                  f"valid {out.info['valid_fraction']:.2f}")
+            print(
+                f"  step {it:4d}  AbsRel {err:.4f}  raw V2G loss {out.info['raw_loss']:.3f}  "
+                f"valid {out.info['valid_fraction']:.2f}"
+            )
     final = _abs_rel(log_depth.detach().exp(), depth_gt[:1])
     seconds = time.perf_counter() - start
     if verbose:

@@ -17,8 +17,15 @@ from v2g._checks import check_float, check_map, check_same_device, check_spatial
 from v2g.cameras import MIN_DEPTH, Cameras, perspective_divide
 from v2g.errors import ShapeError
 
-__all__ = ["DEFAULT_OCCLUSION_RTOL", "geometry_induced_flow", "nearest_index", "occluded_in_target", "pair_rays",
-           "pixel_grid", "sample_at"]
+__all__ = [
+    "DEFAULT_OCCLUSION_RTOL",
+    "geometry_induced_flow",
+    "nearest_index",
+    "occluded_in_target",
+    "pair_rays",
+    "pixel_grid",
+    "sample_at",
+]
 
 #: Relative depth tolerance of the occlusion test: a reprojected point is visible in the target view when its
 #: depth there is at most (1 + rtol) times the target render's depth at that pixel. Rendered expected depth is
@@ -26,20 +33,25 @@ __all__ = ["DEFAULT_OCCLUSION_RTOL", "geometry_induced_flow", "nearest_index", "
 DEFAULT_OCCLUSION_RTOL = 0.05
 
 
-def pixel_grid(height: int, width: int, *, device: torch.device | str | None = None,
-               dtype: torch.dtype = torch.float32) -> torch.Tensor:
+def pixel_grid(
+    height: int, width: int, *, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
     """Continuous coordinates of pixel centres.
 
     Returns:
         (1, 2, H, W): channel 0 = u = j + 0.5, channel 1 = v = i + 0.5 (COLMAP convention).
     """
-    v, u = torch.meshgrid(torch.arange(height, device=device, dtype=dtype) + 0.5,
-                          torch.arange(width, device=device, dtype=dtype) + 0.5, indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(height, device=device, dtype=dtype) + 0.5,
+        torch.arange(width, device=device, dtype=dtype) + 0.5,
+        indexing="ij",
+    )
     return torch.stack([u, v]).unsqueeze(0)
 
 
-def sample_at(image: torch.Tensor, uv: torch.Tensor, *, mode: str = "bilinear", padding: str = "zeros"
-              ) -> torch.Tensor:
+def sample_at(
+    image: torch.Tensor, uv: torch.Tensor, *, mode: str = "bilinear", padding: str = "zeros"
+) -> torch.Tensor:
     """Samples ``image`` (B, C, H, W) at continuous pixel coordinates ``uv`` (B, 2, H', W').
 
     Uses ``x_n = 2 u / W - 1`` with ``align_corners=False``, so uv = (j + 0.5, i + 0.5) reads pixel (i, j) exactly.
@@ -108,9 +120,15 @@ def full_precision(device: torch.device) -> contextlib.AbstractContextManager[No
         if not torch.is_autocast_enabled(device.type):  # the common case: nothing to disable, no context cost
             return contextlib.nullcontext()
         return torch.autocast(device_type=device.type, enabled=False)
-    except (RuntimeError, TypeError):  # a device type without autocast, or a torch without the per-device query
-        return torch.autocast(device_type=device.type, enabled=False) if device.type in ("cpu", "cuda") \
+    except (
+        RuntimeError,
+        TypeError,
+    ):  # a device type without autocast, or a torch without the per-device query
+        return (
+            torch.autocast(device_type=device.type, enabled=False)
+            if device.type in ("cpu", "cuda")
             else contextlib.nullcontext()
+        )
 
 
 def _pair_projection(cameras_src: Cameras, cameras_dst: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
@@ -122,15 +140,17 @@ def _pair_projection(cameras_src: Cameras, cameras_dst: Cameras) -> tuple[torch.
     return cameras_src.pair_projection(cameras_dst)
 
 
-def homogeneous_grid(height: int, width: int, *, device: torch.device | str | None = None,
-                     dtype: torch.dtype = torch.float32) -> torch.Tensor:
+def homogeneous_grid(
+    height: int, width: int, *, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
     """(1, 3, H*W) homogeneous pixel centres ``[u, v, 1]`` (see :func:`pixel_grid`)."""
     grid = pixel_grid(height, width, device=device, dtype=dtype)
     return torch.cat([grid, torch.ones_like(grid[:, :1])], dim=1).flatten(2)
 
 
-def pair_rays(cameras_src: Cameras, cameras_dst: Cameras, *, homog: torch.Tensor | None = None
-              ) -> tuple[torch.Tensor, torch.Tensor]:
+def pair_rays(
+    cameras_src: Cameras, cameras_dst: Cameras, *, homog: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-pixel ``q = M [u, v, 1]`` (B, 3, H, W) and ``b`` (B, 3, 1, 1): a source pixel with depth d lands at the
     homogeneous target point ``d q + b`` (pixel centres of the source image, in the cameras' dtype and device).
 
@@ -184,28 +204,39 @@ def geometry_induced_flow(
         ShapeError: on wrongly shaped depths or camera batches that do not match.
     """
     fn = "geometry_induced_flow"
-    depth_src = check_map(fn, "depth_src", depth_src, 1,
-                          hint=" Depth is camera z-depth with one channel.")
+    depth_src = check_map(fn, "depth_src", depth_src, 1, hint=" Depth is camera z-depth with one channel.")
     check_float(fn, "depth_src", depth_src)
     batch, _, height, width = depth_src.shape
     if len(cameras_src) != batch or len(cameras_dst) != batch:
-        raise ShapeError(f"{fn}: expected {batch} source and target cameras for depth_src of batch {batch}, got "
-                         f"{len(cameras_src)} and {len(cameras_dst)}.", expected=batch,
-                         actual=(len(cameras_src), len(cameras_dst)))
+        raise ShapeError(
+            f"{fn}: expected {batch} source and target cameras for depth_src of batch {batch}, got "
+            f"{len(cameras_src)} and {len(cameras_dst)}.",
+            expected=batch,
+            actual=(len(cameras_src), len(cameras_dst)),
+        )
     check_spatial(fn, "depth_src", depth_src, batch, cameras_src.height, cameras_src.width)
     check_same_device(fn, depth_src=depth_src, cameras_src=cameras_src.K, cameras_dst=cameras_dst.K)
 
     with full_precision(depth_src.device):
-        return _geometry_induced_flow(depth_src, cameras_src, cameras_dst, depth_dst, occlusion_rtol, min_depth)
+        return _geometry_induced_flow(
+            depth_src, cameras_src, cameras_dst, depth_dst, occlusion_rtol, min_depth
+        )
 
 
-def _geometry_induced_flow(depth_src: torch.Tensor, cameras_src: Cameras, cameras_dst: Cameras,
-                           depth_dst: torch.Tensor | None, occlusion_rtol: float, min_depth: float
-                           ) -> tuple[torch.Tensor, torch.Tensor]:
+def _geometry_induced_flow(
+    depth_src: torch.Tensor,
+    cameras_src: Cameras,
+    cameras_dst: Cameras,
+    depth_dst: torch.Tensor | None,
+    occlusion_rtol: float,
+    min_depth: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
     fn = "geometry_induced_flow"
     batch, _, height, width = depth_src.shape
     dtype = compute_dtype(depth_src.dtype)
-    depth_src = depth_src.to(dtype)  # differentiable: a half-precision depth gets its gradient in its own dtype
+    depth_src = depth_src.to(
+        dtype
+    )  # differentiable: a half-precision depth gets its gradient in its own dtype
     depth_ok = torch.isfinite(depth_src) & (depth_src > 0)
     depth = torch.where(depth_ok, depth_src, torch.ones_like(depth_src))  # safe values keep gradients finite
 
@@ -218,7 +249,7 @@ def _geometry_induced_flow(depth_src: torch.Tensor, cameras_src: Cameras, camera
 
     h_dst, w_dst = cameras_dst.height, cameras_dst.width
     uv_d = uv.detach()
-    inside = ((uv_d[:, :1] >= 0) & (uv_d[:, :1] < w_dst) & (uv_d[:, 1:] >= 0) & (uv_d[:, 1:] < h_dst))
+    inside = (uv_d[:, :1] >= 0) & (uv_d[:, :1] < w_dst) & (uv_d[:, 1:] >= 0) & (uv_d[:, 1:] < h_dst)
     valid = depth_ok & in_front & inside
     if depth_dst is not None:
         depth_dst = check_map(fn, "depth_dst", depth_dst, 1)

@@ -25,10 +25,17 @@ MIN_FRAME_STD = 1e-6
 """A frame whose pixel standard deviation is below this is constant: it carries no flow."""
 
 
-def check_restored_frames(frames: object, *, source: str, cameras: Cameras | None = None,
-                          depth: torch.Tensor | None = None, depth_valid: torch.Tensor | None = None,
-                          min_frames: int = 1, tol: float = FRAME_RANGE_TOL, min_std: float = MIN_FRAME_STD
-                          ) -> torch.Tensor:
+def check_restored_frames(
+    frames: object,
+    *,
+    source: str,
+    cameras: Cameras | None = None,
+    depth: torch.Tensor | None = None,
+    depth_valid: torch.Tensor | None = None,
+    min_frames: int = 1,
+    tol: float = FRAME_RANGE_TOL,
+    min_std: float = MIN_FRAME_STD,
+) -> torch.Tensor:
     """Checks a clip of restored frames (and an optional depth) and returns the frames unchanged.
 
     Args:
@@ -57,32 +64,55 @@ def check_restored_frames(frames: object, *, source: str, cameras: Cameras | Non
     """
     who = f"{source}: restored frames"
     if not isinstance(frames, torch.Tensor):
-        raise ShapeError(f"{who} must be a torch.Tensor of shape (T, 3, H, W), got {type(frames).__name__}.",
-                         expected="torch.Tensor", actual=type(frames).__name__)
+        raise ShapeError(
+            f"{who} must be a torch.Tensor of shape (T, 3, H, W), got {type(frames).__name__}.",
+            expected="torch.Tensor",
+            actual=type(frames).__name__,
+        )
     if not frames.is_floating_point():
-        fix = " divide by 255: frames.float() / 255" if frames.dtype == torch.uint8 else " convert with .float()"
-        raise ShapeError(f"{who} have dtype {frames.dtype}; expected floating RGB in [0, 1]:{fix}.",
-                         expected="floating dtype in [0, 1]", actual=str(frames.dtype))
+        fix = (
+            " divide by 255: frames.float() / 255"
+            if frames.dtype == torch.uint8
+            else " convert with .float()"
+        )
+        raise ShapeError(
+            f"{who} have dtype {frames.dtype}; expected floating RGB in [0, 1]:{fix}.",
+            expected="floating dtype in [0, 1]",
+            actual=str(frames.dtype),
+        )
     if frames.ndim != 4 or frames.shape[1] != 3:
         hint = ""
         if frames.ndim == 4 and frames.shape[-1] == 3:
             hint = " They look channels-last (T, H, W, 3): pass frames.permute(0, 3, 1, 2)."
         elif frames.ndim == 3 and frames.shape[0] == 3:
             hint = " A single frame needs a time axis: frames.unsqueeze(0)."
-        raise ShapeError(f"{who} must have shape (T, 3, H, W), got {tuple(frames.shape)}.{hint}",
-                         expected="(T, 3, H, W)", actual=tuple(frames.shape))
+        raise ShapeError(
+            f"{who} must have shape (T, 3, H, W), got {tuple(frames.shape)}.{hint}",
+            expected="(T, 3, H, W)",
+            actual=tuple(frames.shape),
+        )
     count, _, height, width = frames.shape
     if count < min_frames:
-        raise ShapeError(f"{who}: got {count} frame(s), need at least {min_frames} (a V2G pair needs two frames of "
-                         "one clip); restore a longer clip or drop it.", expected=f">= {min_frames}", actual=count)
+        raise ShapeError(
+            f"{who}: got {count} frame(s), need at least {min_frames} (a V2G pair needs two frames of "
+            "one clip); restore a longer clip or drop it.",
+            expected=f">= {min_frames}",
+            actual=count,
+        )
     if cameras is not None:
         if len(cameras) != count:
-            raise ShapeError(f"{who}: {count} frames but {len(cameras)} cameras; give one camera per frame.",
-                             expected=count, actual=len(cameras))
+            raise ShapeError(
+                f"{who}: {count} frames but {len(cameras)} cameras; give one camera per frame.",
+                expected=count,
+                actual=len(cameras),
+            )
         if (cameras.height, cameras.width) != (height, width):
-            raise ShapeError(f"{who} are {height}x{width} but the cameras are for {cameras.height}x{cameras.width}; "
-                             f"use cameras.resize({height}, {width}) or resize the frames.",
-                             expected=(height, width), actual=(cameras.height, cameras.width))
+            raise ShapeError(
+                f"{who} are {height}x{width} but the cameras are for {cameras.height}x{cameras.width}; "
+                f"use cameras.resize({height}, {width}) or resize the frames.",
+                expected=(height, width),
+                actual=(cameras.height, cameras.width),
+            )
     if count and height * width:
         _check_values(who, frames.detach().reshape(count, -1), tol, min_std)
     if depth is not None:
@@ -106,8 +136,12 @@ def _check_values(who: str, flat: torch.Tensor, tol: float, min_std: float) -> N
     if bool((~finite | bad_range | constant).any()):  # the one sync when the frames are good
         if not bool(finite.all()):
             t = _first(~finite)
-            raise InputError(f"{who}: frame {t} contains NaN or inf; the restorer failed on this clip (check its "
-                             "inputs and weights, or drop the clip).", expected="finite", actual=f"frame {t}")
+            raise InputError(
+                f"{who}: frame {t} contains NaN or inf; the restorer failed on this clip (check its "
+                "inputs and weights, or drop the clip).",
+                expected="finite",
+                actual=f"frame {t}",
+            )
         t = _first(bad_range) if bool(bad_range.any()) else _first(constant)
         low, high = float(lo[t]), float(hi[t])
         if bool(bad_range.any()):
@@ -117,33 +151,55 @@ def _check_values(who: str, flat: torch.Tensor, tol: float, min_std: float) -> N
                 fix = "frames look like [-1, 1]: map them with (frames + 1) / 2"
             else:
                 fix = "map them to [0, 1] (undo any mean/std normalisation) or clamp the restorer's output"
-            raise InputError(f"{who}: frame {t} has values in [{low:.4g}, {high:.4g}], expected [0, 1] within "
-                             f"{tol:g}; {fix}.", expected="[0, 1]", actual=(low, high))
-        raise InputError(f"{who}: frame {t} is constant (pixel std {float(std[t]):.3g} < {min_std:g}); a blank "
-                         "frame carries no flow: check the restorer's output or drop the clip.",
-                         expected=f"std >= {min_std:g}", actual=float(std[t]))
+            raise InputError(
+                f"{who}: frame {t} has values in [{low:.4g}, {high:.4g}], expected [0, 1] within "
+                f"{tol:g}; {fix}.",
+                expected="[0, 1]",
+                actual=(low, high),
+            )
+        raise InputError(
+            f"{who}: frame {t} is constant (pixel std {float(std[t]):.3g} < {min_std:g}); a blank "
+            "frame carries no flow: check the restorer's output or drop the clip.",
+            expected=f"std >= {min_std:g}",
+            actual=float(std[t]),
+        )
 
 
-def _check_depth(source: str, depth: torch.Tensor, valid: torch.Tensor | None, size: tuple[int, int, int]) -> None:
+def _check_depth(
+    source: str, depth: torch.Tensor, valid: torch.Tensor | None, size: tuple[int, int, int]
+) -> None:
     who = f"{source}: depth delivered with the restored frames"
     count, height, width = size
     if not isinstance(depth, torch.Tensor) or not depth.is_floating_point():
         got = depth.dtype if isinstance(depth, torch.Tensor) else type(depth).__name__
-        raise ShapeError(f"{who} must be a floating tensor of shape ({count}, 1, {height}, {width}), got {got}; "
-                         "integer depth (e.g. uint16 millimetres) must be converted to scene units first.",
-                         expected="floating", actual=str(got))
+        raise ShapeError(
+            f"{who} must be a floating tensor of shape ({count}, 1, {height}, {width}), got {got}; "
+            "integer depth (e.g. uint16 millimetres) must be converted to scene units first.",
+            expected="floating",
+            actual=str(got),
+        )
     if tuple(depth.shape) != (count, 1, height, width):
-        raise ShapeError(f"{who} must have shape ({count}, 1, {height}, {width}) to match the frames, got "
-                         f"{tuple(depth.shape)}.", expected=(count, 1, height, width), actual=tuple(depth.shape))
+        raise ShapeError(
+            f"{who} must have shape ({count}, 1, {height}, {width}) to match the frames, got "
+            f"{tuple(depth.shape)}.",
+            expected=(count, 1, height, width),
+            actual=tuple(depth.shape),
+        )
     bad = ~torch.isfinite(depth.detach())
     if valid is not None:
         if not isinstance(valid, torch.Tensor) or tuple(valid.shape) != tuple(depth.shape):
-            raise ShapeError(f"{source}: depth_valid must be a bool tensor of shape {tuple(depth.shape)}.",
-                             expected=tuple(depth.shape), actual=getattr(valid, "shape", type(valid).__name__))
+            raise ShapeError(
+                f"{source}: depth_valid must be a bool tensor of shape {tuple(depth.shape)}.",
+                expected=tuple(depth.shape),
+                actual=getattr(valid, "shape", type(valid).__name__),
+            )
         bad = bad & valid.to(device=bad.device, dtype=torch.bool)
     per_frame = bad.reshape(count, -1).any(dim=1)
     if bool(per_frame.any()):
         t = _first(per_frame)
-        raise InputError(f"{who}: frame {t} has NaN or inf depth at valid pixels; mark missing depth with "
-                         "depth_valid (or 0) instead of NaN, or drop the depth.", expected="finite",
-                         actual=f"frame {t}")
+        raise InputError(
+            f"{who}: frame {t} has NaN or inf depth at valid pixels; mark missing depth with "
+            "depth_valid (or 0) instead of NaN, or drop the depth.",
+            expected="finite",
+            actual=f"frame {t}",
+        )

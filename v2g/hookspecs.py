@@ -61,8 +61,15 @@ def v2g_before_backward(base_loss: torch.Tensor, render_depth: Any) -> torch.Ten
 # replaceable pieces (first result wins)
 # -------------------------------------------------------------------------------------------------------------------
 @hookspec(firstresult=True)
-def v2g_teacher_flow(images_a: torch.Tensor, images_b: torch.Tensor, clip_id: str, index_a: list[int],
-                     index_b: list[int], cameras_a: Cameras, cameras_b: Cameras) -> torch.Tensor | None:
+def v2g_teacher_flow(
+    images_a: torch.Tensor,
+    images_b: torch.Tensor,
+    clip_id: str,
+    index_a: list[int],
+    index_b: list[int],
+    cameras_a: Cameras,
+    cameras_b: Cameras,
+) -> torch.Tensor | None:
     """Teacher flow for image pairs of one clip, replacing the configured teacher.
 
     An implementation may take any subset of the arguments (pluggy passes only those it names), so one written for
@@ -83,8 +90,9 @@ def v2g_teacher_flow(images_a: torch.Tensor, images_b: torch.Tensor, clip_id: st
 
 
 @hookspec(firstresult=True)
-def v2g_select_pair(candidates: list[tuple[str, int, int]], generator: torch.Generator, step: int
-                    ) -> tuple[str, int, int] | None:
+def v2g_select_pair(
+    candidates: list[tuple[str, int, int]], generator: torch.Generator, step: int
+) -> tuple[str, int, int] | None:
     """Choose this step's frame pair among the candidates ``(clip_id, i, j)`` (flow i -> j).
 
     :param candidates: all drawable directed pairs (within one clip, allowed strides, non-zero baseline).
@@ -119,7 +127,6 @@ def v2g_adapter_info() -> dict[str, str] | None:
 
     .. versionadded:: 0.1.0
     """
-
 
 
 @hookspec

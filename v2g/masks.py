@@ -17,7 +17,9 @@ from v2g.flow import pixel_grid, sample_at
 __all__ = ["forward_backward_cycle_error", "teacher_reliability"]
 
 
-def forward_backward_cycle_error(flow_fw: torch.Tensor, flow_bw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def forward_backward_cycle_error(
+    flow_fw: torch.Tensor, flow_bw: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Cycle error of a flow pair and whether each forward warp lands inside the image.
 
     ``e(p) = | F_fw(p) + F_bw(p + F_fw(p)) |`` with ``F_bw`` sampled bilinearly at the continuous target p', with
@@ -34,7 +36,7 @@ def forward_backward_cycle_error(flow_fw: torch.Tensor, flow_bw: torch.Tensor) -
     """
     _, _, height, width = flow_fw.shape
     target = pixel_grid(height, width, device=flow_fw.device, dtype=flow_fw.dtype) + flow_fw
-    inside = ((target[:, :1] >= 0) & (target[:, :1] < width) & (target[:, 1:] >= 0) & (target[:, 1:] < height))
+    inside = (target[:, :1] >= 0) & (target[:, :1] < width) & (target[:, 1:] >= 0) & (target[:, 1:] < height)
     back = sample_at(flow_bw, target, padding="border")
     cycle = flow_fw + back
     error = torch.hypot(cycle[:, :1], cycle[:, 1:])  # vector_norm over dim 1 is ~50x slower on CPU
@@ -85,13 +87,20 @@ def teacher_reliability(
     flow_bw = check_map(fn, "flow_bw", flow_bw, 2)
     check_float(fn, "flow_fw", flow_fw)
     if flow_fw.shape != flow_bw.shape:
-        raise ShapeError(f"{fn}: flow_fw {tuple(flow_fw.shape)} and flow_bw {tuple(flow_bw.shape)} differ.",
-                         expected=tuple(flow_fw.shape), actual=tuple(flow_bw.shape))
+        raise ShapeError(
+            f"{fn}: flow_fw {tuple(flow_fw.shape)} and flow_bw {tuple(flow_bw.shape)} differ.",
+            expected=tuple(flow_fw.shape),
+            actual=tuple(flow_bw.shape),
+        )
     if cycle_sigma_ratio is None:
-        cycle_sigma_ratio = cycle_ratio / math.log(1.0 / min_confidence) if 0 < min_confidence < 1 else cycle_ratio
+        cycle_sigma_ratio = (
+            cycle_ratio / math.log(1.0 / min_confidence) if 0 < min_confidence < 1 else cycle_ratio
+        )
     if max_flow <= 0 or cycle_ratio <= 0 or cycle_sigma_ratio <= 0 or not 0 <= min_confidence <= 1:
-        raise ConfigError(f"{fn}: expected max_flow > 0, cycle_ratio > 0, cycle_sigma_ratio > 0 and min_confidence "
-                          f"in [0, 1], got {max_flow}, {cycle_ratio}, {cycle_sigma_ratio}, {min_confidence}.")
+        raise ConfigError(
+            f"{fn}: expected max_flow > 0, cycle_ratio > 0, cycle_sigma_ratio > 0 and min_confidence "
+            f"in [0, 1], got {max_flow}, {cycle_ratio}, {cycle_sigma_ratio}, {min_confidence}."
+        )
     sigma_m = 2.0 * max_flow if magnitude_sigma is None else float(magnitude_sigma)
     with torch.no_grad():
         fw, bw = flow_fw.detach().float(), flow_bw.detach().float()
@@ -99,13 +108,20 @@ def teacher_reliability(
         finite_fw = torch.isfinite(fw[:, :1] + fw[:, 1:])
         fw = torch.where(finite_fw, fw, torch.zeros_like(fw))
         finite_bw = torch.isfinite(bw[:, :1] + bw[:, 1:])
-        bw = torch.where(finite_bw, bw, torch.full_like(bw, 1e6))  # a non-finite back flow fails the cycle test
+        bw = torch.where(
+            finite_bw, bw, torch.full_like(bw, 1e6)
+        )  # a non-finite back flow fails the cycle test
         height, width = fw.shape[-2:]
         short = float(min(height, width))
         error, inside = forward_backward_cycle_error(fw, bw)
         magnitude = torch.hypot(fw[:, :1], fw[:, 1:])
         confidence = torch.exp(-error / (cycle_sigma_ratio * short)) * torch.exp(-magnitude / sigma_m)
-        valid = (finite_fw & inside & (magnitude <= max_flow) & (error <= cycle_ratio * short)
-                 & (confidence >= min_confidence))  # error is finite: both inputs were made finite
+        valid = (
+            finite_fw
+            & inside
+            & (magnitude <= max_flow)
+            & (error <= cycle_ratio * short)
+            & (confidence >= min_confidence)
+        )  # error is finite: both inputs were made finite
         confidence = torch.where(valid, confidence, torch.zeros_like(confidence))
     return valid, confidence

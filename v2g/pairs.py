@@ -17,13 +17,22 @@ import torch
 
 from v2g.cameras import Cameras
 
-__all__ = ["MIN_ROTATION", "distributed_rank", "drawable_pairs", "relative_motion", "shard_owner", "step_seed"]
+__all__ = [
+    "MIN_ROTATION",
+    "distributed_rank",
+    "drawable_pairs",
+    "relative_motion",
+    "shard_owner",
+    "step_seed",
+]
 
 MIN_ROTATION = 1e-6
 """Rotations below this many radians count as none (zero baseline when the centres also coincide)."""
 
 
-def relative_motion(cameras: Cameras, index_a: list[int], index_b: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+def relative_motion(
+    cameras: Cameras, index_a: list[int], index_b: list[int]
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Centre distance and rotation angle between cameras ``index_a[k]`` and ``index_b[k]``, in float64.
 
     The angle is ``atan2(|axis(R - R^T)| / 2, (tr R - 1) / 2)`` of the relative rotation R: unlike ``arccos`` of the
@@ -43,8 +52,9 @@ def relative_motion(cameras: Cameras, index_a: list[int], index_b: list[int]) ->
     return distance, torch.atan2(sin, cos)
 
 
-def drawable_pairs(cameras: Cameras, strides: tuple[int, ...], min_baseline: float,
-                   min_rotation: float = MIN_ROTATION) -> tuple[list[tuple[int, int]], int, int]:
+def drawable_pairs(
+    cameras: Cameras, strides: tuple[int, ...], min_baseline: float, min_rotation: float = MIN_ROTATION
+) -> tuple[list[tuple[int, int]], int, int]:
     """Forward pairs ``(i, i + stride)`` of a clip that V2G may draw, and how many were left out.
 
     Returns:
@@ -81,7 +91,9 @@ def distributed_rank() -> tuple[int, int]:
 def step_seed(seed: int, rank: int, step: int) -> int:
     """Seed of the draw of ``step`` on ``rank``: a function of the three alone, so any rank's checkpoint (which holds
     ``step``) resumes every rank's draws exactly. SplitMix64-style mixing keeps nearby triples apart."""
-    x = (seed * 0x9E3779B97F4A7C15 + rank * 0xBF58476D1CE4E5B9 + step * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    x = (
+        seed * 0x9E3779B97F4A7C15 + rank * 0xBF58476D1CE4E5B9 + step * 0x94D049BB133111EB
+    ) & 0xFFFFFFFFFFFFFFFF
     x ^= x >> 31
     x = (x * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
     x ^= x >> 27

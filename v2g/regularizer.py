@@ -21,7 +21,7 @@ import os
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import Any, cast
 
 import pluggy
 import torch
@@ -31,14 +31,20 @@ from v2g.cache import DEFAULT_CACHE_BUDGET, TeacherCache, TeacherRecord, release
 from v2g.cameras import Cameras
 from v2g.config import V2GConfig
 from v2g.errors import ConfigError, ShapeError
-from v2g.flow import (_pair_projection, compute_dtype, full_precision, geometry_induced_flow, homogeneous_grid,
-                      pixel_grid)
+from v2g.flow import (
+    _pair_projection,
+    compute_dtype,
+    full_precision,
+    geometry_induced_flow,
+    homogeneous_grid,
+    pixel_grid,
+)
 from v2g.frames import check_restored_frames
 from v2g.hookspecs import hookimpl
 from v2g.masks import teacher_reliability
+from v2g.pairs import distributed_rank, drawable_pairs, shard_owner, step_seed
 from v2g.reliability import geometry_landing, trust_gates
 from v2g.resolution import resample_flow, resize_frames
-from v2g.pairs import distributed_rank, drawable_pairs, shard_owner, step_seed
 from v2g.schedule import scheduled_term
 from v2g.teacher import DISTeacher, FlowTeacher
 
@@ -48,7 +54,7 @@ RenderDepthFn = Callable[[Cameras, bool], Any]
 """``fn(cameras, requires_grad) -> depth (B,1,H,W)`` or ``(depth, alpha)``: camera z-depth (and alpha) at the clip's
 resolution; with ``requires_grad=False`` it may run under ``torch.no_grad``."""
 
-DepthArg = Union[torch.Tensor, Sequence[torch.Tensor]]
+DepthArg = torch.Tensor | Sequence[torch.Tensor]
 
 _STATE_VERSION = 2
 _TEACHER_CHUNK = 8  # pairs per teacher / reliability call: bounds memory at 480 x 720
@@ -85,8 +91,13 @@ class V2GOutput:
             device-to-host sync.
     """
 
-    def __init__(self, loss: torch.Tensor, info: dict[str, Any] | None = None, *,
-                 pending: Callable[[], dict[str, Any]] | None = None) -> None:
+    def __init__(
+        self,
+        loss: torch.Tensor,
+        info: dict[str, Any] | None = None,
+        *,
+        pending: Callable[[], dict[str, Any]] | None = None,
+    ) -> None:
         self.loss = loss
         self._info = info if pending is None else None
         self._pending = pending
@@ -98,7 +109,9 @@ class V2GOutput:
         return self._info if self._info is not None else {}
 
     def __repr__(self) -> str:
-        return f"V2GOutput(loss={self.loss!r}, info={'<not read yet>' if self._info is None else self._info!r})"
+        return (
+            f"V2GOutput(loss={self.loss!r}, info={'<not read yet>' if self._info is None else self._info!r})"
+        )
 
 
 @dataclass
@@ -113,7 +126,9 @@ class _Clip:
     zero_baseline_pairs: int
     rotation_only_pairs: int
     on_device: dict[tuple[str, torch.dtype], tuple[torch.Tensor, torch.Tensor]]
-    frames: torch.Tensor | None = None  # (T, 3, H, W) uint8 restored frames on the render grid (arbitration only)
+    frames: torch.Tensor | None = (
+        None  # (T, 3, H, W) uint8 restored frames on the render grid (arbitration only)
+    )
 
     def geometry(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
         """M and b of every pair on ``device`` in ``dtype``, copied there once (asynchronously from pinned memory)."""
@@ -131,7 +146,9 @@ def _split_render(result: Any, name: str) -> tuple[torch.Tensor | None, torch.Te
         return result, None
     if isinstance(result, (tuple, list)) and 1 <= len(result) <= 2:
         return result[0], (result[1] if len(result) == 2 else None)
-    raise ShapeError(f"V2GRegularizer.step: {name} must return depth or (depth, alpha), got {type(result).__name__}.")
+    raise ShapeError(
+        f"V2GRegularizer.step: {name} must return depth or (depth, alpha), got {type(result).__name__}."
+    )
 
 
 def _resolve_device(name: str, map_location: torch.device | str | None) -> torch.device:
@@ -139,26 +156,36 @@ def _resolve_device(name: str, map_location: torch.device | str | None) -> torch
     if map_location is not None:
         return torch.device(map_location)
     device = torch.device(name)
-    if device.type == "cuda" and (not torch.cuda.is_available() or (device.index or 0) >= torch.cuda.device_count()):
+    if device.type == "cuda" and (
+        not torch.cuda.is_available() or (device.index or 0) >= torch.cuda.device_count()
+    ):
         return torch.device("cpu")
     if device.type == "mps" and not (hasattr(torch.backends, "mps") and torch.backends.mps.is_available()):
         return torch.device("cpu")
     return device
 
 
-_TRUST_INFO = ("reliability", "teacher_coverage", "geometry_coverage", "edge_coverage", "arbitration_coverage",
-               "residual_teacher", "residual_geometry")
+_TRUST_INFO = (
+    "reliability",
+    "teacher_coverage",
+    "geometry_coverage",
+    "edge_coverage",
+    "arbitration_coverage",
+    "residual_teacher",
+    "residual_geometry",
+)
 
 
 def _pooled_reliability(records: list[dict[str, torch.Tensor]], like: torch.Tensor) -> torch.Tensor:
     """R over all pairs of an update: surviving confident mass / confident mass (1 when there is none)."""
-    kept = sum(r["kept_mass"] for r in records)
-    base = sum(r["base_mass"] for r in records)
+    kept = cast(torch.Tensor, sum(r["kept_mass"] for r in records))
+    base = cast(torch.Tensor, sum(r["base_mass"] for r in records))
     return torch.where(base > 0, kept / base.clamp_min(1e-12), torch.ones_like(base)).to(like.device)
 
 
-def _trust_stats(records: list[dict[str, torch.Tensor]], reliability: torch.Tensor, dtype: torch.dtype
-                 ) -> torch.Tensor:
+def _trust_stats(
+    records: list[dict[str, torch.Tensor]], reliability: torch.Tensor, dtype: torch.dtype
+) -> torch.Tensor:
     """(len(_TRUST_INFO),) the gates' record averaged over the pairs (NaN where undefined), on the device."""
     rows = [reliability.to(dtype).reshape(())]
     for key in _TRUST_INFO[1:]:
@@ -171,8 +198,11 @@ def _restorer_cameras(frames: Any, cameras: Cameras) -> Cameras:
     resolution), else the cameras as given (so that the frame check reports a real mismatch)."""
     if isinstance(frames, torch.Tensor) and frames.ndim == 4 and isinstance(cameras, Cameras):
         fine_h, fine_w = frames.shape[-2:]
-        if fine_h >= cameras.height and fine_w >= cameras.width and (fine_h, fine_w) != (cameras.height,
-                                                                                         cameras.width):
+        if (
+            fine_h >= cameras.height
+            and fine_w >= cameras.width
+            and (fine_h, fine_w) != (cameras.height, cameras.width)
+        ):
             return cameras.resize(int(fine_h), int(fine_w))
     return cameras
 
@@ -209,14 +239,23 @@ class V2GRegularizer:
         >>> (loss + out.loss).backward()
     """
 
-    def __init__(self, config: V2GConfig | None = None, *, teacher: FlowTeacher | None = None,
-                 plugin_manager: pluggy.PluginManager | None = None,
-                 cache_budget_bytes: int | None = DEFAULT_CACHE_BUDGET,
-                 spill_dir: str | os.PathLike[str] | None = None, rank: int | None = None,
-                 world_size: int | None = None, shard_pairs: bool = True,
-                 checkpoint_cache_bytes: int = DEFAULT_CHECKPOINT_CACHE) -> None:
+    def __init__(
+        self,
+        config: V2GConfig | None = None,
+        *,
+        teacher: FlowTeacher | None = None,
+        plugin_manager: pluggy.PluginManager | None = None,
+        cache_budget_bytes: int | None = DEFAULT_CACHE_BUDGET,
+        spill_dir: str | os.PathLike[str] | None = None,
+        rank: int | None = None,
+        world_size: int | None = None,
+        shard_pairs: bool = True,
+        checkpoint_cache_bytes: int = DEFAULT_CHECKPOINT_CACHE,
+    ) -> None:
         if config is not None and not isinstance(config, V2GConfig):
-            raise ConfigError(f"V2GRegularizer: expected config to be a V2GConfig, got {type(config).__name__}.")
+            raise ConfigError(
+                f"V2GRegularizer: expected config to be a V2GConfig, got {type(config).__name__}."
+            )
         self.config = config or V2GConfig()
         self.teacher: FlowTeacher = teacher if teacher is not None else DISTeacher()
         self.plugin_manager = plugin_manager
@@ -224,9 +263,12 @@ class V2GRegularizer:
         self.rank = found_rank if rank is None else int(rank)
         self.world_size = found_world if world_size is None else int(world_size)
         if not 0 <= self.rank < self.world_size:
-            raise ConfigError(f"V2GRegularizer: expected 0 <= rank < world_size, got rank={self.rank}, "
-                              f"world_size={self.world_size}.", expected="0 <= rank < world_size",
-                              actual=(self.rank, self.world_size))
+            raise ConfigError(
+                f"V2GRegularizer: expected 0 <= rank < world_size, got rank={self.rank}, "
+                f"world_size={self.world_size}.",
+                expected="0 <= rank < world_size",
+                actual=(self.rank, self.world_size),
+            )
         self.shard_pairs = bool(shard_pairs) and self.world_size > 1
         self.checkpoint_cache_bytes = int(checkpoint_cache_bytes)
         self._cache = TeacherCache(cache_budget_bytes, spill_dir)
@@ -284,11 +326,15 @@ class V2GRegularizer:
 
     def cache_memory(self) -> dict[str, Any]:
         """``ram_bytes``, ``spilled_bytes`` and ``budget_bytes`` of the teacher cache."""
-        return {"ram_bytes": self._cache.ram_nbytes(), "spilled_bytes": self._cache.spilled_nbytes(),
-                "budget_bytes": self._cache.budget_bytes}
+        return {
+            "ram_bytes": self._cache.ram_nbytes(),
+            "spilled_bytes": self._cache.spilled_nbytes(),
+            "budget_bytes": self._cache.budget_bytes,
+        }
 
-    def _teacher(self, frames: torch.Tensor, index_a: list[int], index_b: list[int], clip_id: str,
-                 cameras: Cameras) -> torch.Tensor:
+    def _teacher(
+        self, frames: torch.Tensor, index_a: list[int], index_b: list[int], clip_id: str, cameras: Cameras
+    ) -> torch.Tensor:
         """Flows frames[index_a[k]] -> frames[index_b[k]]: a plugin's, else the teacher's (``pairwise`` if it has
         one, so that per-frame preprocessing is shared by the pairs)."""
         flow = None
@@ -296,8 +342,14 @@ class V2GRegularizer:
             ia = torch.tensor(index_a, device=frames.device)
             ib = torch.tensor(index_b, device=frames.device)
             flow = self.plugin_manager.hook.v2g_teacher_flow(
-                images_a=frames[ia], images_b=frames[ib], clip_id=clip_id, index_a=list(index_a),
-                index_b=list(index_b), cameras_a=cameras[list(index_a)], cameras_b=cameras[list(index_b)])
+                images_a=frames[ia],
+                images_b=frames[ib],
+                clip_id=clip_id,
+                index_a=list(index_a),
+                index_b=list(index_b),
+                cameras_a=cameras[list(index_a)],
+                cameras_b=cameras[list(index_b)],
+            )
         if flow is None:
             pairwise = getattr(self.teacher, "pairwise", None)
             if callable(pairwise):
@@ -309,8 +361,12 @@ class V2GRegularizer:
         expected = (len(index_a), 2, frames.shape[-2], frames.shape[-1])
         if not isinstance(flow, torch.Tensor) or tuple(flow.shape) != expected:
             got = tuple(flow.shape) if isinstance(flow, torch.Tensor) else type(flow).__name__
-            raise ShapeError(f"V2GRegularizer.add_clip: the teacher returned {got} for {len(index_a)} pairs, expected "
-                             f"flow of shape {expected} in pixels.", expected=expected, actual=got)
+            raise ShapeError(
+                f"V2GRegularizer.add_clip: the teacher returned {got} for {len(index_a)} pairs, expected "
+                f"flow of shape {expected} in pixels.",
+                expected=expected,
+                actual=got,
+            )
         return flow
 
     def add_clip(self, frames: torch.Tensor, cameras: Cameras, clip_id: str | None = None) -> str:
@@ -350,18 +406,32 @@ class V2GRegularizer:
         nonfinite = 0
         frames = frames.detach().float()
         scale = cfg.flow_scale(width)
-        rel_kwargs = dict(max_flow=cfg.max_flow_px / scale, cycle_ratio=cfg.cycle_ratio,
-                          min_confidence=cfg.min_confidence, cycle_sigma_ratio=cfg.cycle_sigma,
-                          magnitude_sigma=cfg.magnitude_sigma_px / scale)
+        rel_kwargs = dict(
+            max_flow=cfg.max_flow_px / scale,
+            cycle_ratio=cfg.cycle_ratio,
+            min_confidence=cfg.min_confidence,
+            cycle_sigma_ratio=cfg.cycle_sigma,
+            magnitude_sigma=cfg.magnitude_sigma_px / scale,
+        )
         for start in range(0, len(pairs), _TEACHER_CHUNK):
-            nonfinite += self._store_chunk(store, frames, pairs[start:start + _TEACHER_CHUNK], clip_id, fine_cameras,
-                                           (height, width), rel_kwargs)
+            nonfinite += self._store_chunk(
+                store,
+                frames,
+                pairs[start : start + _TEACHER_CHUNK],
+                clip_id,
+                fine_cameras,
+                (height, width),
+                rel_kwargs,
+            )
         keys = list(store.records)
         rows = {key: r for r, key in enumerate(keys)}
         if keys:
             projection, offset = _pair_projection(cams[[i for i, _ in keys]], cams[[j for _, j in keys]])
         else:
-            projection, offset = torch.zeros(0, 3, 3, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64)
+            projection, offset = (
+                torch.zeros(0, 3, 3, dtype=torch.float64),
+                torch.zeros(0, 3, dtype=torch.float64),
+            )
         given = cams.to(device=cameras.device, dtype=cameras.dtype)
         kept = None
         if cfg.arbitration_margin is not None:  # the arbitration reads the restored frames at step time
@@ -369,15 +439,29 @@ class V2GRegularizer:
         del frames
         release_freed_memory()  # the teacher's transients would otherwise stay resident (glibc keeps freed pages)
         self._clips.pop(clip_id, None)  # a replaced clip moves to the end, as its pairs do
-        self._clips[clip_id] = _Clip(cams, given, store.records, rows, projection, offset, nonfinite, zero_baseline,
-                                     rotation_only, {}, kept)
+        self._clips[clip_id] = _Clip(
+            cams,
+            given,
+            store.records,
+            rows,
+            projection,
+            offset,
+            nonfinite,
+            zero_baseline,
+            rotation_only,
+            {},
+            kept,
+        )
         self._candidates = [c for c in self._candidates if c[0] != clip_id]
         self._candidates.extend((clip_id, i, j) for (i, j) in keys)
         if clip_id in self._pending:
             expected = self._pending.pop(clip_id)
             if expected is not None and expected != keys:
-                self._warn_once(f"changed:{clip_id}", f"{fn}: clip {clip_id!r} was re-added with other pairs than "
-                                "the checkpoint listed; its draws after resume differ from the uninterrupted run.")
+                self._warn_once(
+                    f"changed:{clip_id}",
+                    f"{fn}: clip {clip_id!r} was re-added with other pairs than "
+                    "the checkpoint listed; its draws after resume differ from the uninterrupted run.",
+                )
             if not self._pending:
                 self._apply_order(self._clip_order)
         self._by_source = None
@@ -390,21 +474,36 @@ class V2GRegularizer:
         self._candidates = [(cid, i, j) for cid, clip in self._clips.items() for (i, j) in clip.records]
         self._by_source = None
 
-    def _store_chunk(self, store: Any, frames: torch.Tensor, chunk: list[tuple[int, int]], clip_id: str,
-                     cameras: Cameras, size: tuple[int, int], rel_kwargs: dict[str, Any]) -> int:
+    def _store_chunk(
+        self,
+        store: Any,
+        frames: torch.Tensor,
+        chunk: list[tuple[int, int]],
+        clip_id: str,
+        cameras: Cameras,
+        size: tuple[int, int],
+        rel_kwargs: dict[str, Any],
+    ) -> int:
         """Teacher flows of one chunk of pairs, both directions (at the frames' resolution, resampled to ``size``),
         packed into ``store``; returns the non-finite count."""
         firsts, seconds = [p[0] for p in chunk], [p[1] for p in chunk]
-        flows = self._teacher(frames, firsts + seconds, seconds + firsts, clip_id, cameras).detach().float().cpu()
+        flows = (
+            self._teacher(frames, firsts + seconds, seconds + firsts, clip_id, cameras).detach().float().cpu()
+        )
         flows = resample_flow(flows, *size)
         nonfinite = int((~torch.isfinite(flows)).sum())
-        fw, bw = flows[: len(chunk)], flows[len(chunk):]
+        fw, bw = flows[: len(chunk)], flows[len(chunk) :]
         valid_f, conf_f = teacher_reliability(fw, bw, **rel_kwargs)
-        valid_b, conf_b = teacher_reliability(bw, fw, **rel_kwargs) if self.config.bidirectional else (None, None)
+        valid_b, conf_b = (
+            teacher_reliability(bw, fw, **rel_kwargs) if self.config.bidirectional else (None, None)
+        )
         for k, (i, j) in enumerate(chunk):
             store.put((i, j), TeacherRecord.pack(fw[k], valid_f[k], conf_f[k]))
             if self.config.bidirectional:
-                store.put((j, i), TeacherRecord.pack(bw[k], valid_b[k], conf_b[k]))
+                store.put(
+                    (j, i),
+                    TeacherRecord.pack(bw[k], cast(torch.Tensor, valid_b)[k], cast(torch.Tensor, conf_b)[k]),
+                )
         return nonfinite
 
     def clip_stats(self, clip_id: str) -> dict[str, Any]:
@@ -412,9 +511,14 @@ class V2GRegularizer:
         out for zero baseline or pure rotation, and whether the clip is memory-mapped."""
         clip = self._clips[clip_id]
         coverage = [float((r.code > 0).float().mean()) for r in clip.records.values()]
-        return {"pairs": len(clip.records), "teacher_coverage": sum(coverage) / max(len(coverage), 1),
-                "nonfinite_teacher": clip.nonfinite_teacher, "zero_baseline_pairs": clip.zero_baseline_pairs,
-                "rotation_only_pairs": clip.rotation_only_pairs, "spilled": self._cache.is_spilled(clip_id)}
+        return {
+            "pairs": len(clip.records),
+            "teacher_coverage": sum(coverage) / max(len(coverage), 1),
+            "nonfinite_teacher": clip.nonfinite_teacher,
+            "zero_baseline_pairs": clip.zero_baseline_pairs,
+            "rotation_only_pairs": clip.rotation_only_pairs,
+            "spilled": self._cache.is_spilled(clip_id),
+        }
 
     # -- pairs ---------------------------------------------------------------------------------------------------
     def _draw_generator(self) -> torch.Generator:
@@ -448,9 +552,11 @@ class V2GRegularizer:
             The pairs; empty when no clip is stored. Each call advances the sampler.
         """
         if self._pending:
-            raise ConfigError(f"V2GRegularizer: the loaded checkpoint listed clips {sorted(self._pending)} without "
-                              "their teacher cache; re-add them with reg.add_clip(frames, cameras, clip_id=...) after "
-                              "load_state_dict (see reg.pending_clips), or call reg.clear() to drop them.")
+            raise ConfigError(
+                f"V2GRegularizer: the loaded checkpoint listed clips {sorted(self._pending)} without "
+                "their teacher cache; re-add them with reg.add_clip(frames, cameras, clip_id=...) after "
+                "load_state_dict (see reg.pending_clips), or call reg.clear() to drop them."
+            )
         if count < 1:
             raise ConfigError(f"V2GRegularizer.sample_pairs: expected count >= 1, got {count}.")
         if not self._candidates:
@@ -460,13 +566,18 @@ class V2GRegularizer:
         for k in range(count):
             choice = self._steered(source, generator) if (k == 0 and source is not None) else None
             if choice is None and self.plugin_manager is not None:
-                choice = self.plugin_manager.hook.v2g_select_pair(candidates=list(self._candidates),
-                                                                  generator=generator, step=self.steps)
+                choice = self.plugin_manager.hook.v2g_select_pair(
+                    candidates=list(self._candidates), generator=generator, step=self.steps
+                )
             if choice is None:
-                choice = self._candidates[int(torch.randint(len(self._candidates), (1,), generator=generator))]
+                choice = self._candidates[
+                    int(torch.randint(len(self._candidates), (1,), generator=generator))
+                ]
             clip_id, i, j = choice
             if clip_id not in self._clips or (i, j) not in self._clips[clip_id].records:
-                raise ConfigError(f"V2GRegularizer.sample_pair: the selected pair {choice!r} is not a stored pair.")
+                raise ConfigError(
+                    f"V2GRegularizer.sample_pair: the selected pair {choice!r} is not a stored pair."
+                )
             given = self._clips[clip_id].given
             pairs.append(V2GPair(clip_id, i, j, given[i], given[j]))
         return pairs
@@ -481,14 +592,17 @@ class V2GRegularizer:
         return pairs[0] if pairs else None
 
     # -- losses --------------------------------------------------------------------------------------------------
-    def _grids(self, height: int, width: int, device: torch.device, dtype: torch.dtype
-               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _grids(
+        self, height: int, width: int, device: torch.device, dtype: torch.dtype
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Pixel grid, homogeneous grid and confidence-weight table, cached per size, device and dtype."""
         key = (height, width, str(device), dtype)
         if key not in self._grid_cache:
-            self._grid_cache[key] = (pixel_grid(height, width, device=device, dtype=dtype),
-                                     homogeneous_grid(height, width, device=device, dtype=dtype),
-                                     weight_table(self.config.gamma, device=device, dtype=dtype))
+            self._grid_cache[key] = (
+                pixel_grid(height, width, device=device, dtype=dtype),
+                homogeneous_grid(height, width, device=device, dtype=dtype),
+                weight_table(self.config.gamma, device=device, dtype=dtype),
+            )
         return self._grid_cache[key]
 
     def _finish(self, out: V2GOutput, sync: bool) -> V2GOutput:
@@ -505,16 +619,34 @@ class V2GRegularizer:
 
         def build() -> dict[str, Any]:
             valid_updates, binds, shares = tally.tolist()
-            return {"skipped": reason, "raw_loss": 0.0, "weight": 0.0, "cap_scale": 1.0, "capped": False,
-                    "term": 0.0, "share": 0.0, "valid_fraction": 0.0, "num_pairs": 0,
-                    "valid_updates": int(valid_updates), "cap_bind_rate": binds / valid_updates if valid_updates
-                    else 0.0, "mean_share": shares / valid_updates if valid_updates else 0.0, **extra}
+            return {
+                "skipped": reason,
+                "raw_loss": 0.0,
+                "weight": 0.0,
+                "cap_scale": 1.0,
+                "capped": False,
+                "term": 0.0,
+                "share": 0.0,
+                "valid_fraction": 0.0,
+                "num_pairs": 0,
+                "valid_updates": int(valid_updates),
+                "cap_bind_rate": binds / valid_updates if valid_updates else 0.0,
+                "mean_share": shares / valid_updates if valid_updates else 0.0,
+                **extra,
+            }
 
         return self._finish(V2GOutput(torch.zeros((), device=tally.device), pending=build), sync)
 
-    def loss_from_depths(self, pair: V2GPair | Sequence[V2GPair], depth_src: DepthArg,
-                         depth_dst: DepthArg | None = None, *, alpha_src: DepthArg | None = None,
-                         base_loss: torch.Tensor | float | None = None, sync: bool = True) -> V2GOutput:
+    def loss_from_depths(
+        self,
+        pair: V2GPair | Sequence[V2GPair],
+        depth_src: DepthArg,
+        depth_dst: DepthArg | None = None,
+        *,
+        alpha_src: DepthArg | None = None,
+        base_loss: torch.Tensor | float | None = None,
+        sync: bool = True,
+    ) -> V2GOutput:
         """The V2G update for drawn pairs from depths the host already rendered (the lower layer of :meth:`step`).
 
         Several pairs make one update: their losses are pooled (``sum W rho / sum W`` over all pairs, as
@@ -541,27 +673,50 @@ class V2GRegularizer:
         if not pairs:
             raise ConfigError(f"{fn}: expected at least one pair.")
         srcs = self._per_pair(fn, "depth_src", depth_src, pairs)
-        dsts = self._per_pair(fn, "depth_dst", depth_dst, pairs) if depth_dst is not None else [None] * len(pairs)
-        alphas = self._per_pair(fn, "alpha_src", alpha_src, pairs) if alpha_src is not None else [None] * len(pairs)
+        dsts = (
+            self._per_pair(fn, "depth_dst", depth_dst, pairs)
+            if depth_dst is not None
+            else [None] * len(pairs)
+        )
+        alphas = (
+            self._per_pair(fn, "alpha_src", alpha_src, pairs)
+            if alpha_src is not None
+            else [None] * len(pairs)
+        )
         device = srcs[0].device
         work = compute_dtype(srcs[0].dtype)
         counted = torch.is_grad_enabled() and all(d.requires_grad for d in srcs)
         if not counted:
-            self._warn_once("no-grad", f"{fn}: depth_src does not require grad, so the V2G term cannot change the "
-                            "model; such updates are reported but not counted (the warm-up does not advance). "
-                            "Render the source view with gradients (render_depth(cameras, True)).")
+            self._warn_once(
+                "no-grad",
+                f"{fn}: depth_src does not require grad, so the V2G term cannot change the "
+                "model; such updates are reported but not counted (the warm-up does not advance). "
+                "Render the source view with gradients (render_depth(cameras, True)).",
+            )
         base = None
         if base_loss is not None:
-            base = (base_loss.detach().to(device=device, dtype=_tally_dtype(device)).reshape(())
-                    if isinstance(base_loss, torch.Tensor)
-                    else torch.full((), float(base_loss), device=device, dtype=_tally_dtype(device)))
+            base = (
+                base_loss.detach().to(device=device, dtype=_tally_dtype(device)).reshape(())
+                if isinstance(base_loss, torch.Tensor)
+                else torch.full((), float(base_loss), device=device, dtype=_tally_dtype(device))
+            )
         if self._tally.device != device:
             self._tally = self._tally.to(device=device, dtype=_tally_dtype(device))
         with full_precision(device):
-            (numerator, total, count, nonfinite), trust = self._pooled_terms(pairs, srcs, dsts, alphas, work)
+            (numerator, total, count, nonfinite), trust = self._pooled_terms(
+                pairs,
+                cast(list[torch.Tensor], srcs),
+                cast("list[torch.Tensor | None]", dsts),
+                cast("list[torch.Tensor | None]", alphas),
+                work,
+            )
             raw = numerator / total.clamp_min(self.config.eps)
-            reliability = _pooled_reliability(trust, raw) if self.config.reliability_weight else torch.ones_like(raw)
-            raw = raw * reliability.to(raw.dtype)  # the trust-scaled term: capped and warmed up as the paper's
+            reliability = (
+                _pooled_reliability(trust, raw) if self.config.reliability_weight else torch.ones_like(raw)
+            )
+            raw = raw * reliability.to(
+                raw.dtype
+            )  # the trust-scaled term: capped and warmed up as the paper's
             valid = (count > 0) & torch.isfinite(raw)
             if not counted:
                 valid = torch.zeros_like(valid)
@@ -569,12 +724,32 @@ class V2GRegularizer:
                 valid = valid & torch.isfinite(base) & (base > 0)
             cfg = self.config
             loss, weight, factor, self._tally = scheduled_term(
-                raw, valid, self._tally, base, lambda_v2g=cfg.lambda_v2g, warmup_updates=cfg.warmup_updates,
-                cap_ratio=cfg.cap_ratio)
+                raw,
+                valid,
+                self._tally,
+                base,
+                lambda_v2g=cfg.lambda_v2g,
+                warmup_updates=cfg.warmup_updates,
+                cap_ratio=cfg.cap_ratio,
+            )
             dt = self._tally.dtype
-            stats = torch.cat([torch.stack([raw.detach().to(dt), count.to(dt), nonfinite.to(dt), weight, factor,
-                                            valid.to(dt), base if base is not None else torch.zeros_like(weight)]),
-                               self._tally, _trust_stats(trust, reliability, dt)])
+            stats = torch.cat(
+                [
+                    torch.stack(
+                        [
+                            raw.detach().to(dt),
+                            count.to(dt),
+                            nonfinite.to(dt),
+                            weight,
+                            factor,
+                            valid.to(dt),
+                            base if base is not None else torch.zeros_like(weight),
+                        ]
+                    ),
+                    self._tally,
+                    _trust_stats(trust, reliability, dt),
+                ]
+            )
         pixels = sum(d.shape[0] * d.shape[-2] * d.shape[-1] for d in srcs)
         source_views = [d.detach() for d in srcs]
 
@@ -588,41 +763,59 @@ class V2GRegularizer:
         if isinstance(value, torch.Tensor):
             if value.ndim != 4 or value.shape[0] != len(pairs) or value.shape[1] != 1:
                 height, width = pairs[0].cameras_src.height, pairs[0].cameras_src.width
-                raise ShapeError(f"{fn}: expected {name} of shape ({len(pairs)}, 1, {height}, {width}) (one map per "
-                                 f"pair at the clip's resolution), got {tuple(value.shape)}.",
-                                 expected=(len(pairs), 1, height, width), actual=tuple(value.shape))
+                raise ShapeError(
+                    f"{fn}: expected {name} of shape ({len(pairs)}, 1, {height}, {width}) (one map per "
+                    f"pair at the clip's resolution), got {tuple(value.shape)}.",
+                    expected=(len(pairs), 1, height, width),
+                    actual=tuple(value.shape),
+                )
             maps = [value] if len(pairs) == 1 else list(value.split(1))
         else:
             maps = list(value)
             if len(maps) != len(pairs):
-                raise ShapeError(f"{fn}: expected {len(pairs)} {name} maps (one per pair), got {len(maps)}.",
-                                 expected=len(pairs), actual=len(maps))
+                raise ShapeError(
+                    f"{fn}: expected {len(pairs)} {name} maps (one per pair), got {len(maps)}.",
+                    expected=len(pairs),
+                    actual=len(maps),
+                )
         for k, (m, p) in enumerate(zip(maps, pairs)):
             height, width = self._clips[p.clip_id].given.height, self._clips[p.clip_id].given.width
             if not isinstance(m, torch.Tensor) or tuple(m.shape) != (1, 1, height, width):
                 got = tuple(m.shape) if isinstance(m, torch.Tensor) else type(m).__name__
-                raise ShapeError(f"{fn}: expected {name} of shape (1, 1, {height}, {width}) (the clip's frames) for "
-                                 f"pair {k}, got {got}; render at pair.cameras_src's resolution, one channel.",
-                                 expected=(1, 1, height, width), actual=got)
+                raise ShapeError(
+                    f"{fn}: expected {name} of shape (1, 1, {height}, {width}) (the clip's frames) for "
+                    f"pair {k}, got {got}; render at pair.cameras_src's resolution, one channel.",
+                    expected=(1, 1, height, width),
+                    actual=got,
+                )
             if not m.is_floating_point():
-                raise ShapeError(f"{fn}: expected a floating {name}, got {m.dtype}.", expected="floating",
-                                 actual=str(m.dtype))
+                raise ShapeError(
+                    f"{fn}: expected a floating {name}, got {m.dtype}.",
+                    expected="floating",
+                    actual=str(m.dtype),
+                )
             if m.device != maps[0].device:
                 raise ShapeError(f"{fn}: {name} maps are on {maps[0].device} and {m.device}; use one device.")
         return maps
 
-    def _pooled_terms(self, pairs: list[V2GPair], srcs: list[torch.Tensor], dsts: list[torch.Tensor | None],
-                      alphas: list[torch.Tensor | None], work: torch.dtype
-                      ) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
-                                 list[dict[str, torch.Tensor]]]:
+    def _pooled_terms(
+        self,
+        pairs: list[V2GPair],
+        srcs: list[torch.Tensor],
+        dsts: list[torch.Tensor | None],
+        alphas: list[torch.Tensor | None],
+        work: torch.dtype,
+    ) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], list[dict[str, torch.Tensor]]]:
         """Sums of ``W rho``, ``W``, weighted pixels and non-finite depths over all pairs (one fused call per size),
         and each pair's trust-gate record."""
         cfg = self.config
         device = srcs[0].device
         groups: dict[tuple[int, int], list[int]] = {}
         for k, p in enumerate(pairs):
-            groups.setdefault((self._clips[p.clip_id].given.height, self._clips[p.clip_id].given.width), []).append(k)
-        sums = None
+            groups.setdefault(
+                (self._clips[p.clip_id].given.height, self._clips[p.clip_id].given.width), []
+            ).append(k)
+        sums: tuple[torch.Tensor, ...] | None = None
         trust: list[dict[str, torch.Tensor]] = []
         for (height, width), members in groups.items():
             grid, homog, lut = self._grids(height, width, device, work)
@@ -631,80 +824,144 @@ class V2GRegularizer:
                 p = pairs[k]
                 clip = self._clips[p.clip_id]
                 weight, target = clip.records[(p.src, p.dst)].weights_and_target(grid, lut)
-                if alphas[k] is not None:
-                    weight = torch.where(alphas[k].detach() >= cfg.min_alpha, weight, 0.0)
+                alpha = alphas[k]
+                if alpha is not None:
+                    weight = torch.where(alpha.detach() >= cfg.min_alpha, weight, 0.0)
                 m_all, b_all = clip.geometry(device, work)
                 row = clip.rows[(p.src, p.dst)]
-                weight = self._trust(p, weight, target, srcs[k], dsts[k], m_all[row], b_all[row], homog, trust)
+                weight = self._trust(
+                    p, weight, target, srcs[k], dsts[k], m_all[row], b_all[row], homog, trust
+                )
                 weights.append(weight)
                 targets.append(target)
                 ms.append(m_all[row])
                 bs.append(b_all[row])
-            cat = (lambda xs: xs[0]) if len(members) == 1 else torch.cat  # noqa: E731
-            stack = (lambda xs: xs[0].unsqueeze(0)) if len(members) == 1 else torch.stack  # noqa: E731
+            cat = (lambda xs: xs[0]) if len(members) == 1 else torch.cat
+            stack = (lambda xs: xs[0].unsqueeze(0)) if len(members) == 1 else torch.stack
             depth = cat([srcs[k] for k in members]).to(work)
             rays = (stack(ms) @ homog).view(len(members), 3, height, width)
             offset = stack(bs).view(len(members), 3, 1, 1)
             if all(dsts[k] is None for k in members):
                 target_depth = None
             else:
-                target_depth = cat([dsts[k].detach().to(work) if dsts[k] is not None
-                                    else torch.zeros_like(srcs[k], dtype=work) for k in members])
-            terms = fused_v2g_terms(depth, rays, offset, cat(targets), cat(weights), (height, width), target_depth,
-                                    scale=cfg.flow_scale(width), beta=cfg.beta, occlusion_rtol=cfg.occlusion_rtol)
+                target_depth = cat(
+                    [
+                        cast(torch.Tensor, dsts[k]).detach().to(work)
+                        if dsts[k] is not None
+                        else torch.zeros_like(srcs[k], dtype=work)
+                        for k in members
+                    ]
+                )
+            terms = fused_v2g_terms(
+                depth,
+                rays,
+                offset,
+                cat(targets),
+                cat(weights),
+                (height, width),
+                target_depth,
+                scale=cfg.flow_scale(width),
+                beta=cfg.beta,
+                occlusion_rtol=cfg.occlusion_rtol,
+            )
             sums = terms if sums is None else tuple(a + b for a, b in zip(sums, terms))
         assert sums is not None  # at least one pair
         return sums, trust  # type: ignore[return-value]
 
-    def _info(self, pairs: list[V2GPair], stats: torch.Tensor, pixels: int, counted: bool, has_base: bool,
-              source_views: list[torch.Tensor]) -> dict[str, Any]:
+    def _info(
+        self,
+        pairs: list[V2GPair],
+        stats: torch.Tensor,
+        pixels: int,
+        counted: bool,
+        has_base: bool,
+        source_views: list[torch.Tensor],
+    ) -> dict[str, Any]:
         """The info record of one update from its stats vector (the one device-to-host read)."""
         values = stats.tolist()
         raw, count, nonfinite, weight, factor, valid, base, n_valid, n_binds, shares = values[:10]
         gates = dict(zip(_TRUST_INFO, values[10:]))
         reliability = gates["reliability"]
-        raw = raw / reliability if reliability > 0 else raw  # report the raw loss itself; the weight carries R
+        raw = (
+            raw / reliability if reliability > 0 else raw
+        )  # report the raw loss itself; the weight carries R
         clips = {p.clip_id for p in pairs}
         info: dict[str, Any] = {
-            "pair": (pairs[0].clip_id, pairs[0].src, pairs[0].dst), "num_pairs": len(pairs),
-            "base_loss": base if has_base else None, "nonfinite_depth": int(nonfinite),
+            "pair": (pairs[0].clip_id, pairs[0].src, pairs[0].dst),
+            "num_pairs": len(pairs),
+            "base_loss": base if has_base else None,
+            "nonfinite_depth": int(nonfinite),
             "nonfinite_teacher": sum(self._clips[c].nonfinite_teacher for c in clips if c in self._clips),
-            "valid_fraction": count / pixels, "valid_updates": int(n_valid),
-            "cap_bind_rate": n_binds / n_valid if n_valid else 0.0, "mean_share": shares / n_valid if n_valid else 0.0,
+            "valid_fraction": count / pixels,
+            "valid_updates": int(n_valid),
+            "cap_bind_rate": n_binds / n_valid if n_valid else 0.0,
+            "mean_share": shares / n_valid if n_valid else 0.0,
         }
         if len(pairs) > 1:
             info["pairs"] = [(p.clip_id, p.src, p.dst) for p in pairs]
         info.update({k: (v if math.isfinite(v) else None) for k, v in gates.items()})
         reason = None
         if count == 0 and reliability == 0 and gates["teacher_coverage"] > 0:
-            reason = ("no trusted pixel: the current geometry explains the restored frames as well as the teacher")
+            reason = (
+                "no trusted pixel: the current geometry explains the restored frames as well as the teacher"
+            )
         elif count == 0:
             reason = self._no_pixel_reason(pairs[0], source_views[0])
         elif not math.isfinite(raw):
             reason = "non-finite loss"
         elif has_base and not math.isfinite(base):
             reason = "non-finite base loss: the cap is undefined, so the update is skipped"
-            self._warn_once("nan-base", f"V2GRegularizer: base_loss is {base}; V2G updates are skipped while it is "
-                            "not finite (check the host's loss for NaN/inf).")
+            self._warn_once(
+                "nan-base",
+                f"V2GRegularizer: base_loss is {base}; V2G updates are skipped while it is "
+                "not finite (check the host's loss for NaN/inf).",
+            )
         elif has_base and base <= 0:
             reason = "base loss <= 0: the cap (0.9 x base) admits no V2G term"
         elif not counted:
             reason = "depth_src does not require grad: reported, not counted"
         if reason is not None or not valid:
-            info.update({"skipped": reason or "not counted", "raw_loss": raw if math.isfinite(raw) else 0.0,
-                         "weight": 0.0, "effective_weight": 0.0, "cap_scale": 1.0, "capped": False, "term": 0.0,
-                         "share": 0.0})
+            info.update(
+                {
+                    "skipped": reason or "not counted",
+                    "raw_loss": raw if math.isfinite(raw) else 0.0,
+                    "weight": 0.0,
+                    "effective_weight": 0.0,
+                    "cap_scale": 1.0,
+                    "capped": False,
+                    "term": 0.0,
+                    "share": 0.0,
+                }
+            )
             return info
         weight *= reliability if self.config.reliability_weight else 1.0
         term = weight * raw * factor
-        info.update({"skipped": None, "raw_loss": raw, "weight": weight, "effective_weight": weight * factor,
-                     "cap_scale": factor, "capped": factor < 1.0, "term": term,
-                     "share": term / base if has_base and base > 0 else 0.0})
+        info.update(
+            {
+                "skipped": None,
+                "raw_loss": raw,
+                "weight": weight,
+                "effective_weight": weight * factor,
+                "cap_scale": factor,
+                "capped": factor < 1.0,
+                "term": term,
+                "share": term / base if has_base and base > 0 else 0.0,
+            }
+        )
         return info
 
-    def _trust(self, pair: V2GPair, weight: torch.Tensor, target: torch.Tensor, depth_src: torch.Tensor,
-               depth_dst: torch.Tensor | None, m: torch.Tensor, b: torch.Tensor, homog: torch.Tensor,
-               records: list[dict[str, torch.Tensor]]) -> torch.Tensor:
+    def _trust(
+        self,
+        pair: V2GPair,
+        weight: torch.Tensor,
+        target: torch.Tensor,
+        depth_src: torch.Tensor,
+        depth_dst: torch.Tensor | None,
+        m: torch.Tensor,
+        b: torch.Tensor,
+        homog: torch.Tensor,
+        records: list[dict[str, torch.Tensor]],
+    ) -> torch.Tensor:
         """The trust gates of one pair (:func:`v2g.trust_gates`): the gated weight; appends the pair's record."""
         cfg = self.config
         height, width = weight.shape[-2:]
@@ -713,12 +970,23 @@ class V2GRegularizer:
         landing, ok = geometry_landing(depth_src.to(weight.dtype), rays, offset, (height, width))
         frames = {}
         if cfg.arbitration_margin is not None and clip.frames is not None:
-            frames = {k: clip.frames[i:i + 1].to(weight.device).to(weight.dtype) / 255.0
-                      for k, i in (("frame_src", pair.src), ("frame_dst", pair.dst))}
+            frames = {
+                k: clip.frames[i : i + 1].to(weight.device).to(weight.dtype) / 255.0
+                for k, i in (("frame_src", pair.src), ("frame_dst", pair.dst))
+            }
         gated, record = trust_gates(
-            weight, target, landing, ok, depth_src=depth_src, depth_dst=depth_dst,
-            arbitration_margin=cfg.arbitration_margin, arbitration_window=cfg.arbitration_window,
-            edge_rtol=cfg.edge_rtol, edge_radius=cfg.edge_radius, **frames)
+            weight,
+            target,
+            landing,
+            ok,
+            depth_src=depth_src,
+            depth_dst=depth_dst,
+            arbitration_margin=cfg.arbitration_margin,
+            arbitration_window=cfg.arbitration_window,
+            edge_rtol=cfg.edge_rtol,
+            edge_radius=cfg.edge_radius,
+            **frames,
+        )
         records.append(record)
         return gated
 
@@ -727,23 +995,37 @@ class V2GRegularizer:
         positive = torch.isfinite(depth) & (depth > 0)
         if not bool(positive.any()):
             if bool((depth < 0).any()):
-                return ("no valid pixel: depth_src is negative; V2G needs camera z-depth > 0 (a renderer with OpenGL "
-                        "axes gives -z: pass its negation), not inverse depth or disparity")
-            return ("no valid pixel: depth_src has no finite positive value (the renderer saw nothing from "
-                    "pair.cameras_src; check that poses are world-to-camera in OpenCV axes (Cameras.from_c2w / "
-                    "from_opengl_c2w))")
+                return (
+                    "no valid pixel: depth_src is negative; V2G needs camera z-depth > 0 (a renderer with OpenGL "
+                    "axes gives -z: pass its negation), not inverse depth or disparity"
+                )
+            return (
+                "no valid pixel: depth_src has no finite positive value (the renderer saw nothing from "
+                "pair.cameras_src; check that poses are world-to-camera in OpenCV axes (Cameras.from_c2w / "
+                "from_opengl_c2w))"
+            )
         clip = self._clips[pair.clip_id]
-        _, valid_g = geometry_induced_flow(depth.to("cpu", torch.float64), clip.cameras[pair.src],
-                                           clip.cameras[pair.dst])
+        _, valid_g = geometry_induced_flow(
+            depth.to("cpu", torch.float64), clip.cameras[pair.src], clip.cameras[pair.dst]
+        )
         if not bool(valid_g.any()):
-            return ("no valid pixel (no geometrically valid pixel: check that poses are world-to-camera in OpenCV "
-                    "axes, not camera-to-world or OpenGL axes (use Cameras.from_c2w / from_opengl_c2w), and that "
-                    "depth is camera z-depth, not inverse depth or ray length)")
+            return (
+                "no valid pixel (no geometrically valid pixel: check that poses are world-to-camera in OpenCV "
+                "axes, not camera-to-world or OpenGL axes (use Cameras.from_c2w / from_opengl_c2w), and that "
+                "depth is camera z-depth, not inverse depth or ray length)"
+            )
         return "no valid pixel (the teacher, alpha and occlusion masks leave none)"
 
-    def step(self, render_depth: RenderDepthFn | None = None, base_loss: torch.Tensor | float | None = None, *,
-             num_pairs: int = 1, source: tuple[str, int] | None = None, sync: bool = True,
-             batched_render: bool = False) -> V2GOutput:
+    def step(
+        self,
+        render_depth: RenderDepthFn | None = None,
+        base_loss: torch.Tensor | float | None = None,
+        *,
+        num_pairs: int = 1,
+        source: tuple[str, int] | None = None,
+        sync: bool = True,
+        batched_render: bool = False,
+    ) -> V2GOutput:
         """One V2G update: draw pairs, render their depths, return the weighted loss (never calls backward()).
 
         Args:
@@ -768,38 +1050,52 @@ class V2GRegularizer:
             dst_cams = Cameras.cat([p.cameras_dst for p in pairs])
             depth_src, alpha_src = _split_render(render(src_cams, True), "render_depth")
             if depth_src is None:
-                raise ShapeError("V2GRegularizer.step: render_depth returned None for the source views; it must "
-                                 f"return the ({len(pairs)}, 1, H, W) depth of the given cameras.")
+                raise ShapeError(
+                    "V2GRegularizer.step: render_depth returned None for the source views; it must "
+                    f"return the ({len(pairs)}, 1, H, W) depth of the given cameras."
+                )
             with torch.no_grad():
                 depth_dst, _ = _split_render(render(dst_cams, False), "render_depth")
-            return self.loss_from_depths(pairs, depth_src, depth_dst, alpha_src=alpha_src, base_loss=base_loss,
-                                         sync=sync)
+            return self.loss_from_depths(
+                pairs, depth_src, depth_dst, alpha_src=alpha_src, base_loss=base_loss, sync=sync
+            )
         sources, alphas, targets = [], [], []
         for p in pairs:
             depth, alpha = _split_render(render(p.cameras_src, True), "render_depth")
             if depth is None:
-                raise ShapeError("V2GRegularizer.step: render_depth returned None for the source view; it must "
-                                 "return the (1, 1, H, W) depth of the given cameras.")
+                raise ShapeError(
+                    "V2GRegularizer.step: render_depth returned None for the source view; it must "
+                    "return the (1, 1, H, W) depth of the given cameras."
+                )
             with torch.no_grad():
                 target, _ = _split_render(render(p.cameras_dst, False), "render_depth")
             sources.append(depth)
             alphas.append(alpha)
             targets.append(target)
         have_alpha = [a is not None for a in alphas]
-        alpha_arg = None if not any(have_alpha) else [a if a is not None else torch.ones_like(s)
-                                                      for a, s in zip(alphas, sources)]
-        target_arg = None if all(t is None for t in targets) else [
-            t if t is not None else torch.zeros_like(s).detach() for t, s in zip(targets, sources)]
-        return self.loss_from_depths(pairs, sources, target_arg, alpha_src=alpha_arg, base_loss=base_loss,
-                                     sync=sync)
+        alpha_arg = (
+            None
+            if not any(have_alpha)
+            else [a if a is not None else torch.ones_like(s) for a, s in zip(alphas, sources)]
+        )
+        target_arg = (
+            None
+            if all(t is None for t in targets)
+            else [t if t is not None else torch.zeros_like(s).detach() for t, s in zip(targets, sources)]
+        )
+        return self.loss_from_depths(
+            pairs, sources, target_arg, alpha_src=alpha_arg, base_loss=base_loss, sync=sync
+        )
 
     def _hook_render(self, cameras: Cameras, requires_grad: bool) -> Any:
         result = None
         if self.plugin_manager is not None:
             result = self.plugin_manager.hook.v2g_render_depth(cameras=cameras, requires_grad=requires_grad)
         if result is None:
-            raise ConfigError("V2GRegularizer.step: no render_depth given and no plugin implements "
-                              "v2g_render_depth; pass render_depth=fn(cameras, requires_grad).")
+            raise ConfigError(
+                "V2GRegularizer.step: no render_depth given and no plugin implements "
+                "v2g_render_depth; pass render_depth=fn(cameras, requires_grad)."
+            )
         return result
 
     # -- plugin side: answers the host's lifecycle hooks ----------------------------------------------------------
@@ -832,26 +1128,46 @@ class V2GRegularizer:
             include_cache = self.cache_nbytes() <= self.checkpoint_cache_bytes
         tally = self._tally.tolist()
         state: dict[str, Any] = {
-            "version": _STATE_VERSION, "config": self.config.to_dict(), "steps": self.steps,
-            "valid_updates": int(tally[0]), "cap_binds": int(tally[1]), "share_sum": float(tally[2]),
-            "generator": self._generator.get_state(), "draws": self._draws, "rank": self.rank,
-            "world_size": self.world_size, "candidates": list(self._candidates),
+            "version": _STATE_VERSION,
+            "config": self.config.to_dict(),
+            "steps": self.steps,
+            "valid_updates": int(tally[0]),
+            "cap_binds": int(tally[1]),
+            "share_sum": float(tally[2]),
+            "generator": self._generator.get_state(),
+            "draws": self._draws,
+            "rank": self.rank,
+            "world_size": self.world_size,
+            "candidates": list(self._candidates),
             "clip_pairs": {cid: [[i, j] for (i, j) in c.records] for cid, c in self._clips.items()},
         }
-        state["clip_pairs"].update({cid: [[i, j] for (i, j) in keys] for cid, keys in self._pending.items()})
+        state["clip_pairs"].update(
+            {cid: [[i, j] for (i, j) in keys] for cid, keys in self._pending.items() if keys is not None}
+        )
         if include_cache:
             state["clips"] = {
-                cid: {"K": c.cameras.K, "w2c": c.cameras.w2c, "height": c.cameras.height, "width": c.cameras.width,
-                      "device": str(c.given.device), "dtype": str(c.given.dtype).removeprefix("torch."),
-                      "pairs": [[i, j] for (i, j) in c.records],
-                      "flows": [r.flow for r in c.records.values()], "codes": [r.code for r in c.records.values()],
-                      "nonfinite_teacher": c.nonfinite_teacher, "zero_baseline_pairs": c.zero_baseline_pairs,
-                      "rotation_only_pairs": c.rotation_only_pairs,
-                      "frames": c.frames}  # uint8, kept for the arbitration (None when it is off)
-                for cid, c in self._clips.items()}
+                cid: {
+                    "K": c.cameras.K,
+                    "w2c": c.cameras.w2c,
+                    "height": c.cameras.height,
+                    "width": c.cameras.width,
+                    "device": str(c.given.device),
+                    "dtype": str(c.given.dtype).removeprefix("torch."),
+                    "pairs": [[i, j] for (i, j) in c.records],
+                    "flows": [r.flow for r in c.records.values()],
+                    "codes": [r.code for r in c.records.values()],
+                    "nonfinite_teacher": c.nonfinite_teacher,
+                    "zero_baseline_pairs": c.zero_baseline_pairs,
+                    "rotation_only_pairs": c.rotation_only_pairs,
+                    "frames": c.frames,
+                }  # uint8, kept for the arbitration (None when it is off)
+                for cid, c in self._clips.items()
+            }
         return state
 
-    def load_state_dict(self, state: dict[str, Any], *, map_location: torch.device | str | None = None) -> None:
+    def load_state_dict(
+        self, state: dict[str, Any], *, map_location: torch.device | str | None = None
+    ) -> None:
         """Restores :meth:`state_dict`, on any machine.
 
         Args:
@@ -866,14 +1182,20 @@ class V2GRegularizer:
         """
         version = state.get("version")
         if version not in (1, _STATE_VERSION):
-            raise ConfigError(f"V2GRegularizer.load_state_dict: unsupported state version {version!r} "
-                              f"(expected {_STATE_VERSION}).")
+            raise ConfigError(
+                f"V2GRegularizer.load_state_dict: unsupported state version {version!r} "
+                f"(expected {_STATE_VERSION})."
+            )
         if V2GConfig.from_dict(state["config"]) != self.config:
-            raise ConfigError("V2GRegularizer.load_state_dict: the checkpoint was made with another V2GConfig; "
-                              "build the regularizer with V2GConfig.from_dict(state['config']).")
+            raise ConfigError(
+                "V2GRegularizer.load_state_dict: the checkpoint was made with another V2GConfig; "
+                "build the regularizer with V2GConfig.from_dict(state['config'])."
+            )
         self.steps = int(state["steps"])
-        self._tally = torch.tensor([float(state["valid_updates"]), float(state["cap_binds"]),
-                                    float(state["share_sum"])], dtype=torch.float64)
+        self._tally = torch.tensor(
+            [float(state["valid_updates"]), float(state["cap_binds"]), float(state["share_sum"])],
+            dtype=torch.float64,
+        )
         self._generator.set_state(state["generator"].cpu())
         self._draws = int(state.get("draws", 0))
         foreign = self.shard_pairs and int(state.get("rank", self.rank)) != self.rank
@@ -885,18 +1207,32 @@ class V2GRegularizer:
                 store = self._cache.open_clip(cid, len(keys), c["height"], c["width"])
                 for key, flow, code in zip(keys, c["flows"], c["codes"]):
                     store.put(key, TeacherRecord(flow.cpu(), code.cpu()))
-                projection, offset = (_pair_projection(cams[[i for i, _ in keys]], cams[[j for _, j in keys]]) if keys
-                                      else (torch.zeros(0, 3, 3, dtype=torch.float64),
-                                            torch.zeros(0, 3, dtype=torch.float64)))
+                projection, offset = (
+                    _pair_projection(cams[[i for i, _ in keys]], cams[[j for _, j in keys]])
+                    if keys
+                    else (torch.zeros(0, 3, 3, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64))
+                )
                 given = cams.to(_resolve_device(c["device"], map_location), getattr(torch, c["dtype"]))
-                self._clips[cid] = _Clip(cams, given, store.records, {k: r for r, k in enumerate(keys)}, projection,
-                                         offset, int(c["nonfinite_teacher"]), int(c["zero_baseline_pairs"]),
-                                         int(c.get("rotation_only_pairs", 0)), {}, c.get("frames"))
+                self._clips[cid] = _Clip(
+                    cams,
+                    given,
+                    store.records,
+                    {k: r for r, k in enumerate(keys)},
+                    projection,
+                    offset,
+                    int(c["nonfinite_teacher"]),
+                    int(c["zero_baseline_pairs"]),
+                    int(c.get("rotation_only_pairs", 0)),
+                    {},
+                    c.get("frames"),
+                )
             self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
         elif "clip_pairs" in state:
             # another rank's checkpoint lists its own shard: this rank re-adds its clips and computes its own
-            listed = {cid: None if foreign else [(int(i), int(j)) for i, j in pairs]
-                      for cid, pairs in state["clip_pairs"].items()}
+            listed = {
+                cid: None if foreign else [(int(i), int(j)) for i, j in pairs]
+                for cid, pairs in state["clip_pairs"].items()
+            }
             for cid in list(self._clips):
                 if cid not in listed or listed[cid] not in (None, list(self._clips[cid].records)):
                     del self._clips[cid]

@@ -24,8 +24,14 @@ from v2g.edges import depth_edge_band, edge_band_at
 __all__ = ["geometry_landing", "trust_gates"]
 
 
-def geometry_landing(depth_src: torch.Tensor, rays: torch.Tensor, offset: torch.Tensor, dst_size: tuple[int, int],
-                     *, min_depth: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor]:
+def geometry_landing(
+    depth_src: torch.Tensor,
+    rays: torch.Tensor,
+    offset: torch.Tensor,
+    dst_size: tuple[int, int],
+    *,
+    min_depth: float = 1e-6,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Detached landing points ``p + F^G(p)`` (B, 2, H, W) of the current geometry and their validity (B, 1, H, W)
     (finite positive depth, in front of the target camera, inside it; occlusion is not tested here).
 
@@ -43,12 +49,21 @@ def geometry_landing(depth_src: torch.Tensor, rays: torch.Tensor, offset: torch.
     return uv, ok
 
 
-def trust_gates(teacher_weight: torch.Tensor, teacher_landing: torch.Tensor, geometry_landing_uv: torch.Tensor,
-                geometry_ok: torch.Tensor, *, frame_src: torch.Tensor | None = None,
-                frame_dst: torch.Tensor | None = None, depth_src: torch.Tensor | None = None,
-                depth_dst: torch.Tensor | None = None, arbitration_margin: float | None = 0.01,
-                arbitration_window: int = 3, edge_rtol: float | None = 0.1, edge_radius: int = 1
-                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def trust_gates(
+    teacher_weight: torch.Tensor,
+    teacher_landing: torch.Tensor,
+    geometry_landing_uv: torch.Tensor,
+    geometry_ok: torch.Tensor,
+    *,
+    frame_src: torch.Tensor | None = None,
+    frame_dst: torch.Tensor | None = None,
+    depth_src: torch.Tensor | None = None,
+    depth_dst: torch.Tensor | None = None,
+    arbitration_margin: float | None = 0.01,
+    arbitration_window: int = 3,
+    edge_rtol: float | None = 0.1,
+    edge_radius: int = 1,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The gated teacher weight and what each gate did, as device tensors (nothing is read back to the host).
 
     Args:
@@ -79,26 +94,40 @@ def trust_gates(teacher_weight: torch.Tensor, teacher_landing: torch.Tensor, geo
         confident = (weight > 0).to(weight.dtype) * ok
         n_conf = confident.sum()
         nan = torch.full((), float("nan"), dtype=weight.dtype, device=weight.device)
-        record = {"base_mass": (weight * ok).sum(), "teacher_coverage": (weight > 0).to(weight.dtype).mean(),
-                  "geometry_coverage": ok.mean(), "edge_coverage": nan, "arbitration_coverage": nan,
-                  "residual_teacher": nan, "residual_geometry": nan}
+        record = {
+            "base_mass": (weight * ok).sum(),
+            "teacher_coverage": (weight > 0).to(weight.dtype).mean(),
+            "geometry_coverage": ok.mean(),
+            "edge_coverage": nan,
+            "arbitration_coverage": nan,
+            "residual_teacher": nan,
+            "residual_geometry": nan,
+        }
         if edge_rtol is not None and (depth_src is not None or depth_dst is not None):
             band = torch.zeros_like(geometry_ok)
             if depth_src is not None:
                 band |= depth_edge_band(depth_src, rtol=edge_rtol, radius=edge_radius)
             if depth_dst is not None:
-                band |= edge_band_at(depth_edge_band(depth_dst, rtol=edge_rtol, radius=edge_radius), teacher_landing)
+                band |= edge_band_at(
+                    depth_edge_band(depth_dst, rtol=edge_rtol, radius=edge_radius), teacher_landing
+                )
             record["edge_coverage"] = band.to(weight.dtype).mean()
             weight = torch.where(band, torch.zeros_like(weight), weight)
         if arbitration_margin is not None and frame_src is not None and frame_dst is not None:
             src, dst = frame_src.to(weight.dtype), frame_dst.to(weight.dtype)
-            r_t, in_t = photometric_residual(src, dst, teacher_landing.to(weight.dtype), window=arbitration_window)
-            r_g, _ = photometric_residual(src, dst, geometry_landing_uv.to(weight.dtype), window=arbitration_window)
+            r_t, in_t = photometric_residual(
+                src, dst, teacher_landing.to(weight.dtype), window=arbitration_window
+            )
+            r_g, _ = photometric_residual(
+                src, dst, geometry_landing_uv.to(weight.dtype), window=arbitration_window
+            )
             trust = arbitration_weight(r_t, r_g, margin=arbitration_margin)
             trust = torch.where(in_t & geometry_ok, trust, torch.zeros_like(trust))
             denom = n_conf.clamp_min(1.0)
             defined = n_conf > 0
-            record["arbitration_coverage"] = torch.where(defined, ((trust > 0) * confident).sum() / denom, nan)
+            record["arbitration_coverage"] = torch.where(
+                defined, ((trust > 0) * confident).sum() / denom, nan
+            )
             record["residual_teacher"] = torch.where(defined, (r_t * confident).sum() / denom, nan)
             record["residual_geometry"] = torch.where(defined, (r_g * confident).sum() / denom, nan)
             weight = weight * trust

@@ -24,8 +24,10 @@ def warmup_weight(valid_updates: int, *, lambda_v2g: float = 0.014, warmup_updat
     if valid_updates < 0:
         raise ConfigError(f"warmup_weight: expected valid_updates >= 0, got {valid_updates}.")
     if warmup_updates < 0 or lambda_v2g < 0:
-        raise ConfigError(f"warmup_weight: expected warmup_updates >= 0 and lambda_v2g >= 0, got {warmup_updates} "
-                          f"and {lambda_v2g}.")
+        raise ConfigError(
+            f"warmup_weight: expected warmup_updates >= 0 and lambda_v2g >= 0, got {warmup_updates} "
+            f"and {lambda_v2g}."
+        )
     if valid_updates == 0:
         return 0.0
     if warmup_updates == 0:
@@ -49,9 +51,16 @@ def cap_scale(weighted_term: float, base_loss: float | None, *, cap_ratio: float
     return 1.0 if weighted_term <= limit else limit / weighted_term
 
 
-def scheduled_term(raw: torch.Tensor, valid: torch.Tensor, tally: torch.Tensor, base: torch.Tensor | None, *,
-                   lambda_v2g: float, warmup_updates: int, cap_ratio: float
-                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def scheduled_term(
+    raw: torch.Tensor,
+    valid: torch.Tensor,
+    tally: torch.Tensor,
+    base: torch.Tensor | None,
+    *,
+    lambda_v2g: float,
+    warmup_updates: int,
+    cap_ratio: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`warmup_weight` and :func:`cap_scale` on the device, without reading anything back to the host.
 
     Args:

@@ -34,8 +34,11 @@ def _check_pair(fn: str, images_a: torch.Tensor, images_b: torch.Tensor) -> None
     check_map(fn, "images_a", images_a, 3)
     check_map(fn, "images_b", images_b, 3)
     if images_a.shape != images_b.shape:
-        raise ShapeError(f"{fn}: images_a {tuple(images_a.shape)} and images_b {tuple(images_b.shape)} differ.",
-                         expected=tuple(images_a.shape), actual=tuple(images_b.shape))
+        raise ShapeError(
+            f"{fn}: images_a {tuple(images_a.shape)} and images_b {tuple(images_b.shape)} differ.",
+            expected=tuple(images_a.shape),
+            actual=tuple(images_b.shape),
+        )
 
 
 def _to_gray_u8(images: torch.Tensor) -> list[np.ndarray]:
@@ -92,11 +95,18 @@ class DISTeacher:
         self, preset: str = "medium", *, min_finest_width: int | None = 256, num_threads: int | None = None
     ) -> None:
         if not isinstance(preset, str) or preset.lower() not in _DIS_PRESETS:
-            raise ConfigError(f"DISTeacher: unknown preset {preset!r}; expected one of {sorted(_DIS_PRESETS)}.",
-                              expected=sorted(_DIS_PRESETS), actual=preset)
+            raise ConfigError(
+                f"DISTeacher: unknown preset {preset!r}; expected one of {sorted(_DIS_PRESETS)}.",
+                expected=sorted(_DIS_PRESETS),
+                actual=preset,
+            )
         if min_finest_width is not None and not (isinstance(min_finest_width, int) and min_finest_width >= 1):
-            raise ConfigError(f"DISTeacher: min_finest_width must be a positive int of pixels or None, got "
-                              f"{min_finest_width!r}.", expected="int >= 1 or None", actual=min_finest_width)
+            raise ConfigError(
+                f"DISTeacher: min_finest_width must be a positive int of pixels or None, got "
+                f"{min_finest_width!r}.",
+                expected="int >= 1 or None",
+                actual=min_finest_width,
+            )
         self.preset = preset.lower()
         self.min_finest_width = min_finest_width
         self.num_threads = max(1, num_threads or os.cpu_count() or 1)
@@ -104,7 +114,9 @@ class DISTeacher:
     def _estimate(self, pair: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         import cv2  # imported here so that ``import v2g`` stays light
 
-        dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[self.preset])
+        dis = cv2.DISOpticalFlow_create(  # type: ignore[attr-defined]  # cv2 stubs lack it
+            _DIS_PRESETS[self.preset]
+        )
         if self.min_finest_width is not None:
             dis.setFinestScale(dis_finest_scale(self.preset, pair[0].shape[1], self.min_finest_width))
         return dis.calc(pair[0], pair[1], None)
@@ -135,9 +147,9 @@ class DISTeacher:
 
 
 _NORMALISATIONS = {
-    "minus_one_one": (0.5, 0.5),                      # RAFT / WAFT / SEA-RAFT: 2 x - 1
+    "minus_one_one": (0.5, 0.5),  # RAFT / WAFT / SEA-RAFT: 2 x - 1
     "zero_one": (0.0, 1.0),
-    "zero_255": (0.0, 1.0 / 255.0),                   # PWC-style uint8 range as float
+    "zero_255": (0.0, 1.0 / 255.0),  # PWC-style uint8 range as float
     "imagenet": ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225)),
 }
 
@@ -152,8 +164,10 @@ def _select_flow(output: Any) -> torch.Tensor:
                 return _select_flow(output[key])
     if isinstance(output, (list, tuple)) and output:
         return _select_flow(output[-1])
-    raise ShapeError("TorchFlowTeacher: cannot find the flow in the model output of type "
-                     f"{type(output).__name__}; pass output=callable to pick it.")
+    raise ShapeError(
+        "TorchFlowTeacher: cannot find the flow in the model output of type "
+        f"{type(output).__name__}; pass output=callable to pick it."
+    )
 
 
 class TorchFlowTeacher:
@@ -173,18 +187,28 @@ class TorchFlowTeacher:
         call_kwargs: extra keyword arguments of each call (e.g. ``{"iters": 12}``).
     """
 
-    def __init__(self, model: torch.nn.Module, *, stride: int = 8,
-                 normalization: str | Callable[[torch.Tensor], torch.Tensor] = "minus_one_one",
-                 output: Callable[[Any], torch.Tensor] | None = None, device: torch.device | str | None = None,
-                 call_kwargs: dict[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        *,
+        stride: int = 8,
+        normalization: str | Callable[[torch.Tensor], torch.Tensor] = "minus_one_one",
+        output: Callable[[Any], torch.Tensor] | None = None,
+        device: torch.device | str | None = None,
+        call_kwargs: dict[str, Any] | None = None,
+    ) -> None:
         if not isinstance(model, torch.nn.Module):
-            raise ConfigError(f"TorchFlowTeacher: expected an nn.Module, got {type(model).__name__}; to load a "
-                              "checkpoint use TorchFlowTeacher.from_checkpoint(path, model_factory).")
+            raise ConfigError(
+                f"TorchFlowTeacher: expected an nn.Module, got {type(model).__name__}; to load a "
+                "checkpoint use TorchFlowTeacher.from_checkpoint(path, model_factory)."
+            )
         if stride < 1:
             raise ConfigError(f"TorchFlowTeacher: expected stride >= 1, got {stride}.")
         if isinstance(normalization, str) and normalization not in _NORMALISATIONS:
-            raise ConfigError(f"TorchFlowTeacher: unknown normalization {normalization!r}; expected one of "
-                              f"{sorted(_NORMALISATIONS)} or a callable.")
+            raise ConfigError(
+                f"TorchFlowTeacher: unknown normalization {normalization!r}; expected one of "
+                f"{sorted(_NORMALISATIONS)} or a callable."
+            )
         try:
             model.eval()
         except NotImplementedError:  # modules of torch.export programs are fixed in inference form already
@@ -198,8 +222,15 @@ class TorchFlowTeacher:
         self.call_kwargs = dict(call_kwargs or {})
 
     @classmethod
-    def from_checkpoint(cls, path: str | os.PathLike[str], model_factory: Callable[[], torch.nn.Module] | None = None,
-                        *, state_dict_key: str | None = None, strict: bool = True, **kwargs: Any) -> TorchFlowTeacher:
+    def from_checkpoint(
+        cls,
+        path: str | os.PathLike[str],
+        model_factory: Callable[[], torch.nn.Module] | None = None,
+        *,
+        state_dict_key: str | None = None,
+        strict: bool = True,
+        **kwargs: Any,
+    ) -> TorchFlowTeacher:
         """Loads weights from a local file.
 
         Args:
@@ -213,19 +244,26 @@ class TorchFlowTeacher:
         """
         file = Path(path)
         if not file.is_file():
-            raise MissingWeightsError(f"TorchFlowTeacher.from_checkpoint: no checkpoint at {str(file)!r}. v2g never "
-                                      "downloads weights: pass the path of a local RAFT/WAFT-style checkpoint.",
-                                      expected="an existing file", actual=str(file))
+            raise MissingWeightsError(
+                f"TorchFlowTeacher.from_checkpoint: no checkpoint at {str(file)!r}. v2g never "
+                "downloads weights: pass the path of a local RAFT/WAFT-style checkpoint.",
+                expected="an existing file",
+                actual=str(file),
+            )
         if model_factory is None:
             if file.suffix != ".pt2":
-                raise ConfigError(f"TorchFlowTeacher.from_checkpoint: {str(file)!r} is not a torch.export program "
-                                  "(.pt2); pass model_factory= to load a state dict into your architecture.")
+                raise ConfigError(
+                    f"TorchFlowTeacher.from_checkpoint: {str(file)!r} is not a torch.export program "
+                    "(.pt2); pass model_factory= to load a state dict into your architecture."
+                )
             return cls(torch.export.load(str(file)).module(), **kwargs)
         state = torch.load(str(file), map_location="cpu", weights_only=True)
         if state_dict_key is not None:
             if state_dict_key not in state:
-                raise ConfigError(f"TorchFlowTeacher.from_checkpoint: key {state_dict_key!r} not in the checkpoint; "
-                                  f"it has {sorted(state)[:10]}.")
+                raise ConfigError(
+                    f"TorchFlowTeacher.from_checkpoint: key {state_dict_key!r} not in the checkpoint; "
+                    f"it has {sorted(state)[:10]}."
+                )
             state = state[state_dict_key]
         state = {k.removeprefix("module."): v for k, v in state.items()}
         model = model_factory()
@@ -256,8 +294,11 @@ class TorchFlowTeacher:
             flow = self.output(self.model(inputs[0], inputs[1], **self.call_kwargs))
         expected = (images_a.shape[0], 2, height + pad_h, width + pad_w)
         if tuple(flow.shape) != expected:
-            raise ShapeError(f"TorchFlowTeacher: the model returned flow of shape {tuple(flow.shape)}, expected "
-                             f"{expected} (full resolution, channels first). Pick the upsampled flow with output=.",
-                             expected=expected, actual=tuple(flow.shape))
-        flow = flow[:, :, pads[2]:pads[2] + height, pads[0]:pads[0] + width]
+            raise ShapeError(
+                f"TorchFlowTeacher: the model returned flow of shape {tuple(flow.shape)}, expected "
+                f"{expected} (full resolution, channels first). Pick the upsampled flow with output=.",
+                expected=expected,
+                actual=tuple(flow.shape),
+            )
+        flow = flow[:, :, pads[2] : pads[2] + height, pads[0] : pads[0] + width]
         return flow.float().clone().to(images_a.device)

@@ -128,8 +128,11 @@ def parse_method(spec: str) -> MethodSpec:
             key, value = o.split("=", 1)
             overrides.append((key, value))
         else:
-            raise ConfigError(f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw, @paper, "
-                              f"@FIELD=VALUE with FIELD one of {sorted(_v2g_fields())}).", actual=spec)
+            raise ConfigError(
+                f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw, @paper, "
+                f"@FIELD=VALUE with FIELD one of {sorted(_v2g_fields())}).",
+                actual=spec,
+            )
     return MethodSpec(kind, restorer, families, lam, raw, tuple(overrides))
 
 

@@ -34,13 +34,25 @@ def pair_maps(run: Any) -> dict[str, Any]:
     fw, bw = teacher(frames[:1], frames[1:]).float(), teacher(frames[1:], frames[:1]).float()
     scale = cfg.flow_scale(w)
     valid_t, conf = v2g.teacher_reliability(
-        fw, bw, max_flow=cfg.max_flow_px / scale, cycle_ratio=cfg.cycle_ratio, min_confidence=cfg.min_confidence,
-        cycle_sigma_ratio=cfg.cycle_sigma_ratio, magnitude_sigma=cfg.magnitude_sigma_px / scale)
+        fw,
+        bw,
+        max_flow=cfg.max_flow_px / scale,
+        cycle_ratio=cfg.cycle_ratio,
+        min_confidence=cfg.min_confidence,
+        cycle_sigma_ratio=cfg.cycle_sigma_ratio,
+        magnitude_sigma=cfg.magnitude_sigma_px / scale,
+    )
     K, w2c = pseudo.K[[a, b]].float(), pseudo.w2c[[a, b]].float()
     r = run.trainer.render_chunked(K, w2c, w, h)
     depth, alpha = r.depth.float().cpu(), r.alpha.float().cpu()
     cams = v2g.Cameras(K.cpu(), w2c.cpu(), h, w)
     student, valid_s = v2g.geometry_induced_flow(depth[:1], cams[[0]], cams[[1]], depth_dst=depth[1:])
     mask = conf * valid_t * valid_s * (alpha[:1] >= cfg.min_alpha)
-    return {"teacher": fw[0], "student": student[0], "mask": mask[0, 0].float(), "source": frames[0],
-            "target": frames[1], "clip": clip}
+    return {
+        "teacher": fw[0],
+        "student": student[0],
+        "mask": mask[0, 0].float(),
+        "source": frames[0],
+        "target": frames[1],
+        "clip": clip,
+    }

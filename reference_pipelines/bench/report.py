@@ -147,22 +147,28 @@ def _headline(result: dict[str, Any], settings: BenchSettings, views: int) -> st
         g = _mean(r["geo_avg"])
         verdict = "improved" if g is not None and g > 0 else "did not improve"
         more = f" (best of {len(vs)} V2G methods)" if len(vs) > 1 else ""
-        return (f"**Headline, {views} views:** V2G (`{result['labels'][best]}`){more} {verdict} depth against the "
-                f"identical pipeline without it (`{r['baseline']}`): Geo. Avg {_fmt(r['geo_avg'], 1, True)}, "
-                f"PSNR {_fmt(r['d_psnr'], 2, signed=True)} dB, SSIM {_fmt(r['d_ssim'], 4, signed=True)} ({over}).")
+        return (
+            f"**Headline, {views} views:** V2G (`{result['labels'][best]}`){more} {verdict} depth against the "
+            f"identical pipeline without it (`{r['baseline']}`): Geo. Avg {_fmt(r['geo_avg'], 1, True)}, "
+            f"PSNR {_fmt(r['d_psnr'], 2, signed=True)} dB, SSIM {_fmt(r['d_ssim'], 4, signed=True)} ({over})."
+        )
     table, base = result["table"][views], result["baseline"]
     v2g_methods = [m for m in settings.methods if m.kind == "v2g"]
     if v2g_methods:
         m = v2g_methods[0]
         row = table[m.name]
         missing = m.counterpart()
-        return (f"**Headline, {views} views:** `{m.label}` reaches PSNR {_fmt(row.get('psnr'), 2)} dB and depth "
-                f"Geo. Avg {_fmt(row.get('geo_avg'), 1, True)} against `{base}` ({over}); V2G's own effect is not "
-                f"measured: add `{missing.name if missing else 'pseudo:RESTORER'}` to `--methods` for the identical "
-                "pipeline without V2G.")
+        return (
+            f"**Headline, {views} views:** `{m.label}` reaches PSNR {_fmt(row.get('psnr'), 2)} dB and depth "
+            f"Geo. Avg {_fmt(row.get('geo_avg'), 1, True)} against `{base}` ({over}); V2G's own effect is not "
+            f"measured: add `{missing.name if missing else 'pseudo:RESTORER'}` to `--methods` for the identical "
+            "pipeline without V2G."
+        )
     best = max(table, key=lambda n: _mean(table[n].get("psnr")) or -math.inf)
-    return (f"**Headline, {views} views:** no V2G method was run; the best PSNR is `{result['labels'][best]}` "
-            f"({_fmt(table[best].get('psnr'), 2)} dB, {over}).")
+    return (
+        f"**Headline, {views} views:** no V2G method was run; the best PSNR is `{result['labels'][best]}` "
+        f"({_fmt(table[best].get('psnr'), 2)} dB, {over})."
+    )
 
 
 def _v2g_stats_section(result: dict[str, Any], settings: BenchSettings, views: int) -> str:
@@ -172,8 +178,18 @@ def _v2g_stats_section(result: dict[str, Any], settings: BenchSettings, views: i
     v2g_methods = [m for m in settings.methods if m.kind == "v2g"]
     if not v2g_methods:
         return "_No V2G method was run: add e.g. `v2g:oracle` and `pseudo:oracle` to `--methods`._\n"
-    header = ["V2G method", "no-V2G counterpart", "active steps", "term share", "cap bound", "mask cover",
-              "raw loss", "final weight", "teacher EPE px", "student EPE px"]
+    header = [
+        "V2G method",
+        "no-V2G counterpart",
+        "active steps",
+        "term share",
+        "cap bound",
+        "mask cover",
+        "raw loss",
+        "final weight",
+        "teacher EPE px",
+        "student EPE px",
+    ]
     rows, hints = [], []
     for m in v2g_methods:
         c = m.counterpart()
@@ -181,14 +197,26 @@ def _v2g_stats_section(result: dict[str, Any], settings: BenchSettings, views: i
         if not has and c is not None and f"`{c.name}`" not in hints:
             hints.append(f"`{c.name}`")
         st, t = stats.get(m.name, {}), teach.get(m.name, {})
-        rows.append([m.label, f"`{c.name}`" if has and c else "not run", _fmt(st.get("active"), 0),
-                     _fmt(st.get("mean_share"), 3), _fmt(st.get("cap_bind_rate"), 2),
-                     _fmt(st.get("mean_valid_fraction"), 2), _fmt(st.get("mean_raw_loss"), 4),
-                     _fmt(st.get("final_weight"), 4), _fmt(t.get("teacher_epe"), 2), _fmt(t.get("student_epe"), 2)])
+        rows.append(
+            [
+                m.label,
+                f"`{c.name}`" if has and c else "not run",
+                _fmt(st.get("active"), 0),
+                _fmt(st.get("mean_share"), 3),
+                _fmt(st.get("cap_bind_rate"), 2),
+                _fmt(st.get("mean_valid_fraction"), 2),
+                _fmt(st.get("mean_raw_loss"), 4),
+                _fmt(st.get("final_weight"), 4),
+                _fmt(t.get("teacher_epe"), 2),
+                _fmt(t.get("student_epe"), 2),
+            ]
+        )
     text = _md_table(header, rows)
     if hints:
-        text += (f"\n_Hint:_ add {', '.join(hints)} to `--methods`: the identical pipeline without V2G (same seeds, "
-                 "trajectories and view draws), so the table above can isolate V2G's effect.\n")
+        text += (
+            f"\n_Hint:_ add {', '.join(hints)} to `--methods`: the identical pipeline without V2G (same seeds, "
+            "trajectories and view draws), so the table above can isolate V2G's effect.\n"
+        )
     return text
 
 
@@ -206,19 +234,28 @@ def _na_notes(result: dict[str, Any], settings: BenchSettings, views: int) -> li
             cell = f.get(kind) or {}
             if "fscore" in cell:
                 continue
-            why = cell.get("unavailable") or (ref.removeprefix("F-scores n/a: ").rstrip(".") if "n/a" in ref
-                                              else "no F-score reference for this run")
+            why = cell.get("unavailable") or (
+                ref.removeprefix("F-scores n/a: ").rstrip(".")
+                if "n/a" in ref
+                else "no F-score reference for this run"
+            )
             reasons.setdefault(f"{label} n/a", set()).add(why)
     notes += [f"{k}: {'; '.join(sorted(v))}." for k, v in reasons.items()]
     if views not in result["dense"]:
-        notes.append("Geo. Avg dense n/a: the scene has no `depth_gt/` (dense depth needs ground-truth depth).")
+        notes.append(
+            "Geo. Avg dense n/a: the scene has no `depth_gt/` (dense depth needs ground-truth depth)."
+        )
     no_teacher = [result["labels"][n] for n in result["methods"] if n not in result["teacher"][views]]
     if no_teacher:
-        notes.append("teacher / student EPE n/a for " + ", ".join(f"`{x}`" for x in no_teacher) + ": ground-truth "
-                     "flow needs a restorer that knows the true depth (`oracle`), and `3dgs` has no clips.")
+        notes.append(
+            "teacher / student EPE n/a for " + ", ".join(f"`{x}`" for x in no_teacher) + ": ground-truth "
+            "flow needs a restorer that knows the true depth (`oracle`), and `3dgs` has no clips."
+        )
     no_stats = [result["labels"][n] for n in result["methods"] if n not in result["v2g_stats"][views]]
     if no_stats:
-        notes.append("V2G statistics n/a for " + ", ".join(f"`{x}`" for x in no_stats) + ": V2G is off there.")
+        notes.append(
+            "V2G statistics n/a for " + ", ".join(f"`{x}`" for x in no_stats) + ": V2G is off there."
+        )
     return notes
 
 
@@ -227,14 +264,21 @@ def _timing_note(result: dict[str, Any], settings: BenchSettings, views: int) ->
     loads = [x for key, r in result["runs"].items() if key.startswith(f"{views}/") for x in r.get("load", [])]
     threads = result["machine"]["torch_threads"]
     if not loads or any(math.isnan(x) for x in loads):
-        return ("ms/step: **not verified comparable** (no load average recorded around the runs): compare it only "
-                "between runs measured together on an idle machine.")
+        return (
+            "ms/step: **not verified comparable** (no load average recorded around the runs): compare it only "
+            "between runs measured together on an idle machine."
+        )
     lo, hi = min(loads), max(loads)
     idle = hi <= threads + 0.5  # the bench's own threads, plus half a core of background
-    verdict = ("comparable: every run saw an otherwise idle machine" if idle else
-               "**not comparable**: other processes shared the machine during some runs")
-    return (f"ms/step {verdict} (1-minute load average {lo:.1f} .. {hi:.1f} before / after the runs, "
-            f"{threads} torch thread(s), {result['machine']['cpus']} CPUs).")
+    verdict = (
+        "comparable: every run saw an otherwise idle machine"
+        if idle
+        else "**not comparable**: other processes shared the machine during some runs"
+    )
+    return (
+        f"ms/step {verdict} (1-minute load average {lo:.1f} .. {hi:.1f} before / after the runs, "
+        f"{threads} torch thread(s), {result['machine']['cpus']} CPUs)."
+    )
 
 
 def _clips_html(result: dict[str, Any], settings: BenchSettings, views: int, out: Path) -> list[str]:
@@ -251,8 +295,10 @@ def _clips_html(result: dict[str, Any], settings: BenchSettings, views: int, out
         for clip, what in zip(pair, ("rendered", "restored")):
             if clip.is_file():
                 src = html.escape(Path(os.path.relpath(clip, out)).as_posix())
-                tags.append(f'<figure><video controls loop muted playsinline src="{src}"></video><figcaption>'
-                            f"{html.escape(result['labels'][n])}: {what} clip {last}c0</figcaption></figure>")
+                tags.append(
+                    f'<figure><video controls loop muted playsinline src="{src}"></video><figcaption>'
+                    f"{html.escape(result['labels'][n])}: {what} clip {last}c0</figcaption></figure>"
+                )
     if not tags:
         return []
     return ['<div class="clips">', *tags, "</div>"]
@@ -263,12 +309,23 @@ def _figures(result: dict[str, Any], settings: BenchSettings, views: int, out: P
     labels = result["labels"]
     curves = result["curves"][views]
     files = [f"curves_{views}views.png", f"renders_{views}views.png"]
-    write_line_charts(out / files[0], [
-        Chart({labels[n]: [(c[0], c[1]) for c in curves[n]] for n in names}, f"test PSNR, {views} views",
-              "iteration", "PSNR dB"),
-        Chart({labels[n]: [(c[0], c[2]) for c in curves[n]] for n in names},
-              f"test AbsRel (own SfM points), {views} views", "iteration", "AbsRel"),
-    ])
+    write_line_charts(
+        out / files[0],
+        [
+            Chart(
+                {labels[n]: [(c[0], c[1]) for c in curves[n]] for n in names},
+                f"test PSNR, {views} views",
+                "iteration",
+                "PSNR dB",
+            ),
+            Chart(
+                {labels[n]: [(c[0], c[2]) for c in curves[n]] for n in names},
+                f"test AbsRel (own SfM points), {views} views",
+                "iteration",
+                "AbsRel",
+            ),
+        ],
+    )
     ev = result["_eval_scenes"][views]
     seed = settings.seeds[0]
     renders = {n: result["_runs"][(views, seed, n)].renders for n in names}
@@ -279,7 +336,9 @@ def _figures(result: dict[str, Any], settings: BenchSettings, views: int, out: P
     bar = "depth (dataset units)"
     row_rgb: list[Panel | None] = [Panel(ev.images[0], "ground truth")]
     row_rgb += [Panel(r.rgb[0], labels[n]) for n, r in renders.items()]
-    row_d: list[Panel | None] = [Panel(gt_d, "depth_gt", DEPTH_CMAP, lo, hi, bar) if gt_d is not None else None]
+    row_d: list[Panel | None] = [
+        Panel(gt_d, "depth_gt", DEPTH_CMAP, lo, hi, bar) if gt_d is not None else None
+    ]
     row_d += [Panel(r.depth[0, 0], f"{labels[n]} depth", DEPTH_CMAP, lo, hi, bar) for n, r in renders.items()]
     rows = [row_rgb, row_d]
     if any(maps.get(n) for n in names):
@@ -288,19 +347,39 @@ def _figures(result: dict[str, Any], settings: BenchSettings, views: int, out: P
         row_e: list[Panel | None] = [None]
         for n in names:
             bgr = cv2.imread(str(maps[n][0])) if maps.get(n) else None  # the heat map: turbo on 0 .. vmax
-            row_e.append(None if bgr is None else Panel(bgr[..., ::-1] / 255.0, f"{labels[n]} reprojection",
-                                                        "turbo", 0.0, vmax, "reprojection error px",
-                                                        precoloured=True))
+            row_e.append(
+                None
+                if bgr is None
+                else Panel(
+                    bgr[..., ::-1] / 255.0,
+                    f"{labels[n]} reprojection",
+                    "turbo",
+                    0.0,
+                    vmax,
+                    "reprojection error px",
+                    precoloured=True,
+                )
+            )
         rows.append(row_e)
-    write_panel_grid(out / files[1], rows, row_labels=["RGB", "depth", "reprojection"],
-                     suptitle=f"first test view ({ev.names[0]}), seed {seed}")
+    write_panel_grid(
+        out / files[1],
+        rows,
+        row_labels=["RGB", "depth", "reprojection"],
+        suptitle=f"first test view ({ev.names[0]}), seed {seed}",
+    )
     with_pair = [n for n in names if result["_runs"][(views, seed, n)].pair]
     if with_pair:
         p = result["_runs"][(views, seed, with_pair[0])].pair
         files.append(f"flow_mask_{views}views.png")
-        write_flow_mask_figure(out / files[-1], p["teacher"], p["student"], p["mask"], source=p["source"],
-                               target=p["target"], title=f"{labels[with_pair[0]]}: clip {p['clip']}, frames 0 -> 1 "
-                               f"after training (seed {seed})")
+        write_flow_mask_figure(
+            out / files[-1],
+            p["teacher"],
+            p["student"],
+            p["mask"],
+            source=p["source"],
+            target=p["target"],
+            title=f"{labels[with_pair[0]]}: clip {p['clip']}, frames 0 -> 1 after training (seed {seed})",
+        )
     return files
 
 

@@ -160,8 +160,16 @@ def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
     return v2g.V2GConfig.paper(**kw) if paper else v2g.V2GConfig(**kw)
 
 
-_TRUST_KEYS = ("effective_weight", "reliability", "teacher_coverage", "geometry_coverage", "edge_coverage",
-               "arbitration_coverage", "residual_teacher", "residual_geometry")
+_TRUST_KEYS = (
+    "effective_weight",
+    "reliability",
+    "teacher_coverage",
+    "geometry_coverage",
+    "edge_coverage",
+    "arbitration_coverage",
+    "residual_teacher",
+    "residual_geometry",
+)
 """Per-step records of the trust gates (``v2g.trust_gates``) averaged over the active steps."""
 
 
@@ -419,7 +427,9 @@ def run_method(
         )
     folder = RunFolder(out_dir)
     folder.clear()  # a fresh run, never a resume of other settings
-    folder.start(_run_config(spec, scene, train, test, cfg, vcfg, degrade_level, seed, downscale), resume=False)
+    folder.start(
+        _run_config(spec, scene, train, test, cfg, vcfg, degrade_level, seed, downscale), resume=False
+    )
     # 3dgs has no restoration rounds: "none", the one no-op restorer, stands in for it and is never called.
     restorer = DegradingRestorer(make_restorer(spec.restorer or "none"), spec.families, degrade_level, seed)
     restore_time = [0.0]
@@ -484,22 +494,48 @@ def run_method(
         load=[*load, _load_average()],
         pair=pair_maps(run),
     )
-    folder.write_json(METRICS_NAME, {**evaluate_views(run.trainer, scene, test), "seconds": train_time,
-                                     "restorer": spec.restorer or "none", "oracle": spec.oracle,
-                                     "v2g": spec.use_v2g, "method": spec.name, "gaussians": result.gaussians})
+    folder.write_json(
+        METRICS_NAME,
+        {
+            **evaluate_views(run.trainer, scene, test),
+            "seconds": train_time,
+            "restorer": spec.restorer or "none",
+            "oracle": spec.oracle,
+            "v2g": spec.use_v2g,
+            "method": spec.name,
+            "gaussians": result.gaussians,
+        },
+    )
     torch.save({"key": key, "result": result.to_state()}, cache)
     return result
 
 
-def _run_config(spec: MethodSpec, scene: SceneData, train: Sequence[int], test: Sequence[int], cfg: PipelineConfig,
-                vcfg: v2g.V2GConfig | None, degrade_level: float, seed: int, downscale: float) -> dict[str, Any]:
+def _run_config(
+    spec: MethodSpec,
+    scene: SceneData,
+    train: Sequence[int],
+    test: Sequence[int],
+    cfg: PipelineConfig,
+    vcfg: v2g.V2GConfig | None,
+    degrade_level: float,
+    seed: int,
+    downscale: float,
+) -> dict[str, Any]:
     """The run's ``config.json`` in the format of :mod:`..runs` (what ``train`` writes, plus the method)."""
     settings = {
-        "data": str(scene.root), "views": len(train), "restorer": spec.restorer or "none", "oracle": None,
-        "degrade": degrade_level if spec.families else 0.0, "families": list(spec.families),
-        "downscale": float(downscale), "seed": int(seed), "no_v2g": not spec.use_v2g,
-        "iterations": cfg.total_iterations, "method": spec.name,
-        "train_names": [scene.names[i] for i in train], "test_names": [scene.names[i] for i in test],
+        "data": str(scene.root),
+        "views": len(train),
+        "restorer": spec.restorer or "none",
+        "oracle": None,
+        "degrade": degrade_level if spec.families else 0.0,
+        "families": list(spec.families),
+        "downscale": float(downscale),
+        "seed": int(seed),
+        "no_v2g": not spec.use_v2g,
+        "iterations": cfg.total_iterations,
+        "method": spec.name,
+        "train_names": [scene.names[i] for i in train],
+        "test_names": [scene.names[i] for i in test],
     }
     return {"pipeline": cfg.to_dict(), "run": settings, "v2g": vcfg.to_dict() if vcfg is not None else None}
 
@@ -510,7 +546,6 @@ def _load_average() -> float:
         return float(os.getloadavg()[0])
     except (AttributeError, OSError):
         return float("nan")
-
 
 
 def identity_checks(results: Sequence[RunResult]) -> dict[str, bool]:

@@ -32,8 +32,10 @@ __all__ = ["build_parser", "child_command", "main"]
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``bi-flowgs`` argument parser (one subparser per subcommand)."""
-    parser = argparse.ArgumentParser(prog="bi-flowgs", description="Reference Bi-FlowGS pipeline: sparse-view 3DGS "
-                                     "+ restorer + V2G co-refinement.")
+    parser = argparse.ArgumentParser(
+        prog="bi-flowgs",
+        description="Reference Bi-FlowGS pipeline: sparse-view 3DGS + restorer + V2G co-refinement.",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="{demo,train,render,eval,bench}")
     add_demo_parser(sub)
     add_train_parser(sub)

@@ -23,28 +23,61 @@ __all__ = ["add_demo_parser", "child_command"]
 def add_demo_parser(sub: Any) -> None:
     """Register ``bi-flowgs demo`` on an ``argparse`` subparsers object."""
     p = sub.add_parser("demo", help="baseline vs +V2G on the embedded demo scene, with a results table")
-    p.add_argument("--out", default="bi-flowgs-demo", help="folder for the two runs (default: ./bi-flowgs-demo)")
-    p.add_argument("--restorer", default="oracle", help=RESTORER_HELP + " (default: oracle, labelled as such)")
-    p.add_argument("--degrade", type=float, default=0.5, metavar="L",
-                   help="simulated restoration artefacts in [0, 1] (default 0.5): the situation V2G is designed for")
-    p.add_argument("--iterations", type=int, default=600, metavar="N",
-                   help="total steps per run (default 600: the train schedule compressed so that the demo takes under "
-                        "2 minutes on an idle 2-core machine)")
+    p.add_argument(
+        "--out", default="bi-flowgs-demo", help="folder for the two runs (default: ./bi-flowgs-demo)"
+    )
+    p.add_argument(
+        "--restorer", default="oracle", help=RESTORER_HELP + " (default: oracle, labelled as such)"
+    )
+    p.add_argument(
+        "--degrade",
+        type=float,
+        default=0.5,
+        metavar="L",
+        help="simulated restoration artefacts in [0, 1] (default 0.5): the situation V2G is designed for",
+    )
+    p.add_argument(
+        "--iterations",
+        type=int,
+        default=600,
+        metavar="N",
+        help="total steps per run (default 600: the train schedule compressed so that the demo takes under "
+        "2 minutes on an idle 2-core machine)",
+    )
     p.add_argument("--downscale", type=float, default=2.0, metavar="F")
     p.add_argument("--views", type=int, default=3)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--sequential", action="store_true",
-                   help="run the two trainings one after the other in this process (default on CPU: in parallel, "
-                        "one thread each; always sequential with --device cuda)")
+    p.add_argument(
+        "--sequential",
+        action="store_true",
+        help="run the two trainings one after the other in this process (default on CPU: in parallel, "
+        "one thread each; always sequential with --device cuda)",
+    )
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_demo)
 
 
 def _demo_train_argv(args: argparse.Namespace, data: Path, out: Path, no_v2g: bool) -> list[str]:
-    argv = ["train", "--data", str(data), "--views", str(args.views), "--out", str(out), "--restorer", args.restorer,
-            "--degrade", str(args.degrade), "--downscale", str(args.downscale), "--device", args.device,
-            "--seed", str(args.seed)]
+    argv = [
+        "train",
+        "--data",
+        str(data),
+        "--views",
+        str(args.views),
+        "--out",
+        str(out),
+        "--restorer",
+        args.restorer,
+        "--degrade",
+        str(args.degrade),
+        "--downscale",
+        str(args.downscale),
+        "--device",
+        args.device,
+        "--seed",
+        str(args.seed),
+    ]
     if args.iterations is not None:
         argv += ["--iterations", str(args.iterations)]
     if no_v2g:
@@ -62,8 +95,12 @@ def _run_parallel(jobs: dict[str, list[str]], outs: dict[str, Path], total: int,
     for name, argv in jobs.items():
         outs[name].mkdir(parents=True, exist_ok=True)
         log = open(outs[name] / "stdout.txt", "w", encoding="utf-8")  # noqa: SIM115 - closed in the finally below
-        procs[name] = (subprocess.Popen([*child_command(), *argv, "--quiet", "--threads", "1"],
-                                        stdout=log, stderr=subprocess.STDOUT), log)
+        procs[name] = (
+            subprocess.Popen(
+                [*child_command(), *argv, "--quiet", "--threads", "1"], stdout=log, stderr=subprocess.STDOUT
+            ),
+            log,
+        )
     bar = None
     if not quiet:
         from tqdm import tqdm
@@ -76,7 +113,9 @@ def _run_parallel(jobs: dict[str, list[str]], outs: dict[str, Path], total: int,
                 done = sum(_last_step(outs[n], total) for n in jobs)
                 bar.update(max(0, done - bar.n))
         if bar is not None and all(p.returncode == 0 for p, _ in procs.values()):
-            bar.update(max(0, bar.total - bar.n))  # the last steps are not logged (log_every): finished runs are 100 %
+            bar.update(
+                max(0, bar.total - bar.n)
+            )  # the last steps are not logged (log_every): finished runs are 100 %
     finally:
         if bar is not None:
             bar.close()
@@ -87,7 +126,9 @@ def _run_parallel(jobs: dict[str, list[str]], outs: dict[str, Path], total: int,
     for name, (p, _) in procs.items():
         if p.returncode != 0:
             tail = (outs[name] / "stdout.txt").read_text(encoding="utf-8")[-2000:]
-            raise ConfigError(f"demo: the {name} run failed (exit status {p.returncode}); its output ends with:\n{tail}")
+            raise ConfigError(
+                f"demo: the {name} run failed (exit status {p.returncode}); its output ends with:\n{tail}"
+            )
 
 
 def child_command() -> list[str]:
@@ -96,8 +137,10 @@ def child_command() -> list[str]:
     ``python -m`` and ``python -c`` put the working directory first on ``sys.path``, so a folder named ``v2g`` there
     (a run folder, a checkout) would shadow the installed package. The child drops that entry before importing.
     """
-    code = ("import sys; sys.path[:] = [p for p in sys.path if p not in ('', '.')]; "
-            "from v2g.reference_pipelines.cli import main; raise SystemExit(main(sys.argv[1:]))")
+    code = (
+        "import sys; sys.path[:] = [p for p in sys.path if p not in ('', '.')]; "
+        "from v2g.reference_pipelines.cli import main; raise SystemExit(main(sys.argv[1:]))"
+    )
     return [sys.executable, "-c", code]
 
 
@@ -134,15 +177,25 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         _run_parallel(jobs, outs, total, args.quiet)
     rows = [(name, json.loads((out / "metrics.json").read_text())) for name, out in outs.items()]
     label = args.restorer + (f" + degrade {args.degrade:g}" if args.degrade > 0 else "")
-    print(f"\nbi-flowgs demo: {args.views} views, restorer {label}"
-          + (" (a ground-truth oracle: an upper bound, not a real restorer)" if args.restorer == "oracle" else ""))
+    print(
+        f"\nbi-flowgs demo: {args.views} views, restorer {label}"
+        + (
+            " (a ground-truth oracle: an upper bound, not a real restorer)"
+            if args.restorer == "oracle"
+            else ""
+        )
+    )
     print(f"{'method':<10} {'PSNR':>7} {'SSIM':>7} {'AbsRel':>8} {'coverage':>9} {'train s':>8}")
     for name, m in rows:
-        print(f"{name:<10} {m['psnr']:7.2f} {m['ssim']:7.4f} {m.get('depth_abs_rel', float('nan')):8.4f} "
-              f"{m.get('depth_coverage', float('nan')):9.3f} {m['seconds']:8.0f}")
+        print(
+            f"{name:<10} {m['psnr']:7.2f} {m['ssim']:7.4f} {m.get('depth_abs_rel', float('nan')):8.4f} "
+            f"{m.get('depth_coverage', float('nan')):9.3f} {m['seconds']:8.0f}"
+        )
     figure = _write_comparison(outs, data, args, label)
-    print(f"(the demo scene's {int(rows[0][1]['views'])} test views; depth AbsRel against exact ground-truth depth "
-          f"where the render's alpha > 0.05; wall time {time.perf_counter() - start:.0f} s; runs in {args.out})")
+    print(
+        f"(the demo scene's {int(rows[0][1]['views'])} test views; depth AbsRel against exact ground-truth depth "
+        f"where the render's alpha > 0.05; wall time {time.perf_counter() - start:.0f} s; runs in {args.out})"
+    )
     print(f"side-by-side figure (ground truth, baseline, +V2G): {figure}")
     return 0
 
@@ -162,6 +215,11 @@ def _write_comparison(outs: dict[str, Path], data: Path, args: argparse.Namespac
         r = render_views(run.trainer, run.scene, view)
         methods[name] = {"rgb": r.rgb[0], "depth": r.depth[0, 0], "alpha": r.alpha[0, 0]}
     path = Path(args.out) / "comparison.png"
-    write_comparison_figure(path, ev.images[0], None if ev.depth_gt is None else ev.depth_gt[0, 0], methods,
-                            title=f"demo, test view {ev.names[0]}, {args.views} training views, restorer {label}")
+    write_comparison_figure(
+        path,
+        ev.images[0],
+        None if ev.depth_gt is None else ev.depth_gt[0, 0],
+        methods,
+        title=f"demo, test view {ev.names[0]}, {args.views} training views, restorer {label}",
+    )
     return path

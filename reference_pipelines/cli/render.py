@@ -13,7 +13,10 @@ __all__ = ["add_render_parser"]
 
 def add_render_parser(sub: Any) -> None:
     """Register ``bi-flowgs render`` on an ``argparse`` subparsers object."""
-    p = sub.add_parser("render", help="render a run's views (rgb, depth and depth-error png, depth/alpha npy, ground truth) and a trajectory mp4")
+    p = sub.add_parser(
+        "render",
+        help="render a run's views (rgb, depth and depth-error png, depth/alpha npy, ground truth) and a trajectory mp4",
+    )
     p.add_argument("--run", required=True, help="a run folder written by `bi-flowgs train` or the bench")
     p.add_argument("--data", required=True, help="the run's scene folder")
     p.add_argument("--split", choices=("test", "train", "all"), default="test")
@@ -39,12 +42,13 @@ def _cmd_render(args: argparse.Namespace) -> int:
         (out / sub).mkdir(parents=True, exist_ok=True)
     to_dataset = scene.normalization.depth_to_dataset if scene.normalization is not None else (lambda d: d)
     for i in indices:
-        r = trainer.render_chunked(scene.K[i:i + 1], scene.w2c[i:i + 1], scene.width, scene.height)
+        r = trainer.render_chunked(scene.K[i : i + 1], scene.w2c[i : i + 1], scene.width, scene.height)
         stem = Path(scene.names[i]).stem
         depth = to_dataset(r.depth[0, 0]).cpu()
         gt_depth = None if scene.depth_gt is None else to_dataset(scene.depth_gt[i].double()).float()
-        write_view_pictures(out, stem, r.rgb[0].clamp(0, 1), depth, r.alpha[0, 0], gt_rgb=scene.image(i),
-                            gt_depth=gt_depth)
+        write_view_pictures(
+            out, stem, r.rgb[0].clamp(0, 1), depth, r.alpha[0, 0], gt_rgb=scene.image(i), gt_depth=gt_depth
+        )
         np.save(out / "depth" / f"{stem}.npy", depth.numpy().astype(np.float32))
         np.save(out / "alpha" / f"{stem}.npy", r.alpha[0, 0].cpu().numpy().astype(np.float32))
     if args.frames > 0 and len(split.train) >= 2:

@@ -135,8 +135,9 @@ def generate_demo_scene(
     """
     K, w2c = demo_cameras(num_views, width, height)
     rgb, depth = render_views(K, w2c, height, width, supersample=1)
-    return write_scene(Path(out_dir), K, w2c, rgb, depth, version=DEMO_VERSION, oracle=ORACLE_SPEC,
-                       point_stride=point_stride)
+    return write_scene(
+        Path(out_dir), K, w2c, rgb, depth, version=DEMO_VERSION, oracle=ORACLE_SPEC, point_stride=point_stride
+    )
 
 
 def write_scene(
@@ -175,7 +176,11 @@ def write_scene(
     for views in (3, 6, 9):
         if views > num_views - len(test):  # tiny test scenes only
             continue
-        train = default_split(num_views, views).train if train_views is None else train_views(num_views, views, test)
+        train = (
+            default_split(num_views, views).train
+            if train_views is None
+            else train_views(num_views, views, test)
+        )
         split[f"train_{views}"] = [names[i] for i in train]
     (out / "split.json").write_text(json.dumps(split, indent=1))
     meta = {
@@ -202,8 +207,9 @@ def ensure_demo_scene(cache_dir: str | os.PathLike | None = None, *, force: bool
     return ensure_generated(demo_scene_dir(cache_dir), DEMO_VERSION, generate_demo_scene, force=force)
 
 
-def ensure_generated(target: Path, version: int, generate: Callable[[Path], object], *, force: bool = False
-                     ) -> Path:
+def ensure_generated(
+    target: Path, version: int, generate: Callable[[Path], object], *, force: bool = False
+) -> Path:
     """``target`` when its ``scene.json`` has ``version``, else ``generate(tmp)`` renamed atomically into place."""
     marker = target / "scene.json"
     if marker.is_file() and not force:

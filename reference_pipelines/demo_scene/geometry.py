@@ -279,7 +279,9 @@ def render_rays(
             albedo = _sample(_cached_texture(prim.texture, prim.tint), uv[sel, 0], 1 - uv[sel, 1])
         shade = 0.45 + 0.55 * np.clip(n[sel] @ LIGHT_DIR, 0.0, None)
         rgb[sel] = albedo * shade[:, None]
-    sky = getattr(geometry, "sky", None)  # colour of rays that hit nothing, by direction only (infinitely far)
+    sky = getattr(
+        geometry, "sky", None
+    )  # colour of rays that hit nothing, by direction only (infinitely far)
     if callable(sky):
         miss = best_i < 0
         if miss.any():

@@ -96,7 +96,7 @@ def _sky(d: np.ndarray) -> np.ndarray:
     elev = np.clip(d[:, 2], 0.0, 1.0)
     azim = np.arctan2(d[:, 1], d[:, 0])
     horizon, zenith = np.array([0.86, 0.88, 0.9]), np.array([0.32, 0.5, 0.82])
-    base = horizon + (zenith - horizon) * (elev ** 0.6)[:, None]
+    base = horizon + (zenith - horizon) * (elev**0.6)[:, None]
     cloud = 0.5 + 0.5 * np.sin(9.0 * azim + 3.0 * np.sin(5.0 * elev)) * np.cos(23.0 * elev + 2.0 * azim)
     amount = (0.25 * np.clip(cloud, 0.0, 1.0) ** 2 * np.exp(-4.0 * elev))[:, None]
     return base * (1 - amount) + amount
@@ -123,8 +123,18 @@ def forward_geometry() -> SceneGeometry:
     """The forward-facing scene's primitives (version 1; a change must bump its version in :data:`SCENES`)."""
     return SceneGeometry(
         (
-            FadingRect((-3.0, -30.0, 0.0), (1, 0, 0), (0, 1, 0), 63.0, 60.0, "gravel", (0.75, 0.7, 0.6), 2.5,
-                       (0.0, 0.0), 14.0),
+            FadingRect(
+                (-3.0, -30.0, 0.0),
+                (1, 0, 0),
+                (0, 1, 0),
+                63.0,
+                60.0,
+                "gravel",
+                (0.75, 0.7, 0.6),
+                2.5,
+                (0.0, 0.0),
+                14.0,
+            ),
             Rect((55.0, -40.0, 7.0), (0, 1, 0), (0, 0, -1), 80.0, 7.0, "grass", (0.5, 0.65, 0.45), 14.0),
             Box((3.2, -0.9, 0.35), (0.35, 0.35, 0.35), 0.5, "coffee", (1.0, 1.0, 1.0)),
             Sphere((5.5, 1.3, 0.6), 0.6, "chelsea", (1.0, 1.0, 1.0)),
@@ -153,7 +163,9 @@ def orbit_cameras(num_views: int = 28, width: int = 256, height: int = 192) -> t
     return _intrinsics(num_views, width, height), w2c
 
 
-def forward_cameras(num_views: int = 28, width: int = 256, height: int = 192) -> tuple[np.ndarray, np.ndarray]:
+def forward_cameras(
+    num_views: int = 28, width: int = 256, height: int = 192
+) -> tuple[np.ndarray, np.ndarray]:
     """K (N, 3, 3) and w2c (N, 4, 4): a 3 m lateral line (y in [-1.5, 1.5], height 1.5 +- 0.15 m), all looking
     down +x at points 20 m ahead (jittered by up to 1.2 m sideways)."""
     s = np.linspace(-1.0, 1.0, num_views)
@@ -163,8 +175,9 @@ def forward_cameras(num_views: int = 28, width: int = 256, height: int = 192) ->
     return _intrinsics(num_views, width, height), w2c
 
 
-def _oracle(geometry: SceneGeometry, K: np.ndarray, w2c: np.ndarray, height: int, width: int,
-            supersample: int | None) -> tuple[np.ndarray, np.ndarray]:
+def _oracle(
+    geometry: SceneGeometry, K: np.ndarray, w2c: np.ndarray, height: int, width: int, supersample: int | None
+) -> tuple[np.ndarray, np.ndarray]:
     K, w2c = _check_cameras(K, w2c)
     if supersample is None:  # the native pixel density, as the demo oracle
         fx = float(np.median(K[:, 0, 0]))
@@ -172,14 +185,16 @@ def _oracle(geometry: SceneGeometry, K: np.ndarray, w2c: np.ndarray, height: int
     return render_views(K, w2c, int(height), int(width), supersample=supersample, geometry=geometry)
 
 
-def orbit_oracle(K: np.ndarray, w2c: np.ndarray, height: int, width: int, *, supersample: int | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def orbit_oracle(
+    K: np.ndarray, w2c: np.ndarray, height: int, width: int, *, supersample: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth RGB (T, H, W, 3) and z-depth (T, H, W; 0 = empty) of the orbit scene (as ``demo_oracle``)."""
     return _oracle(orbit_geometry(), K, w2c, height, width, supersample)
 
 
-def forward_oracle(K: np.ndarray, w2c: np.ndarray, height: int, width: int, *, supersample: int | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def forward_oracle(
+    K: np.ndarray, w2c: np.ndarray, height: int, width: int, *, supersample: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth RGB and z-depth of the forward scene (as ``demo_oracle``; depth 0 = sky, infinitely far)."""
     return _oracle(forward_geometry(), K, w2c, height, width, supersample)
 
@@ -192,8 +207,10 @@ def circle_train_views(num_views: int, views: int, test: list[int]) -> list[int]
     out: list[int] = []
     for k in range(views):
         want = (k + 0.5) * num_views / views
-        best = min((i for i in free if i not in out),
-                   key=lambda i: (min(abs(i - want), num_views - abs(i - want)), i))
+        best = min(
+            (i for i in free if i not in out),
+            key=lambda i: (min(abs(i - want), num_views - abs(i - want)), i),
+        )
         out.append(best)
     return sorted(out)
 
@@ -213,16 +230,31 @@ class SceneSpec:
 _HERE = "v2g.reference_pipelines.demo_scene.scenes"
 SCENES: dict[str, SceneSpec | None] = {
     "demo": None,  # the demo room: generate.ensure_demo_scene
-    "orbit": SceneSpec(1, orbit_geometry, orbit_cameras, f"{_HERE}:orbit_oracle",
-                       "object-centric 360-degree orbit around an object group on a ground square", circle_train_views),
-    "forward": SceneSpec(1, forward_geometry, forward_cameras, f"{_HERE}:forward_oracle",
-                         "open forward-facing scene, 2.5-55 m depth range, sky (depth 0 = infinitely far)"),
+    "orbit": SceneSpec(
+        1,
+        orbit_geometry,
+        orbit_cameras,
+        f"{_HERE}:orbit_oracle",
+        "object-centric 360-degree orbit around an object group on a ground square",
+        circle_train_views,
+    ),
+    "forward": SceneSpec(
+        1,
+        forward_geometry,
+        forward_cameras,
+        f"{_HERE}:forward_oracle",
+        "open forward-facing scene, 2.5-55 m depth range, sky (depth 0 = infinitely far)",
+    ),
 }
 """Scene names ``--data`` accepts besides a folder."""
 
 
 def _cache_root(cache_dir: str | os.PathLike | None) -> Path:
-    root = Path(cache_dir) if cache_dir is not None else Path(os.environ.get("V2G_CACHE") or Path.home() / ".cache/v2g")
+    root = (
+        Path(cache_dir)
+        if cache_dir is not None
+        else Path(os.environ.get("V2G_CACHE") or Path.home() / ".cache/v2g")
+    )
     return root.expanduser()
 
 
@@ -238,24 +270,42 @@ def scene_dir(name: str, cache_dir: str | os.PathLike | None = None) -> Path:
     return _cache_root(cache_dir) / f"{name}_scene_v{_spec(name).version}"
 
 
-def generate_scene(name: str, out_dir: str | os.PathLike, *, num_views: int = 28, width: int = 256,
-                   height: int = 192, point_stride: int = 12) -> Path:
+def generate_scene(
+    name: str,
+    out_dir: str | os.PathLike,
+    *,
+    num_views: int = 28,
+    width: int = 256,
+    height: int = 192,
+    point_stride: int = 12,
+) -> Path:
     """Write scene ``name`` into ``out_dir`` (the demo's layout; see the module docstring)."""
     spec = _spec(name)
     K, w2c = spec.cameras(num_views, width, height)
     geo = spec.geometry()
     rgb, depth = render_views(K, w2c, height, width, supersample=1, geometry=geo)
     extra = {"scene": name, "description": spec.description, "sky": geo.sky is not None}
-    return write_scene(Path(out_dir), K, w2c, rgb, depth, version=spec.version, oracle=spec.oracle,
-                       point_stride=point_stride, extra=extra, train_views=spec.train_views)
+    return write_scene(
+        Path(out_dir),
+        K,
+        w2c,
+        rgb,
+        depth,
+        version=spec.version,
+        oracle=spec.oracle,
+        point_stride=point_stride,
+        extra=extra,
+        train_views=spec.train_views,
+    )
 
 
 def ensure_scene(name: str, cache_dir: str | os.PathLike | None = None, *, force: bool = False) -> Path:
     """The folder of scene ``name``, generated first when missing, incomplete or ``force`` (atomically)."""
     if name == "demo":
         return ensure_demo_scene(cache_dir, force=force)
-    return ensure_generated(scene_dir(name, cache_dir), _spec(name).version, lambda tmp: generate_scene(name, tmp),
-                            force=force)
+    return ensure_generated(
+        scene_dir(name, cache_dir), _spec(name).version, lambda tmp: generate_scene(name, tmp), force=force
+    )
 
 
 def resolve_data(data: str | os.PathLike | None, cache_dir: str | os.PathLike | None = None) -> Path:

@@ -150,7 +150,6 @@ def read_points(path: Path) -> Tensor:
     return read_ply(path).means.detach().double()
 
 
-
 def fscore_reference(
     scene: SceneData,
     *,

@@ -210,5 +210,3 @@ def write_reprojection_maps(
 
 def slug(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
-
-

@@ -91,8 +91,15 @@ def evaluate_run(
     vmax, _ = write_reprojection_maps({name: r}, ev, out_dir / "reprojection")
     metrics["reproj_vmax"] = vmax
     for k, n in enumerate(ev.names):
-        write_view_pictures(out_dir / "renders", Path(n).stem, r.rgb[k], r.depth[k], r.alpha[k], gt_rgb=ev.images[k],
-                            gt_depth=None if ev.depth_gt is None else ev.depth_gt[k])
+        write_view_pictures(
+            out_dir / "renders",
+            Path(n).stem,
+            r.rgb[k],
+            r.depth[k],
+            r.alpha[k],
+            gt_rgb=ev.images[k],
+            gt_depth=None if ev.depth_gt is None else ev.depth_gt[k],
+        )
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1, default=_json_default))
     table = ve.metrics_table({name: metrics}, [c for c in EVAL_COLUMNS if c != "geo_avg"])
     summary = (

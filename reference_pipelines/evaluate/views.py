@@ -151,14 +151,20 @@ def evaluate_views(trainer: Any, scene: SceneData, indices: Sequence[int]) -> di
     idx = [int(i) for i in indices]
     r = render_views(trainer, scene, idx)
     gt = torch.stack([scene.image(i) for i in idx]).to(r.rgb)
-    res = {"psnr": float(ve.psnr(r.rgb, gt).mean()), "ssim": float(ve.ssim(r.rgb, gt).mean()), "views": float(len(idx))}
+    res = {
+        "psnr": float(ve.psnr(r.rgb, gt).mean()),
+        "ssim": float(ve.ssim(r.rgb, gt).mean()),
+        "views": float(len(idx)),
+    }
     if scene.depth_gt is not None:
         d_gt = scene.depth_gt[idx].double()[:, None]
         if scene.normalization is not None:
             d_gt = scene.normalization.depth_to_dataset(d_gt)
         samples = ve.dense_depth_samples(d_gt, r.depth, r.alpha)
         if bool(samples.valid.any()):
-            res["depth_abs_rel"] = ve.pooled_depth_metrics({"run": [samples]}, keep_fraction=1.0)["run"]["abs_rel"]
+            res["depth_abs_rel"] = ve.pooled_depth_metrics({"run": [samples]}, keep_fraction=1.0)["run"][
+                "abs_rel"
+            ]
         has_gt = torch.isfinite(d_gt) & (d_gt > 0)
         res["depth_coverage"] = float(samples.valid.sum()) / max(int(has_gt.sum()), 1)
     return res

@@ -146,7 +146,9 @@ def build_dataset(
     (classifier-free-guidance dropout).
     """
     if not raw_files:
-        raise MissingWeightsError(f"build_dataset: no raw clips (*.pt) given; nothing to build in {str(out)!r}.")
+        raise MissingWeightsError(
+            f"build_dataset: no raw clips (*.pt) given; nothing to build in {str(out)!r}."
+        )
     size, frames = None, None
     with ShardWriter(out, clips_per_shard=clips_per_shard) as writer:
         for f in sorted(raw_files):

@@ -33,7 +33,9 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     torch.save({"version": CHECKPOINT_VERSION, **payload}, inner)
     data = inner.getvalue()
     buf = io.BytesIO()
-    torch.save({"version": CHECKPOINT_VERSION, "sha256": hashlib.sha256(data).hexdigest(), "payload": data}, buf)
+    torch.save(
+        {"version": CHECKPOINT_VERSION, "sha256": hashlib.sha256(data).hexdigest(), "payload": data}, buf
+    )
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
@@ -51,8 +53,10 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
             expected="an existing checkpoint file",
             actual=str(path),
         )
-    damaged = (f"load_checkpoint: {path} is damaged ({{}}); delete it to restart the run from the beginning, or "
-               "start a new run folder.")
+    damaged = (
+        f"load_checkpoint: {path} is damaged ({{}}); delete it to restart the run from the beginning, or "
+        "start a new run folder."
+    )
     try:
         envelope = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # an empty or truncated file raises EOFError, RuntimeError or UnpicklingError

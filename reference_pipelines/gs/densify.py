@@ -85,9 +85,15 @@ def quat_to_rotmat(quats: Tensor) -> Tensor:
     w, x, y, z = torch.nn.functional.normalize(quats, dim=-1).unbind(-1)
     return torch.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
         ],
         dim=-1,
     ).reshape(-1, 3, 3)
@@ -107,7 +113,11 @@ def accumulate(state: DensifyState, means2d_grad: Tensor, radii: Tensor, width: 
         ShapeError: the shapes do not agree with each other or with ``state``.
     """
     n = state.grad2d.shape[0]
-    if means2d_grad.ndim != 3 or means2d_grad.shape[1:] != (n, 2) or tuple(radii.shape) != tuple(means2d_grad.shape[:2]):
+    if (
+        means2d_grad.ndim != 3
+        or means2d_grad.shape[1:] != (n, 2)
+        or tuple(radii.shape) != tuple(means2d_grad.shape[:2])
+    ):
         raise ShapeError(
             f"accumulate: expected means2d_grad (C, {n}, 2) and radii (C, {n}), got {tuple(means2d_grad.shape)} and "
             f"{tuple(radii.shape)}.",
@@ -144,7 +154,9 @@ def _rebuild(
 
 
 @torch.no_grad()
-def duplicate(model: GaussianModel, optimizer: torch.optim.Optimizer, state: DensifyState, mask: Tensor) -> None:
+def duplicate(
+    model: GaussianModel, optimizer: torch.optim.Optimizer, state: DensifyState, mask: Tensor
+) -> None:
     """Append an exact copy of each Gaussian in ``mask`` ((N,) bool); copies get zero Adam moments."""
     sel = mask.nonzero().squeeze(-1)
     _rebuild(
@@ -195,7 +207,12 @@ def split(
             new = old[sel].repeat(2, *([1] * (old.ndim - 1)))
         return torch.cat([old[rest], new])
 
-    _rebuild(model, optimizer, make_param, lambda v: torch.cat([v[rest], v.new_zeros((2 * len(sel), *v.shape[1:]))]))
+    _rebuild(
+        model,
+        optimizer,
+        make_param,
+        lambda v: torch.cat([v[rest], v.new_zeros((2 * len(sel), *v.shape[1:]))]),
+    )
     state.grad2d = torch.cat([state.grad2d[rest], state.grad2d[sel].repeat(2)])
     state.count = torch.cat([state.count[rest], state.count[sel].repeat(2)])
 
@@ -248,7 +265,9 @@ def density_control(
             grow = mean_grad > cfg.grad_threshold
             budget = max(0, cfg.max_gaussians - len(model))
             if int(grow.sum()) > budget:  # keep the `budget` highest gradients among the candidates
-                top = torch.topk(torch.where(grow, mean_grad, torch.full_like(mean_grad, -1.0)), budget).indices
+                top = torch.topk(
+                    torch.where(grow, mean_grad, torch.full_like(mean_grad, -1.0)), budget
+                ).indices
                 grow = torch.zeros_like(grow)
                 grow[top] = True
             small = model.scales.max(dim=-1).values <= cfg.clone_scale * scene_extent

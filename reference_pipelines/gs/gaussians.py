@@ -80,8 +80,14 @@ class GaussianModel(nn.Module):
             raise ShapeError(f"GaussianModel: missing parameter(s) {missing}; expected {list(PARAM_NAMES)}.")
         n = int(params["means"].shape[0])
         k = (sh_degree + 1) ** 2
-        expected = {"means": (n, 3), "scales": (n, 3), "quats": (n, 4), "opacities": (n,), "sh0": (n, 1, 3),
-                    "shN": (n, k - 1, 3)}
+        expected = {
+            "means": (n, 3),
+            "scales": (n, 3),
+            "quats": (n, 4),
+            "opacities": (n,),
+            "sh0": (n, 1, 3),
+            "shN": (n, k - 1, 3),
+        }
         for name, shape in expected.items():
             if tuple(params[name].shape) != shape:
                 raise ShapeError(
@@ -207,7 +213,9 @@ def knn_scales(points: Tensor, k: int = 3) -> Tensor:
     return torch.from_numpy(rms).float().to(points.device)
 
 
-def random_points(n: int, center: Tensor, half_size: float, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+def random_points(
+    n: int, center: Tensor, half_size: float, generator: torch.Generator
+) -> tuple[Tensor, Tensor]:
     """``n`` points uniform in the cube ``center +- half_size`` with uniform random colours (gsplat's random init).
 
     Returns:

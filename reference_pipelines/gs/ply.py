@@ -33,9 +33,24 @@ def ply_property_names(sh_degree: int) -> list[str]:
     """The vertex property names, in file order, for SH degree ``sh_degree``."""
     n_rest = 3 * ((sh_degree + 1) ** 2 - 1)
     return [
-        "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2",
+        "x",
+        "y",
+        "z",
+        "nx",
+        "ny",
+        "nz",
+        "f_dc_0",
+        "f_dc_1",
+        "f_dc_2",
         *(f"f_rest_{i}" for i in range(n_rest)),
-        "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
+        "opacity",
+        "scale_0",
+        "scale_1",
+        "scale_2",
+        "rot_0",
+        "rot_1",
+        "rot_2",
+        "rot_3",
     ]
 
 
@@ -45,14 +60,30 @@ def write_ply(path: str | Path, model: GaussianModel) -> None:
     n = len(model)
     rest = p["shN"].transpose(1, 2).reshape(n, -1)  # (N, 3 * (K - 1)), channel-major
     columns = torch.cat(
-        [p["means"], torch.zeros(n, 3), p["sh0"].reshape(n, 3), rest, p["opacities"][:, None], p["scales"], p["quats"]],
+        [
+            p["means"],
+            torch.zeros(n, 3),
+            p["sh0"].reshape(n, 3),
+            rest,
+            p["opacities"][:, None],
+            p["scales"],
+            p["quats"],
+        ],
         dim=1,
     ).numpy()
     names = ply_property_names(model.sh_degree)
-    header = "\n".join(
-        ["ply", "format binary_little_endian 1.0", f"element vertex {n}", *(f"property float {k}" for k in names),
-         "end_header"]
-    ) + "\n"
+    header = (
+        "\n".join(
+            [
+                "ply",
+                "format binary_little_endian 1.0",
+                f"element vertex {n}",
+                *(f"property float {k}" for k in names),
+                "end_header",
+            ]
+        )
+        + "\n"
+    )
     data = np.ascontiguousarray(columns, dtype="<f4")
     atomic_write_bytes(Path(path), header.encode("ascii") + data.tobytes())
 
@@ -83,7 +114,7 @@ def read_ply(path: str | Path) -> GaussianModel:
             expected=ply_property_names(sh_degree),
             actual=names,
         )
-    body = raw[end + len(b"end_header\n"):]
+    body = raw[end + len(b"end_header\n") :]
     values = np.frombuffer(body, dtype="<f4", count=count * len(names)).reshape(count, len(names))
     cols = {k: i for i, k in enumerate(names)}
     t = torch.from_numpy(values.copy())

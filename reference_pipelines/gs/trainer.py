@@ -98,7 +98,9 @@ class SceneTrainer:
         """The SH degree in use at the current step."""
         return min(self.model.sh_degree, self.step // self.cfg.optim.sh_degree_every)
 
-    def render(self, K: Tensor, w2c: Tensor, width: int, height: int, *, sh_degree: int | None = None) -> RenderOutput:
+    def render(
+        self, K: Tensor, w2c: Tensor, width: int, height: int, *, sh_degree: int | None = None
+    ) -> RenderOutput:
         """Render the model into C cameras (gradients flow when autograd is on).
 
         Args:
@@ -111,8 +113,15 @@ class SceneTrainer:
         m = self.model
         c = int(K.shape[0])
         return self.renderer(
-            m.means, m.quats, m.scales, m.opacities, m.colors,
-            w2c.to(self.device, torch.float32), K.to(self.device, torch.float32), int(width), int(height),
+            m.means,
+            m.quats,
+            m.scales,
+            m.opacities,
+            m.colors,
+            w2c.to(self.device, torch.float32),
+            K.to(self.device, torch.float32),
+            int(width),
+            int(height),
             sh_degree=self.sh_degree if sh_degree is None else sh_degree,
             backgrounds=self.background.expand(c, 3),
         )
@@ -120,9 +129,13 @@ class SceneTrainer:
     @torch.no_grad()
     def render_chunked(self, K: Tensor, w2c: Tensor, width: int, height: int, chunk: int = 4) -> RenderOutput:
         """Render many cameras without gradients, ``chunk`` at a time (bounds memory); means2d/radii are empty."""
-        outs = [self.render(K[i:i + chunk], w2c[i:i + chunk], width, height) for i in range(0, len(K), chunk)]
+        outs = [
+            self.render(K[i : i + chunk], w2c[i : i + chunk], width, height) for i in range(0, len(K), chunk)
+        ]
         cat = lambda name: torch.cat([getattr(o, name) for o in outs])
-        return RenderOutput(cat("rgb"), cat("depth"), cat("alpha"), torch.empty(0), torch.empty(0), width, height)
+        return RenderOutput(
+            cat("rgb"), cat("depth"), cat("alpha"), torch.empty(0), torch.empty(0), width, height
+        )
 
     def train_step(
         self,
@@ -158,7 +171,9 @@ class SceneTrainer:
         out = self.render(K, w2c, width, height)
         if out.means2d.requires_grad:
             out.means2d.retain_grad()
-        view_losses = [photometric_loss(out.rgb[i:i + 1], targets[i:i + 1], cfg.loop.lambda_ssim) for i in range(c)]
+        view_losses = [
+            photometric_loss(out.rgb[i : i + 1], targets[i : i + 1], cfg.loop.lambda_ssim) for i in range(c)
+        ]
         base = sum(w * l for w, l in zip(weights, view_losses))
         loss = base
         info: dict[str, Any] = {}
@@ -174,7 +189,13 @@ class SceneTrainer:
         self.optimizer.zero_grad(set_to_none=True)
         bad_params = self._remove_nonfinite_gaussians()
         counts = density_control(
-            self.model, self.optimizer, self.densify_state, self.step, cfg.densify, self.scene_extent, self.generator
+            self.model,
+            self.optimizer,
+            self.densify_state,
+            self.step,
+            cfg.densify,
+            self.scene_extent,
+            self.generator,
         )
         counts["nonfinite_grad"], counts["nonfinite_removed"] = bad_grad, bad_params
         result = StepResult(
@@ -241,6 +262,8 @@ class SceneTrainer:
         self.scene_extent = float(sd["scene_extent"])
         self.optimizer = make_optimizer(self.model, self.cfg.optim, self.scene_extent)
         self.optimizer.load_state_dict(sd["optimizer"])
-        self.densify_state = DensifyState.from_state_dict({k: v.to(self.device) for k, v in sd["densify"].items()})
+        self.densify_state = DensifyState.from_state_dict(
+            {k: v.to(self.device) for k, v in sd["densify"].items()}
+        )
         self.generator.set_state(sd["generator"])
         self.step = int(sd["step"])

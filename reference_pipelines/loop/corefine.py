@@ -100,12 +100,19 @@ class PseudoViews:
         return int(self.frames.shape[0])
 
     def state_dict(self) -> dict[str, Any]:
-        return {"frames": self.frames, "K": self.K, "w2c": self.w2c, "clip_ids": self.clip_ids,
-                "frame_index": self.frame_index}
+        return {
+            "frames": self.frames,
+            "K": self.K,
+            "w2c": self.w2c,
+            "clip_ids": self.clip_ids,
+            "frame_index": self.frame_index,
+        }
 
     @classmethod
     def from_state_dict(cls, sd: dict[str, Any]) -> PseudoViews:
-        return cls(sd["frames"], sd["K"], sd["w2c"], list(sd["clip_ids"]), [int(i) for i in sd["frame_index"]])
+        return cls(
+            sd["frames"], sd["K"], sd["w2c"], list(sd["clip_ids"]), [int(i) for i in sd["frame_index"]]
+        )
 
 
 class CoRefinement:
@@ -166,8 +173,11 @@ class CoRefinement:
         if not train:
             raise ConfigError("CoRefinement: the training split is empty; pass at least one training view.")
         if not 0.0 <= degrade:
-            raise ConfigError(f"CoRefinement: expected degrade >= 0 (0 = none .. 1 = strong), got {degrade}.",
-                              expected=">= 0", actual=degrade)
+            raise ConfigError(
+                f"CoRefinement: expected degrade >= 0 (0 = none .. 1 = strong), got {degrade}.",
+                expected=">= 0",
+                actual=degrade,
+            )
         self.scene, self.train, self.cfg = scene, list(train), cfg
         self.restorer, self.degrade, self.families = restorer, float(degrade), families
         self.out_dir = Path(out_dir)
@@ -175,8 +185,10 @@ class CoRefinement:
         self.progress = progress
         self.eval_views = list(eval_views) if eval_views else []
         if self.eval_views and score_views is None:
-            raise ConfigError("CoRefinement: eval_views needs score_views, the function that scores them (e.g. "
-                              "v2g.reference_pipelines.evaluate.views.evaluate_views).")
+            raise ConfigError(
+                "CoRefinement: eval_views needs score_views, the function that scores them (e.g. "
+                "v2g.reference_pipelines.evaluate.views.evaluate_views)."
+            )
         self.score_views = score_views
         self.tb = ScalarLog(self.out_dir) if tensorboard else None
         self.viewer_layout = viewer_layout
@@ -188,10 +200,15 @@ class CoRefinement:
         self.real_gen = torch.Generator().manual_seed(seed + 1)
         self.pseudo_gen = torch.Generator().manual_seed(seed + 2)
         self._perm: list[int] = []
-        self.last_views: tuple[int, int | None] = (-1, None)  # (real image index, pseudo-view index) of the last step
+        self.last_views: tuple[int, int | None] = (
+            -1,
+            None,
+        )  # (real image index, pseudo-view index) of the last step
         centres = scene.camera_centers()[self.train].double()
         spread = float((centres - centres.mean(0)).norm(dim=1).max())
-        self.scene_extent = float(scene_extent) if scene_extent is not None else 1.1 * (spread if spread > 1e-9 else 1.0)
+        self.scene_extent = (
+            float(scene_extent) if scene_extent is not None else 1.1 * (spread if spread > 1e-9 else 1.0)
+        )
         self.train_images = torch.stack([scene.image(i) for i in self.train])
         self.train_K, self.train_w2c = scene.K[self.train].float(), scene.w2c[self.train].float()
         model, self.init_method = self._initial_model(centres.mean(0).float())
@@ -203,7 +220,9 @@ class CoRefinement:
         self.on_restored = on_restored
         if cfg.loop.use_v2g:
             vcfg = v2g_config if v2g_config is not None else v2g.V2GConfig(seed=cfg.seed)
-            self.reg = v2g.V2GRegularizer(vcfg, teacher=teacher, plugin_manager=v2g.get_plugin_manager(autoload=False))
+            self.reg = v2g.V2GRegularizer(
+                vcfg, teacher=teacher, plugin_manager=v2g.get_plugin_manager(autoload=False)
+            )
 
     # -- set-up -----------------------------------------------------------------------------------------------------
     def _initial_model(self, center: Tensor) -> tuple[GaussianModel, str]:
@@ -214,11 +233,17 @@ class CoRefinement:
         has_points = self.scene.points.shape[0] > 0
         seen = init_points_mask(self.scene, self.train, min_views=cfg.init.min_views) if has_points else None
         pts, rgb, used = initial_points(
-            cfg.init, points=self.scene.points if has_points else None, rgb=self.scene.point_colors,
-            seen_by_training_views=seen, center=center, scene_extent=self.scene_extent, generator=gen,
+            cfg.init,
+            points=self.scene.points if has_points else None,
+            rgb=self.scene.point_colors,
+            seen_by_training_views=seen,
+            center=center,
+            scene_extent=self.scene_extent,
+            generator=gen,
         )
-        model = GaussianModel.from_points(pts, rgb, scene_extent=self.scene_extent, cfg=cfg.init,
-                                          sh_degree=cfg.optim.sh_degree)
+        model = GaussianModel.from_points(
+            pts, rgb, scene_extent=self.scene_extent, cfg=cfg.init, sh_degree=cfg.optim.sh_degree
+        )
         return model, used
 
     # -- schedule ---------------------------------------------------------------------------------------------------
@@ -242,8 +267,10 @@ class CoRefinement:
             return clips
         make = pca_circle_trajectory if loop.trajectory == "pca_circle" else ellipse_trajectory
         path = make(K, w2c, n * t, round_index=round_index)
-        return [Trajectory(path.K[k * t:(k + 1) * t], path.w2c[k * t:(k + 1) * t], {}, path.kind, round_index)
-                for k in range(n)]
+        return [
+            Trajectory(path.K[k * t : (k + 1) * t], path.w2c[k * t : (k + 1) * t], {}, path.kind, round_index)
+            for k in range(n)
+        ]
 
     # -- one round of restoration -----------------------------------------------------------------------------------
     def restore_round(self, round_index: int) -> None:
@@ -268,11 +295,18 @@ class CoRefinement:
             render = self.trainer.render_chunked(K, w2c, w, h)
             cams = v2g.Cameras(K, w2c, h, w)
             refs = {int(t): self.train_images[int(i)] for t, i in traj.references.items()}
-            clip = ClipToRestore(frames=render.rgb.clamp(0, 1).cpu(), depths=render.depth.cpu(),
-                                 alphas=render.alpha.cpu(), cameras=cams, references=refs, clip_id=clip_id,
-                                 metadata={"round": round_index, "kind": traj.kind})
-            out = restore_clip(self.restorer, clip, degrade_level=self.degrade, families=self.families,
-                               seed=self.cfg.seed)
+            clip = ClipToRestore(
+                frames=render.rgb.clamp(0, 1).cpu(),
+                depths=render.depth.cpu(),
+                alphas=render.alpha.cpu(),
+                cameras=cams,
+                references=refs,
+                clip_id=clip_id,
+                metadata={"round": round_index, "kind": traj.kind},
+            )
+            out = restore_clip(
+                self.restorer, clip, degrade_level=self.degrade, families=self.families, seed=self.cfg.seed
+            )
             restored = out.frames.float().clamp(0, 1)
             labels = out.metadata
             write_video(self.out_dir / "clips" / f"{clip_id}_rendered.mp4", clip.frames)
@@ -280,7 +314,9 @@ class CoRefinement:
             if self.reg is not None:
                 self.reg.add_clip(restored, cams, clip_id=clip_id)
                 if self.cfg.loop.v2g_target_depth == "cached":
-                    self._depth_cache.update({f"{clip_id}/{t}": render.depth[t:t + 1] for t in range(len(traj))})
+                    self._depth_cache.update(
+                        {f"{clip_id}/{t}": render.depth[t : t + 1] for t in range(len(traj))}
+                    )
             frames.append(restored.cpu())
             Ks.append(K)
             w2cs.append(w2c)
@@ -303,15 +339,19 @@ class CoRefinement:
         tr = self.trainer
         real = self._next_real()
         self.last_views = (self.train[real], None)
-        K, w2c, targets, weights = self.train_K[real:real + 1], self.train_w2c[real:real + 1], \
-            self.train_images[real:real + 1], [1.0]
+        K, w2c, targets, weights = (
+            self.train_K[real : real + 1],
+            self.train_w2c[real : real + 1],
+            self.train_images[real : real + 1],
+            [1.0],
+        )
         extra = None
         if self.round_at(tr.step) >= 0 and self.pseudo is not None:
             p = int(torch.randint(len(self.pseudo), (1,), generator=self.pseudo_gen))
             lam = lambda_pseudo(tr.step - self.cfg.loop.iterations_initial, self.cfg.loop)
-            K = torch.cat([K, self.pseudo.K[p:p + 1]])
-            w2c = torch.cat([w2c, self.pseudo.w2c[p:p + 1]])
-            targets = torch.cat([targets, self.pseudo.frames[p:p + 1]])
+            K = torch.cat([K, self.pseudo.K[p : p + 1]])
+            w2c = torch.cat([w2c, self.pseudo.w2c[p : p + 1]])
+            targets = torch.cat([targets, self.pseudo.frames[p : p + 1]])
             weights = [1.0, lam]
             self.last_views = (self.train[real], p)
             if self.reg is not None:
@@ -319,7 +359,9 @@ class CoRefinement:
         result = tr.train_step(K, w2c, targets, weights, extra)
         return result
 
-    def _v2g_term(self, want: tuple[str, int]) -> Callable[[RenderOutput, Tensor], tuple[Tensor, dict[str, Any]]]:
+    def _v2g_term(
+        self, want: tuple[str, int]
+    ) -> Callable[[RenderOutput, Tensor], tuple[Tensor, dict[str, Any]]]:
         reg, tr = self.reg, self.trainer
         if reg is None:
             raise ConfigError("CoRefinement._v2g_term: V2G is off in this run (loop.use_v2g=False).")
@@ -356,8 +398,12 @@ class CoRefinement:
         if self.progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=total, initial=tr.step, desc="v2g" if self.reg is not None else "baseline",
-                       dynamic_ncols=True)
+            bar = tqdm(
+                total=total,
+                initial=tr.step,
+                desc="v2g" if self.reg is not None else "baseline",
+                dynamic_ncols=True,
+            )
         try:
             while tr.step < total:
                 if stop_at is not None and tr.step >= stop_at:
@@ -400,9 +446,20 @@ class CoRefinement:
     def _write_viewer_layout(self, model: GaussianModel) -> None:
         """graphdeco's model-folder layout (:mod:`..gs.viewer`), every camera of the scene in the dataset frame."""
         sc = self.scene
-        w2c = sc.w2c.double() if sc.normalization is None else sc.normalization.w2c_to_dataset(sc.w2c.double())
-        write_graphdeco_layout(self.out_dir, model, self.trainer.step, sc.names, sc.K, w2c, sc.width, sc.height,
-                               source_path=sc.root)
+        w2c = (
+            sc.w2c.double() if sc.normalization is None else sc.normalization.w2c_to_dataset(sc.w2c.double())
+        )
+        write_graphdeco_layout(
+            self.out_dir,
+            model,
+            self.trainer.step,
+            sc.names,
+            sc.K,
+            w2c,
+            sc.width,
+            sc.height,
+            source_path=sc.root,
+        )
 
     def evaluate_point(self) -> dict[str, float] | None:
         """Score the ``eval_views`` now (``score_views``) into ``log.jsonl`` and tensorboard; None without
@@ -423,7 +480,9 @@ class CoRefinement:
         name = bar.desc
 
         def show(k: int, n: int) -> None:
-            bar.set_description_str(name if k >= n else f"{name} round {round_index}: restoring clip {k + 1}/{n}")
+            bar.set_description_str(
+                name if k >= n else f"{name} round {round_index}: restoring clip {k + 1}/{n}"
+            )
             bar.refresh()
 
         return show
@@ -439,12 +498,34 @@ class CoRefinement:
 
     @staticmethod
     def _record(res: StepResult) -> dict[str, Any]:
-        rec: dict[str, Any] = {"step": res.step, "loss": res.loss, "base_loss": res.base_loss,
-                               "view_losses": res.view_losses, "psnr": res.psnr, "gaussians": res.num_gaussians,
-                               **{k: v for k, v in res.densify.items() if v}}
-        keys = ("raw_loss", "weight", "cap_scale", "term", "share", "valid_fraction", "skipped", "pair",
-                "reused_render", "effective_weight", "reliability", "teacher_coverage", "geometry_coverage",
-                "edge_coverage", "arbitration_coverage", "residual_teacher", "residual_geometry")
+        rec: dict[str, Any] = {
+            "step": res.step,
+            "loss": res.loss,
+            "base_loss": res.base_loss,
+            "view_losses": res.view_losses,
+            "psnr": res.psnr,
+            "gaussians": res.num_gaussians,
+            **{k: v for k, v in res.densify.items() if v},
+        }
+        keys = (
+            "raw_loss",
+            "weight",
+            "cap_scale",
+            "term",
+            "share",
+            "valid_fraction",
+            "skipped",
+            "pair",
+            "reused_render",
+            "effective_weight",
+            "reliability",
+            "teacher_coverage",
+            "geometry_coverage",
+            "edge_coverage",
+            "arbitration_coverage",
+            "residual_teacher",
+            "residual_geometry",
+        )
         if res.extra:
             rec["v2g"] = {k: res.extra.get(k) for k in keys if k in res.extra}
         return rec
@@ -461,18 +542,21 @@ class CoRefinement:
 
     def save(self) -> None:
         """Write the checkpoint atomically (see the module docstring for what it holds)."""
-        save_checkpoint(self.checkpoint_path, {
-            "config": self.cfg.to_dict(),
-            "trainer": self.trainer.state_dict(),
-            "real_gen": self.real_gen.get_state(),
-            "pseudo_gen": self.pseudo_gen.get_state(),
-            "perm": list(self._perm),
-            "pseudo": None if self.pseudo is None else self.pseudo.state_dict(),
-            "restored_round": self.restored_round,
-            "reg": None if self.reg is None else self.reg.state_dict(),
-            "depth_cache": {k: v.cpu() for k, v in self._depth_cache.items()},
-            "init_method": self.init_method,
-        })
+        save_checkpoint(
+            self.checkpoint_path,
+            {
+                "config": self.cfg.to_dict(),
+                "trainer": self.trainer.state_dict(),
+                "real_gen": self.real_gen.get_state(),
+                "pseudo_gen": self.pseudo_gen.get_state(),
+                "perm": list(self._perm),
+                "pseudo": None if self.pseudo is None else self.pseudo.state_dict(),
+                "restored_round": self.restored_round,
+                "reg": None if self.reg is None else self.reg.state_dict(include_cache=True),  # resume needs no re-restore
+                "depth_cache": {k: v.cpu() for k, v in self._depth_cache.items()},
+                "init_method": self.init_method,
+            },
+        )
 
     def resume(self) -> None:
         """Load the run folder's checkpoint and continue from it (log lines after it are dropped).
@@ -486,10 +570,13 @@ class CoRefinement:
             raise ConfigError(
                 f"CoRefinement.resume: {self.checkpoint_path} was written with another configuration; resume with "
                 "the run's own settings (see its config.json) or start a new run folder.",
-                expected=ck["config"], actual=self.cfg.to_dict(),
+                expected=ck["config"],
+                actual=self.cfg.to_dict(),
             )
         if (ck["reg"] is None) != (self.reg is None):
-            raise ConfigError("CoRefinement.resume: the checkpoint's V2G setting differs from this run's (--no-v2g).")
+            raise ConfigError(
+                "CoRefinement.resume: the checkpoint's V2G setting differs from this run's (--no-v2g)."
+            )
         self.trainer.load_state_dict(ck["trainer"])
         self.real_gen.set_state(ck["real_gen"])
         self.pseudo_gen.set_state(ck["pseudo_gen"])
@@ -502,6 +589,7 @@ class CoRefinement:
             self.reg.load_state_dict(ck["reg"])
         log = self.out_dir / "log.jsonl"
         if log.is_file():
+
             def kept(rec: dict[str, Any]) -> bool:
                 if rec.get("event") == "restored":  # a restoration in the checkpoint is not redone
                     return int(rec["round"]) <= self.restored_round
@@ -519,10 +607,14 @@ class CoRefinement:
                 if isinstance(rec, dict) and kept(rec):
                     keep.append(ln)
             if torn:
-                warnings.warn(f"CoRefinement.resume: dropped {torn} torn line(s) of {log}.", RuntimeWarning,
-                              stacklevel=2)
+                warnings.warn(
+                    f"CoRefinement.resume: dropped {torn} torn line(s) of {log}.",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
             atomic_write_text(log, "".join(ln + "\n" for ln in keep))
-            self._evaluated_steps = {int(r["step"]) for r in map(json.loads, keep) if r.get("event") == "eval"}
+            self._evaluated_steps = {
+                int(r["step"]) for r in map(json.loads, keep) if r.get("event") == "eval"
+            }
         if self.tb is not None:  # hide the events an earlier attempt wrote after the checkpoint
             self.tb = ScalarLog(self.out_dir, purge_step=self.trainer.step + 1)
-

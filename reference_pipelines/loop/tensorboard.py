@@ -47,7 +47,8 @@ class ScalarLog:
             except ImportError as e:
                 raise MissingDependencyError(
                     "ScalarLog: tensorboard logging needs the tensorboard package; install the pipeline extra "
-                    "(pip install 'v2g[pipeline]') or run with tensorboard off.") from e
+                    "(pip install 'v2g[pipeline]') or run with tensorboard off."
+                ) from e
             self._writer = SummaryWriter(str(self.out_dir), purge_step=self.purge_step, flush_secs=30)
         return self._writer
 

@@ -18,8 +18,16 @@ from .maps import DEPTH_CMAP, ERROR_CMAP, depth_error, depth_range
 __all__ = ["write_comparison_figure"]
 
 
-def write_comparison_figure(path: str | Path, gt_rgb: Any, gt_depth: Any, methods: Mapping[str, Mapping[str, Any]], *,
-                            units: str = "dataset units", error_max: float = 0.2, title: str = "") -> Any:
+def write_comparison_figure(
+    path: str | Path,
+    gt_rgb: Any,
+    gt_depth: Any,
+    methods: Mapping[str, Mapping[str, Any]],
+    *,
+    units: str = "dataset units",
+    error_max: float = 0.2,
+    title: str = "",
+) -> Any:
     """Write the comparison grid (see the module docstring) to ``path``; returns the figure.
 
     Args:
@@ -34,8 +42,11 @@ def write_comparison_figure(path: str | Path, gt_rgb: Any, gt_depth: Any, method
     rgb_row: list[Panel | None] = [Panel(gt_rgb, "ground truth")]
     rgb_row += [Panel(m["rgb"], name) for name, m in methods.items()]
     depth_row: list[Panel | None] = [
-        Panel(gt_depth, "depth_gt", DEPTH_CMAP, lo, hi, label) if gt_depth is not None else None]
-    depth_row += [Panel(m["depth"], f"{name} depth", DEPTH_CMAP, lo, hi, label) for name, m in methods.items()]
+        Panel(gt_depth, "depth_gt", DEPTH_CMAP, lo, hi, label) if gt_depth is not None else None
+    ]
+    depth_row += [
+        Panel(m["depth"], f"{name} depth", DEPTH_CMAP, lo, hi, label) for name, m in methods.items()
+    ]
     rows: list[list[Panel | None]] = [rgb_row, depth_row]
     if gt_depth is not None:
         err_row: list[Panel | None] = [None]

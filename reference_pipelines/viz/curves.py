@@ -36,8 +36,9 @@ def draw_lines(ax: Any, chart: Chart) -> None:
         ax.legend(fontsize=7)
 
 
-def write_line_charts(path: str | Path, charts: Sequence[Chart], *, inches: tuple[float, float] = (5.6, 3.6)
-                      ) -> Any:
+def write_line_charts(
+    path: str | Path, charts: Sequence[Chart], *, inches: tuple[float, float] = (5.6, 3.6)
+) -> Any:
     """The ``charts`` side by side in one PNG at ``path``; returns the figure."""
     fig = new_figure(inches[0] * len(charts), inches[1])
     for k, chart in enumerate(charts):

@@ -23,9 +23,14 @@ __all__ = ["flow_magnitude_max", "flow_to_rgb", "write_flow_mask_figure"]
 def _hw2(flow: Any) -> NDArray[np.float32]:
     f = to_numpy(flow)
     if f.ndim != 3 or 2 not in (f.shape[0], f.shape[-1]):
-        raise ShapeError(f"flow_to_rgb: expected a flow (2, H, W) or (H, W, 2) in pixels, got shape {f.shape}.",
-                         expected="(2, H, W)", actual=f.shape)
-    return f.transpose(1, 2, 0) if f.shape[0] == 2 else f  # (2, H, W), the project's layout, wins when ambiguous
+        raise ShapeError(
+            f"flow_to_rgb: expected a flow (2, H, W) or (H, W, 2) in pixels, got shape {f.shape}.",
+            expected="(2, H, W)",
+            actual=f.shape,
+        )
+    return (
+        f.transpose(1, 2, 0) if f.shape[0] == 2 else f
+    )  # (2, H, W), the project's layout, wins when ambiguous
 
 
 def flow_magnitude_max(*flows: Any) -> float:
@@ -54,8 +59,16 @@ def flow_to_rgb(flow: Any, max_magnitude: float | None = None, valid: Any = None
     return rgb
 
 
-def write_flow_mask_figure(path: str | Path, teacher_flow: Any, student_flow: Any, mask: Any, *,
-                           source: Any = None, target: Any = None, title: str = "") -> Any:
+def write_flow_mask_figure(
+    path: str | Path,
+    teacher_flow: Any,
+    student_flow: Any,
+    mask: Any,
+    *,
+    source: Any = None,
+    target: Any = None,
+    title: str = "",
+) -> Any:
     """One V2G pair as a figure: [source, target,] teacher flow, student flow, their end-point error inside the
     mask, and the V2G mask (1 = supervised). Returns the figure.
 
@@ -70,7 +83,9 @@ def write_flow_mask_figure(path: str | Path, teacher_flow: Any, student_flow: An
     scale = flow_magnitude_max(t, s)
     epe = np.linalg.norm(t - s, axis=-1)
     epe = np.where(m > 0, epe, np.nan)
-    top = [Panel(x, name) for x, name in ((source, "source frame"), (target, "target frame")) if x is not None]
+    top = [
+        Panel(x, name) for x, name in ((source, "source frame"), (target, "target frame")) if x is not None
+    ]
     row = [
         *top,
         Panel(flow_to_rgb(t, scale), f"teacher flow (max {scale:.1f} px)"),

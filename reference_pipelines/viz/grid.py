@@ -38,8 +38,14 @@ class Panel:
     precoloured: bool = False
 
 
-def write_panel_grid(path: str | Path, rows: Sequence[Sequence[Panel | None]], *, row_labels: Sequence[str] = (),
-                     suptitle: str = "", panel_inches: float = 3.2) -> Any:
+def write_panel_grid(
+    path: str | Path,
+    rows: Sequence[Sequence[Panel | None]],
+    *,
+    row_labels: Sequence[str] = (),
+    suptitle: str = "",
+    panel_inches: float = 3.2,
+) -> Any:
     """Draw ``rows`` of panels (None: an empty cell) as one PNG at ``path``; returns the figure (tests read its axes).
 
     Every scalar map gets a colour bar; ``row_labels`` name the rows on the left.
@@ -65,9 +71,18 @@ def write_panel_grid(path: str | Path, rows: Sequence[Sequence[Panel | None]], *
                 if panel.precoloured:
                     _colour_bar(ax, panel)
             else:
-                draw_map(ax, panel.values, cmap=panel.cmap, vmin=panel.vmin, vmax=panel.vmax, label=panel.label,
-                         title=panel.title)
-            if j == 0 and i < len(row_labels):  # an axis label needs the axis on: keep it, hide frame and ticks
+                draw_map(
+                    ax,
+                    panel.values,
+                    cmap=panel.cmap,
+                    vmin=panel.vmin,
+                    vmax=panel.vmax,
+                    label=panel.label,
+                    title=panel.title,
+                )
+            if j == 0 and i < len(
+                row_labels
+            ):  # an axis label needs the axis on: keep it, hide frame and ticks
                 ax.set_axis_on()
                 ax.set_frame_on(False)
                 ax.set_xticks([])
@@ -81,7 +96,11 @@ def write_panel_grid(path: str | Path, rows: Sequence[Sequence[Panel | None]], *
 
 def _hw(image: Any) -> tuple[int, int]:
     a = to_numpy(image)
-    return (a.shape[1], a.shape[2]) if a.ndim == 3 and a.shape[0] == 3 and a.shape[-1] != 3 else (a.shape[0], a.shape[1])
+    return (
+        (a.shape[1], a.shape[2])
+        if a.ndim == 3 and a.shape[0] == 3 and a.shape[-1] != 3
+        else (a.shape[0], a.shape[1])
+    )
 
 
 def _colour_bar(ax: Any, panel: Panel) -> None:

@@ -20,8 +20,16 @@ from ..files import atomic_write_bytes
 from .figure import new_figure, save_figure
 
 __all__ = [
-    "ALPHA_MIN", "DEPTH_CMAP", "ERROR_CMAP", "depth_error", "depth_range", "draw_map", "to_numpy", "write_depth_error_png",
-    "write_depth_png", "write_image_png",
+    "ALPHA_MIN",
+    "DEPTH_CMAP",
+    "ERROR_CMAP",
+    "depth_error",
+    "depth_range",
+    "draw_map",
+    "to_numpy",
+    "write_depth_error_png",
+    "write_depth_png",
+    "write_image_png",
 ]
 
 DEPTH_CMAP = "turbo"
@@ -52,8 +60,11 @@ def depth_error(depth: Any, depth_gt: Any, alpha: Any = None) -> NDArray[np.floa
     """Per-pixel ``|d - d_gt| / d_gt`` (H, W), NaN where it is undefined (see the module docstring)."""
     d, g = to_numpy(depth), to_numpy(depth_gt)
     if d.shape != g.shape:
-        raise ShapeError(f"depth_error: depth {d.shape} and depth_gt {g.shape} must have the same (H, W).",
-                         expected=g.shape, actual=d.shape)
+        raise ShapeError(
+            f"depth_error: depth {d.shape} and depth_gt {g.shape} must have the same (H, W).",
+            expected=g.shape,
+            actual=d.shape,
+        )
     valid = np.isfinite(d) & np.isfinite(g) & (g > 0) & (d > 0)
     if alpha is not None:
         valid &= to_numpy(alpha) > ALPHA_MIN
@@ -62,7 +73,9 @@ def depth_error(depth: Any, depth_gt: Any, alpha: Any = None) -> NDArray[np.floa
     return err
 
 
-def draw_map(ax: Any, values: Any, *, cmap: str, vmin: float, vmax: float, label: str, title: str = "") -> Any:
+def draw_map(
+    ax: Any, values: Any, *, cmap: str, vmin: float, vmax: float, label: str, title: str = ""
+) -> Any:
     """Draw a scalar map on ``ax`` (no value: grey) with a colour bar labelled ``label``; returns the image."""
     import matplotlib
 
@@ -87,16 +100,30 @@ def _single_map(path: str | Path, values: Any, title: str, **kw: Any) -> Path:
     return save_figure(fig, path)
 
 
-def write_depth_png(path: str | Path, depth: Any, *, vmin: float | None = None, vmax: float | None = None,
-                    units: str = "dataset units", title: str = "depth") -> Path:
+def write_depth_png(
+    path: str | Path,
+    depth: Any,
+    *,
+    vmin: float | None = None,
+    vmax: float | None = None,
+    units: str = "dataset units",
+    title: str = "depth",
+) -> Path:
     """Colour-mapped depth (``turbo``; grey where none) with a colour bar in ``units``; range: 1st-99th percentile
     unless given (pass one range for renders and ground truth to compare them)."""
     lo, hi = depth_range(depth) if vmin is None or vmax is None else (vmin, vmax)
     return _single_map(path, depth, title, cmap=DEPTH_CMAP, vmin=lo, vmax=hi, label=f"depth ({units})")
 
 
-def write_depth_error_png(path: str | Path, depth: Any, depth_gt: Any, alpha: Any = None, *, vmax: float = 0.2,
-                          title: str = "depth error") -> Path:
+def write_depth_error_png(
+    path: str | Path,
+    depth: Any,
+    depth_gt: Any,
+    alpha: Any = None,
+    *,
+    vmax: float = 0.2,
+    title: str = "depth error",
+) -> Path:
     """The map of :func:`depth_error` (``magma``, 0 .. ``vmax``, larger values saturate) with a colour bar."""
     err = depth_error(depth, depth_gt, alpha)
     if np.isfinite(err).any():

@@ -41,17 +41,27 @@ def write_video(path: str | Path, frames: Any, fps: int = 8, crf: int = 18) -> P
         frames = frames.detach().float().clamp(0, 1).cpu().numpy()
     a = np.asarray(frames, dtype=np.float32)
     if a.ndim != 4 or a.shape[1] != 3 or a.shape[0] < 1:
-        raise ShapeError(f"write_video: expected frames (T, 3, H, W) with T >= 1, got shape {a.shape}.",
-                         expected="(T, 3, H, W)", actual=a.shape)
+        raise ShapeError(
+            f"write_video: expected frames (T, 3, H, W) with T >= 1, got shape {a.shape}.",
+            expected="(T, 3, H, W)",
+            actual=a.shape,
+        )
     data = (np.clip(a, 0, 1).transpose(0, 2, 3, 1) * 255.0 + 0.5).astype(np.uint8)
     h, w = data.shape[1:3]
     data = np.pad(data, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
     ffmpeg = _ffmpeg()
 
     def write(tmp: str) -> None:
-        gen = ffmpeg.write_frames(tmp, (data.shape[2], data.shape[1]), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
-                                  macro_block_size=2, output_params=["-crf", str(crf), "-movflags", "+faststart"],
-                                  ffmpeg_log_level="error")
+        gen = ffmpeg.write_frames(
+            tmp,
+            (data.shape[2], data.shape[1]),
+            fps=fps,
+            codec="libx264",
+            pix_fmt_out="yuv420p",
+            macro_block_size=2,
+            output_params=["-crf", str(crf), "-movflags", "+faststart"],
+            ffmpeg_log_level="error",
+        )
         gen.send(None)
         for frame in data:
             gen.send(np.ascontiguousarray(frame))

@@ -19,8 +19,14 @@ def _single_thread():
 
 
 def rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
-    cy, sy, cp, sp, cr, sr = (math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch), math.cos(roll),
-                              math.sin(roll))
+    cy, sy, cp, sp, cr, sr = (
+        math.cos(yaw),
+        math.sin(yaw),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(roll),
+        math.sin(roll),
+    )
     ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
     rx = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
     rz = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1]])
@@ -34,8 +40,9 @@ def w2c_from(yaw: float, pitch: float, roll: float, t: tuple[float, float, float
     return w2c
 
 
-def points_in_front(w2c: np.ndarray, n: int = 50, seed: int = 0, depth: tuple[float, float] = (1.0, 6.0)
-                    ) -> torch.Tensor:
+def points_in_front(
+    w2c: np.ndarray, n: int = 50, seed: int = 0, depth: tuple[float, float] = (1.0, 6.0)
+) -> torch.Tensor:
     """(n, 3) world points at camera depths in ``depth`` and inside a +-40 degree cone."""
     rng = np.random.default_rng(seed)
     z = rng.uniform(*depth, n)

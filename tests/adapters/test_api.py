@@ -44,10 +44,20 @@ def add_ten(original):
 
 
 class TestPatch:
-    @pytest.mark.parametrize("owner, name", [(Host, "method"), (Host, "static"), (Host, "klass"), (Child, "method"), (Child, "static"), (Child, "klass")])
+    @pytest.mark.parametrize(
+        "owner, name",
+        [
+            (Host, "method"),
+            (Host, "static"),
+            (Host, "klass"),
+            (Child, "method"),
+            (Child, "static"),
+            (Child, "klass"),
+        ],
+    )
     def test_wrap_and_restore_exactly(self, owner, name) -> None:
         before = dict(vars(owner))
-        call = (lambda: getattr(owner(), name)(1))
+        call = lambda: getattr(owner(), name)(1)
         plain = call()
         inst = _install.Installation()
         inst.wrap(owner, name, add_ten)
@@ -148,6 +158,7 @@ class TestHostAdapter:
         with pytest.warns(V2GAdapterWarning, match="SparseGaussianAdam"):
             adapter.remember(sc.render_2dgs, model, None, torch.zeros(3))
         import warnings
+
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             adapter.remember(sc.render_2dgs, sc.GaussianModel(sc.two_planes(4)), None, torch.zeros(3))
@@ -162,8 +173,9 @@ class TestHostAdapter:
         finally:
             adapter.uninstall()
         with pytest.raises(ConfigError, match="train_module has no 'Trainer'"):
-            genfusion.install(None, train_module=gl, outpaint_base=gl.OutpaintBase, regset=gl.RegSet,
-                              trainer="Trainer")
+            genfusion.install(
+                None, train_module=gl, outpaint_base=gl.OutpaintBase, regset=gl.RegSet, trainer="Trainer"
+            )
 
     def test_capture_errors(self) -> None:
         adapter = genfusion.GenFusionAdapter()
@@ -177,7 +189,9 @@ class TestHostAdapter:
         # GSFixer's own OutpaintRotation.add_trainset kept GenFusion's (3, T, H, W) layout: same frames either way
         frames = torch.rand(2, 3, 4, 6)
         a, b = gsfixer.GSFixerAdapter(), gsfixer.GSFixerAdapter()
-        assert a.frames_from_host(frames.permute(0, 2, 3, 1)).equal(b.frames_from_host(frames.permute(1, 0, 2, 3)))
+        assert a.frames_from_host(frames.permute(0, 2, 3, 1)).equal(
+            b.frames_from_host(frames.permute(1, 0, 2, 3))
+        )
 
 
 class TestViewCrafter:
@@ -252,7 +266,10 @@ class TestViewCrafter:
         try:
             with pytest.raises(ConfigError, match="ran before preprocess_video_diffusion"):
                 wrapper = gv.ViewCrafterWrapper([], lambda cams: torch.zeros(1, 3, 4, 4), (4, 4))
-                wrapper._trajectory, wrapper._fov = torch.eye(4, dtype=torch.float64).expand(25, 4, 4), (1.0, 1.0)
+                wrapper._trajectory, wrapper._fov = (
+                    torch.eye(4, dtype=torch.float64).expand(25, 4, 4),
+                    (1.0, 1.0),
+                )
                 wrapper.run_video_diffusion(None, torch.zeros(25, 3, 4, 4))
         finally:
             adapter.uninstall()
@@ -261,13 +278,21 @@ class TestViewCrafter:
         """guidedvd passes an int index into wrapper.train_cams (CameraInfo: FovX, FovY, width, height); a camera
         object works too. K is centred with the view's FoV at its size, as the host's PseudoCamera."""
         fov_x, fov_y, h, w = 1.1, 0.8, 30, 41
-        expected = torch.tensor([[w / (2 * math.tan(fov_x / 2)), 0, w / 2], [0, h / (2 * math.tan(fov_y / 2)), h / 2],
-                                 [0, 0, 1]], dtype=torch.float64)
-        wrapper = types.SimpleNamespace(train_cams=[None, gv.TrainCameraInfo(1, np.eye(3), np.zeros(3), fov_y, fov_x,
-                                                                             w, h)])
+        expected = torch.tensor(
+            [[w / (2 * math.tan(fov_x / 2)), 0, w / 2], [0, h / (2 * math.tan(fov_y / 2)), h / 2], [0, 0, 1]],
+            dtype=torch.float64,
+        )
+        wrapper = types.SimpleNamespace(
+            train_cams=[None, gv.TrainCameraInfo(1, np.eye(3), np.zeros(3), fov_y, fov_x, w, h)]
+        )
         camera = gv.pseudo_camera(torch.eye(4, dtype=torch.float64), fov_x, fov_y, w, h)
-        for args, kwargs in [((1,), {}), ((np.int64(1),), {}), ((torch.tensor(1),), {}),
-                             ((), {"which_train_view": 1}), ((camera,), {})]:
+        for args, kwargs in [
+            ((1,), {}),
+            ((np.int64(1),), {}),
+            ((torch.tensor(1),), {}),
+            ((), {"which_train_view": 1}),
+            ((camera,), {}),
+        ]:
             K, got_h, got_w = viewcrafter._default_intrinsics(wrapper, *args, **kwargs)
             assert (got_h, got_w) == (h, w)
             torch.testing.assert_close(K, expected, rtol=0, atol=1e-12)
@@ -281,8 +306,17 @@ def test_gsplat_adapter_and_runner() -> None:
             self.splats = {"means": model.get_xyz}
 
         def rasterize_splats(self, camtoworlds, Ks, width, height, render_mode):
-            out = sc.RENDERER(model.get_xyz, model._rotation, model._scaling, model.get_opacity, model._color,
-                              torch.linalg.inv(camtoworlds), Ks, width, height)
+            out = sc.RENDERER(
+                model.get_xyz,
+                model._rotation,
+                model._scaling,
+                model.get_opacity,
+                model._color,
+                torch.linalg.inv(camtoworlds),
+                Ks,
+                width,
+                height,
+            )
             return torch.cat([out.rgb, out.depth], 1).permute(0, 2, 3, 1), out.alpha.permute(0, 2, 3, 1), {}
 
     fn = gsplat.render_depth_from_runner(Runner())
@@ -303,7 +337,13 @@ def test_modules_are_plugins_without_pending_hooks(module: str) -> None:
 def test_import_v2g_does_not_import_adapters() -> None:
     import subprocess
     import sys
+
     code = "import sys, v2g; print(any(m.startswith('v2g.adapters') for m in sys.modules))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={"V2G_DISABLE_PLUGIN_AUTOLOAD": "1", "PATH": ""})
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={"V2G_DISABLE_PLUGIN_AUTOLOAD": "1", "PATH": ""},
+    )
     assert out.stdout.strip() == "False"

@@ -22,15 +22,29 @@ from .hosts import guidedvd_like as gv
 TESTS = Path(__file__).resolve().parents[1]  # the folder the doubles import from ("adapters.hosts...")
 HOSTS_DIR = Path(gl.__file__).resolve().parent
 D = "adapters.hosts"
-GENFUSION = {"train_module": f"{D}.genfusion_like", "trainer": f"{D}.genfusion_like:TrainManager",
-             "train_method": f"{D}.genfusion_like:TrainManager.train", "render": f"{D}.genfusion_like:render",
-             "outpaint_base": f"{D}.genfusion_like:OutpaintBase", "regset": f"{D}.genfusion_like:RegSet",
-             "camera_info": f"{D}.other_cameras:CameraInfo", "host_camera": f"{D}.genfusion_like:SampleCamera"}
-GSFIXER = {**{k: v.replace("genfusion_like", "gsfixer_like") for k, v in GENFUSION.items()},
-           "camera_info": f"{D}.other_cameras:CameraInfo", "train_method": f"{D}.gsfixer_like:TrainManager.train"}
-GUIDEDVD = {"train_module": f"{D}.guidedvd_like", "training": f"{D}.guidedvd_like:training",
-            "render": f"{D}.guidedvd_like:render", "wrapper_cls": f"{D}.guidedvd_like:ViewCrafterWrapper",
-            "host_camera": f"{D}.guidedvd_like:PseudoCamera", "camera_info": f"{D}.guidedvd_like:TrainCameraInfo"}
+GENFUSION = {
+    "train_module": f"{D}.genfusion_like",
+    "trainer": f"{D}.genfusion_like:TrainManager",
+    "train_method": f"{D}.genfusion_like:TrainManager.train",
+    "render": f"{D}.genfusion_like:render",
+    "outpaint_base": f"{D}.genfusion_like:OutpaintBase",
+    "regset": f"{D}.genfusion_like:RegSet",
+    "camera_info": f"{D}.other_cameras:CameraInfo",
+    "host_camera": f"{D}.genfusion_like:SampleCamera",
+}
+GSFIXER = {
+    **{k: v.replace("genfusion_like", "gsfixer_like") for k, v in GENFUSION.items()},
+    "camera_info": f"{D}.other_cameras:CameraInfo",
+    "train_method": f"{D}.gsfixer_like:TrainManager.train",
+}
+GUIDEDVD = {
+    "train_module": f"{D}.guidedvd_like",
+    "training": f"{D}.guidedvd_like:training",
+    "render": f"{D}.guidedvd_like:render",
+    "wrapper_cls": f"{D}.guidedvd_like:ViewCrafterWrapper",
+    "host_camera": f"{D}.guidedvd_like:PseudoCamera",
+    "camera_info": f"{D}.guidedvd_like:TrainCameraInfo",
+}
 TARGETS = {"genfusion": GENFUSION, "gsfixer": GSFIXER, "guidedvd": GUIDEDVD}
 SCALE = 0.05  # frames of a few dozen pixels: the checks do not depend on the size
 
@@ -45,24 +59,44 @@ def rows(report: ch.Report, prefix: str) -> list[ch.Row]:
 
 @pytest.mark.parametrize("kind", ["genfusion", "gsfixer", "guidedvd"])
 def test_doubles_pass(kind: str) -> None:
-    before = {k: dict(vars(o)) for k, o in [("gl", gl.OutpaintBase), ("gr", gl.OutpaintRotation),
-                                            ("gx", gx.OutpaintBase), ("gv", gv.ViewCrafterWrapper)]}
+    before = {
+        k: dict(vars(o))
+        for k, o in [
+            ("gl", gl.OutpaintBase),
+            ("gr", gl.OutpaintRotation),
+            ("gx", gx.OutpaintBase),
+            ("gv", gv.ViewCrafterWrapper),
+        ]
+    }
     report = run(kind)
     assert report.ok, report.table()
     assert all(r.status == "ok" for r in rows(report, "patch point"))
     start = "start_sample_pseudo" if kind == "guidedvd" else "start_diffusion_iter"
-    assert rows(report, "V2G start")[0].status == "ok" and f"args.{start}" in rows(report, "V2G start")[0].detail
+    assert (
+        rows(report, "V2G start")[0].status == "ok" and f"args.{start}" in rows(report, "V2G start")[0].detail
+    )
     clips = rows(report, "mode") if kind != "guidedvd" else rows(report, "trajectory")
     clips = [r for r in clips if "clip reaches V2G" in r.check]
-    expected = {"genfusion": 2, "gsfixer": 1, "guidedvd": 1}[kind]  # genfusion: sparse + rotation (own add_trainset)
+    expected = {"genfusion": 2, "gsfixer": 1, "guidedvd": 1}[
+        kind
+    ]  # genfusion: sparse + rotation (own add_trainset)
     assert len(clips) == expected and all(r.status == "ok" for r in clips)
     assert rows(report, "uninstall exact")[0].status == "ok"
     memory = rows(report, "teacher cache per clip")[0].detail
     pairs = {"genfusion": 2 * (15 + 14), "gsfixer": 2 * (48 + 47 - 2), "guidedvd": 2 * (24 + 23)}[kind]
     assert f"({pairs} directed pairs" in memory
-    after = {k: dict(vars(o)) for k, o in [("gl", gl.OutpaintBase), ("gr", gl.OutpaintRotation),
-                                           ("gx", gx.OutpaintBase), ("gv", gv.ViewCrafterWrapper)]}
-    assert all(after[k][n] is before[k][n] for k in before for n in before[k]) and after.keys() == before.keys()
+    after = {
+        k: dict(vars(o))
+        for k, o in [
+            ("gl", gl.OutpaintBase),
+            ("gr", gl.OutpaintRotation),
+            ("gx", gx.OutpaintBase),
+            ("gv", gv.ViewCrafterWrapper),
+        ]
+    }
+    assert (
+        all(after[k][n] is before[k][n] for k in before for n in before[k]) and after.keys() == before.keys()
+    )
 
 
 def test_genfusion_rotation_is_a_mode_with_its_own_capture() -> None:
@@ -84,11 +118,25 @@ def test_cache_size_matches_its_formula() -> None:
 
 def test_drifted_fork_fails_and_names_the_install_argument(capsys: pytest.CaptureFixture[str]) -> None:
     # a fork that renamed its store class, and whose training method no longer calls .backward() itself
-    code = ch.main(["check-host", "genfusion", str(TESTS), "--scale", str(SCALE), *[
-        f"--target={k}={v}" for k, v in {**GENFUSION, "regset": f"{D}.genfusion_like:PseudoViewStore"}.items()]])
+    code = ch.main(
+        [
+            "check-host",
+            "genfusion",
+            str(TESTS),
+            "--scale",
+            str(SCALE),
+            *[
+                f"--target={k}={v}"
+                for k, v in {**GENFUSION, "regset": f"{D}.genfusion_like:PseudoViewStore"}.items()
+            ],
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 1
-    assert "| patch point regset | FAIL |" in out and "pass to install() (or to the check): regset=<the class with clear()>" in out
+    assert (
+        "| patch point regset | FAIL |" in out
+        and "pass to install() (or to the check): regset=<the class with clear()>" in out
+    )
     report = run("genfusion", train_method=f"{D}.genfusion_like:TrainManager.run_with_repair")
     loss = rows(report, "loss hook")[0]
     assert loss.status == "FAIL" and "0x" in loss.detail and "manual patch" in loss.hint
@@ -120,7 +168,8 @@ def test_arity_bug_of_a_mode_is_a_note() -> None:
 def test_host_import_stubs_missing_modules_only_in_host_code(tmp_path: Path) -> None:
     (tmp_path / "pkg").mkdir()
     (tmp_path / "pkg" / "__init__.py").write_text("")
-    (tmp_path / "pkg" / "train.py").write_text(textwrap.dedent("""
+    (tmp_path / "pkg" / "train.py").write_text(
+        textwrap.dedent("""
         import torch
         import not_installed_ext_xyz
         from not_installed_lib_xyz.sub import Thing
@@ -135,16 +184,20 @@ def test_host_import_stubs_missing_modules_only_in_host_code(tmp_path: Path) -> 
 
         def render():
             return Rasterizer()(1, 2)
-    """))
+    """)
+    )
     before = set(sys.modules)
     with host_modules(tmp_path, stub=("compiled_ext_xyz",)) as state:
         train = import_host_module(state, "pkg.train")
         assert is_stub(train.not_installed_ext_xyz) and issubclass(train.Model, train.Thing)
         assert is_stub(train.render()) and list(train.render()) == []
         assert {"not_installed_ext_xyz", "not_installed_lib_xyz", "compiled_ext_xyz"} <= {
-            s.split(".")[0] for s in state.stubbed}
+            s.split(".")[0] for s in state.stubbed
+        }
         with pytest.raises(ModuleNotFoundError):  # an import made outside the host's code is left alone
             exec(compile("import not_installed_elsewhere_xyz", "/elsewhere/lib.py", "exec"), {})  # noqa: S102
     assert "pkg.train" not in sys.modules and not any(m.startswith("not_installed") for m in sys.modules)
-    assert set(sys.modules) - before <= {m for m in sys.modules if not m.startswith(("pkg", "not_", "compiled"))}
+    assert set(sys.modules) - before <= {
+        m for m in sys.modules if not m.startswith(("pkg", "not_", "compiled"))
+    }
     assert torch.Tensor.cuda is vars(torch._C.TensorBase)["cuda"] or "cuda" not in vars(torch.Tensor)

@@ -34,10 +34,20 @@ def v2g_pixels(cams: v2g.Cameras, points: torch.Tensor, index: int = 0) -> torch
     return uv[0]
 
 
-def make_info(w2c: np.ndarray, K: np.ndarray, width: int, height: int, *, batched: bool = False) -> CameraInfo:
+def make_info(
+    w2c: np.ndarray, K: np.ndarray, width: int, height: int, *, batched: bool = False
+) -> CameraInfo:
     if batched:  # DataLoader-collated train item: [1, ...] torch tensors, sizes as (1,) tensors
-        return CameraInfo(torch.tensor([0]), torch.tensor([0]), torch.tensor(K)[None], torch.tensor(w2c)[None], "",
-                          "", torch.tensor([width]), torch.tensor([height]))
+        return CameraInfo(
+            torch.tensor([0]),
+            torch.tensor([0]),
+            torch.tensor(K)[None],
+            torch.tensor(w2c)[None],
+            "",
+            "",
+            torch.tensor([width]),
+            torch.tensor([height]),
+        )
     return CameraInfo(0, 0, K, w2c, "", "", torch.tensor(width), torch.tensor(height))
 
 
@@ -56,12 +66,15 @@ class TestGraphdeco:
         cam = gd.GraphdecoCamera(pose[:3, :3].T, pose[:3, 3], 1.1, 0.9, 64, 48)
         K = cv.cameras_from_graphdeco(cam).K[0]
         torch.testing.assert_close(K, cv.K_from_fov(1.1, 0.9, 48, 64), atol=1e-4, rtol=0)
-        assert K[0, 2].item() == pytest.approx(32.0, abs=1e-5) and K[1, 2].item() == pytest.approx(24.0, abs=1e-5)
+        assert K[0, 2].item() == pytest.approx(32.0, abs=1e-5) and K[1, 2].item() == pytest.approx(
+            24.0, abs=1e-5
+        )
 
     def test_reads_world_view_transform_not_R_T(self, pose: np.ndarray) -> None:
         """With trans/scale the pose differs from (R, T); only world_view_transform is what the rasterizer uses."""
-        cam = gd.GraphdecoCamera(pose[:3, :3].T, pose[:3, 3], 1.0, 0.8, 64, 48, trans=np.array([0.3, -0.1, 0.2]),
-                                 scale=1.5)
+        cam = gd.GraphdecoCamera(
+            pose[:3, :3].T, pose[:3, 3], 1.0, 0.8, 64, 48, trans=np.array([0.3, -0.1, 0.2]), scale=1.5
+        )
         points = points_in_front(torch.as_tensor(cam.world_view_transform).double().T.numpy())
         got = v2g_pixels(cv.cameras_from_graphdeco(cam), points)
         torch.testing.assert_close(got, gd.rasterizer_pixels(cam, points), atol=TOL_PX, rtol=0)
@@ -81,7 +94,9 @@ class TestGraphdeco:
         cams = v2g.Cameras(K, torch.tensor(pose), 48, 64)
         view = cv.graphdeco_view(cams, dtype=torch.float64)
         points = points_in_front(pose)
-        torch.testing.assert_close(gd.rasterizer_pixels(view, points), v2g_pixels(cams, points), atol=1e-8, rtol=0)
+        torch.testing.assert_close(
+            gd.rasterizer_pixels(view, points), v2g_pixels(cams, points), atol=1e-8, rtol=0
+        )
         back = cv.cameras_from_graphdeco(view)
         torch.testing.assert_close(back.K, cams.K, atol=1e-9, rtol=0)
         torch.testing.assert_close(back.w2c, cams.w2c, atol=1e-9, rtol=0)
@@ -97,12 +112,21 @@ class TestGraphdeco:
         torch.testing.assert_close(from_info, gd.rasterizer_pixels(cam, points), atol=TOL_PX, rtol=0)
 
     @settings(max_examples=25, deadline=None, derandomize=True)
-    @given(yaw=st.floats(-3.1, 3.1), pitch=st.floats(-1.2, 1.2), roll=st.floats(-3.1, 3.1),
-           fov=st.floats(0.4, 1.8), dx=st.floats(-15, 15), dy=st.floats(-10, 10))
-    def test_property_random_cameras(self, yaw: float, pitch: float, roll: float, fov: float, dx: float,
-                                     dy: float) -> None:
+    @given(
+        yaw=st.floats(-3.1, 3.1),
+        pitch=st.floats(-1.2, 1.2),
+        roll=st.floats(-3.1, 3.1),
+        fov=st.floats(0.4, 1.8),
+        dx=st.floats(-15, 15),
+        dy=st.floats(-10, 10),
+    )
+    def test_property_random_cameras(
+        self, yaw: float, pitch: float, roll: float, fov: float, dx: float, dy: float
+    ) -> None:
         pose = w2c_from(yaw, pitch, roll, (0.5, -1.0, 2.0))
-        cam = gd.GraphdecoCamera(pose[:3, :3].T, pose[:3, 3], fov, fov * 0.75, 64, 48, cxcy=(32 + dx, 24 + dy))
+        cam = gd.GraphdecoCamera(
+            pose[:3, :3].T, pose[:3, 3], fov, fov * 0.75, 64, 48, cxcy=(32 + dx, 24 + dy)
+        )
         points = points_in_front(pose, n=20, seed=1)
         got = v2g_pixels(cv.cameras_from_graphdeco(cam), points)
         torch.testing.assert_close(got, gd.rasterizer_pixels(cam, points), atol=TOL_PX, rtol=0)
@@ -120,8 +144,11 @@ class TestGraphdeco:
         with pytest.raises(ConfigError, match="has no full_proj_transform"):
             cv.cameras_from_graphdeco(SimpleNamespace(world_view_transform=cam.world_view_transform))
         with pytest.raises(ConfigError, match="neither image_height/image_width nor height/width"):
-            cv.cameras_from_graphdeco(SimpleNamespace(world_view_transform=cam.world_view_transform,
-                                                      full_proj_transform=cam.full_proj_transform))
+            cv.cameras_from_graphdeco(
+                SimpleNamespace(
+                    world_view_transform=cam.world_view_transform, full_proj_transform=cam.full_proj_transform
+                )
+            )
         small = gd.GraphdecoCamera(pose[:3, :3].T, pose[:3, 3], 1.1, 0.9, 32, 24)
         with pytest.raises(ShapeError, match="different image sizes"):
             cv.cameras_from_graphdeco([cam, small])
@@ -150,8 +177,12 @@ class TestCameraInfo:
         cams = cv.cameras_from_camera_info(make_info(pose, K, 1237, 822), size=(480, 720))
         points = points_in_front(pose)
         cam = gd.camera_from_w2c_K(pose, K, 1237, 822)
-        expected = gd.rasterizer_pixels(cam, points) * torch.tensor([720 / 1237, 480 / 822], dtype=torch.float64)
-        torch.testing.assert_close(v2g_pixels(cams, points), expected, atol=TOL_PX * 10, rtol=0)  # float32 host
+        expected = gd.rasterizer_pixels(cam, points) * torch.tensor(
+            [720 / 1237, 480 / 822], dtype=torch.float64
+        )
+        torch.testing.assert_close(
+            v2g_pixels(cams, points), expected, atol=TOL_PX * 10, rtol=0
+        )  # float32 host
         exact = torch.tensor(K) * torch.tensor([[720 / 1237], [480 / 822], [1.0]], dtype=torch.float64)
         torch.testing.assert_close(cams.K[0], exact)
 
@@ -169,7 +200,9 @@ class TestCameraInfo:
         with pytest.raises(ShapeError, match=r"K of shape \(3, 3\)"):
             cv.cameras_from_camera_info(make_info(pose, np.eye(4), 64, 48))
         with pytest.raises(ShapeError, match="to hold one number"):
-            cv.cameras_from_camera_info(make_info(pose, np.eye(3), 64, 48)._replace(width=torch.tensor([1, 2])))
+            cv.cameras_from_camera_info(
+                make_info(pose, np.eye(3), 64, 48)._replace(width=torch.tensor([1, 2]))
+            )
         with pytest.raises(ConfigError, match="expected width to be a number"):
             cv.cameras_from_camera_info(make_info(pose, np.eye(3), 64, 48)._replace(width="wide"))
         with pytest.raises(ShapeError, match="to be an array or tensor"):
@@ -188,7 +221,9 @@ class TestPyTorch3D:
     @pytest.mark.parametrize("in_ndc", [False, True])
     def test_projection_matches_pytorch3d(self, in_ndc: bool) -> None:
         c2ws = self._c2ws()
-        focals = torch.tensor([[300.0, 300.0], [310.0, 305.0], [320.0, 318.0]], dtype=torch.float64)  # interpolated
+        focals = torch.tensor(
+            [[300.0, 300.0], [310.0, 305.0], [320.0, 318.0]], dtype=torch.float64
+        )  # interpolated
         pps = torch.tensor([[256.0, 144.0], [250.5, 150.0], [262.0, 139.0]], dtype=torch.float64)
         cams = viewcrafter_pytorch3d_cameras(c2ws, focals, pps, 288, 512, in_ndc=in_ndc)
         ours = cv.cameras_from_pytorch3d(cams)
@@ -207,19 +242,26 @@ class TestPyTorch3D:
         cams = viewcrafter_pytorch3d_cameras(c2ws, focals, pps, 288, 512)
         ours = cv.cameras_from_pytorch3d(cams, size=(576, 1024))
         points = points_in_front(torch.linalg.inv(c2ws[2]).numpy())
-        torch.testing.assert_close(v2g_pixels(ours, points, 2), 2 * pytorch3d_pixels(cams, 2, points, 288, 512),
-                                   atol=TOL_PX, rtol=0)
+        torch.testing.assert_close(
+            v2g_pixels(ours, points, 2), 2 * pytorch3d_pixels(cams, 2, points, 288, 512), atol=TOL_PX, rtol=0
+        )
 
     def test_w2c_formula_and_errors(self) -> None:
-        cams = viewcrafter_pytorch3d_cameras(self._c2ws(), torch.full((3, 1), 300.0, dtype=torch.float64),
-                                             torch.tensor([[256.0, 144.0]] * 3, dtype=torch.float64), 288, 512)
+        cams = viewcrafter_pytorch3d_cameras(
+            self._c2ws(),
+            torch.full((3, 1), 300.0, dtype=torch.float64),
+            torch.tensor([[256.0, 144.0]] * 3, dtype=torch.float64),
+            288,
+            512,
+        )
         w2c = cv.pytorch3d_to_w2c(cams.R, cams.T)
         flip = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64))
         torch.testing.assert_close(w2c[:, :3, :3], flip @ cams.R.transpose(1, 2))
         with pytest.raises(ShapeError, match=r"expected R \(B, 3, 3\) and T \(B, 3\)"):
             cv.pytorch3d_to_w2c(cams.R, cams.T[:, :2])
-        no_size = SimpleNamespace(R=cams.R, T=cams.T, focal_length=cams.focal_length,
-                                  principal_point=cams.principal_point)
+        no_size = SimpleNamespace(
+            R=cams.R, T=cams.T, focal_length=cams.focal_length, principal_point=cams.principal_point
+        )
         with pytest.raises(ConfigError, match="carry no image_size"):
             cv.cameras_from_pytorch3d(no_size)
         assert cv.cameras_from_pytorch3d(no_size, image_size=(288, 512)).width == 512
@@ -228,7 +270,9 @@ class TestPyTorch3D:
         bad = SimpleNamespace(**{**vars(no_size), "principal_point": torch.zeros(3, 3)})
         with pytest.raises(ShapeError, match=r"principal_point of shape \(3, 2\)"):
             cv.cameras_from_pytorch3d(bad, image_size=(288, 512))
-        mixed = SimpleNamespace(**{**vars(no_size), "image_size": torch.tensor([[288, 512], [288, 512], [10, 10]])})
+        mixed = SimpleNamespace(
+            **{**vars(no_size), "image_size": torch.tensor([[288, 512], [288, 512], [10, 10]])}
+        )
         with pytest.raises(ShapeError, match="different image sizes"):
             cv.cameras_from_pytorch3d(mixed)
 
@@ -240,10 +284,13 @@ class TestNerfstudioAndGsplat:
         cams = nerfstudio_cameras(torch.tensor(c2w_gl)[None], 70.0, 68.0, 30.5, 25.0, 48, 64)
         points = points_in_front(pose)
         ours = cv.cameras_from_nerfstudio(cams)
-        torch.testing.assert_close(v2g_pixels(ours, points), nerfstudio_pixels(cams, 0, points), atol=TOL_PX, rtol=0)
+        torch.testing.assert_close(
+            v2g_pixels(ours, points), nerfstudio_pixels(cams, 0, points), atol=TOL_PX, rtol=0
+        )
         half = cv.cameras_from_nerfstudio(cams, size=(24, 32))
-        torch.testing.assert_close(v2g_pixels(half, points), nerfstudio_pixels(cams, 0, points) / 2, atol=TOL_PX,
-                                   rtol=0)
+        torch.testing.assert_close(
+            v2g_pixels(half, points), nerfstudio_pixels(cams, 0, points) / 2, atol=TOL_PX, rtol=0
+        )
 
     def test_gsplat(self, pose: np.ndarray) -> None:
         K = torch.tensor([[60.0, 0.0, 31.0], [0.0, 60.0, 25.0], [0.0, 0.0, 1.0]])

@@ -50,7 +50,9 @@ def test_surfel_depth_2dgs(setup) -> None:
 
 def test_accumulated_depth_guidedvd(setup) -> None:
     model, cams, truth = setup
-    depth, alpha = ViewCrafterAdapter().depth_source(sc.render_confidence, model, None, torch.zeros(3))(cams, True)
+    depth, alpha = ViewCrafterAdapter().depth_source(sc.render_confidence, model, None, torch.zeros(3))(
+        cams, True
+    )
     check_recovers(depth, alpha, truth)
     raw = sc.render_confidence(v2g.adapters.conventions.graphdeco_view(cams), model, None, None)["depth"]
     assert (raw[None] - depth).abs().max() > 0.5  # the raw accumulated depth is not z where alpha < 1
@@ -105,8 +107,18 @@ def test_gsplat_rgb_ed(setup) -> None:
 
     def rasterize(camtoworlds, Ks, width, height, render_mode):
         viewmats = torch.linalg.inv(camtoworlds)
-        out = sc.RENDERER(model.get_xyz, model._rotation, model._scaling, model.get_opacity, model._color,
-                          viewmats, Ks, width, height, near_plane=0.2)
+        out = sc.RENDERER(
+            model.get_xyz,
+            model._rotation,
+            model._scaling,
+            model.get_opacity,
+            model._color,
+            viewmats,
+            Ks,
+            width,
+            height,
+            near_plane=0.2,
+        )
         colors = torch.cat([out.rgb, out.depth * (1.0 if render_mode.endswith("ED") else out.alpha)], 1)
         return colors.permute(0, 2, 3, 1), out.alpha.permute(0, 2, 3, 1), {}
 
@@ -127,7 +139,9 @@ def test_no_grad_for_target_view(setup) -> None:
 def test_errors() -> None:
     with pytest.raises(ConfigError, match="has no 'surf_depth'"):
         dp.surfel_depth({"rend_alpha": torch.ones(1, 2, 2)})
-    with pytest.raises(ShapeError, match=r"expected surf_depth of shape \(1, H, W\), got \(2, 2, 1\). It looks"):
+    with pytest.raises(
+        ShapeError, match=r"expected surf_depth of shape \(1, H, W\), got \(2, 2, 1\). It looks"
+    ):
         dp.surfel_depth({"surf_depth": torch.ones(2, 2, 1), "rend_alpha": torch.ones(1, 2, 2)})
     with pytest.raises(ShapeError, match="expected depth to be a tensor"):
         dp.accumulated_depth([1.0], torch.ones(1, 2, 2))
@@ -150,8 +164,9 @@ def test_errors() -> None:
     with pytest.raises(ConfigError, match="expected v2g.Cameras"):
         dp.HostRenderDepth(lambda c: c)(torch.eye(4), True)
     with pytest.raises(ConfigError, match="has no 'alpha'"):
-        ViewCrafterAdapter(depth_key="depth")._render_one(lambda *a, **k: {"depth": torch.ones(1, 2, 2)}, None,
-                                                          None, None, sc.look_cameras([0.0], 2, 2))
+        ViewCrafterAdapter(depth_key="depth")._render_one(
+            lambda *a, **k: {"depth": torch.ones(1, 2, 2)}, None, None, None, sc.look_cameras([0.0], 2, 2)
+        )
 
 
 def test_override_colours_behind_camera() -> None:

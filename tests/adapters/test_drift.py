@@ -31,7 +31,9 @@ def drifted(cams: v2g.Cameras, index: int, angle: float) -> v2g.Cameras:
 @pytest.fixture(scope="module")
 def clip() -> dict[str, object]:
     truth = sc.textured_room()
-    true_cams = sc.look_cameras(torch.linspace(-0.4, 0.4, T).tolist(), loops.H, loops.W, cx_shift=loops.CX_SHIFT)
+    true_cams = sc.look_cameras(
+        torch.linspace(-0.4, 0.4, T).tolist(), loops.H, loops.W, cx_shift=loops.CX_SHIFT
+    )
     rgb, depth, _ = sc.render_truth(truth, true_cams)
     teacher = sc.OracleTeacher()
     teacher.register(rgb, true_cams, depth)  # the video follows the true trajectory
@@ -51,11 +53,13 @@ def test_flags_only_the_pairs_of_the_drifted_frame(clip) -> None:
 
 def test_split_drops_the_drifted_frame(clip) -> None:
     guard = PoseDriftGuard(clip["teacher"])
-    pieces = guard.split(clip["frames"], drifted(clip["cams"], DRIFTED, 0.04), "c", render_depth=clip["render_depth"])
+    pieces = guard.split(
+        clip["frames"], drifted(clip["cams"], DRIFTED, 0.04), "c", render_depth=clip["render_depth"]
+    )
     assert [p[2] for p in pieces] == ["c/s0", "c/s2"]
     assert [p[0].shape[0] for p in pieces] == [DRIFTED, T - DRIFTED - 1]
-    torch.testing.assert_close(pieces[1][1].w2c, clip["cams"].w2c[DRIFTED + 1:])
-    assert torch.equal(pieces[1][0], clip["frames"][DRIFTED + 1:])
+    torch.testing.assert_close(pieces[1][1].w2c, clip["cams"].w2c[DRIFTED + 1 :])
+    assert torch.equal(pieces[1][0], clip["frames"][DRIFTED + 1 :])
 
 
 def test_wrong_geometry_alone_is_not_drift(clip) -> None:

@@ -43,13 +43,15 @@ def test_capture_once_when_an_override_calls_super() -> None:
         adapter.clip_restored = lambda frames, cams, **meta: got.append(frames)  # type: ignore[method-assign]
         cams = loops.sc.look_cameras([0.0, 0.1, 0.2], 6, 8)
         outpaint = Delegating(gl.Scene(None, []), None, None)
-        outpaint.add_trainset([gl.info_from(cams, i) for i in range(3)], torch.rand(3, 3, 6, 8),
-                              torch.ones(1, 3, 6, 8), 0)
+        outpaint.add_trainset(
+            [gl.info_from(cams, i) for i in range(3)], torch.rand(3, 3, 6, 8), torch.ones(1, 3, 6, 8), 0
+        )
         assert len(got) == 1  # the wrapped base method ran inside the wrapped override: captured once
     finally:
         adapter.uninstall()
-    assert "add_trainset" in vars(Delegating) and not getattr(vars(Delegating)["add_trainset"],
-                                                              "__v2g_adapter_patch__", False)
+    assert "add_trainset" in vars(Delegating) and not getattr(
+        vars(Delegating)["add_trainset"], "__v2g_adapter_patch__", False
+    )
 
 
 def test_explicit_start_iteration_overrides_the_host() -> None:
@@ -92,20 +94,41 @@ def test_reset_without_a_clip_warns_once_naming_the_capture_point() -> None:
     """A mode whose outpainter was defined after install() (its own add_trainset is not wrapped) captures nothing."""
 
     truth, train, rgb = loops.world()
-    items = [{"cam_info": gl.info_from(train, i, tensor_size=False), "image": rgb[i].permute(1, 2, 0)}
-             for i in range(len(train))]
+    items = [
+        {"cam_info": gl.info_from(train, i, tensor_size=False), "image": rgb[i].permute(1, 2, 0)}
+        for i in range(len(train))
+    ]
     model = loops.sc.GaussianModel(truth.clone())
-    args = loops.SimpleNamespace(iterations=30, start_diffusion_iter=6, diffusion_every=12, diffusion_until=30,
-                                 num_frames=16, overlap=4, lambda_reg=1.0, path_extent=0.8, path_poses=28,
-                                 height=loops.H, width=loops.W, cx_shift=0.0, outpaint_type="late")
+    args = loops.SimpleNamespace(
+        iterations=30,
+        start_diffusion_iter=6,
+        diffusion_every=12,
+        diffusion_until=30,
+        num_frames=16,
+        overlap=4,
+        lambda_reg=1.0,
+        path_extent=0.8,
+        path_poses=28,
+        height=loops.H,
+        width=loops.W,
+        cx_shift=0.0,
+        outpaint_type="late",
+    )
     teacher = loops.sc.OracleTeacher()
     tm = gl.TrainManager(gl.Scene(model, items), args, gl.OracleRestorer(truth, teacher))
-    adapter = genfusion.install(v2g.V2GRegularizer(loops.V2G_CONFIG, teacher=teacher), train_module=gl,
-                                outpaint_base=gl.OutpaintBase, regset=gl.RegSet, no_clip_warn_steps=5)
+    adapter = genfusion.install(
+        v2g.V2GRegularizer(loops.V2G_CONFIG, teacher=teacher),
+        train_module=gl,
+        outpaint_base=gl.OutpaintBase,
+        regset=gl.RegSet,
+        no_clip_warn_steps=5,
+    )
 
     class Unwrapped(gl.OutpaintRotation):  # defined after install(): its own add_trainset is not wrapped
         def add_trainset(self, novel_views, repaired_rgb, repaired_depth, start_add_index):
-            self.scene.regset.populate([{"cam_info": novel_views[0], "image": repaired_rgb[:, 0].permute(1, 2, 0)}])
+            self.scene.regset.populate(
+                [{"cam_info": novel_views[0], "image": repaired_rgb[:, 0].permute(1, 2, 0)}]
+            )
 
     tm.outpainters = {"late": Unwrapped}
     try:
@@ -113,7 +136,9 @@ def test_reset_without_a_clip_warns_once_naming_the_capture_point() -> None:
     finally:
         adapter.uninstall()
     no_clip = [m for m in messages if "no restored clip has reached V2G since" in m]
-    assert len(no_clip) == 1 and "RegSet.clear" in no_clip[0] and "OutpaintRotation.add_trainset" in no_clip[0]
+    assert (
+        len(no_clip) == 1 and "RegSet.clear" in no_clip[0] and "OutpaintRotation.add_trainset" in no_clip[0]
+    )
     assert "outpaint_classes=" in no_clip[0]
 
 
@@ -127,8 +152,11 @@ def test_no_update_after_the_pseudo_phase_began_warns_once() -> None:
         def run_video_diffusion(self, point_cloud_render_results: Any, guidance_images: Any) -> Any:
             return None
 
-    messages = _capture_warnings(lambda: loops.guidedvd("install", install_options={
-        "wrapper_cls": OtherWrapper, "no_update_warn_steps": 10}))
+    messages = _capture_warnings(
+        lambda: loops.guidedvd(
+            "install", install_options={"wrapper_cls": OtherWrapper, "no_update_warn_steps": 10}
+        )
+    )
     no_update = [m for m in messages if "has not updated once" in m]
     assert len(no_update) == 1
     assert f"after iteration {loops.GUIDEDVD_START}" in no_update[0]

@@ -17,7 +17,7 @@ from .hosts import genfusion_like as gl
 D = "adapters.hosts.genfusion_like"
 TARGETS = {"outpaint_base": f"{D}:OutpaintBase", "regset": f"{D}:RegSet"}
 
-TRAIN = textwrap.dedent('''
+TRAIN = textwrap.dedent("""
     import os
     import sys
 
@@ -40,7 +40,7 @@ TRAIN = textwrap.dedent('''
                     render=getattr(render, "__v2g_adapter_patch__", False))
         if "--fail" in args:
             raise RuntimeError("host failed")
-''')
+""")
 
 
 @pytest.fixture
@@ -55,8 +55,9 @@ def host(tmp_path: Path) -> Path:
 def test_runs_the_hosts_main_block_with_the_adapter_installed(host: Path) -> None:
     before = dict(vars(gl.TrainManager)), dict(vars(gl.OutpaintBase))
     cwd, argv = Path.cwd(), list(sys.argv)
-    adapter = launch.launch("genfusion", ["-s", "scene", "--repair"], host_dir=host, targets=TARGETS,
-                            start_iteration=7)
+    adapter = launch.launch(
+        "genfusion", ["-s", "scene", "--repair"], host_dir=host, targets=TARGETS, start_iteration=7
+    )
     seen = sys.modules["train"].SEEN
     assert seen["args"] == ["-s", "scene", "--repair"] and Path(seen["cwd"]) == host / "Reconstruction"
     assert seen["train"] and seen["add_trainset"] and seen["render"]
@@ -80,5 +81,7 @@ def test_errors(tmp_path: Path, host: Path) -> None:
     (tmp_path / "lib").mkdir()
     (tmp_path / "lib" / "train.py").write_text("x = 1\n")
     with pytest.raises(ConfigError, match="expected one `if __name__"):
-        launch.run_main_block(type("M", (), {"__file__": str(tmp_path / "lib" / "train.py"), "__name__": "t"}))
+        launch.run_main_block(
+            type("M", (), {"__file__": str(tmp_path / "lib" / "train.py"), "__name__": "t"})
+        )
     assert launch.main(["genfusion", "--host-dir", str(tmp_path / "nothing"), "--", "-s", "x"]) == 2

@@ -20,10 +20,14 @@ from .hosts import scene as sc
 HOSTS = ("genfusion", "gsfixer", "guidedvd")
 # the host attributes the adapters wrap, as they are before any test runs
 ORIGINALS = {
-    "gl.render": vars(gl)["render"], "gl.add_trainset": vars(gl.OutpaintBase)["add_trainset"],
-    "gl.clear": vars(gl.RegSet)["clear"], "gl.train": vars(gl.TrainManager)["train"],
-    "gx.render": vars(gx)["render"], "gx.add_trainset": vars(gx.OutpaintBase)["add_trainset"],
-    "gv.render": vars(gv)["render"], "gv.training": vars(gv)["training"],
+    "gl.render": vars(gl)["render"],
+    "gl.add_trainset": vars(gl.OutpaintBase)["add_trainset"],
+    "gl.clear": vars(gl.RegSet)["clear"],
+    "gl.train": vars(gl.TrainManager)["train"],
+    "gx.render": vars(gx)["render"],
+    "gx.add_trainset": vars(gx.OutpaintBase)["add_trainset"],
+    "gv.render": vars(gv)["render"],
+    "gv.training": vars(gv)["training"],
     "gv.preprocess": vars(gv.ViewCrafterWrapper)["preprocess_video_diffusion"],
     "gv.diffusion": vars(gv.ViewCrafterWrapper)["run_video_diffusion"],
     "Tensor.backward": vars(torch.Tensor)["backward"],
@@ -107,15 +111,23 @@ def test_uninstall_restores_host_exactly(runs: dict[str, Any]) -> None:
     for a, b in zip(runs["off"].params(), runs["off_again"].params()):
         assert torch.equal(a, b)
     assert any(not torch.equal(a, b) for a, b in zip(runs["off"].params(), runs["install"].params()))
-    now = {"gl.render": vars(gl)["render"], "gl.add_trainset": vars(gl.OutpaintBase)["add_trainset"],
-           "gl.clear": vars(gl.RegSet)["clear"], "gl.train": vars(gl.TrainManager)["train"],
-           "gx.render": vars(gx)["render"], "gx.add_trainset": vars(gx.OutpaintBase)["add_trainset"],
-           "gv.render": vars(gv)["render"], "gv.training": vars(gv)["training"],
-           "gv.preprocess": vars(gv.ViewCrafterWrapper)["preprocess_video_diffusion"],
-           "gv.diffusion": vars(gv.ViewCrafterWrapper)["run_video_diffusion"],
-           "Tensor.backward": vars(torch.Tensor)["backward"]}
+    now = {
+        "gl.render": vars(gl)["render"],
+        "gl.add_trainset": vars(gl.OutpaintBase)["add_trainset"],
+        "gl.clear": vars(gl.RegSet)["clear"],
+        "gl.train": vars(gl.TrainManager)["train"],
+        "gx.render": vars(gx)["render"],
+        "gx.add_trainset": vars(gx.OutpaintBase)["add_trainset"],
+        "gv.render": vars(gv)["render"],
+        "gv.training": vars(gv)["training"],
+        "gv.preprocess": vars(gv.ViewCrafterWrapper)["preprocess_video_diffusion"],
+        "gv.diffusion": vars(gv.ViewCrafterWrapper)["run_video_diffusion"],
+        "Tensor.backward": vars(torch.Tensor)["backward"],
+    }
     assert all(now[k] is ORIGINALS[k] for k in ORIGINALS)
-    assert "train" not in vars(gx.TrainManager)  # the inherited method was wrapped on the subclass and removed again
+    assert "train" not in vars(
+        gx.TrainManager
+    )  # the inherited method was wrapped on the subclass and removed again
     assert not runs["install"].adapter.installed
 
 
@@ -151,7 +163,12 @@ def test_capture_in_frame_order_with_cameras(runs: dict[str, Any]) -> None:
     else:
         assert ids == ["r1/c0", "r2/c0", "r3/c0"]
         _, frames, cams = rec.clips[1]
-        assert frames.shape == (25, 3, loops.H, loops.W)  # resized to the training size, as the host's pseudo-views
+        assert frames.shape == (
+            25,
+            3,
+            loops.H,
+            loops.W,
+        )  # resized to the training size, as the host's pseudo-views
         _truth, train, _ = loops.world(centred=True)
         # which_train_view is an int (second restoration: view 1); c2ws came back as numpy float32
         torch.testing.assert_close(cams.w2c[0], train.w2c[1], atol=1e-5, rtol=0)

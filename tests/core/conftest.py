@@ -9,12 +9,22 @@ import torch
 import v2g
 
 
-def look_cameras(n: int, height: int = 12, width: int = 16, *, dtype: torch.dtype = torch.float64,
-                 step: float = 0.1, yaw: float = 0.02, cx_shift: float = 0.0) -> v2g.Cameras:
+def look_cameras(
+    n: int,
+    height: int = 12,
+    width: int = 16,
+    *,
+    dtype: torch.dtype = torch.float64,
+    step: float = 0.1,
+    yaw: float = 0.02,
+    cx_shift: float = 0.0,
+) -> v2g.Cameras:
     """n cameras translating along +x with a small yaw, off-centre principal point when cx_shift != 0."""
     f = 0.9 * width
-    K = torch.tensor([[f, 0.0, width / 2 + cx_shift], [0.0, 1.1 * f, height / 2 - cx_shift / 2], [0.0, 0.0, 1.0]],
-                     dtype=dtype)
+    K = torch.tensor(
+        [[f, 0.0, width / 2 + cx_shift], [0.0, 1.1 * f, height / 2 - cx_shift / 2], [0.0, 0.0, 1.0]],
+        dtype=dtype,
+    )
     c2ws = []
     for k in range(n):
         c, s = math.cos(yaw * k), math.sin(yaw * k)

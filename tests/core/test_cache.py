@@ -23,7 +23,7 @@ def _fill(reg, cams, clips: int = 3) -> None:
 
 
 def _steps(reg, n: int = 6) -> list[tuple]:
-    depth = lambda c, g: torch.full((1, 1, 12, 16), 2.2, requires_grad=g)  # noqa: E731
+    depth = lambda c, g: torch.full((1, 1, 12, 16), 2.2, requires_grad=g)
     outs = [reg.step(render_depth=depth, base_loss=1.0) for _ in range(n)]
     return [(o.info["pair"], o.info["raw_loss"], o.loss.item()) for o in outs]
 
@@ -35,7 +35,9 @@ def test_ram_stays_within_budget_and_spilled_clips_give_identical_steps(tmp_path
     _fill(budgeted, cams)
     _fill(unbounded, cams)
     memory = budgeted.cache_memory()
-    assert memory["ram_bytes"] == PER_CLIP <= memory["budget_bytes"] and memory["spilled_bytes"] == 2 * PER_CLIP
+    assert (
+        memory["ram_bytes"] == PER_CLIP <= memory["budget_bytes"] and memory["spilled_bytes"] == 2 * PER_CLIP
+    )
     assert [budgeted.clip_stats(f"round0/clip{k}")["spilled"] for k in range(3)] == [False, True, True]
     assert len(list(tmp_path.iterdir())) == 4  # flows and codes of two clips
     for key, record in unbounded._clips["round0/clip2"].records.items():

@@ -24,18 +24,24 @@ class TestCameras:
 
     def test_c2w_round_trip_and_centres(self):
         cams = look_cameras(4)
-        assert torch.allclose(cams.w2c @ cams.c2w, torch.eye(4, dtype=torch.float64).expand(4, 4, 4), atol=1e-12)
+        assert torch.allclose(
+            cams.w2c @ cams.c2w, torch.eye(4, dtype=torch.float64).expand(4, 4, 4), atol=1e-12
+        )
         assert torch.allclose(cams.centers[:, 0], torch.tensor([0.0, 0.1, 0.2, 0.3], dtype=torch.float64))
 
     def test_opengl_constructor_flips_y_and_z(self):
         K = torch.tensor([[10.0, 0, 8], [0, 10.0, 6], [0, 0, 1]], dtype=torch.float64)
         c2w_gl = torch.eye(4, dtype=torch.float64)
-        c2w_gl[:3, 3] = torch.tensor([0.0, 0.0, 5.0])  # OpenGL camera at z = 5 looking down -z: sees the origin
+        c2w_gl[:3, 3] = torch.tensor(
+            [0.0, 0.0, 5.0]
+        )  # OpenGL camera at z = 5 looking down -z: sees the origin
         cams = v2g.Cameras.from_opengl_c2w(K, c2w_gl, 12, 16)
         uv, z = cams.project(torch.tensor([[0.0, 1.0, 0.0]], dtype=torch.float64))
         assert z.item() == pytest.approx(5.0)
         # world +y is up in this OpenGL frame, so the point appears above the centre (smaller v)
-        assert uv[0, 0, 0].item() == pytest.approx(8.0) and uv[0, 0, 1].item() == pytest.approx(6.0 - 10.0 / 5.0)
+        assert uv[0, 0, 0].item() == pytest.approx(8.0) and uv[0, 0, 1].item() == pytest.approx(
+            6.0 - 10.0 / 5.0
+        )
 
     def test_project_matches_hand_formula(self):
         cams = look_cameras(3, cx_shift=1.5)
@@ -57,7 +63,9 @@ class TestCameras:
         big = cams.resize(36, 64)
         uv_big, _ = big.project(pts)
         assert big.height == 36 and big.width == 64
-        assert torch.allclose(uv_big[..., 0], uv[..., 0] * 4) and torch.allclose(uv_big[..., 1], uv[..., 1] * 3)
+        assert torch.allclose(uv_big[..., 0], uv[..., 0] * 4) and torch.allclose(
+            uv_big[..., 1], uv[..., 1] * 3
+        )
         assert big.K[0, 0, 2].item() == pytest.approx(cams.K[0, 0, 2].item() * 4)
 
     def test_crop_shifts_the_principal_point(self):
@@ -67,8 +75,9 @@ class TestCameras:
         assert crop.K[0, 0, 2].item() == pytest.approx(cams.K[0, 0, 2].item() - 3)
         assert crop.K[0, 1, 2].item() == pytest.approx(cams.K[0, 1, 2].item() - 2)
         pts = torch.tensor([[0.1, 0.1, 2.0]], dtype=torch.float64)
-        assert torch.allclose(crop.project(pts)[0], cams.project(pts)[0] - torch.tensor([3.0, 2.0],
-                                                                                        dtype=torch.float64))
+        assert torch.allclose(
+            crop.project(pts)[0], cams.project(pts)[0] - torch.tensor([3.0, 2.0], dtype=torch.float64)
+        )
 
     def test_indexing_and_to(self):
         cams = look_cameras(5)
@@ -89,7 +98,11 @@ class TestCameras:
             (torch.diag(torch.tensor([-1.0, 1.0, 1.0])), torch.eye(4), "positive focal"),
             (torch.eye(3), torch.diag(torch.tensor([2.0, 2.0, 2.0, 1.0])), "not orthonormal"),
             (torch.eye(3), torch.diag(torch.tensor([1.0, 1.0, -1.0, 1.0])), "reflection"),
-            (torch.eye(3), torch.tensor([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]]), "last row"),
+            (
+                torch.eye(3),
+                torch.tensor([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]]),
+                "last row",
+            ),
         ],
     )
     def test_bad_matrices_raise(self, K, w2c, match):
@@ -119,9 +132,13 @@ class TestCameras:
         w2c = torch.eye(4, dtype=torch.float64)
         w2c[:3, :3] = _rot(0, 0.3) @ _rot(1, -1.1) @ _rot(2, 2.0)
         w2c[:3, 3] = torch.tensor([1.0, -2.0, 3.0])
-        cams = v2g.Cameras(torch.eye(3, dtype=torch.float64) * 5 + torch.diag(torch.tensor([0, 0, -4.0],
-                                                                                          dtype=torch.float64)),
-                           w2c, 8, 8)
+        cams = v2g.Cameras(
+            torch.eye(3, dtype=torch.float64) * 5
+            + torch.diag(torch.tensor([0, 0, -4.0], dtype=torch.float64)),
+            w2c,
+            8,
+            8,
+        )
         assert torch.allclose(cams.c2w[0] @ w2c, torch.eye(4, dtype=torch.float64), atol=1e-12)
 
 
@@ -151,7 +168,9 @@ class TestOneProjection:
         dst = v2g.Cameras(K, w2c, 48, 64)
         m, b = src.pair_projection(dst)
         d = 4.0  # the principal point at depth 4 is world (0, 0, 4): seen 100 * (-1) / 4 = 25 px left of centre
-        uv, z, ok = perspective_divide(d * (m[0] @ torch.tensor([32.0, 24.0, 1.0], dtype=torch.float64)) + b[0])
+        uv, z, ok = perspective_divide(
+            d * (m[0] @ torch.tensor([32.0, 24.0, 1.0], dtype=torch.float64)) + b[0]
+        )
         assert uv.tolist() == [7.0, 24.0] and z.item() == 4.0 and bool(ok)
 
     def test_pair_projection_is_unproject_then_project(self):
@@ -173,15 +192,19 @@ class TestOneProjection:
 
         K = torch.tensor([[10.0, 0, 2], [0, 10.0, 2], [0, 0, 1]], dtype=torch.float64)
         cams = v2g.Cameras(K, torch.eye(4, dtype=torch.float64), 4, 4)
-        pts = torch.tensor([[0.0, 0.0, 0.5 * MIN_DEPTH], [0.0, 0.0, 2 * MIN_DEPTH], [0.0, 0.0, -1.0]],
-                           dtype=torch.float64)
+        pts = torch.tensor(
+            [[0.0, 0.0, 0.5 * MIN_DEPTH], [0.0, 0.0, 2 * MIN_DEPTH], [0.0, 0.0, -1.0]], dtype=torch.float64
+        )
         uv_c, z_c = cams.project(pts)
         uv_e, z_e = project_points(pts, K[None], cams.w2c)
         assert torch.equal(z_c, z_e) and torch.isfinite(uv_c).all()
         assert torch.isnan(uv_e[0, [0, 2]]).all() and torch.allclose(uv_e[0, 1], uv_c[0, 1])
         # the flow: a source pixel that lands at z <= MIN_DEPTH in the target is invalid
         w2c = torch.eye(4, dtype=torch.float64)
-        w2c[2, 3] = 0.5 * MIN_DEPTH - 1.0  # target camera 1 - dz in front of the source: depth 1 lands at z = dz
-        _, flow_valid = v2g.geometry_induced_flow(torch.ones(1, 1, 4, 4, dtype=torch.float64), cams,
-                                                  v2g.Cameras(K, w2c, 4, 4))
+        w2c[2, 3] = (
+            0.5 * MIN_DEPTH - 1.0
+        )  # target camera 1 - dz in front of the source: depth 1 lands at z = dz
+        _, flow_valid = v2g.geometry_induced_flow(
+            torch.ones(1, 1, 4, 4, dtype=torch.float64), cams, v2g.Cameras(K, w2c, 4, 4)
+        )
         assert not bool(flow_valid.any())

@@ -11,8 +11,23 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
-COLLECTIVES = ("all_reduce", "all_gather", "all_gather_object", "broadcast", "broadcast_object_list", "barrier",
-               "reduce", "gather", "scatter", "all_to_all", "reduce_scatter", "send", "recv", "isend", "irecv")
+COLLECTIVES = (
+    "all_reduce",
+    "all_gather",
+    "all_gather_object",
+    "broadcast",
+    "broadcast_object_list",
+    "barrier",
+    "reduce",
+    "gather",
+    "scatter",
+    "all_to_all",
+    "reduce_scatter",
+    "send",
+    "recv",
+    "isend",
+    "irecv",
+)
 
 
 def _worker(rank: int, world: int, folder: str) -> None:
@@ -34,7 +49,7 @@ def _worker(rank: int, world: int, folder: str) -> None:
         saved = {name: getattr(dist, name) for name in COLLECTIVES}
         for name in COLLECTIVES:  # any collective inside step() is recorded
             setattr(dist, name, lambda *a, _n=name, **k: called.append(_n))
-        depth = lambda c, g: torch.full((1, 1, 12, 16), 2.2, requires_grad=g)  # noqa: E731
+        depth = lambda c, g: torch.full((1, 1, 12, 16), 2.2, requires_grad=g)
         first = [reg.step(render_depth=depth, base_loss=1.0).info["pair"] for _ in range(3)]
         if rank == 0:
             torch.save(reg.state_dict(), f"{folder}/rank0.pt")
@@ -49,8 +64,9 @@ def _worker(rank: int, world: int, folder: str) -> None:
         resumed.add_clip(indexed_frames(6), cams, clip_id="round0/clip0")  # the host re-adds its clips
         again = [resumed.step(render_depth=depth, base_loss=1.0).info["pair"] for _ in range(5)]
         pairs = sorted({(i, j) for _, i, j in reg._candidates})
-        Path(folder, f"rank{rank}.json").write_text(json.dumps(
-            {"first": first, "after": after, "again": again, "called": called, "pairs": pairs}))
+        Path(folder, f"rank{rank}.json").write_text(
+            json.dumps({"first": first, "after": after, "again": again, "called": called, "pairs": pairs})
+        )
     finally:
         dist.destroy_process_group()
 
@@ -67,4 +83,6 @@ def test_two_gloo_ranks(tmp_path):
     assert len(shard0 | shard1) == 2 * (5 + 4)
     for r, shard in zip(ranks, (shard0, shard1)):
         assert {(i, j) for _, i, j in r["first"] + r["after"]} <= shard  # each rank draws among its own pairs
-        assert r["again"] == r["after"]  # resumed from rank 0's checkpoint: this rank's draws continue exactly
+        assert (
+            r["again"] == r["after"]
+        )  # resumed from rank 0's checkpoint: this rank's draws continue exactly

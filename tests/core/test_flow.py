@@ -11,7 +11,9 @@ import v2g
 from tests.core.conftest import look_cameras
 
 
-def _reference_flow(depth: torch.Tensor, src: v2g.Cameras, dst: v2g.Cameras) -> tuple[torch.Tensor, torch.Tensor]:
+def _reference_flow(
+    depth: torch.Tensor, src: v2g.Cameras, dst: v2g.Cameras
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Slow reference: project every pixel centre (j + 0.5, i + 0.5) one by one with explicit matrices."""
     _, _, height, width = depth.shape
     flow = torch.zeros(1, 2, height, width, dtype=torch.float64)
@@ -21,8 +23,9 @@ def _reference_flow(depth: torch.Tensor, src: v2g.Cameras, dst: v2g.Cameras) -> 
     for i in range(height):
         for j in range(width):
             u, v, d = j + 0.5, i + 0.5, float(depth[0, 0, i, j])
-            x_cam = torch.tensor([(u - K_s[0, 2]) / K_s[0, 0] * d, (v - K_s[1, 2]) / K_s[1, 1] * d, d],
-                                 dtype=torch.float64)
+            x_cam = torch.tensor(
+                [(u - K_s[0, 2]) / K_s[0, 0] * d, (v - K_s[1, 2]) / K_s[1, 1] * d, d], dtype=torch.float64
+            )
             x_world = c2w_s[:3, :3] @ x_cam + c2w_s[:3, 3]
             y = w2c_d[:3, :3] @ x_world + w2c_d[:3, 3]
             u2 = K_d[0, 0] * y[0] / y[2] + K_d[0, 2]
@@ -75,7 +78,9 @@ class TestGeometryInducedFlow:
     @given(scale=st.floats(0.2, 5.0))
     def test_scaling_depth_and_translation_together_leaves_flow(self, scale):
         cams = look_cameras(2)
-        depth = 1.0 + torch.rand(1, 1, 12, 16, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+        depth = 1.0 + torch.rand(
+            1, 1, 12, 16, dtype=torch.float64, generator=torch.Generator().manual_seed(1)
+        )
         flow, valid = v2g.geometry_induced_flow(depth, cams[0], cams[1])
         scaled = []
         for c in (cams[0], cams[1]):
@@ -95,11 +100,15 @@ class TestGeometryInducedFlow:
         depth_src = torch.full((1, 1, 12, 16), 4.0, dtype=torch.float64)
         depth_dst = torch.full((1, 1, 12, 16), 4.0, dtype=torch.float64)
         depth_dst[..., 4:8, 6:10] = 1.0  # an occluder only the target sees
-        _, valid_free = v2g.geometry_induced_flow(depth_src, cams[0], cams[1], torch.full_like(depth_dst, 4.0))
+        _, valid_free = v2g.geometry_induced_flow(
+            depth_src, cams[0], cams[1], torch.full_like(depth_dst, 4.0)
+        )
         _, valid = v2g.geometry_induced_flow(depth_src, cams[0], cams[1], depth_dst)
         flow, _ = v2g.geometry_induced_flow(depth_src, cams[0], cams[1])
         uv = v2g.pixel_grid(12, 16, dtype=torch.float64) + flow
-        lands_on_occluder = ((uv[:, 0] >= 6) & (uv[:, 0] < 10) & (uv[:, 1] >= 4) & (uv[:, 1] < 8)).unsqueeze(1)
+        lands_on_occluder = ((uv[:, 0] >= 6) & (uv[:, 0] < 10) & (uv[:, 1] >= 4) & (uv[:, 1] < 8)).unsqueeze(
+            1
+        )
         assert lands_on_occluder.any()
         assert not valid[lands_on_occluder].any()
         assert torch.equal(valid, valid_free & ~lands_on_occluder)
@@ -128,18 +137,22 @@ class TestGeometryInducedFlow:
         K = cams.K[:1]
         w2c = torch.eye(4, dtype=torch.float64)
         w2c[2, 3] = -10.0  # everything at depth 2 ends up behind the target camera
-        _, valid_behind = v2g.geometry_induced_flow(depth.detach().nan_to_num(2.0, 2.0).clamp_min(2.0),
-                                                    v2g.Cameras(K, torch.eye(4, dtype=torch.float64), 12, 16),
-                                                    v2g.Cameras(K, w2c, 12, 16))
+        _, valid_behind = v2g.geometry_induced_flow(
+            depth.detach().nan_to_num(2.0, 2.0).clamp_min(2.0),
+            v2g.Cameras(K, torch.eye(4, dtype=torch.float64), 12, 16),
+            v2g.Cameras(K, w2c, 12, 16),
+        )
         assert not valid_behind.any()
 
     def test_out_of_image_is_masked(self):
         K = torch.tensor([[20.0, 0, 8.0], [0, 20.0, 6.0], [0, 0, 1]], dtype=torch.float64)
         w2c = torch.eye(4, dtype=torch.float64)
         w2c[0, 3] = 0.2  # +4 px at depth 1: the last 4 columns leave the 16-pixel image
-        flow, valid = v2g.geometry_induced_flow(torch.ones(1, 1, 12, 16, dtype=torch.float64),
-                                                v2g.Cameras(K, torch.eye(4, dtype=torch.float64), 12, 16),
-                                                v2g.Cameras(K, w2c, 12, 16))
+        flow, valid = v2g.geometry_induced_flow(
+            torch.ones(1, 1, 12, 16, dtype=torch.float64),
+            v2g.Cameras(K, torch.eye(4, dtype=torch.float64), 12, 16),
+            v2g.Cameras(K, w2c, 12, 16),
+        )
         assert valid[..., :12].all() and not valid[..., 12:].any()
 
     def test_batch_matches_single(self):
@@ -147,8 +160,8 @@ class TestGeometryInducedFlow:
         depth = 1.0 + torch.rand(2, 1, 12, 16, dtype=torch.float64)
         flow, valid = v2g.geometry_induced_flow(depth, cams[[0, 2]], cams[[1, 3]])
         for b, (s, d) in enumerate(((0, 1), (2, 3))):
-            f1, v1 = v2g.geometry_induced_flow(depth[b:b + 1], cams[s], cams[d])
-            assert torch.allclose(flow[b:b + 1], f1) and torch.equal(valid[b:b + 1], v1)
+            f1, v1 = v2g.geometry_induced_flow(depth[b : b + 1], cams[s], cams[d])
+            assert torch.allclose(flow[b : b + 1], f1) and torch.equal(valid[b : b + 1], v1)
 
     def test_bad_inputs_raise(self):
         cams = look_cameras(2)
@@ -163,8 +176,9 @@ class TestGeometryInducedFlow:
         with pytest.raises(v2g.ShapeError, match="floating"):
             v2g.geometry_induced_flow(torch.ones(1, 1, 12, 16, dtype=torch.int32), cams[0], cams[1])
         with pytest.raises(v2g.ShapeError, match="depth_dst"):
-            v2g.geometry_induced_flow(torch.ones(1, 1, 12, 16, dtype=torch.float64), cams[0], cams[1],
-                                      torch.ones(1, 1, 6, 8))
+            v2g.geometry_induced_flow(
+                torch.ones(1, 1, 12, 16, dtype=torch.float64), cams[0], cams[1], torch.ones(1, 1, 6, 8)
+            )
 
 
 def test_sample_at_reads_pixel_centres_exactly():

@@ -17,7 +17,7 @@ def _inputs(seed: int, dtype=torch.float64, h: int = 12, w: int = 16):
     depth[0, 0, 0, :3] = torch.tensor([float("nan"), -1.0, 0.0], dtype=dtype)
     depth_dst = 1.0 + 2.0 * torch.rand(1, 1, h, w, generator=g, dtype=dtype)
     depth_dst[..., 5:8, 4:9] = 0.8  # an occluder
-    depth_dst[..., 0, :] = 0.0       # empty target pixels occlude nothing
+    depth_dst[..., 0, :] = 0.0  # empty target pixels occlude nothing
     teacher = 3.0 * torch.randn(1, 2, h, w, generator=g, dtype=dtype)
     valid_t = torch.rand(1, 1, h, w, generator=g) > 0.2
     conf = torch.where(valid_t, 0.4 + 0.6 * torch.rand(1, 1, h, w, generator=g, dtype=dtype), 0.0)
@@ -34,8 +34,19 @@ def _fused(depth, cams, depth_dst, teacher, valid_t, conf, scale, beta=1.0, gamm
     rays, offset = v2g.pair_rays(cams[0], cams[1])
     target = v2g.pixel_grid(cams.height, cams.width, dtype=depth.dtype) + teacher
     weight = torch.where(valid_t, conf.pow(gamma), 0.0)
-    return fused_v2g_loss(depth, rays, offset, target, weight, (cams.height, cams.width), depth_dst, scale=scale,
-                          beta=beta, eps=1e-6, occlusion_rtol=v2g.DEFAULT_OCCLUSION_RTOL)
+    return fused_v2g_loss(
+        depth,
+        rays,
+        offset,
+        target,
+        weight,
+        (cams.height, cams.width),
+        depth_dst,
+        scale=scale,
+        beta=beta,
+        eps=1e-6,
+        occlusion_rtol=v2g.DEFAULT_OCCLUSION_RTOL,
+    )
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -65,8 +76,9 @@ def test_fused_gradcheck_float64():
     weight = torch.where(valid_t, conf.pow(1.5), 0.0)
 
     def fn(d):
-        return fused_v2g_loss(d, rays, offset, target, weight, (5, 6), None, scale=2.0, beta=1.0, eps=1e-6,
-                              occlusion_rtol=0.05)[0]
+        return fused_v2g_loss(
+            d, rays, offset, target, weight, (5, 6), None, scale=2.0, beta=1.0, eps=1e-6, occlusion_rtol=0.05
+        )[0]
 
     torch.autograd.gradcheck(fn, (depth.requires_grad_(),))
 
@@ -83,7 +95,7 @@ def _tie_scene(dtype=torch.float64):
     """x-translation by exactly 0.5 px at depth 1: every landing point lies on a pixel edge (u' = j + 1)."""
     K = torch.tensor([[32.0, 0.0, 8.0], [0.0, 32.0, 6.0], [0.0, 0.0, 1.0]], dtype=dtype)
     w2c = torch.eye(4, dtype=dtype)
-    w2c[0, 3] = 2.0 ** -6  # 32 px * 2^-6 / depth 1 = 0.5 px to the right
+    w2c[0, 3] = 2.0**-6  # 32 px * 2^-6 / depth 1 = 0.5 px to the right
     src = v2g.Cameras(K, torch.eye(4, dtype=dtype), 12, 16)
     return src, v2g.Cameras(K, w2c, 12, 16)
 
@@ -93,7 +105,7 @@ def test_plain_and_fused_share_the_nearest_pixel_and_nan_rules():
     depth = torch.ones(1, 1, 12, 16, dtype=torch.float64)
     target_depth = torch.full((1, 1, 12, 16), 2.0, dtype=torch.float64)
     target_depth[..., 1::2] = 0.5  # odd columns occlude, even ones do not
-    target_depth[..., 0, :] = float("nan")   # NaN, +inf and 0 occlude nothing, in both paths
+    target_depth[..., 0, :] = float("nan")  # NaN, +inf and 0 occlude nothing, in both paths
     target_depth[..., 1, :] = float("inf")
     target_depth[..., 2, :] = 0.0
     flow, valid = v2g.geometry_induced_flow(depth, src, dst, target_depth)
@@ -105,18 +117,33 @@ def test_plain_and_fused_share_the_nearest_pixel_and_nan_rules():
     rays, offset = v2g.pair_rays(src, dst)
     teacher = torch.where(valid, flow, 0.0)
     target = v2g.pixel_grid(12, 16, dtype=torch.float64) + teacher
-    _, count, _ = fused_v2g_loss(depth, rays, offset, target, torch.ones_like(depth), (12, 16), target_depth,
-                                 scale=1.0, beta=1.0, eps=1e-6, occlusion_rtol=0.05)
+    _, count, _ = fused_v2g_loss(
+        depth,
+        rays,
+        offset,
+        target,
+        torch.ones_like(depth),
+        (12, 16),
+        target_depth,
+        scale=1.0,
+        beta=1.0,
+        eps=1e-6,
+        occlusion_rtol=0.05,
+    )
     assert int(count) == int(valid.sum())
 
 
 def test_nearest_index_is_exact_beyond_float32_integers():
     from v2g.flow import nearest_index
 
-    uv = torch.tensor([[[4999.5, 4999.0, 0.2]], [[4999.5, 4998.0, 3.9]]]).permute(1, 0, 2).unsqueeze(-1)  # (1,2,3,1)
+    uv = (
+        torch.tensor([[[4999.5, 4999.0, 0.2]], [[4999.5, 4998.0, 3.9]]]).permute(1, 0, 2).unsqueeze(-1)
+    )  # (1,2,3,1)
     index = nearest_index(uv.double(), 5000, 5000)
     assert index.view(-1).tolist() == [4999 * 5000 + 4999, 4998 * 5000 + 4999, 3 * 5000 + 0]  # > 2^24 exactly
-    assert float(torch.tensor(4999 * 5000 + 4999, dtype=torch.float32)) != 4999 * 5000 + 4999  # float32 is not
+    assert (
+        float(torch.tensor(4999 * 5000 + 4999, dtype=torch.float32)) != 4999 * 5000 + 4999
+    )  # float32 is not
     huge = nearest_index(torch.full((1, 2, 1, 1), 49_999.5, dtype=torch.float64), 50_000, 50_000)
     assert huge.dtype == torch.int64 and int(huge) == 50_000 * 50_000 - 1  # past 2^31: int64
     two = nearest_index(torch.zeros(2, 2, 1, 1), 5000, 5000)

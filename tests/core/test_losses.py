@@ -36,9 +36,10 @@ class TestV2GLoss:
 
     def test_reliability_weight(self):
         conf = torch.tensor([[[[0.5, 1.0, 0.8]]]])
-        w = v2g.reliability_weight(torch.tensor([[[[True, True, False]]]]), torch.tensor([[[[True, False, True]]]]),
-                                   conf)
-        assert torch.allclose(w, torch.tensor([[[[0.5 ** 1.5, 0.0, 0.0]]]]))
+        w = v2g.reliability_weight(
+            torch.tensor([[[[True, True, False]]]]), torch.tensor([[[[True, False, True]]]]), conf
+        )
+        assert torch.allclose(w, torch.tensor([[[[0.5**1.5, 0.0, 0.0]]]]))
 
     def test_gradcheck_float64(self):
         torch.manual_seed(0)

@@ -39,12 +39,12 @@ class TestTeacherReliability:
     def test_magnitude_limit(self):
         h, w = 40, 400
         for mag, ok in ((95.0, True), (97.0, False)):
-            valid, _ = v2g.teacher_reliability(_constant(mag, 0.0, h, w), _constant(-mag, 0.0, h, w),
-                                               min_confidence=0.0)
+            valid, _ = v2g.teacher_reliability(
+                _constant(mag, 0.0, h, w), _constant(-mag, 0.0, h, w), min_confidence=0.0
+            )
             assert bool(valid[..., :100].all()) is ok
 
     def test_minimum_confidence(self):
-        short = 40.0
         # exp(-e / 0.8) = 0.4 at e = 0.8 ln 2.5 = 0.733 (magnitude term ~1 for 0.1 px)
         for e, ok in ((0.70, True), (0.76, False)):
             valid, conf = v2g.teacher_reliability(_constant(0.1, 0.0), _constant(-0.1, e))

@@ -4,18 +4,28 @@ import os
 import shutil
 import subprocess
 import sys
-import venv
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-HEAVY = ("diffusers", "transformers", "gsplat", "cv2", "kornia", "skimage", "pycolmap", "accelerate",
-         "v2g.adapters", "v2g.reference_pipelines", "torchvision")
+HEAVY = (
+    "diffusers",
+    "transformers",
+    "gsplat",
+    "cv2",
+    "kornia",
+    "skimage",
+    "pycolmap",
+    "accelerate",
+    "v2g.adapters",
+    "v2g.reference_pipelines",
+    "torchvision",
+)
 
 
 def test_import_v2g_is_light():
-    code = ("import sys, v2g; heavy = [m for m in %r if m in sys.modules]; print(','.join(heavy))" % (HEAVY,))
+    code = f"import sys, v2g; heavy = [m for m in {HEAVY!r} if m in sys.modules]; print(','.join(heavy))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd="/")
     assert out.stdout.strip() == ""
 
@@ -48,21 +58,62 @@ def test_non_editable_install_into_a_fresh_target(tmp_path):
     environ = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
     # from a copy, so the build leaves no egg-info or build/ folder in the working tree
     source = tmp_path / "src"
-    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".git", ".venv", "build", "*.egg-info", "__pycache__",
-                                                                 ".hypothesis", ".pytest_cache", "runs"))
+    shutil.copytree(
+        ROOT,
+        source,
+        ignore=shutil.ignore_patterns(
+            ".git", ".venv", "build", "*.egg-info", "__pycache__", ".hypothesis", ".pytest_cache", "runs"
+        ),
+    )
     wheels = tmp_path / "wheels"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index", "-q",
-                    "-w", str(wheels), str(source)], check=True, env=environ, cwd=tmp_path, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            "-q",
+            "-w",
+            str(wheels),
+            str(source),
+        ],
+        check=True,
+        env=environ,
+        cwd=tmp_path,
+        capture_output=True,
+    )
     wheel = next(wheels.glob("v2g-*.whl"))
     target = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target", str(target),
-                    str(wheel)], check=True, env=environ, cwd=tmp_path, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--no-deps",
+            "--no-index",
+            "-q",
+            "--target",
+            str(target),
+            str(wheel),
+        ],
+        check=True,
+        env=environ,
+        cwd=tmp_path,
+        capture_output=True,
+    )
     # the target first on sys.path: it shadows the editable install of the source tree
-    code = (f"import sys; sys.path.insert(0, {str(target)!r}); "
-            "import v2g, v2g.adapters, v2g.reference_pipelines, v2g.reference_pipelines.cli, pathlib; "
-            "print(pathlib.Path(v2g.__file__).parent); print(pathlib.Path(v2g.adapters.__file__).parent)")
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, cwd=tmp_path,
-                         env=environ)
+    code = (
+        f"import sys; sys.path.insert(0, {str(target)!r}); "
+        "import v2g, v2g.adapters, v2g.reference_pipelines, v2g.reference_pipelines.cli, pathlib; "
+        "print(pathlib.Path(v2g.__file__).parent); print(pathlib.Path(v2g.adapters.__file__).parent)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], check=True, capture_output=True, text=True, cwd=tmp_path, env=environ
+    )
     location, adapters = (Path(line) for line in out.stdout.split())
     assert location == target / "v2g", location  # the installed copy, not the source tree
     assert adapters == target / "v2g" / "adapters", adapters
@@ -78,14 +129,22 @@ def test_child_processes_ignore_a_v2g_folder_in_the_working_directory(tmp_path):
     from v2g.reference_pipelines.cli import child_command
 
     (tmp_path / "v2g").mkdir()
-    out = subprocess.run([*child_command(), "train", "--help"], capture_output=True, text=True, cwd=tmp_path,
-                         check=False, timeout=120)
+    out = subprocess.run(
+        [*child_command(), "train", "--help"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        check=False,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     assert "--data" in out.stdout
 
 
 def test_ci_runs_the_readme_test_command():
     readme = (ROOT / "README.md").read_text()
-    commands = [line for line in readme.splitlines() if line.startswith("python -m venv") and "pytest" in line]
+    commands = [
+        line for line in readme.splitlines() if line.startswith("python -m venv") and "pytest" in line
+    ]
     assert len(commands) == 1
     assert commands[0] in (ROOT / ".ci" / "run").read_text()

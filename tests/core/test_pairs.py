@@ -24,7 +24,11 @@ def _poses(rotations: list[torch.Tensor], centres: list[list[float]], dtype=torc
     c2w = torch.eye(4, dtype=torch.float64).repeat(len(rotations), 1, 1)
     for k, (rot, centre) in enumerate(zip(rotations, centres)):
         c2w[k, :3, :3], c2w[k, :3, 3] = rot, torch.tensor(centre, dtype=torch.float64)
-    K = torch.tensor([[14.0, 0, 8], [0, 14.0, 6], [0, 0, 1]], dtype=dtype).expand(len(rotations), 3, 3).clone()
+    K = (
+        torch.tensor([[14.0, 0, 8], [0, 14.0, 6], [0, 0, 1]], dtype=dtype)
+        .expand(len(rotations), 3, 3)
+        .clone()
+    )
     return v2g.Cameras.from_c2w(K, c2w.to(dtype), 12, 16)
 
 
@@ -45,8 +49,11 @@ def test_duplicated_non_identity_float32_poses_have_zero_angle():
 
 @pytest.mark.parametrize("angle", [1e-4, 0.01, 1.0, 3.0])
 def test_rotation_angle_is_accurate_at_every_size(angle):
-    cams = _poses([torch.eye(3, dtype=torch.float64), _rotation(angle, axis=2)], [[0, 0, 0], [0, 0, 0]],
-                  dtype=torch.float64)
+    cams = _poses(
+        [torch.eye(3, dtype=torch.float64), _rotation(angle, axis=2)],
+        [[0, 0, 0], [0, 0, 0]],
+        dtype=torch.float64,
+    )
     assert float(relative_motion(cams, [0], [1])[1]) == pytest.approx(angle, rel=1e-9)
 
 
@@ -67,21 +74,24 @@ def test_shards_partition_every_clip_and_agree_across_ranks():
     cams = look_cameras(6, dtype=torch.float32)
     shards = []
     for rank in range(3):
-        reg = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=ExactTeacher(cams, 3.0), rank=rank,
-                                 world_size=3)
+        reg = v2g.V2GRegularizer(
+            v2g.V2GConfig(reference_width=None), teacher=ExactTeacher(cams, 3.0), rank=rank, world_size=3
+        )
         reg.add_clip(indexed_frames(6), cams, clip_id="round0/clip1")
         shards.append({(i, j) for _, i, j in reg._candidates})
     everything = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=ExactTeacher(cams, 3.0))
     everything.add_clip(indexed_frames(6), cams, clip_id="round0/clip1")
     assert set().union(*shards) == {(i, j) for _, i, j in everything._candidates}
     assert sum(len(s) for s in shards) == everything.num_pairs  # disjoint
-    assert all(len(s) >= 2 for s in shards) and all((j, i) in s for s in shards for i, j in s)  # both directions
+    assert all(len(s) >= 2 for s in shards) and all(
+        (j, i) in s for s in shards for i, j in s
+    )  # both directions
     assert {shard_owner("a", k, 4) for k in range(8)} == {0, 1, 2, 3}
 
 
 def test_step_seeds_differ_per_rank_and_step():
     seeds = {step_seed(0, r, s) for r in range(4) for s in range(100)}
-    assert len(seeds) == 400 and all(0 <= x < 2 ** 63 for x in seeds)
+    assert len(seeds) == 400 and all(0 <= x < 2**63 for x in seeds)
     assert step_seed(3, 1, 7) == step_seed(3, 1, 7)
 
 

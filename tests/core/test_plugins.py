@@ -22,8 +22,16 @@ def pm():
 
 def test_hook_names_are_prefixed():
     names = [n for n in dir(v2g.hookspecs) if n.startswith("v2g_")]
-    assert set(names) == {"v2g_clip_restored", "v2g_pseudo_views_reset", "v2g_before_backward", "v2g_teacher_flow",
-                          "v2g_select_pair", "v2g_render_depth", "v2g_after_step", "v2g_adapter_info"}
+    assert set(names) == {
+        "v2g_clip_restored",
+        "v2g_pseudo_views_reset",
+        "v2g_before_backward",
+        "v2g_teacher_flow",
+        "v2g_select_pair",
+        "v2g_render_depth",
+        "v2g_after_step",
+        "v2g_adapter_info",
+    }
 
 
 def test_host_lifecycle_through_hooks(pm):
@@ -69,7 +77,9 @@ def test_first_result_hooks_replace_pieces(pm):
     reg = v2g.V2GRegularizer(teacher=Failing(), plugin_manager=pm)
     reg.add_clip(_indexed_frames(4), cams, clip_id="c")
     out = reg.step(base_loss=1.0)
-    assert out.info["pair"] == ("c", 0, 2) and log == [("c", 0, 2)] and out.info["raw_loss"] < 1e-4  # fp16 cache
+    assert (
+        out.info["pair"] == ("c", 0, 2) and log == [("c", 0, 2)] and out.info["raw_loss"] < 1e-4
+    )  # fp16 cache
 
 
 def test_entry_points_register_plugins(monkeypatch):

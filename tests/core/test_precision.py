@@ -34,8 +34,9 @@ def reg() -> v2g.V2GRegularizer:
     return out
 
 
-def _loss_and_grad(reg: v2g.V2GRegularizer, depth: torch.Tensor, autocast: torch.dtype | None = None,
-                   grad_scale: float = 1.0):
+def _loss_and_grad(
+    reg: v2g.V2GRegularizer, depth: torch.Tensor, autocast: torch.dtype | None = None, grad_scale: float = 1.0
+):
     pair = v2g.V2GPair("p", 0, 1, reg._clips["p"].given[0], reg._clips["p"].given[1])
     depth = depth.clone().requires_grad_()
     if autocast is None:
@@ -70,12 +71,12 @@ def test_autocast_matches_float32(reg, dtype):
     assert torch.allclose(grad, ref_grad, rtol=1e-6, atol=1e-12)
 
 
-@pytest.mark.parametrize(("dtype", "rtol"), [(torch.bfloat16, 2.0 ** -8), (torch.float16, 2.0 ** -11)])
+@pytest.mark.parametrize(("dtype", "rtol"), [(torch.bfloat16, 2.0**-8), (torch.float16, 2.0**-11)])
 def test_half_precision_depth_is_accepted_and_gets_its_own_gradient_dtype(reg, dtype, rtol):
     wrong = (2.4 + 0.3 * torch.rand(1, 1, H, W, generator=torch.Generator().manual_seed(0))).to(dtype)
     # per-pixel gradients (~1e-6 here) are subnormal in fp16: as in any fp16 training, a loss scale (GradScaler's
     # 2^16) keeps them representable
-    loss, grad, grad_dtype = _loss_and_grad(reg, wrong, grad_scale=2.0 ** 16)
+    loss, grad, grad_dtype = _loss_and_grad(reg, wrong, grad_scale=2.0**16)
     ref_loss, ref_grad, _ = _loss_and_grad(reg, wrong.float())
     assert grad_dtype == dtype and loss == pytest.approx(ref_loss, rel=1e-6)
     floor = 1e-3 * float(ref_grad.abs().max())
@@ -87,8 +88,9 @@ def test_half_precision_cameras_and_depth_in_the_public_geometry():
     depth = torch.full((1, 1, H, W), 3.0)
     ref, valid_ref = v2g.geometry_induced_flow(depth, cams[0], cams[1])
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        flow, valid = v2g.geometry_induced_flow(depth.bfloat16(), cams[0].to(dtype=torch.bfloat16),
-                                                cams[1].to(dtype=torch.bfloat16))
+        flow, valid = v2g.geometry_induced_flow(
+            depth.bfloat16(), cams[0].to(dtype=torch.bfloat16), cams[1].to(dtype=torch.bfloat16)
+        )
     assert flow.dtype == torch.float32 and torch.equal(valid, valid_ref)
     # bf16 cameras round K and the pose (2^-8 relative): the flow follows to that order, not to 0.7 px of rays
     assert (flow - ref).abs().max() < 0.05 * math.ceil(ref.abs().max())

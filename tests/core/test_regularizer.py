@@ -63,8 +63,12 @@ class TestV2GRegularizer:
         reg, _ = _make(4)
         empty = torch.zeros(1, 1, 12, 16)
         out = reg.step(render_depth=lambda c, g: empty, base_loss=1.0)
-        assert out.info["skipped"].startswith("no valid pixel") and reg.valid_updates == 0 and out.loss.item() == 0
-        good = lambda c, g: torch.full((1, 1, 12, 16), 2.0, requires_grad=g)  # noqa: E731
+        assert (
+            out.info["skipped"].startswith("no valid pixel")
+            and reg.valid_updates == 0
+            and out.loss.item() == 0
+        )
+        good = lambda c, g: torch.full((1, 1, 12, 16), 2.0, requires_grad=g)
         weights = [reg.step(render_depth=good, base_loss=100.0).info["weight"] for _ in range(3)]
         assert weights == pytest.approx([0.014 / 100, 0.014 * 2 / 100, 0.014 * 3 / 100])
 
@@ -111,8 +115,15 @@ class TestV2GRegularizer:
         reg = v2g.V2GRegularizer(_core_config(reference_width=None), teacher=broken)
         reg.add_clip(_indexed_frames(3), cams, clip_id="n")
         assert reg.clip_stats("n")["nonfinite_teacher"] == 2 * 4 * 2 * reg.num_pairs // 2
-        out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), 3.0, requires_grad=g), base_loss=1.0)
-        assert out.info["skipped"] is None and out.info["nonfinite_teacher"] > 0 and out.info["raw_loss"] < 1e-4 and torch.isfinite(out.loss)
+        out = reg.step(
+            render_depth=lambda c, g: torch.full((1, 1, 12, 16), 3.0, requires_grad=g), base_loss=1.0
+        )
+        assert (
+            out.info["skipped"] is None
+            and out.info["nonfinite_teacher"] > 0
+            and out.info["raw_loss"] < 1e-4
+            and torch.isfinite(out.loss)
+        )
 
     def test_zero_baseline_pairs_are_skipped(self):
         cams = look_cameras(3, dtype=torch.float32)
@@ -133,8 +144,9 @@ class TestV2GRegularizer:
         per_pair = reg.cache_nbytes() / reg.num_pairs
         assert per_pair == 12 * 16 * 5
         h, w = 480, 720  # the paper's clips: fp16 flow + uint8 code must stay under 2 MB per directed pair
-        record = v2g.TeacherRecord.pack(torch.randn(2, h, w), torch.ones(1, h, w, dtype=torch.bool),
-                                        torch.rand(1, h, w))
+        record = v2g.TeacherRecord.pack(
+            torch.randn(2, h, w), torch.ones(1, h, w, dtype=torch.bool), torch.rand(1, h, w)
+        )
         assert record.nbytes < 2e6 and record.flow.device.type == "cpu"
 
     def test_confidence_codes_round_trip(self):
@@ -146,11 +158,11 @@ class TestV2GRegularizer:
         decoded = weight_table(1.0, dtype=torch.float64)[code.long()]
         assert torch.equal(decoded == 0, ~valid)
         assert (decoded[valid] - conf[valid]).abs().max() <= 0.5 / 254 + 1e-12
-        assert torch.allclose(weight_table(1.5, dtype=torch.float64)[code.long()], decoded ** 1.5)
+        assert torch.allclose(weight_table(1.5, dtype=torch.float64)[code.long()], decoded**1.5)
 
     def test_state_round_trip_gives_identical_next_steps(self):
         reg, _ = _make(5)
-        depth = lambda c, g: torch.full((1, 1, 12, 16), 2.2, requires_grad=g)  # noqa: E731
+        depth = lambda c, g: torch.full((1, 1, 12, 16), 2.2, requires_grad=g)
         for _ in range(7):
             reg.step(render_depth=depth, base_loss=1.0)
         buffer = io.BytesIO()
@@ -177,7 +189,9 @@ class TestV2GRegularizer:
         with pytest.raises(v2g.ShapeError, match="3 frames but 2 cameras"):
             reg.add_clip(_indexed_frames(3), cams[:2])
         with pytest.raises(v2g.ShapeError, match="cameras.resize"):
-            reg.add_clip(_indexed_frames(3, 6, 8), cams)  # larger frames are the restorer's resolution, smaller not
+            reg.add_clip(
+                _indexed_frames(3, 6, 8), cams
+            )  # larger frames are the restorer's resolution, smaller not
         with pytest.raises(v2g.ConfigError, match="v2g.Cameras"):
             reg.add_clip(_indexed_frames(3), cams.K)
         with pytest.raises(v2g.ShapeError, match=r"\(1, 1, 12, 16\)"):
@@ -207,23 +221,42 @@ class TestV2GRegularizer:
         reg = v2g.V2GRegularizer(teacher=_ExactTeacher(behind, 3.0))
         reg.add_clip(_indexed_frames(2), behind)
         out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), 2.0, requires_grad=g))
-        assert "world-to-camera in OpenCV axes" in out.info["skipped"] and "inverse depth" in out.info["skipped"]
+        assert (
+            "world-to-camera in OpenCV axes" in out.info["skipped"] and "inverse depth" in out.info["skipped"]
+        )
 
 
 class TestConfig:
     def test_defaults_are_the_papers(self):
         cfg = v2g.V2GConfig()
-        assert (cfg.lambda_v2g, cfg.warmup_updates, cfg.cap_ratio, cfg.gamma, cfg.beta, cfg.eps) == \
-            (0.014, 100, 0.9, 1.5, 1.0, 1e-6)
-        assert (cfg.max_flow_px, cfg.cycle_ratio, cfg.min_confidence, cfg.strides, cfg.reference_width) == \
-            (96.0, 0.08, 0.4, (1, 2), 720.0)
+        assert (cfg.lambda_v2g, cfg.warmup_updates, cfg.cap_ratio, cfg.gamma, cfg.beta, cfg.eps) == (
+            0.014,
+            100,
+            0.9,
+            1.5,
+            1.0,
+            1e-6,
+        )
+        assert (cfg.max_flow_px, cfg.cycle_ratio, cfg.min_confidence, cfg.strides, cfg.reference_width) == (
+            96.0,
+            0.08,
+            0.4,
+            (1, 2),
+            720.0,
+        )
         assert v2g.V2GConfig.from_dict(cfg.to_dict()) == cfg
 
-    @pytest.mark.parametrize(("kwargs", "match"), [
-        ({"cap_ratio": 0}, "cap_ratio > 0"), ({"lambda_v2g": -1}, "lambda_v2g >= 0"),
-        ({"warmup_updates": 1.5}, "warmup_updates"), ({"min_confidence": 2}, "min_confidence"),
-        ({"strides": ()}, "strides"), ({"reference_width": 0}, "reference_width"),
-    ])
+    @pytest.mark.parametrize(
+        ("kwargs", "match"),
+        [
+            ({"cap_ratio": 0}, "cap_ratio > 0"),
+            ({"lambda_v2g": -1}, "lambda_v2g >= 0"),
+            ({"warmup_updates": 1.5}, "warmup_updates"),
+            ({"min_confidence": 2}, "min_confidence"),
+            ({"strides": ()}, "strides"),
+            ({"reference_width": 0}, "reference_width"),
+        ],
+    )
     def test_bad_values(self, kwargs, match):
         with pytest.raises(v2g.ConfigError, match=match):
             v2g.V2GConfig(**kwargs)
@@ -232,12 +265,15 @@ class TestConfig:
 
 
 class TestRestoredFramesInAddClip:
-    @pytest.mark.parametrize(("frames", "error", "match"), [
-        ((_indexed_frames(3) * 255).to(torch.uint8), v2g.ShapeError, r"uint8.*divide by 255"),
-        (_indexed_frames(3) * 255, v2g.InputError, r"frame 0 .*0\.\.255: divide by 255"),
-        (_indexed_frames(1), v2g.ShapeError, r"1 frame\(s\), need at least 2"),
-        (torch.full((3, 3, 12, 16), float("nan")), v2g.InputError, r"frame 0 contains NaN"),
-    ])
+    @pytest.mark.parametrize(
+        ("frames", "error", "match"),
+        [
+            ((_indexed_frames(3) * 255).to(torch.uint8), v2g.ShapeError, r"uint8.*divide by 255"),
+            (_indexed_frames(3) * 255, v2g.InputError, r"frame 0 .*0\.\.255: divide by 255"),
+            (_indexed_frames(1), v2g.ShapeError, r"1 frame\(s\), need at least 2"),
+            (torch.full((3, 3, 12, 16), float("nan")), v2g.InputError, r"frame 0 contains NaN"),
+        ],
+    )
     def test_bad_frames_are_refused_with_the_fix(self, frames, error, match):
         cams = look_cameras(len(frames), dtype=torch.float32)
         reg = v2g.V2GRegularizer(teacher=_ExactTeacher(cams, 3.0))

@@ -8,8 +8,16 @@ import torch
 import v2g
 from tests.core.conftest import ExactTeacher, indexed_frames, look_cameras
 
-_READS = {torch.Tensor.item, torch.Tensor.tolist, torch.Tensor.__bool__, torch.Tensor.__float__,
-          torch.Tensor.__int__, torch.Tensor.__index__, torch.Tensor.cpu, torch.Tensor.numpy}
+_READS = {
+    torch.Tensor.item,
+    torch.Tensor.tolist,
+    torch.Tensor.__bool__,
+    torch.Tensor.__float__,
+    torch.Tensor.__int__,
+    torch.Tensor.__index__,
+    torch.Tensor.cpu,
+    torch.Tensor.numpy,
+}
 
 
 class Tracked(torch.Tensor):
@@ -28,8 +36,11 @@ class Tracked(torch.Tensor):
 def _reg(n: int = 5, *, paper: bool = True, **config) -> v2g.V2GRegularizer:
     cams = look_cameras(n, dtype=torch.float32)
     # the paper's numbers without trust gates (both directions drawn), or the default configuration
-    cfg = (v2g.V2GConfig.paper(reference_width=None, bidirectional=True, **config) if paper
-           else v2g.V2GConfig(reference_width=None, **config))
+    cfg = (
+        v2g.V2GConfig.paper(reference_width=None, bidirectional=True, **config)
+        if paper
+        else v2g.V2GConfig(reference_width=None, **config)
+    )
     reg = v2g.V2GRegularizer(cfg, teacher=ExactTeacher(cams, 3.0))
     reg.add_clip(indexed_frames(n), cams, clip_id="c")
     return reg
@@ -39,6 +50,7 @@ def _render(value: float = 2.5, tracked: bool = False):
     def render(cameras, requires_grad):
         depth = torch.full((len(cameras), 1, 12, 16), value)
         return (depth.as_subclass(Tracked) if tracked else depth).requires_grad_(requires_grad)
+
     return render
 
 
@@ -48,12 +60,16 @@ class TestSeveralPairs:
         out = reg.step(render_depth=_render(1.5), base_loss=0.01, num_pairs=3)
         assert out.info["num_pairs"] == 3 and len(out.info["pairs"]) == 3
         assert reg.valid_updates == 1 and out.info["weight"] == pytest.approx(10.0 / 4)
-        assert out.info["capped"] and out.loss.item() == pytest.approx(0.9 * 0.01, rel=1e-5)  # one cap, not three
+        assert out.info["capped"] and out.loss.item() == pytest.approx(
+            0.9 * 0.01, rel=1e-5
+        )  # one cap, not three
 
     def test_pooled_loss_equals_the_reference_over_the_batch(self):
         reg = _reg(warmup_updates=0)
         pairs = reg.sample_pairs(3)
-        depth = 1.0 + torch.rand(3, 1, 12, 16, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+        depth = 1.0 + torch.rand(
+            3, 1, 12, 16, generator=torch.Generator().manual_seed(1), dtype=torch.float64
+        )
         out = reg.loss_from_depths(pairs, depth.clone().requires_grad_())
         cams = reg._clips["c"].cameras
         src, dst = cams[[p.src for p in pairs]], cams[[p.dst for p in pairs]]
@@ -61,6 +77,7 @@ class TestSeveralPairs:
         teacher = ExactTeacher(cams, 3.0)
         target = torch.cat([teacher(indexed_frames(5)[[p.src]], indexed_frames(5)[[p.dst]]) for p in pairs])
         from v2g.cache import weight_table
+
         records = [reg._clips["c"].records[(p.src, p.dst)] for p in pairs]
         conf_w = torch.stack([weight_table(1.5, dtype=torch.float64)[r.code.long()] for r in records])
         teacher_flow = torch.stack([r.flow.double() for r in records])
@@ -133,12 +150,14 @@ class TestExplicitSkips:
 
     def test_source_depth_without_grad_is_reported_not_counted_and_said_once(self):
         reg = _reg()
-        no_grad = lambda c, g: torch.full((1, 1, 12, 16), 2.5)  # noqa: E731
+        no_grad = lambda c, g: torch.full((1, 1, 12, 16), 2.5)
         with pytest.warns(RuntimeWarning, match="does not require grad") as record:
             first = reg.step(render_depth=no_grad, base_loss=1.0)
             reg.step(render_depth=no_grad, base_loss=1.0)
         assert len([w for w in record if "require grad" in str(w.message)]) == 1
-        assert first.info["skipped"].startswith("depth_src does not require grad") and first.info["raw_loss"] > 0
+        assert (
+            first.info["skipped"].startswith("depth_src does not require grad") and first.info["raw_loss"] > 0
+        )
         assert reg.valid_updates == 0
 
     def test_alpha_of_the_wrong_shape_is_a_clear_error(self):

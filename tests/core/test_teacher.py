@@ -21,7 +21,9 @@ def test_dis_on_middlebury_motorcycle():
 
 def test_dis_recovers_a_synthetic_shift():
     g = torch.Generator().manual_seed(0)
-    base = torch.nn.functional.interpolate(torch.rand(1, 3, 24, 32, generator=g), size=(96, 128), mode="bicubic")
+    base = torch.nn.functional.interpolate(
+        torch.rand(1, 3, 24, 32, generator=g), size=(96, 128), mode="bicubic"
+    )
     shifted = torch.roll(base, shifts=(0, 3), dims=(2, 3))
     flow = v2g.DISTeacher(num_threads=1)(base.clamp(0, 1), shifted.clamp(0, 1))
     interior = flow[0, :, 16:-16, 16:-16]
@@ -71,7 +73,9 @@ def test_dis_keeps_the_opencv_preset_at_720px():
     import cv2  # a core dependency: no skip
 
     g = torch.Generator().manual_seed(3)
-    a = torch.nn.functional.interpolate(torch.rand(1, 3, 60, 90, generator=g), size=(480, 720), mode="bicubic")
+    a = torch.nn.functional.interpolate(
+        torch.rand(1, 3, 60, 90, generator=g), size=(480, 720), mode="bicubic"
+    )
     b = torch.roll(a, shifts=(1, 2), dims=(2, 3))
     a, b = a.clamp(0, 1), b.clamp(0, 1)
     ours = v2g.DISTeacher(num_threads=1)(a, b)[0].permute(1, 2, 0).numpy()
@@ -136,10 +140,13 @@ class TestTorchFlowTeacher:
         net = _TinyFlowNet(stride=1)
         v2g.TorchFlowTeacher(net, stride=1)(torch.zeros(1, 3, 4, 4), torch.ones(1, 3, 4, 4))
         assert net.last_range == (-1.0, -1.0)
-        v2g.TorchFlowTeacher(net, stride=1, normalization="zero_255")(torch.ones(1, 3, 4, 4), torch.ones(1, 3, 4, 4))
+        v2g.TorchFlowTeacher(net, stride=1, normalization="zero_255")(
+            torch.ones(1, 3, 4, 4), torch.ones(1, 3, 4, 4)
+        )
         assert net.last_range == pytest.approx((255.0, 255.0))
-        v2g.TorchFlowTeacher(net, stride=1, normalization=lambda x: x + 7)(torch.zeros(1, 3, 4, 4),
-                                                                          torch.zeros(1, 3, 4, 4))
+        v2g.TorchFlowTeacher(net, stride=1, normalization=lambda x: x + 7)(
+            torch.zeros(1, 3, 4, 4), torch.zeros(1, 3, 4, 4)
+        )
         assert net.last_range == (7.0, 7.0)
 
     def test_frozen_and_no_grad(self):
@@ -147,7 +154,9 @@ class TestTorchFlowTeacher:
         teacher = v2g.TorchFlowTeacher(net, stride=1)
         a = torch.rand(1, 3, 4, 4, requires_grad=True)
         flow = teacher(a, a)
-        assert not flow.requires_grad and not any(p.requires_grad for p in net.parameters()) and not net.training
+        assert (
+            not flow.requires_grad and not any(p.requires_grad for p in net.parameters()) and not net.training
+        )
 
     def test_checkpoint_round_trip(self, tmp_path):
         net = _TinyFlowNet()

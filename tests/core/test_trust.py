@@ -51,10 +51,14 @@ def _slow_residual(source: np.ndarray, target: np.ndarray, landing: np.ndarray, 
 
 def test_photometric_residual_matches_a_slow_reference():
     g = torch.Generator().manual_seed(0)
-    src, dst = torch.rand(1, 3, 7, 9, generator=g, dtype=torch.float64), torch.rand(1, 3, 6, 8, generator=g,
-                                                                                    dtype=torch.float64)
-    landing = v2g.pixel_grid(7, 9, dtype=torch.float64) + (torch.rand(1, 2, 7, 9, generator=g,
-                                                                       dtype=torch.float64) - 0.5) * 6
+    src, dst = (
+        torch.rand(1, 3, 7, 9, generator=g, dtype=torch.float64),
+        torch.rand(1, 3, 6, 8, generator=g, dtype=torch.float64),
+    )
+    landing = (
+        v2g.pixel_grid(7, 9, dtype=torch.float64)
+        + (torch.rand(1, 2, 7, 9, generator=g, dtype=torch.float64) - 0.5) * 6
+    )
     for window in (1, 3):
         res, inside = photometric_residual(src, dst, landing, window=window)
         ref = _slow_residual(src[0].numpy(), dst[0].numpy(), landing[0].numpy(), window)
@@ -126,12 +130,17 @@ def test_resample_flow_is_exact_for_affine_flow_under_the_pixel_centre_conventio
 def test_resampled_fine_flow_equals_the_coarse_geometric_flow():
     cams = look_cameras(2, 24, 32, step=0.2, yaw=0.05)
     fine = cams.resize(72, 96)  # a 3x restorer
-    flow_f, _ = v2g.geometry_induced_flow(torch.full((1, 1, 72, 96), 3.0, dtype=torch.float64), fine[0], fine[1])
-    flow_c, _ = v2g.geometry_induced_flow(torch.full((1, 1, 24, 32), 3.0, dtype=torch.float64), cams[0], cams[1])
+    flow_f, _ = v2g.geometry_induced_flow(
+        torch.full((1, 1, 72, 96), 3.0, dtype=torch.float64), fine[0], fine[1]
+    )
+    flow_c, _ = v2g.geometry_induced_flow(
+        torch.full((1, 1, 24, 32), 3.0, dtype=torch.float64), cams[0], cams[1]
+    )
     np.testing.assert_allclose(resample_flow(flow_f, 24, 32).numpy(), flow_c.numpy(), atol=2e-3)
     frames = torch.rand(2, 3, 72, 96)
-    np.testing.assert_allclose(resize_frames(frames, 24, 32).numpy(),
-                               frames.view(2, 3, 24, 3, 32, 3).mean((3, 5)).numpy(), atol=1e-6)
+    np.testing.assert_allclose(
+        resize_frames(frames, 24, 32).numpy(), frames.view(2, 3, 24, 3, 32, 3).mean((3, 5)).numpy(), atol=1e-6
+    )
 
 
 class _PlaneWorld:
@@ -148,8 +157,14 @@ class _PlaneWorld:
         t = (3.0 - centre[:, 2:3]) / rays[:, 2:3]  # world z of the plane
         pts = centre + t * rays
         x, y = pts[:, 0], pts[:, 1]
-        rgb = torch.stack([0.5 + 0.4 * torch.sin(2.5 * x) * torch.cos(2 * y), 0.5 + 0.4 * torch.sin(3 * y + x),
-                           0.5 + 0.3 * torch.cos(2.5 * x - 1.5 * y)], 1)  # smooth at 0.1 m per pixel
+        rgb = torch.stack(
+            [
+                0.5 + 0.4 * torch.sin(2.5 * x) * torch.cos(2 * y),
+                0.5 + 0.4 * torch.sin(3 * y + x),
+                0.5 + 0.3 * torch.cos(2.5 * x - 1.5 * y),
+            ],
+            1,
+        )  # smooth at 0.1 m per pixel
         depth = (cams.w2c[:, 2:3, :3] @ pts + cams.w2c[:, 2:3, 3:]).view(-1, 1, cams.height, cams.width)
         return rgb.view(-1, 3, cams.height, cams.width).float(), depth
 
@@ -164,7 +179,7 @@ class _PlaneWorld:
             for a, b in zip(images_a, images_b):
                 i, j = index(a), index(b)
                 rays, offset = v2g.flow.pair_rays(fine[i], fine[j])  # unmasked, as a real teacher's flow
-                uv, _ = geometry_landing(depth[i:i + 1], rays, offset, (fine.height, fine.width))
+                uv, _ = geometry_landing(depth[i : i + 1], rays, offset, (fine.height, fine.width))
                 out.append((uv - v2g.pixel_grid(fine.height, fine.width, dtype=uv.dtype)).float())
             return torch.cat(out)
 
@@ -182,13 +197,19 @@ def _plane_regularizer(config: v2g.V2GConfig, fine_factor: int = 1):
 
 
 def test_regularizer_takes_restorer_resolution_frames():
-    cfg = v2g.V2GConfig(reference_width=None, warmup_updates=0, arbitration_margin=None, edge_rtol=None,
-                        reliability_weight=False)
+    cfg = v2g.V2GConfig(
+        reference_width=None,
+        warmup_updates=0,
+        arbitration_margin=None,
+        edge_rtol=None,
+        reliability_weight=False,
+    )
     reg, world, cams = _plane_regularizer(cfg, fine_factor=2)
     _, depth = world.render(cams)
     pair = reg.sample_pair()
-    out = reg.loss_from_depths(pair, depth[pair.src:pair.src + 1].float().requires_grad_(),
-                               depth[pair.dst:pair.dst + 1].float())
+    out = reg.loss_from_depths(
+        pair, depth[pair.src : pair.src + 1].float().requires_grad_(), depth[pair.dst : pair.dst + 1].float()
+    )
     assert out.info["skipped"] is None and out.info["raw_loss"] < 1e-5 and out.info["valid_fraction"] > 0.5
 
 
@@ -200,13 +221,14 @@ def test_gates_trust_the_teacher_only_where_it_beats_the_geometry():
     assert reg.cache_nbytes() == reg.num_pairs * 24 * 32 * 5 + 3 * 3 * 24 * 32  # + the uint8 frames
     pair = reg.sample_pair()
     # the true geometry explains the frames as well as the teacher: nothing to learn, nothing trusted
-    same = reg.loss_from_depths(pair, depth[pair.src:pair.src + 1].float().requires_grad_(),
-                                depth[pair.dst:pair.dst + 1].float())
+    same = reg.loss_from_depths(
+        pair, depth[pair.src : pair.src + 1].float().requires_grad_(), depth[pair.dst : pair.dst + 1].float()
+    )
     assert same.info["skipped"].startswith("no trusted pixel") and same.info["reliability"] == 0.0
     assert same.info["residual_teacher"] == pytest.approx(same.info["residual_geometry"], abs=2e-3)
     # a wrong geometry: the teacher wins, the gradient moves the depth towards the truth
-    wrong = (depth[pair.src:pair.src + 1] * 0.8).float().requires_grad_(True)
-    out = reg.loss_from_depths(pair, wrong, depth[pair.dst:pair.dst + 1].float())
+    wrong = (depth[pair.src : pair.src + 1] * 0.8).float().requires_grad_(True)
+    out = reg.loss_from_depths(pair, wrong, depth[pair.dst : pair.dst + 1].float())
     assert out.info["skipped"] is None and 0 < out.info["reliability"] <= 1
     assert out.info["residual_teacher"] < out.info["residual_geometry"]
     assert out.info["weight"] == pytest.approx(0.014 * out.info["reliability"])  # lambda x R (no warm-up)
@@ -219,7 +241,9 @@ def test_gates_trust_the_teacher_only_where_it_beats_the_geometry():
     # the paper's preset ignores all that: full weight, no gate
     paper, _, _ = _plane_regularizer(v2g.V2GConfig.paper(warmup_updates=0))
     p = paper.sample_pair()
-    ref = paper.loss_from_depths(p, depth[p.src:p.src + 1].float().requires_grad_(), depth[p.dst:p.dst + 1].float())
+    ref = paper.loss_from_depths(
+        p, depth[p.src : p.src + 1].float().requires_grad_(), depth[p.dst : p.dst + 1].float()
+    )
     assert ref.info["skipped"] is None and ref.info["reliability"] == 1.0 and ref.info["weight"] == 0.014
 
 
@@ -230,9 +254,20 @@ def test_trust_gates_edge_band_removes_weight_at_depth_edges():
     depth = torch.full((1, 1, H, W), 2.0)
     depth[..., 6:] = 5.0
     ok = torch.ones(1, 1, H, W, dtype=torch.bool)
-    gated, info = trust_gates(weight, grid, grid, ok, depth_src=depth, depth_dst=depth,
-                              arbitration_margin=None, edge_rtol=0.1, edge_radius=1)
-    assert not gated[..., 4:8].any() and bool((gated[..., :4] == 1).all()) and bool((gated[..., 8:] == 1).all())
+    gated, info = trust_gates(
+        weight,
+        grid,
+        grid,
+        ok,
+        depth_src=depth,
+        depth_dst=depth,
+        arbitration_margin=None,
+        edge_rtol=0.1,
+        edge_radius=1,
+    )
+    assert (
+        not gated[..., 4:8].any() and bool((gated[..., :4] == 1).all()) and bool((gated[..., 8:] == 1).all())
+    )
     assert float(info["edge_coverage"]) == pytest.approx(4 / 12)
     assert float(info["kept_mass"] / info["base_mass"]) == pytest.approx(8 / 12)
     assert math.isnan(float(info["arbitration_coverage"]))  # the gate is off
@@ -245,8 +280,11 @@ def test_geometry_landing_matches_geometry_induced_flow():
     uv, ok = geometry_landing(depth, rays, offset, (12, 16))
     flow, valid = v2g.geometry_induced_flow(depth, cams[0], cams[1])
     assert torch.equal(ok, valid)
-    np.testing.assert_allclose((uv - v2g.pixel_grid(12, 16, dtype=torch.float64))[valid.expand(1, 2, 12, 16)],
-                               flow[valid.expand(1, 2, 12, 16)], atol=1e-10)
+    np.testing.assert_allclose(
+        (uv - v2g.pixel_grid(12, 16, dtype=torch.float64))[valid.expand(1, 2, 12, 16)],
+        flow[valid.expand(1, 2, 12, 16)],
+        atol=1e-10,
+    )
 
 
 # -- confidence and the paper preset -----------------------------------------------------------------------------
@@ -267,10 +305,19 @@ def test_calibrated_confidence_makes_the_cycle_limit_bite():
 
 def test_paper_preset_is_appendix_b():
     p = v2g.V2GConfig.paper()
-    assert (p.lambda_v2g, p.warmup_updates, p.cap_ratio, p.gamma, p.beta, p.eps) == (0.014, 100, 0.9, 1.5, 1.0, 1e-6)
+    assert (p.lambda_v2g, p.warmup_updates, p.cap_ratio, p.gamma, p.beta, p.eps) == (
+        0.014,
+        100,
+        0.9,
+        1.5,
+        1.0,
+        1e-6,
+    )
     assert (p.max_flow_px, p.cycle_ratio, p.min_confidence, p.strides) == (96.0, 0.08, 0.4, (1, 2))
     assert p.reference_width is None  # "teacher and student flows are measured in pixels"
-    assert p.bidirectional is False  # "the forward flow serves as teacher supervision, the reverse only the cycle"
+    assert (
+        p.bidirectional is False
+    )  # "the forward flow serves as teacher supervision, the reverse only the cycle"
     assert p.arbitration_margin is None and p.edge_rtol is None and p.reliability_weight is False
     assert p.cycle_sigma_ratio is None  # the 0.08 min(H, W) limit is the one that bites
     assert v2g.V2GConfig.paper(seed=3).seed == 3

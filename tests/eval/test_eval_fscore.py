@@ -68,7 +68,7 @@ class TestVoxelDownsample:
             o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.numpy())).voxel_down_sample(0.1).points
         )
         assert ours.shape == theirs.shape
-        key = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731 - sort rows to compare as sets
+        key = lambda a: a[np.lexsort(a.T[::-1])]
         assert np.allclose(key(ours), key(theirs), atol=1e-12)
 
     def test_errors_and_empty(self):
@@ -236,7 +236,7 @@ class TestTSDF:
         x = (jj.ravel() + 0.5 - 8.0) / 30.0 * 2.0
         y = (ii.ravel() + 0.5 - 6.0) / 32.0 * 2.0
         ours = np.stack([x, y], 1)
-        key = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731
+        key = lambda a: a[np.lexsort(a.T[::-1])]
         assert np.allclose(key(pts[:, :2]), key(ours), atol=1e-6)
         with pytest.raises(ConfigError, match="no skew"):
             open3d_intrinsic(torch.tensor([[30.0, 1.0, 8.0], [0.0, 32.0, 6.0], [0.0, 0.0, 1.0]]))

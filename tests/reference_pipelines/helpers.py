@@ -28,8 +28,13 @@ def tiny_gt_gaussians() -> dict[str, torch.Tensor]:
     means[:, 1] *= 0.5
     quats = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1)
     scales = torch.full((n, 3), 0.12) * (0.5 + torch.rand(n, 3, generator=g))
-    return {"means": means, "quats": quats, "scales": scales, "opacities": torch.full((n,), 0.9),
-            "rgb": torch.rand(n, 3, generator=g)}
+    return {
+        "means": means,
+        "quats": quats,
+        "scales": scales,
+        "opacities": torch.full((n,), 0.9),
+        "rgb": torch.rand(n, 3, generator=g),
+    }
 
 
 def build_tiny_scene(root: Path) -> Path:
@@ -38,8 +43,12 @@ def build_tiny_scene(root: Path) -> Path:
     n = len(means)
     angles = torch.linspace(-0.6, 0.6, VIEWS, dtype=torch.float64)
     eyes = torch.stack([3.0 * torch.sin(angles), torch.full_like(angles, -0.4), -3.0 * torch.cos(angles)], -1)
-    w2c = look_at(eyes, torch.zeros(3, dtype=torch.float64), torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64))
-    K = torch.tensor([[28.0, 0, WIDTH / 2], [0, 28.0, HEIGHT / 2], [0, 0, 1]], dtype=torch.float64).expand(VIEWS, 3, 3)
+    w2c = look_at(
+        eyes, torch.zeros(3, dtype=torch.float64), torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
+    )
+    K = torch.tensor([[28.0, 0, WIDTH / 2], [0, 28.0, HEIGHT / 2], [0, 0, 1]], dtype=torch.float64).expand(
+        VIEWS, 3, 3
+    )
     with torch.no_grad():
         out = make_renderer("cpu")(means, quats, scales, opac, rgb, w2c.float(), K.float(), WIDTH, HEIGHT)
     names = [f"v{i:02d}.png" for i in range(VIEWS)]
@@ -54,9 +63,16 @@ def build_tiny_scene(root: Path) -> Path:
         x = w2c[:, :3, :3] @ means[p].double() + w2c[:, :3, 3]
         uv = (K @ x[..., None])[..., 0]
         uv = uv[:, :2] / uv[:, 2:]
-        tracks.append([(i, uv[i].numpy()) for i in range(VIEWS)
-                       if x[i, 2] > 0 and 0 <= uv[i, 0] < WIDTH and 0 <= uv[i, 1] < HEIGHT])
-    write_colmap(root, names, K.numpy(), w2c.numpy(), HEIGHT, WIDTH, means.double().numpy(), rgb.numpy(), tracks)
+        tracks.append(
+            [
+                (i, uv[i].numpy())
+                for i in range(VIEWS)
+                if x[i, 2] > 0 and 0 <= uv[i, 0] < WIDTH and 0 <= uv[i, 1] < HEIGHT
+            ]
+        )
+    write_colmap(
+        root, names, K.numpy(), w2c.numpy(), HEIGHT, WIDTH, means.double().numpy(), rgb.numpy(), tracks
+    )
     return root
 
 
@@ -113,4 +129,6 @@ def timing_free_reports(out: Path) -> dict[str, object]:
             return {k: strip(v) for k, v in obj.items() if k not in TIMING_KEYS}
         return [strip(v) for v in obj] if isinstance(obj, list) else obj
 
-    return {str(f.relative_to(out)): strip(json.loads(f.read_text())) for f in sorted(out.rglob("results.json"))}
+    return {
+        str(f.relative_to(out)): strip(json.loads(f.read_text())) for f in sorted(out.rglob("results.json"))
+    }

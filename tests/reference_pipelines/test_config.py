@@ -56,7 +56,9 @@ def test_set_total_iterations_keeps_proportions() -> None:
     assert cfg.densify.every == round(base.densify.every / 2)
     assert cfg.densify.reset_every == round(base.densify.reset_every / 2)
     short = PipelineConfig()
-    short.set_total_iterations(150)  # a tenth: growth every 10 steps at least, resets every 50 would never recover
+    short.set_total_iterations(
+        150
+    )  # a tenth: growth every 10 steps at least, resets every 50 would never recover
     assert (short.densify.every, short.densify.reset_every, short.densify.stop) == (10, 0, 100)
     with pytest.raises(ConfigError, match="expected at least 3 iterations"):
         cfg.set_total_iterations(2)

@@ -30,7 +30,9 @@ def test_atomic_write_honours_the_umask(tmp_path: Path, umask: int, expected: in
     finally:
         os.umask(old)
     assert _mode(tmp_path / "a.bin") == expected and _mode(tmp_path / "sub" / "b.json") == expected
-    assert (tmp_path / "a.bin").read_bytes() == b"\x00\x01" and (tmp_path / "sub" / "b.json").read_text() == "{}"
+    assert (tmp_path / "a.bin").read_bytes() == b"\x00\x01" and (
+        tmp_path / "sub" / "b.json"
+    ).read_text() == "{}"
 
 
 def test_atomic_write_failure_leaves_target_and_no_temp(tmp_path: Path) -> None:

@@ -34,7 +34,19 @@ ALLOWED: dict[str, set[str]] = {
     "session": {"core", "data", "demo_scene", "g2v", "render", "restorers"},
     "runs": {"core", "config", "gs", "session"},
     "evaluate": {"core", "data", "files", "gs", "loop", "runs", "session", "viz"},
-    "bench": {"core", "config", "data", "evaluate", "files", "gs", "loop", "restorers", "runs", "session", "viz"},
+    "bench": {
+        "core",
+        "config",
+        "data",
+        "evaluate",
+        "files",
+        "gs",
+        "loop",
+        "restorers",
+        "runs",
+        "session",
+        "viz",
+    },
 }
 ALLOWED["cli"] = set(ALLOWED) - {"adapters", "pipeline"}  # the leaf: every layer of the pipeline
 
@@ -90,9 +102,13 @@ def import_graph() -> dict[str, set[str]]:
                 base = mod if is_pkg else mod.rpartition(".")[0]
                 for _ in range(max(node.level - 1, 0)):
                     base = base.rpartition(".")[0]
-                target = (base + ("." + node.module if node.module else "")) if node.level else str(node.module)
+                target = (
+                    (base + ("." + node.module if node.module else "")) if node.level else str(node.module)
+                )
                 # ``from pkg import sub`` imports the submodule ``pkg.sub`` when there is one
-                names = [f"{target}.{a.name}" if f"{target}.{a.name}" in modules else target for a in node.names]
+                names = [
+                    f"{target}.{a.name}" if f"{target}.{a.name}" in modules else target for a in node.names
+                ]
             targets |= {k for n in names if (k := _known(n, modules)) is not None and k != mod}
         graph[mod] = targets
     return graph
@@ -146,7 +162,9 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 def test_the_graph_sees_known_imports() -> None:
     """The reader finds relative, absolute, function-level and ``from pkg import submodule`` imports."""
     g = import_graph()
-    assert "v2g.reference_pipelines.gs.gaussians" in g["v2g.reference_pipelines.gs.trainer"]  # from .gaussians
+    assert (
+        "v2g.reference_pipelines.gs.gaussians" in g["v2g.reference_pipelines.gs.trainer"]
+    )  # from .gaussians
     assert "v2g.reference_pipelines.config" in g["v2g.reference_pipelines.gs.trainer"]  # from ..config
     assert "v2g.reference_pipelines.loop.corefine" in g["v2g.reference_pipelines.cli.train"]  # in a function
     assert "v2g.errors" in g["v2g.reference_pipelines.session"]  # absolute
@@ -182,5 +200,7 @@ def test_imports_go_down_the_layers() -> None:
 
 def test_nothing_imports_the_cli() -> None:
     graph = import_graph()
-    users = sorted(m for m, targets in graph.items() if unit(m) != "cli" and any(unit(t) == "cli" for t in targets))
+    users = sorted(
+        m for m, targets in graph.items() if unit(m) != "cli" and any(unit(t) == "cli" for t in targets)
+    )
     assert users == [], f"the CLI is a leaf; move what these need into session.py or runs.py: {users}"

@@ -31,9 +31,9 @@ from v2g.errors import ConfigError, ShapeError
 from v2g.eval.projection import inside_image, project_points, sample_bilinear
 
 __all__ = [
-    "DEPTH_METRICS",
     "DEFAULT_KEEP_FRACTION",
     "DEFAULT_MIN_OPACITY",
+    "DEPTH_METRICS",
     "HIGHER_IS_BETTER",
     "DepthSamples",
     "GeoAvg",

@@ -32,8 +32,8 @@ import torch
 from v2g.errors import ConfigError, MissingDependencyError, ShapeError
 
 __all__ = [
-    "FScore",
     "TNT_ICP_STAGES",
+    "FScore",
     "crop_to_box",
     "import_open3d",
     "nearest_neighbor_distance",

@@ -60,8 +60,9 @@ def cameras_of(infos: list[CameraInfo]) -> v2g.Cameras:
 
 def SampleCamera(cam_info: CameraInfo) -> Any:
     """``SampleCamera(cam_info)``: a graphdeco camera from (w2c, K) with the shifted projection."""
-    return camera_from_w2c_K(np.asarray(cam_info.w2c), np.asarray(cam_info.K), int(cam_info.width),
-                             int(cam_info.height))
+    return camera_from_w2c_K(
+        np.asarray(cam_info.w2c), np.asarray(cam_info.K), int(cam_info.width), int(cam_info.height)
+    )
 
 
 class RegSet:
@@ -110,8 +111,14 @@ class OracleRestorer:
     """Stand-in for the video model: ground-truth frames at the clip's cameras, blurred (a restoration artefact);
     every frame it returns is registered with the oracle teacher (true camera, true depth)."""
 
-    def __init__(self, truth: sc.Splats, teacher: sc.OracleTeacher, *, size: tuple[int, int] | None = None,
-                 sigma: float = 1.2) -> None:
+    def __init__(
+        self,
+        truth: sc.Splats,
+        teacher: sc.OracleTeacher,
+        *,
+        size: tuple[int, int] | None = None,
+        sigma: float = 1.2,
+    ) -> None:
         self.truth, self.teacher, self.size, self.sigma = truth, teacher, size, sigma
         self.clips = 0
 
@@ -128,7 +135,9 @@ class OracleRestorer:
     def register_resized(self, frames: torch.Tensor, cams: v2g.Cameras) -> None:
         """Registers ``frames`` resized (bilinear, align_corners=False) to ``cams``' size, as a host that resizes the
         restored clip hands it on, with the true depth at that size."""
-        resized = F.interpolate(frames.float(), size=(cams.height, cams.width), mode="bilinear", align_corners=False)
+        resized = F.interpolate(
+            frames.float(), size=(cams.height, cams.width), mode="bilinear", align_corners=False
+        )
         _, depth, _ = sc.render_truth(self.truth, cams)
         self.teacher.register(resized.clamp(0, 1), cams, depth)
 
@@ -145,12 +154,22 @@ class OutpaintBase:
     def __init__(self, scene: Scene, restorer: OracleRestorer, args: Any) -> None:
         self.scene, self.restorer, self.args = scene, restorer, args
 
-    def add_trainset(self, novel_views: list[CameraInfo], repaired_rgb: torch.Tensor, repaired_depth: torch.Tensor,
-                     start_add_index: int) -> None:
+    def add_trainset(
+        self,
+        novel_views: list[CameraInfo],
+        repaired_rgb: torch.Tensor,
+        repaired_depth: torch.Tensor,
+        start_add_index: int,
+    ) -> None:
         items = []
         for i in range(start_add_index, repaired_rgb.shape[1]):
-            items.append({"cam_info": novel_views[i], "image": repaired_rgb[:, i].permute(1, 2, 0).float().cpu(),
-                          "mono_depth": repaired_depth[:, i].permute(1, 2, 0).float().cpu()})
+            items.append(
+                {
+                    "cam_info": novel_views[i],
+                    "image": repaired_rgb[:, i].permute(1, 2, 0).float().cpu(),
+                    "mono_depth": repaired_depth[:, i].permute(1, 2, 0).float().cpu(),
+                }
+            )
         self.scene.regset.populate(items)
         if _patch(self) is not None:  # manual patch, line 1 of 3
             _patch(self).capture(novel_views, repaired_rgb)
@@ -178,12 +197,22 @@ class OutpaintRotation(OutpaintBase):
 
     poses = OutpaintSparse.poses
 
-    def add_trainset(self, novel_views: list[CameraInfo], repaired_rgb: torch.Tensor, repaired_depth: torch.Tensor,
-                     start_add_index: int) -> None:
+    def add_trainset(
+        self,
+        novel_views: list[CameraInfo],
+        repaired_rgb: torch.Tensor,
+        repaired_depth: torch.Tensor,
+        start_add_index: int,
+    ) -> None:
         items = []
         for i in range(start_add_index, len(novel_views)):
-            items.append({"cam_info": novel_views[i], "image": repaired_rgb[:, i].permute(1, 2, 0).float().cpu(),
-                          "mono_depth": repaired_depth[:, i].permute(1, 2, 0).float().cpu()})
+            items.append(
+                {
+                    "cam_info": novel_views[i],
+                    "image": repaired_rgb[:, i].permute(1, 2, 0).float().cpu(),
+                    "mono_depth": repaired_depth[:, i].permute(1, 2, 0).float().cpu(),
+                }
+            )
         self.scene.regset.populate(items)
         if _patch(self) is not None:  # manual patch, the same line as in OutpaintBase.add_trainset
             _patch(self).capture(novel_views, repaired_rgb)
@@ -229,11 +258,14 @@ class TrainManager:
             if a.start_diffusion_iter < iteration < a.diffusion_until and len(self.scene.regset) > 0:
                 reg_data = next(self.scene.regset)
                 reg_gt = reg_data["image"].permute(2, 0, 1)
-                reg_pkg = self._render()(SampleCamera(reg_data["cam_info"]), gaussians, self.pipe, self.background)
+                reg_pkg = self._render()(
+                    SampleCamera(reg_data["cam_info"]), gaussians, self.pipe, self.background
+                )
                 reg_image = F.interpolate(reg_pkg["render"][None], size=reg_gt.shape[1:], mode="bilinear")[0]
                 progress = (iteration - a.start_diffusion_iter) / (a.diffusion_until - a.start_diffusion_iter)
-                total_loss = total_loss + a.lambda_reg * math.sin(progress * math.pi) * self.reg_loss(reg_image,
-                                                                                                        reg_gt)
+                total_loss = total_loss + a.lambda_reg * math.sin(progress * math.pi) * self.reg_loss(
+                    reg_image, reg_gt
+                )
             if _patch(self) is not None:  # manual patch, line 2 of 3: just before the one backward()
                 total_loss = total_loss + _patch(self).loss(total_loss, iteration=iteration)
             total_loss.backward()

@@ -21,8 +21,9 @@ import numpy as np
 import torch
 
 
-def get_world_to_view2(R: np.ndarray, t: np.ndarray, translate: np.ndarray | None = None, scale: float = 1.0
-                       ) -> np.ndarray:
+def get_world_to_view2(
+    R: np.ndarray, t: np.ndarray, translate: np.ndarray | None = None, scale: float = 1.0
+) -> np.ndarray:
     """w2c (4, 4) of the camera (R = c2w rotation, t = w2c translation) in the world moved by translate, scaled."""
     translate = np.zeros(3) if translate is None else np.asarray(translate, dtype=np.float64)
     Rt = np.eye(4)
@@ -33,7 +34,9 @@ def get_world_to_view2(R: np.ndarray, t: np.ndarray, translate: np.ndarray | Non
     return np.linalg.inv(c2w)
 
 
-def projection_matrix(znear: float, zfar: float, left: float, right: float, bottom: float, top: float) -> np.ndarray:
+def projection_matrix(
+    znear: float, zfar: float, left: float, right: float, bottom: float, top: float
+) -> np.ndarray:
     P = np.zeros((4, 4))
     P[0, 0] = 2.0 * znear / (right - left)
     P[1, 1] = 2.0 * znear / (top - bottom)
@@ -50,39 +53,68 @@ def get_projection_matrix(znear: float, zfar: float, fov_x: float, fov_y: float)
     return projection_matrix(znear, zfar, -right, right, -top, top)
 
 
-def get_projection_matrix_shift(znear: float, zfar: float, fx: float, fy: float, cx: float, cy: float, width: int,
-                                height: int) -> np.ndarray:
-    return projection_matrix(znear, zfar, znear * (cx - width) / fx, znear * cx / fx, znear * (cy - height) / fy,
-                             znear * cy / fy)
+def get_projection_matrix_shift(
+    znear: float, zfar: float, fx: float, fy: float, cx: float, cy: float, width: int, height: int
+) -> np.ndarray:
+    return projection_matrix(
+        znear, zfar, znear * (cx - width) / fx, znear * cx / fx, znear * (cy - height) / fy, znear * cy / fy
+    )
 
 
 class GraphdecoCamera:
     """A graphdeco ``Camera``/``SampleCamera``: the fields render() reads, built by the formulas above."""
 
-    def __init__(self, R: np.ndarray, T: np.ndarray, FoVx: float, FoVy: float, width: int, height: int, *,
-                 cxcy: tuple[float, float] | None = None, trans: np.ndarray | None = None, scale: float = 1.0,
-                 znear: float = 0.01, zfar: float = 100.0, device: str = "cpu") -> None:
+    def __init__(
+        self,
+        R: np.ndarray,
+        T: np.ndarray,
+        FoVx: float,
+        FoVy: float,
+        width: int,
+        height: int,
+        *,
+        cxcy: tuple[float, float] | None = None,
+        trans: np.ndarray | None = None,
+        scale: float = 1.0,
+        znear: float = 0.01,
+        zfar: float = 100.0,
+        device: str = "cpu",
+    ) -> None:
         self.R, self.T, self.FoVx, self.FoVy = R, T, FoVx, FoVy
         self.image_width, self.image_height, self.znear, self.zfar = width, height, znear, zfar
-        self.world_view_transform = torch.tensor(get_world_to_view2(R, T, trans, scale),
-                                                 dtype=torch.float32).transpose(0, 1).to(device)
+        self.world_view_transform = (
+            torch.tensor(get_world_to_view2(R, T, trans, scale), dtype=torch.float32)
+            .transpose(0, 1)
+            .to(device)
+        )
         if cxcy is None:
             proj = get_projection_matrix(znear, zfar, FoVx, FoVy)
         else:
             fx, fy = width / (2 * math.tan(FoVx / 2)), height / (2 * math.tan(FoVy / 2))
             proj = get_projection_matrix_shift(znear, zfar, fx, fy, cxcy[0], cxcy[1], width, height)
         self.projection_matrix = torch.tensor(proj, dtype=torch.float32).transpose(0, 1).to(device)
-        self.full_proj_transform = (self.world_view_transform.unsqueeze(0).bmm(
-            self.projection_matrix.unsqueeze(0))).squeeze(0)
+        self.full_proj_transform = (
+            self.world_view_transform.unsqueeze(0).bmm(self.projection_matrix.unsqueeze(0))
+        ).squeeze(0)
         self.camera_center = self.world_view_transform.inverse()[3, :3]
 
 
-def camera_from_w2c_K(w2c: np.ndarray, K: np.ndarray, width: int, height: int, **kwargs: object) -> GraphdecoCamera:
+def camera_from_w2c_K(
+    w2c: np.ndarray, K: np.ndarray, width: int, height: int, **kwargs: object
+) -> GraphdecoCamera:
     """SampleCamera(CameraInfo) semantics: R = w2c[:3,:3].T, T = w2c[:3,3], FoV from the focal, shifted projection."""
     fov_x = 2 * math.atan(width / (2 * K[0, 0]))
     fov_y = 2 * math.atan(height / (2 * K[1, 1]))
-    return GraphdecoCamera(w2c[:3, :3].T, w2c[:3, 3], fov_x, fov_y, width, height,
-                           cxcy=(float(K[0, 2]), float(K[1, 2])), **kwargs)
+    return GraphdecoCamera(
+        w2c[:3, :3].T,
+        w2c[:3, 3],
+        fov_x,
+        fov_y,
+        width,
+        height,
+        cxcy=(float(K[0, 2]), float(K[1, 2])),
+        **kwargs,
+    )
 
 
 def rasterizer_pixels(camera: object, points: torch.Tensor) -> torch.Tensor:
@@ -102,6 +134,8 @@ def rasterizer_K_and_w2c(camera: object) -> tuple[torch.Tensor, torch.Tensor]:
     probe_cam = torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]], dtype=torch.float64)
     probe_world = probe_cam @ c2w[:3, :3].T + c2w[:3, 3]
     uv = rasterizer_pixels(camera, probe_world)
-    K = torch.tensor([[uv[1, 0] - uv[0, 0], 0.0, uv[0, 0]], [0.0, uv[2, 1] - uv[0, 1], uv[0, 1]], [0.0, 0.0, 1.0]],
-                     dtype=torch.float64)
+    K = torch.tensor(
+        [[uv[1, 0] - uv[0, 0], 0.0, uv[0, 0]], [0.0, uv[2, 1] - uv[0, 1], uv[0, 1]], [0.0, 0.0, 1.0]],
+        dtype=torch.float64,
+    )
     return K, w2c

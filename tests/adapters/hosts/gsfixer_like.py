@@ -47,7 +47,9 @@ class OutpaintBase:
         self.scene, self.restorer, self.args = scene, restorer, args
 
     def add_trainset(self, novel_views: list[CameraInfo], repaired_rgb: torch.Tensor) -> None:
-        self.scene.regset.populate([{"cam_info": v, "image": repaired_rgb[i]} for i, v in enumerate(novel_views)])
+        self.scene.regset.populate(
+            [{"cam_info": v, "image": repaired_rgb[i]} for i, v in enumerate(novel_views)]
+        )
         if V2G is not None:
             V2G.capture(novel_views, repaired_rgb)
 
@@ -66,8 +68,9 @@ class OutpaintSparse(OutpaintBase):
             c2ws = interp_poses(ref_c2w, middle[0], 16) + middle + interp_poses(middle[-1], ref_c2w, 16)
             assert len(c2ws) == 49
             cams = v2g.Cameras.from_c2w(K.expand(49, 3, 3).clone(), torch.stack(c2ws), a.height, a.width)
-            novel_views = [CameraInfo(j, j, K.numpy(), cams.w2c[j].numpy(), "", "", a.width, a.height)
-                           for j in range(49)]
+            novel_views = [
+                CameraInfo(j, j, K.numpy(), cams.w2c[j].numpy(), "", "", a.width, a.height) for j in range(49)
+            ]
             frames = self.restorer(cams)  # at the restorer's size (the video model's)
             ref = self.restorer.reference(cams[[0, 48]])
             frames[0], frames[48] = ref[0], ref[1]

@@ -23,8 +23,15 @@ class CameraInfo(NamedTuple):
     height: int
 
 
-def viewcrafter_pytorch3d_cameras(c2ws: torch.Tensor, focals: torch.Tensor, pps: torch.Tensor, height: int,
-                                  width: int, *, in_ndc: bool = False) -> SimpleNamespace:
+def viewcrafter_pytorch3d_cameras(
+    c2ws: torch.Tensor,
+    focals: torch.Tensor,
+    pps: torch.Tensor,
+    height: int,
+    width: int,
+    *,
+    in_ndc: bool = False,
+) -> SimpleNamespace:
     """ViewCrafter's construction (pvd_utils.py L250-259 as hosts.md 4.1 states it) from OpenCV c2ws (B, 4, 4).
 
     Columns 0 and 1 of the rotation are negated (RDF -> LUF), the 4x4 inverted, ``R_new = w2c[:3,:3]^T``
@@ -42,13 +49,20 @@ def viewcrafter_pytorch3d_cameras(c2ws: torch.Tensor, focals: torch.Tensor, pps:
         s = min(height, width) / 2.0
         focal = focals / s
         pp = -(pps - torch.tensor([width / 2.0, height / 2.0], dtype=pps.dtype)) / s
-    return SimpleNamespace(R=R_new, T=T_new, focal_length=focal, principal_point=pp,
-                           image_size=torch.tensor([[height, width]] * c2ws.shape[0]),
-                           in_ndc=lambda: in_ndc, _screen=(focals, pps))
+    return SimpleNamespace(
+        R=R_new,
+        T=T_new,
+        focal_length=focal,
+        principal_point=pp,
+        image_size=torch.tensor([[height, width]] * c2ws.shape[0]),
+        in_ndc=lambda: in_ndc,
+        _screen=(focals, pps),
+    )
 
 
-def pytorch3d_pixels(cams: SimpleNamespace, index: int, points: torch.Tensor, height: int, width: int
-                     ) -> torch.Tensor:
+def pytorch3d_pixels(
+    cams: SimpleNamespace, index: int, points: torch.Tensor, height: int, width: int
+) -> torch.Tensor:
     """PyTorch3D semantics: X_view = X_world @ R + T (LUF view axes); NDC x = f_ndc X / Z + p_ndc with NDC +X left and
     +Y up; screen = (W/2, H/2) - s * ndc. Returns (N, 2) continuous pixel coordinates."""
     s = min(height, width) / 2.0
@@ -61,12 +75,20 @@ def pytorch3d_pixels(cams: SimpleNamespace, index: int, points: torch.Tensor, he
     return torch.tensor([width / 2.0, height / 2.0], dtype=torch.float64) - s * ndc
 
 
-def nerfstudio_cameras(c2w_gl: torch.Tensor, fx: float, fy: float, cx: float, cy: float, height: int, width: int
-                       ) -> SimpleNamespace:
+def nerfstudio_cameras(
+    c2w_gl: torch.Tensor, fx: float, fy: float, cx: float, cy: float, height: int, width: int
+) -> SimpleNamespace:
     n = c2w_gl.shape[0]
     col = lambda v: torch.full((n, 1), float(v))
-    return SimpleNamespace(camera_to_worlds=c2w_gl[:, :3, :4], fx=col(fx), fy=col(fy), cx=col(cx), cy=col(cy),
-                           width=col(width).long(), height=col(height).long())
+    return SimpleNamespace(
+        camera_to_worlds=c2w_gl[:, :3, :4],
+        fx=col(fx),
+        fy=col(fy),
+        cx=col(cx),
+        cy=col(cy),
+        width=col(width).long(),
+        height=col(height).long(),
+    )
 
 
 def nerfstudio_pixels(cams: SimpleNamespace, index: int, points: torch.Tensor) -> torch.Tensor:

@@ -275,7 +275,17 @@ def test_bench_parser_builds_settings(bench_scene: Path, tmp_path: Path) -> None
     assert PipelineConfig().total_iterations != 30
     assert (s.tau, s.gt_points, s.fscore, s.fscore_icp) == (None, None, True, "auto")
     f = settings_from_args(
-        _parse("--data", str(bench_scene), "--tau", "0.2", "--gt-points", "p.npy", "--fscore-icp", "rigid", "--no-fscore")
+        _parse(
+            "--data",
+            str(bench_scene),
+            "--tau",
+            "0.2",
+            "--gt-points",
+            "p.npy",
+            "--fscore-icp",
+            "rigid",
+            "--no-fscore",
+        )
     )
     assert (f.tau, f.gt_points, f.fscore, f.fscore_icp) == (0.2, Path("p.npy"), False, "rigid")
 
@@ -355,11 +365,27 @@ def test_bench_runs_are_run_folders(tiny_bench: dict[str, Any], bench_scene: Pat
     from v2g.reference_pipelines.runs import RunFolder
 
     run = tiny_bench["out"] / "runs" / "3views" / "seed0" / "v2g_classical"
-    assert {"config.json", "checkpoint.pt", "log.jsonl", "metrics.json", "result.pt"} <= {p.name for p in run.iterdir()}
+    assert {"config.json", "checkpoint.pt", "log.jsonl", "metrics.json", "result.pt"} <= {
+        p.name for p in run.iterdir()
+    }
     config = RunFolder(run).read_config()
     assert config["run"]["method"] == "v2g:classical" and config["run"]["no_v2g"] is False
-    assert main(["render", "--run", str(run), "--data", str(bench_scene), "--out", str(tmp_path / "r"),
-                 "--frames", "0"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "--run",
+                str(run),
+                "--data",
+                str(bench_scene),
+                "--out",
+                str(tmp_path / "r"),
+                "--frames",
+                "0",
+            ]
+        )
+        == 0
+    )
     assert len(list((tmp_path / "r" / "rgb").glob("*.png"))) == 3
     m = evaluate_run(run, bench_scene, out=tmp_path / "eval")
     own = RunFolder(run).read_metrics()

@@ -16,16 +16,25 @@ from v2g.reference_pipelines.viz.video import read_video
 def test_report_says_what_v2g_did(tiny_bench: dict[str, Any]) -> None:
     out: Path = tiny_bench["out"]
     text = (out / "report.md").read_text()
-    assert re.search(r"\*\*Headline, 3 views:\*\* V2G \(`v2g:classical[^`]*`\) \(best of 2 V2G methods\) (did not )?"
-                     r"improved? depth against the identical pipeline without it \(`pseudo:classical`\): Geo\. Avg "
-                     r"[+-]\d", text), text[:800]
+    assert re.search(
+        r"\*\*Headline, 3 views:\*\* V2G \(`v2g:classical[^`]*`\) \(best of 2 V2G methods\) (did not )?"
+        r"improved? depth against the identical pipeline without it \(`pseudo:classical`\): Geo\. Avg "
+        r"[+-]\d",
+        text,
+    ), text[:800]
     assert text.index("**Headline, 3 views:**") < text.index("## 3 views")  # right under the title
     # the V2G vs no-V2G table: ΔPSNR and ΔSSIM carry their sign
-    row = next(ln for ln in text.splitlines() if ln.startswith("| v2g:classical |") and "pseudo:classical" in ln)
+    row = next(
+        ln for ln in text.splitlines() if ln.startswith("| v2g:classical |") and "pseudo:classical" in ln
+    )
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert re.fullmatch(r"[+-]\d+\.\d{2}( ± \d+\.\d{2})?", cells[4]) and re.fullmatch(r"[+-]\d\.\d{4}.*", cells[5])
+    assert re.fullmatch(r"[+-]\d+\.\d{2}( ± \d+\.\d{2})?", cells[4]) and re.fullmatch(
+        r"[+-]\d\.\d{4}.*", cells[5]
+    )
     assert "### V2G's statistics" in text and "not run" not in text  # both counterparts were run: no hint
-    assert "Why n/a:" in text and "- LPIPS n/a: " in text and "V2G statistics n/a for `pseudo:classical`" in text
+    assert (
+        "Why n/a:" in text and "- LPIPS n/a: " in text and "V2G statistics n/a for `pseudo:classical`" in text
+    )
     assert re.search(r"ms/step (comparable|\*\*not comparable\*\*).*1-minute load average", text)
     for f in ("curves_3views.png", "renders_3views.png", "flow_mask_3views.png"):
         assert f"![{f}]({f})" in text and (out / f).stat().st_size > 0
@@ -46,10 +55,16 @@ def _v2g_only() -> tuple[SimpleNamespace, dict[str, Any]]:
     """A bench of two V2G methods and no ``pseudo:`` counterpart (the report functions read only these keys)."""
     specs = expand_methods(["v2g:classical", "v2g:classical@lam=0.028@raw"])
     names = [m.name for m in specs]
-    result = {"methods": names, "labels": {m.name: m.label for m in specs}, "baseline": names[0],
-              "vs_no_v2g": {3: {}}, "teacher": {3: {}}, "table": {3: {n: {"psnr": 20.0, "geo_avg": 0.0} for n in names}},
-              "v2g_stats": {3: {n: {"active": (24.0, 0.0), "mean_share": (0.101, 0.002)} for n in names}},
-              "machine": {"torch_threads": 1, "cpus": 2}}
+    result = {
+        "methods": names,
+        "labels": {m.name: m.label for m in specs},
+        "baseline": names[0],
+        "vs_no_v2g": {3: {}},
+        "teacher": {3: {}},
+        "table": {3: {n: {"psnr": 20.0, "geo_avg": 0.0} for n in names}},
+        "v2g_stats": {3: {n: {"active": (24.0, 0.0), "mean_share": (0.101, 0.002)} for n in names}},
+        "machine": {"torch_threads": 1, "cpus": 2},
+    }
     return SimpleNamespace(methods=specs, seeds=[0, 1]), result
 
 
@@ -73,6 +88,10 @@ def test_timing_note_flags_a_busy_machine() -> None:
 
 
 def test_markdown_through_markdown_it() -> None:
-    page = _html("# T\n\n_italic_ and **bold** `code`\n\n| a | b |\n|---|:-:|\n| 1 | 2 |\n\n<video src=\"x.mp4\"></video>\n")
+    page = _html(
+        '# T\n\n_italic_ and **bold** `code`\n\n| a | b |\n|---|:-:|\n| 1 | 2 |\n\n<video src="x.mp4"></video>\n'
+    )
     assert "<h1>T</h1>" in page and "<em>italic</em>" in page and "<strong>bold</strong>" in page
-    assert "<code>code</code>" in page and "<table>" in page and "<td" in page and '<video src="x.mp4">' in page
+    assert (
+        "<code>code</code>" in page and "<table>" in page and "<td" in page and '<video src="x.mp4">' in page
+    )

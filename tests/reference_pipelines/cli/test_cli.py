@@ -14,8 +14,23 @@ from v2g.reference_pipelines.cli import build_parser, main
 
 
 def _train(data: Path, out: Path, *extra: str) -> list[str]:
-    return ["train", "--data", str(data), "--views", "3", "--out", str(out), "--restorer", "none",
-            "--iterations", "12", "--downscale", "1", "--quiet", *extra]
+    return [
+        "train",
+        "--data",
+        str(data),
+        "--views",
+        "3",
+        "--out",
+        str(out),
+        "--restorer",
+        "none",
+        "--iterations",
+        "12",
+        "--downscale",
+        "1",
+        "--quiet",
+        *extra,
+    ]
 
 
 @pytest.mark.parametrize(
@@ -37,16 +52,18 @@ def _train(data: Path, out: Path, *extra: str) -> list[str]:
         (["--iterations", "2"], "expected at least 3 iterations"),
     ],
 )
-def test_bad_train_options(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                           args: list[str], match: str) -> None:
+def test_bad_train_options(
+    tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], match: str
+) -> None:
     assert main(_train(tiny_scene_dir, tmp_path / "run") + args) == 2
     err = capsys.readouterr().err
     assert match in err and err.count("\n") == 1  # one line on stderr
     assert not (tmp_path / "run").exists()  # checked before anything is written
 
 
-def test_missing_data_folder_and_oracle(tmp_path: Path, tiny_scene_dir: Path,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_missing_data_folder_and_oracle(
+    tmp_path: Path, tiny_scene_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(_train(tmp_path / "nowhere", tmp_path / "run")) == 2
     assert f"--data: the scene folder {tmp_path / 'nowhere'} does not exist" in capsys.readouterr().err
     assert main(_train(tiny_scene_dir, tmp_path / "run") + ["--restorer", "oracle"]) == 2
@@ -70,11 +87,19 @@ def test_train_then_render(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.
     run = tmp_path / "run"
     assert main(_train(tiny_scene_dir, run)) == 0
     metrics = json.loads((run / "metrics.json").read_text())
-    assert {"psnr", "ssim", "depth_abs_rel", "depth_coverage"} <= set(metrics) and metrics["restorer"] == "none"
+    assert {"psnr", "ssim", "depth_abs_rel", "depth_coverage"} <= set(metrics) and metrics[
+        "restorer"
+    ] == "none"
     config = json.loads((run / "config.json").read_text())
     assert config["run"]["train_names"] and config["pipeline"]["loop"]["use_v2g"] is True
-    assert {p.name for p in run.iterdir()} >= {"config.json", "checkpoint.pt", "point_cloud.ply", "clips",
-                                                "log.jsonl", "metrics.json"}
+    assert {p.name for p in run.iterdir()} >= {
+        "config.json",
+        "checkpoint.pt",
+        "point_cloud.ply",
+        "clips",
+        "log.jsonl",
+        "metrics.json",
+    }
     capsys.readouterr()
     # the same folder again: refused without --resume, and --resume with other settings is refused too
     assert main(_train(tiny_scene_dir, run)) == 2
@@ -84,14 +109,51 @@ def test_train_then_render(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.
     assert main(_train(tiny_scene_dir, run, "--resume")) == 0  # finished: resuming is a no-op
 
     out = tmp_path / "renders"
-    assert main(["render", "--run", str(run), "--data", str(tiny_scene_dir), "--split", "test", "--out", str(out),
-                 "--frames", "6"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "--run",
+                str(run),
+                "--data",
+                str(tiny_scene_dir),
+                "--split",
+                "test",
+                "--out",
+                str(out),
+                "--frames",
+                "6",
+            ]
+        )
+        == 0
+    )
     test_stems = sorted(Path(n).stem for n in config["run"]["test_names"])
     assert sorted(p.stem for p in (out / "rgb").glob("*.png")) == test_stems
-    for sub in ("depth", "depth_error", "gt/rgb", "gt/depth"):  # colour-mapped depth, error maps, ground truth
+    for sub in (
+        "depth",
+        "depth_error",
+        "gt/rgb",
+        "gt/depth",
+    ):  # colour-mapped depth, error maps, ground truth
         assert sorted(p.stem for p in (out / sub).glob("*.png")) == test_stems, sub
-    assert main(["render", "--run", str(run), "--data", str(tiny_scene_dir), "--split", "train", "--out", str(out),
-                 "--frames", "6"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "--run",
+                str(run),
+                "--data",
+                str(tiny_scene_dir),
+                "--split",
+                "train",
+                "--out",
+                str(out),
+                "--frames",
+                "6",
+            ]
+        )
+        == 0
+    )
     for stem in sorted(Path(n).stem for n in config["run"]["train_names"]):
         depth = np.load(out / "depth" / f"{stem}.npy")
         alpha = np.load(out / "alpha" / f"{stem}.npy")
@@ -106,7 +168,10 @@ def test_train_then_render(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.
 
     frames, meta = read_video(out / "trajectory.mp4")
     assert "h264" in meta["codec"] and frames.shape == (6, 24, 32, 3)
-    assert main(["render", "--run", str(tmp_path / "none"), "--data", str(tiny_scene_dir), "--out", str(out)]) == 2
+    assert (
+        main(["render", "--run", str(tmp_path / "none"), "--data", str(tiny_scene_dir), "--out", str(out)])
+        == 2
+    )
     assert "is not a run folder" in capsys.readouterr().err
 
 
@@ -123,23 +188,32 @@ def test_classical_restorer_with_degrade_is_labelled(tiny_scene_dir: Path, tmp_p
     assert metrics["restorer"] == "classical" and metrics["degrade"] == 0.3 and metrics["oracle"] is False
 
 
-def test_g2v_restorer_without_weights_names_the_flags(tiny_scene_dir: Path, tmp_path: Path,
-                                                      capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(_train(tiny_scene_dir, tmp_path / "run") + ["--restorer", "g2v", "--g2v-weights",
-                                                            str(tmp_path / "missing.safetensors")]) == 2
+def test_g2v_restorer_without_weights_names_the_flags(
+    tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert (
+        main(
+            _train(tiny_scene_dir, tmp_path / "run")
+            + ["--restorer", "g2v", "--g2v-weights", str(tmp_path / "missing.safetensors")]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "missing local weights" in err and "--g2v-weights" in err
 
 
-def test_eval_and_bench_are_subcommands(tiny_scene_dir: Path, tmp_path: Path,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_eval_and_bench_are_subcommands(
+    tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     args = build_parser().parse_args(["bench", "--views", "3", "--seeds", "2"])
     assert args.command == "bench" and args.views == [3] and args.seeds == 2
     assert main(["eval", "--run", str(tmp_path / "no-run"), "--data", str(tiny_scene_dir)]) == 2
     assert "no-run" in capsys.readouterr().err
 
 
-def test_unknown_artefact_family(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_unknown_artefact_family(
+    tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(_train(tiny_scene_dir, tmp_path / "run") + ["--degrade", "0.5", "--families", "sparkle"]) == 2
     assert "unknown artefact families ['sparkle']" in capsys.readouterr().err
     from v2g.reference_pipelines.session import families
@@ -148,8 +222,9 @@ def test_unknown_artefact_family(tiny_scene_dir: Path, tmp_path: Path, capsys: p
     assert families(["texture", "blur"]) == ("texture", "blur")
 
 
-def test_out_is_a_file_or_holds_another_run(tiny_scene_dir: Path, tmp_path: Path,
-                                            capsys: pytest.CaptureFixture[str]) -> None:
+def test_out_is_a_file_or_holds_another_run(
+    tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     (tmp_path / "file").write_text("x")
     assert main(_train(tiny_scene_dir, tmp_path / "file")) == 2
     assert "--out:" in capsys.readouterr().err and (tmp_path / "file").read_text() == "x"
@@ -173,7 +248,9 @@ def test_unwritable_run_folder_is_one_clear_error(tmp_path: Path, monkeypatch: p
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(runs, "atomic_write_text", full)
-    with pytest.raises(ConfigError, match=r"--out: cannot write .*config.json \(No space left on device\); free space"):
+    with pytest.raises(
+        ConfigError, match=r"--out: cannot write .*config.json \(No space left on device\); free space"
+    ):
         runs.RunFolder(tmp_path / "run").start({"run": {}}, resume=False)
 
 
@@ -182,7 +259,9 @@ def test_resume_cases(tiny_scene_dir: Path, tmp_path: Path, capsys: pytest.Captu
     truncated or empty checkpoint is refused with the fix; a folder killed before its first checkpoint restarts."""
     run = tmp_path / "run"
     run.mkdir()
-    (run / ".checkpoint.pt.abc.tmp").write_bytes(b"\0" * 100)  # a kill during a checkpoint write, before any run
+    (run / ".checkpoint.pt.abc.tmp").write_bytes(
+        b"\0" * 100
+    )  # a kill during a checkpoint write, before any run
     assert main(_train(tiny_scene_dir, run)) == 0
     assert not list(run.glob(".*.tmp"))
     first = json.loads((run / "metrics.json").read_text())

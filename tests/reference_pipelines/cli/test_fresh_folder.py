@@ -29,8 +29,9 @@ def _bi_flowgs() -> list[str]:
 
 def _run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    return subprocess.run([*_bi_flowgs(), *argv], cwd=cwd, capture_output=True, text=True, env=env, timeout=600,
-                          check=False)
+    return subprocess.run(
+        [*_bi_flowgs(), *argv], cwd=cwd, capture_output=True, text=True, env=env, timeout=600, check=False
+    )
 
 
 @pytest.mark.slow
@@ -53,7 +54,22 @@ def test_demo_runs_from_another_working_folder(tmp_path: Path, shadow: bool) -> 
 def test_train_runs_from_a_folder_holding_v2g(tmp_path: Path) -> None:
     (tmp_path / "v2g").mkdir()
     data = ensure_demo_scene()
-    out = _run(["train", "--data", str(data), "--views", "3", "--out", "run", "--iterations", "6", "--quiet",
-                "--threads", "1"], tmp_path)
+    out = _run(
+        [
+            "train",
+            "--data",
+            str(data),
+            "--views",
+            "3",
+            "--out",
+            "run",
+            "--iterations",
+            "6",
+            "--quiet",
+            "--threads",
+            "1",
+        ],
+        tmp_path,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     assert (tmp_path / "run" / "metrics.json").is_file()

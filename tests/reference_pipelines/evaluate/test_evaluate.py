@@ -52,7 +52,9 @@ def test_eval_run_writes_metrics_json_and_table(tiny_run: Path, bench_scene: Pat
     run = RunFolder(tiny_run).load(bench_scene)
     ref = evaluate_views(run.trainer, run.scene, run.split.test)
     assert m["dense"]["abs_rel"] == pytest.approx(ref["depth_abs_rel"], rel=1e-5)
-    assert m["ssim"] == pytest.approx(ref["ssim"], rel=1e-6) and m["psnr"] == pytest.approx(ref["psnr"], rel=1e-6)
+    assert m["ssim"] == pytest.approx(ref["ssim"], rel=1e-6) and m["psnr"] == pytest.approx(
+        ref["psnr"], rel=1e-6
+    )
     trained = json.loads((tiny_run / "metrics.json").read_text())
     assert trained["ssim"] == pytest.approx(m["ssim"], rel=1e-6)
 

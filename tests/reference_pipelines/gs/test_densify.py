@@ -48,7 +48,9 @@ def _scene() -> tuple[GaussianModel, torch.optim.Adam, DensifyState]:
     # one Adam step with row-identifiable gradients, so that the moments of each row are known
     for name in PARAM_NAMES:
         p = model.params[name]
-        p.grad = (torch.arange(n, dtype=torch.float32) + 1).reshape(n, *([1] * (p.ndim - 1))).expand_as(p).clone()
+        p.grad = (
+            (torch.arange(n, dtype=torch.float32) + 1).reshape(n, *([1] * (p.ndim - 1))).expand_as(p).clone()
+        )
     opt.step()
     state = DensifyState(torch.tensor(grads) * 4, torch.full((n,), 4.0))
     return model, opt, state

@@ -71,9 +71,16 @@ def test_initial_points_methods_and_fallback() -> None:
     g = torch.Generator().manual_seed(0)
     pts, rgb = torch.randn(300, 3, generator=g), torch.rand(300, 3, generator=g)
     seen = torch.arange(300) % 3 == 0
-    common = {"points": pts, "rgb": rgb, "seen_by_training_views": seen, "center": torch.zeros(3),
-              "scene_extent": 1.0}
-    p, _, used = initial_points(InitConfig(min_points=10), generator=torch.Generator().manual_seed(0), **common)
+    common = {
+        "points": pts,
+        "rgb": rgb,
+        "seen_by_training_views": seen,
+        "center": torch.zeros(3),
+        "scene_extent": 1.0,
+    }
+    p, _, used = initial_points(
+        InitConfig(min_points=10), generator=torch.Generator().manual_seed(0), **common
+    )
     assert used == "sfm-train" and len(p) == 100
     torch.testing.assert_close(p, pts[::3])
     p, _, used = initial_points(InitConfig(method="sfm-all", max_points=50), generator=g, **common)

@@ -15,7 +15,9 @@ from v2g.errors import ConfigError
 
 def _model(n: int = 5) -> GaussianModel:
     g = torch.Generator().manual_seed(0)
-    return GaussianModel.from_points(torch.randn(n, 3, generator=g), torch.rand(n, 3, generator=g), scene_extent=1.0)
+    return GaussianModel.from_points(
+        torch.randn(n, 3, generator=g), torch.rand(n, 3, generator=g), scene_extent=1.0
+    )
 
 
 def test_one_named_group_per_parameter_with_3dgs_rates() -> None:
@@ -24,7 +26,14 @@ def test_one_named_group_per_parameter_with_3dgs_rates() -> None:
     assert [g["name"] for g in opt.param_groups] == list(PARAM_NAMES)
     lrs = {g["name"]: g["lr"] for g in opt.param_groups}
     assert lrs == pytest.approx(
-        {"means": 1.6e-4 * 2.5, "scales": 5e-3, "quats": 1e-3, "opacities": 5e-2, "sh0": 2.5e-3, "shN": 2.5e-3 / 20}
+        {
+            "means": 1.6e-4 * 2.5,
+            "scales": 5e-3,
+            "quats": 1e-3,
+            "opacities": 5e-2,
+            "sh0": 2.5e-3,
+            "shN": 2.5e-3 / 20,
+        }
     )
     for g in opt.param_groups:
         assert len(g["params"]) == 1 and g["params"][0] is model.params[g["name"]]
@@ -46,7 +55,9 @@ def test_set_means_lr_changes_only_the_means_group() -> None:
     set_means_lr(opt, 1.234)
     after = {g["name"]: g["lr"] for g in opt.param_groups}
     assert after["means"] == 1.234
-    assert {k: v for k, v in after.items() if k != "means"} == {k: v for k, v in before.items() if k != "means"}
+    assert {k: v for k, v in after.items() if k != "means"} == {
+        k: v for k, v in before.items() if k != "means"
+    }
 
 
 def test_bad_extent_is_an_error() -> None:

@@ -38,8 +38,14 @@ def test_ssim_map_matches_scikit_image_in_the_interior() -> None:
     a, b = _images()
     ours = kornia_ssim(a, b, 11, eps=0.0)[0].permute(1, 2, 0).numpy()
     _, ref = structural_similarity(
-        a[0].permute(1, 2, 0).numpy(), b[0].permute(1, 2, 0).numpy(), gaussian_weights=True, sigma=1.5,
-        use_sample_covariance=False, data_range=1.0, channel_axis=2, full=True,
+        a[0].permute(1, 2, 0).numpy(),
+        b[0].permute(1, 2, 0).numpy(),
+        gaussian_weights=True,
+        sigma=1.5,
+        use_sample_covariance=False,
+        data_range=1.0,
+        channel_axis=2,
+        full=True,
     )
     np.testing.assert_allclose(ours[5:-5, 5:-5], ref[5:-5, 5:-5], atol=1e-6)
 

@@ -17,9 +17,12 @@ def _model(sh_degree: int = 3, n: int = 7) -> GaussianModel:
     g = torch.Generator().manual_seed(0)
     k = (sh_degree + 1) ** 2
     params = {
-        "means": torch.randn(n, 3, generator=g), "scales": torch.randn(n, 3, generator=g),
-        "quats": torch.randn(n, 4, generator=g), "opacities": torch.randn(n, generator=g),
-        "sh0": torch.randn(n, 1, 3, generator=g), "shN": torch.randn(n, k - 1, 3, generator=g),
+        "means": torch.randn(n, 3, generator=g),
+        "scales": torch.randn(n, 3, generator=g),
+        "quats": torch.randn(n, 4, generator=g),
+        "opacities": torch.randn(n, generator=g),
+        "sh0": torch.randn(n, 1, 3, generator=g),
+        "shN": torch.randn(n, k - 1, 3, generator=g),
     }
     return GaussianModel(params, sh_degree=sh_degree)
 

@@ -27,8 +27,13 @@ def test_cameras_json_is_graphdecos_layout() -> None:
     K, w2c = _camera()
     (entry,) = cameras_json(["img_07.png"], K, w2c, 32, 24)
     assert list(entry) == ["id", "img_name", "width", "height", "position", "rotation", "fy", "fx"]
-    assert entry["id"] == 0 and entry["img_name"] == "img_07" and (entry["width"], entry["height"]) == (32, 24)
-    assert torch.allclose(torch.tensor(entry["position"], dtype=torch.float64), torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))
+    assert (
+        entry["id"] == 0 and entry["img_name"] == "img_07" and (entry["width"], entry["height"]) == (32, 24)
+    )
+    assert torch.allclose(
+        torch.tensor(entry["position"], dtype=torch.float64),
+        torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64),
+    )
     # rotation: camera-to-world, i.e. R^T (its columns are the camera axes in the world)
     assert torch.allclose(torch.tensor(entry["rotation"], dtype=torch.float64), w2c[0, :3, :3].T, atol=1e-12)
     assert (entry["fx"], entry["fy"]) == (30.0, 28.0)
@@ -36,9 +41,17 @@ def test_cameras_json_is_graphdecos_layout() -> None:
 
 def test_write_graphdeco_layout(tmp_path: Path) -> None:
     n = 5
-    model = GaussianModel({"means": torch.randn(n, 3), "sh0": torch.rand(n, 1, 3), "shN": torch.zeros(n, 15, 3),
-                           "opacities": torch.zeros(n), "scales": torch.full((n, 3), -2.0),
-                           "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1)}, sh_degree=3)
+    model = GaussianModel(
+        {
+            "means": torch.randn(n, 3),
+            "sh0": torch.rand(n, 1, 3),
+            "shN": torch.zeros(n, 15, 3),
+            "opacities": torch.zeros(n),
+            "scales": torch.full((n, 3), -2.0),
+            "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
+        },
+        sh_degree=3,
+    )
     K, w2c = _camera()
     ply = write_graphdeco_layout(tmp_path, model, 1500, ["a.png"], K, w2c, 32, 24, source_path="/data/scene")
     assert ply == tmp_path / "point_cloud" / "iteration_1500" / "point_cloud.ply"

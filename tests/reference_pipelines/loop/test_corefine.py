@@ -41,8 +41,18 @@ def _scene(root: Path) -> tuple[Any, list[int], list[int]]:
 
 def _make(root: Path, out: Path, **loop: Any) -> CoRefinement:
     scene, train, test = _scene(root)
-    return CoRefinement(scene, train, tiny_config(**loop), make_renderer("cpu"), RenderedAsRestored(), out,
-                        progress=False, eval_views=test, score_views=evaluate_views, viewer_layout=True)
+    return CoRefinement(
+        scene,
+        train,
+        tiny_config(**loop),
+        make_renderer("cpu"),
+        RenderedAsRestored(),
+        out,
+        progress=False,
+        eval_views=test,
+        score_views=evaluate_views,
+        viewer_layout=True,
+    )
 
 
 def _train_loss(run: CoRefinement) -> float:
@@ -74,13 +84,18 @@ def test_training_reduces_the_loss_and_writes_the_run_folder(runs: dict[str, Any
         out = r["out"]
         assert (out / "checkpoint.pt").is_file() and (out / "point_cloud.ply").is_file()
         assert sorted(p.name for p in (out / "clips").iterdir()) == [
-            "r0c0_rendered.mp4", "r0c0_restored.mp4", "r1c0_rendered.mp4", "r1c0_restored.mp4"]
+            "r0c0_rendered.mp4",
+            "r0c0_restored.mp4",
+            "r1c0_rendered.mp4",
+            "r1c0_restored.mp4",
+        ]
         ply = read_ply(out / "point_cloud.ply")
         assert len(ply) == len(r["run"].trainer.model)
         # graphdeco's layout beside it: the same PLY in point_cloud/iteration_N, every camera in cameras.json
         total = tiny_config().total_iterations
-        assert (out / "point_cloud" / f"iteration_{total}" / "point_cloud.ply").read_bytes() == \
-            (out / "point_cloud.ply").read_bytes()
+        assert (out / "point_cloud" / f"iteration_{total}" / "point_cloud.ply").read_bytes() == (
+            out / "point_cloud.ply"
+        ).read_bytes()
         cams = json.loads((out / "cameras.json").read_text())
         assert [c["img_name"] for c in cams] == [Path(n).stem for n in r["run"].scene.names]
         # the evaluation points: end of the initial phase, of round 0, and of training (round 1)
@@ -100,7 +115,9 @@ def test_no_v2g_differs_only_in_the_v2g_term(runs: dict[str, Any]) -> None:
     assert len(steps_v) == len(steps_b) == tiny_config().total_iterations
     assert [r["views"] for r in steps_v] == [r["views"] for r in steps_b]  # same real and pseudo draws
     first = tiny_config().loop.iterations_initial
-    for rv, rb in zip(steps_v[:first], steps_b[:first]):  # no V2G before the first round: bitwise the same run
+    for rv, rb in zip(
+        steps_v[:first], steps_b[:first]
+    ):  # no V2G before the first round: bitwise the same run
         assert rv["loss"] == rb["loss"] and "v2g" not in rv and "v2g" not in rb
     # the first round restores the same model, so the first co-refinement step sees the same pseudo view
     assert steps_v[first]["view_losses"] == steps_b[first]["view_losses"]
@@ -113,8 +130,12 @@ def test_no_v2g_differs_only_in_the_v2g_term(runs: dict[str, Any]) -> None:
     assert [e for e in v if e.get("event") == "eval"][0] == [e for e in b if e.get("event") == "eval"][0]
 
 
-def test_killed_run_resumes_to_the_same_result(runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path) -> None:
-    cut = tiny_config().loop.iterations_initial + 2  # mid round 0; the last checkpoint is right after restoring it
+def test_killed_run_resumes_to_the_same_result(
+    runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path
+) -> None:
+    cut = (
+        tiny_config().loop.iterations_initial + 2
+    )  # mid round 0; the last checkpoint is right after restoring it
     _make(tiny_scene_dir, tmp_path).run(stop_at=cut)
     resumed = _make(tiny_scene_dir, tmp_path)
     resumed.resume()
@@ -134,8 +155,9 @@ def test_resume_errors(runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Pat
         _make(tiny_scene_dir, out, clip_frames=6).resume()
 
 
-def test_cached_target_depth_equals_the_render_right_after_restoration(runs: dict[str, Any], tiny_scene_dir: Path,
-                                                                       tmp_path: Path) -> None:
+def test_cached_target_depth_equals_the_render_right_after_restoration(
+    runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path
+) -> None:
     """The cached target depth (the default) is the clip render of the model that is still current at the first
     co-refinement step, so that step's V2G term equals the fresh-render mode's; later the two may drift apart."""
     assert tiny_config().loop.v2g_target_depth == "cached"
@@ -146,7 +168,9 @@ def test_cached_target_depth_equals_the_render_right_after_restoration(runs: dic
     ref = next(r for r in runs["v2g"]["log"] if r.get("step") == first and "event" not in r)
     assert got["views"] == ref["views"] and got["v2g"]["pair"] == ref["v2g"]["pair"]
     assert got["v2g"]["raw_loss"] == pytest.approx(ref["v2g"]["raw_loss"], rel=1e-5)
-    assert len(run._depth_cache) == 0 and len(runs["v2g"]["run"]._depth_cache) == tiny_config().loop.clip_frames
+    assert (
+        len(run._depth_cache) == 0 and len(runs["v2g"]["run"]._depth_cache) == tiny_config().loop.clip_frames
+    )
 
 
 def test_evaluate_views_known_answer(tiny_scene_dir: Path, tmp_path: Path) -> None:
@@ -154,10 +178,14 @@ def test_evaluate_views_known_answer(tiny_scene_dir: Path, tmp_path: Path) -> No
     run = _make(tiny_scene_dir, tmp_path)
     norm = run.scene.normalization
     gt = tiny_gt_gaussians()
-    params = {"means": norm.points_from_dataset(gt["means"].double()).float(),
-              "scales": torch.log(gt["scales"] * norm.scale), "quats": gt["quats"],
-              "opacities": torch.logit(gt["opacities"]), "sh0": rgb_to_sh0(gt["rgb"])[:, None],
-              "shN": torch.zeros(len(gt["means"]), 0, 3)}
+    params = {
+        "means": norm.points_from_dataset(gt["means"].double()).float(),
+        "scales": torch.log(gt["scales"] * norm.scale),
+        "quats": gt["quats"],
+        "opacities": torch.logit(gt["opacities"]),
+        "sh0": rgb_to_sh0(gt["rgb"])[:, None],
+        "shN": torch.zeros(len(gt["means"]), 0, 3),
+    }
     run.trainer.model = GaussianModel(params, sh_degree=0)
     views = list(range(len(run.scene)))
     res = evaluate_views(run.trainer, run.scene, views)

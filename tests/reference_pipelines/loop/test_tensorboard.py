@@ -20,8 +20,16 @@ def _scalars(folder: Path) -> dict[str, list[tuple[int, float]]]:
 def test_scalar_log_writes_train_v2g_and_test_scalars(tmp_path: Path) -> None:
     log = ScalarLog(tmp_path)
     log.train({"step": 0, "loss": 0.5, "base_loss": 0.4, "psnr": 12.0, "gaussians": 100})
-    log.train({"step": 10, "loss": 0.25, "base_loss": 0.2, "psnr": 14.0, "gaussians": 120,
-               "v2g": {"raw_loss": 0.3, "weight": 0.01, "skipped": "no clips", "reused_render": True}})
+    log.train(
+        {
+            "step": 10,
+            "loss": 0.25,
+            "base_loss": 0.2,
+            "psnr": 14.0,
+            "gaussians": 120,
+            "v2g": {"raw_loss": 0.3, "weight": 0.01, "skipped": "no clips", "reused_render": True},
+        }
+    )
     log.test(10, {"psnr": 15.5, "ssim": 0.5, "depth_abs_rel": 0.125, "views": 3.0})
     log.close()
     s = _scalars(tmp_path)

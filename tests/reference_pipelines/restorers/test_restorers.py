@@ -7,6 +7,7 @@ import pytest
 import torch
 from v2g.reference_pipelines.data.scene import SceneNormalization
 from v2g.reference_pipelines.demo_scene.oracle import demo_oracle
+from v2g.reference_pipelines.loop.trajectories import look_at
 from v2g.reference_pipelines.restorers.classical import ClassicalRestorer
 from v2g.reference_pipelines.restorers.oracle import OracleRestorer, call_oracle, load_oracle
 from v2g.reference_pipelines.restorers.protocol import ClipToRestore, Restorer
@@ -16,7 +17,6 @@ from v2g.reference_pipelines.restorers.registry import (
     register_restorer,
     restore_clip,
 )
-from v2g.reference_pipelines.loop.trajectories import look_at
 
 import v2g
 from v2g.errors import ConfigError, ShapeError

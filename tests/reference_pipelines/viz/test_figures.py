@@ -41,8 +41,10 @@ def test_depth_error_known_values() -> None:
 
 def test_comparison_figure_panels(tmp_path: Path) -> None:
     gt_depth = torch.linspace(1, 3, H * W).reshape(H, W)
-    methods = {name: {"rgb": torch.rand(3, H, W), "depth": gt_depth * s, "alpha": torch.ones(H, W)}
-               for name, s in (("baseline", 1.1), ("+V2G", 1.02))}
+    methods = {
+        name: {"rgb": torch.rand(3, H, W), "depth": gt_depth * s, "alpha": torch.ones(H, W)}
+        for name, s in (("baseline", 1.1), ("+V2G", 1.02))
+    }
     fig = write_comparison_figure(tmp_path / "c.png", torch.rand(3, H, W), gt_depth, methods, title="demo")
     assert (tmp_path / "c.png").stat().st_size > 0
     titles = _titles(fig)
@@ -67,8 +69,9 @@ def test_depth_pngs_and_view_pictures(tmp_path: Path) -> None:
     d = np.linspace(1, 2, H * W, dtype=np.float32).reshape(H, W)
     write_depth_png(tmp_path / "d.png", d)
     write_depth_error_png(tmp_path / "e.png", d * 1.1, d)
-    files = write_view_pictures(tmp_path / "v", "x", np.random.rand(3, H, W), d, None, gt_rgb=np.zeros((3, H, W)),
-                                gt_depth=d)
+    files = write_view_pictures(
+        tmp_path / "v", "x", np.random.rand(3, H, W), d, None, gt_rgb=np.zeros((3, H, W)), gt_depth=d
+    )
     rel = sorted(str(f.relative_to(tmp_path / "v")) for f in files)
     assert rel == ["depth/x.png", "depth_error/x.png", "gt/depth/x.png", "gt/rgb/x.png", "rgb/x.png"]
     import cv2
@@ -97,8 +100,15 @@ def test_flow_to_rgb_colour_wheel() -> None:
 
 def test_flow_mask_figure_panels(tmp_path: Path) -> None:
     teacher = torch.randn(2, H, W)
-    fig = write_flow_mask_figure(tmp_path / "f.png", teacher, teacher + 0.1, torch.rand(H, W),
-                                 source=torch.rand(3, H, W), target=torch.rand(3, H, W), title="pair")
+    fig = write_flow_mask_figure(
+        tmp_path / "f.png",
+        teacher,
+        teacher + 0.1,
+        torch.rand(H, W),
+        source=torch.rand(3, H, W),
+        target=torch.rand(3, H, W),
+        title="pair",
+    )
     titles = _titles(fig)
     assert titles[:3] == ["source frame", "target frame", titles[2]] and titles[2].startswith("teacher flow")
     for t in ("student flow (rendered depth)", "end-point error in mask", "V2G mask"):
