@@ -552,7 +552,9 @@ class CoRefinement:
                 "perm": list(self._perm),
                 "pseudo": None if self.pseudo is None else self.pseudo.state_dict(),
                 "restored_round": self.restored_round,
-                "reg": None if self.reg is None else self.reg.state_dict(include_cache=True),  # resume needs no re-restore
+                "reg": None
+                if self.reg is None
+                else self.reg.state_dict(include_cache=True),  # resume needs no re-restore
                 "depth_cache": {k: v.cpu() for k, v in self._depth_cache.items()},
                 "init_method": self.init_method,
             },
