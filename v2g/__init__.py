@@ -31,9 +31,9 @@ from v2g.schedule import cap_scale, warmup_weight
 from v2g.teacher import DISTeacher, FlowTeacher, TorchFlowTeacher
 
 __all__ = [
-    "DEFAULT_OCCLUSION_RTOL",
     "Cameras",
     "ConfigError",
+    "DEFAULT_OCCLUSION_RTOL",
     "DISTeacher",
     "DeviceError",
     "FlowTeacher",
