@@ -101,7 +101,8 @@ THREE_SPLITS = {
     "b": {"train_3": ["v00.png", "v02.png", "v05.png"], "test": ["v01.png", "v04.png", "v07.png"]},
     "c": {"train_3": ["v02.png", "v04.png", "v07.png"], "test": ["v00.png", "v03.png", "v06.png"]},
 }
-TIMING_KEYS = {"ms_per_step", "ms_per_step_base", "seconds", "restore_seconds", "machine"}
+#: what depends on when and where a run ran, not on what it computed (``load``: the load average around a run)
+TIMING_KEYS = {"ms_per_step", "ms_per_step_base", "seconds", "restore_seconds", "machine", "load"}
 
 
 def build_three_tiny_scenes(root: Path) -> list[Path]:
@@ -121,12 +122,16 @@ def build_three_tiny_scenes(root: Path) -> list[Path]:
 
 
 def timing_free_reports(out: Path) -> dict[str, object]:
-    """Every ``results.json`` under a bench report folder (the aggregate and each scene's), timings removed."""
+    """Every ``results.json`` under a bench report folder (the aggregate and each scene's), timings removed and NaN
+    (a statistic over no update) replaced by a marker, so that equal reports compare equal."""
     import json
+    import math
 
     def strip(obj: object) -> object:
         if isinstance(obj, dict):
             return {k: strip(v) for k, v in obj.items() if k not in TIMING_KEYS}
+        if isinstance(obj, float) and math.isnan(obj):
+            return "NaN"
         return [strip(v) for v in obj] if isinstance(obj, list) else obj
 
     return {
