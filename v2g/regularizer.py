@@ -189,7 +189,10 @@ def _trust_stats(
     """(len(_TRUST_INFO),) the gates' record averaged over the pairs (NaN where undefined), on the device."""
     rows = [reliability.to(dtype).reshape(())]
     for key in _TRUST_INFO[1:]:
-        rows.append(torch.stack([r[key].to(dtype).reshape(()) for r in records]).nanmean())
+        if records:
+            rows.append(torch.stack([r[key].to(dtype).reshape(()) for r in records]).nanmean())
+        else:  # no gate on: nothing was measured
+            rows.append(torch.full((), float("nan"), dtype=dtype, device=reliability.device))
     return torch.stack(rows)
 
 
@@ -829,9 +832,10 @@ class V2GRegularizer:
                     weight = torch.where(alpha.detach() >= cfg.min_alpha, weight, 0.0)
                 m_all, b_all = clip.geometry(device, work)
                 row = clip.rows[(p.src, p.dst)]
-                weight = self._trust(
-                    p, weight, target, srcs[k], dsts[k], m_all[row], b_all[row], homog, trust
-                )
+                if self._gates_on():  # off (the default): the step pays nothing for the opt-in gates
+                    weight = self._trust(
+                        p, weight, target, srcs[k], dsts[k], m_all[row], b_all[row], homog, trust
+                    )
                 weights.append(weight)
                 targets.append(target)
                 ms.append(m_all[row])
@@ -949,6 +953,10 @@ class V2GRegularizer:
             }
         )
         return info
+
+    def _gates_on(self) -> bool:
+        cfg = self.config
+        return cfg.arbitration_margin is not None or cfg.edge_rtol is not None or cfg.reliability_weight
 
     def _trust(
         self,
