@@ -4,10 +4,11 @@ Spec grammar (``--methods``)::
 
     3dgs                                  3DGS on the real views only (no pseudo-views, no V2G)
     pseudo:RESTORER[+FAMILIES]            pseudo-views from RESTORER, no V2G
-    v2g:RESTORER[+FAMILIES][@lam=L][@raw][@paper][@FIELD=VALUE]...
+    v2g:RESTORER[+FAMILIES][@lam=L][@raw][@paper|@trust][@FIELD=VALUE]...
                                           pseudo-views + V2G (lambda L; @raw: V2GConfig(reference_width=None);
-                                          @paper: V2GConfig.paper(); @FIELD=VALUE: any other V2GConfig field,
-                                          VALUE a number, true/false or none, e.g. @bidirectional=false)
+                                          @paper / @trust: V2GConfig.paper() / .trust(); @FIELD=VALUE: any
+                                          other V2GConfig field, VALUE a number, true/false or none, e.g.
+                                          @bidirectional=false)
 
 ``RESTORER`` is any name :func:`~..restorers.registry.make_restorer` knows (``none``, ``classical``,
 ``oracle``, ``g2v``, ...). ``FAMILIES`` is a comma-separated list of :data:`~..restorers.degrade.FAMILIES` (or
@@ -29,7 +30,17 @@ from v2g.errors import ConfigError
 from ..restorers.degrade import parse_families
 from ..restorers.registry import DegradingRestorer  # the one restore-then-degrade; re-exported for the bench
 
-__all__ = ["DEFAULT_METHODS", "DegradingRestorer", "MethodSpec", "expand_methods", "parse_method"]
+__all__ = [
+    "DEFAULT_METHODS",
+    "V2G_PRESETS",
+    "DegradingRestorer",
+    "MethodSpec",
+    "expand_methods",
+    "parse_method",
+]
+
+V2G_PRESETS = ("paper", "trust")
+"""``@NAME`` options that start from the :class:`v2g.V2GConfig` classmethod of that name instead of the defaults."""
 
 DEFAULT_METHODS = ("3dgs", "pseudo:classical", "v2g:classical", "pseudo:oracle", "v2g:oracle")
 """The paper's comparison: training views alone, pseudo-views without and with V2G, classical and oracle."""
@@ -122,14 +133,14 @@ def parse_method(spec: str) -> MethodSpec:
                 ) from None
             if not lam >= 0:
                 raise ConfigError(f"--methods: {spec!r}: expected lambda >= 0, got {lam}.", actual=spec)
-        elif o == "paper":
-            overrides.append(("paper", ""))
+        elif o in V2G_PRESETS:
+            overrides.append((o, ""))
         elif "=" in o and o.split("=", 1)[0] in _v2g_fields():
             key, value = o.split("=", 1)
             overrides.append((key, value))
         else:
             raise ConfigError(
-                f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw, @paper, "
+                f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw, @paper, @trust, "
                 f"@FIELD=VALUE with FIELD one of {sorted(_v2g_fields())}).",
                 actual=spec,
             )

@@ -43,7 +43,7 @@ from ..evaluate.fscore import FScoreReference, model_fscores
 from ..evaluate.methods import sparse_abs_rel
 from ..evaluate.views import EvalScene, ViewRenders, render_views
 from ..runs import METRICS_NAME, RunFolder
-from .methods import DegradingRestorer, MethodSpec
+from .methods import V2G_PRESETS, DegradingRestorer, MethodSpec
 
 __all__ = [
     "Progress",
@@ -140,24 +140,24 @@ def method_config(base: PipelineConfig, spec: MethodSpec, seed: int) -> Pipeline
 
 
 def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
-    """The regularizer's config: the core defaults (or ``V2GConfig.paper()`` with ``@paper``), the seed, and the
-    spec's lambda / raw-pixel / ``@FIELD=VALUE`` options."""
+    """The regularizer's config: the core defaults (or ``V2GConfig.paper()`` / ``.trust()`` with ``@paper`` /
+    ``@trust``), the seed, and the spec's lambda / raw-pixel / ``@FIELD=VALUE`` options."""
     kw: dict[str, Any] = {"seed": int(seed)}
     if spec.lambda_v2g is not None:
         kw["lambda_v2g"] = float(spec.lambda_v2g)
     if spec.raw_pixels:
         kw["reference_width"] = None
-    paper = False
+    preset = None
     for key, text in spec.v2g_overrides:
-        if key == "paper":
-            paper = True
+        if key in V2G_PRESETS:
+            preset = key
             continue
         low = text.strip().lower()
         value: Any = None if low == "none" else (low == "true") if low in ("true", "false") else text
         if isinstance(value, str):
             value = int(value) if value.lstrip("-").isdigit() else float(value)
         kw[key] = value
-    return v2g.V2GConfig.paper(**kw) if paper else v2g.V2GConfig(**kw)
+    return getattr(v2g.V2GConfig, preset)(**kw) if preset else v2g.V2GConfig(**kw)
 
 
 _TRUST_KEYS = (

@@ -160,6 +160,18 @@ def test_method_configs_differ_only_where_they_should() -> None:
     assert v2g_config(parse_method("v2g:oracle@lam=0.007"), 3).lambda_v2g == 0.007
 
 
+def test_method_presets_start_from_the_named_v2g_config() -> None:
+    import v2g
+
+    assert v2g_config(parse_method("v2g:oracle@paper"), 3) == v2g.V2GConfig.paper(seed=3)
+    assert v2g_config(parse_method("v2g:oracle@trust"), 3) == v2g.V2GConfig.trust(seed=3)
+    # options after the preset override it
+    got = v2g_config(parse_method("v2g:oracle@trust@bidirectional=false@edge_rtol=none"), 3)
+    assert got == v2g.V2GConfig.trust(seed=3, bidirectional=False, edge_rtol=None)
+    with pytest.raises(ConfigError, match="@trust"):
+        parse_method("v2g:oracle@trusted")
+
+
 def test_degrading_restorer_matches_degrade() -> None:
     from v2g.reference_pipelines.restorers.protocol import ClipToRestore
 
