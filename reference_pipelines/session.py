@@ -17,7 +17,10 @@ from v2g.errors import ConfigError, DeviceError
 
 __all__ = ["RESTORER_HELP", "families", "load_scene", "make_device", "make_renderer_for", "make_restorer_for"]
 
-RESTORER_HELP = "none | classical | oracle | g2v | MODULE:CALLABLE (a restorer factory)"
+RESTORER_HELP = (
+    "none | classical | oracle | oracle-Nx (the oracle at N x the training size) | g2v | MODULE:CALLABLE (a "
+    "restorer factory)"
+)
 
 
 def make_device(name: str) -> torch.device:
@@ -88,9 +91,11 @@ def make_restorer_for(
     Raises:
         ConfigError: ``--oracle`` without ``--restorer oracle``, or an oracle restorer with no oracle to use.
     """
+    from .restorers.oracle import oracle_scale
     from .restorers.registry import make_restorer
 
-    if oracle is not None and name != "oracle":
+    is_oracle = oracle_scale(name) is not None
+    if oracle is not None and not is_oracle:
         raise ConfigError(
             f"--oracle is only used with --restorer oracle (got --restorer {name}).", actual=name
         )
@@ -98,7 +103,7 @@ def make_restorer_for(
         from .g2v.restorer import G2VRestorer
 
         return G2VRestorer.from_cli_args(args if args is not None else argparse.Namespace())
-    if name != "oracle":
+    if not is_oracle:
         return make_restorer(name)
     if oracle is None:  # a scene may name its own oracle (the demo scene does)
         meta = scene.root / "scene.json"
@@ -109,7 +114,7 @@ def make_restorer_for(
                 f"depth) in the dataset's frame), and {scene.root} names none in a scene.json.",
                 expected="--oracle MODULE:CALLABLE",
             )
-    return make_restorer("oracle", oracle=oracle, normalization=scene.normalization)
+    return make_restorer(name, oracle=oracle, normalization=scene.normalization)
 
 
 def families(names: list[str] | None) -> str | tuple[str, ...]:

@@ -224,8 +224,9 @@ def teacher_diagnostics(
     supervision.
 
     Returns:
-        ``{"teacher_epe", "teacher_bad1" (fraction > 1 px), "student_epe", "gt_flow_mean" (px), "pairs"}`` at
-        the training resolution, or ``{}`` when no clip has true depth.
+        ``{"teacher_epe", "teacher_bad1" (fraction > 1 px), "student_epe", "gt_flow_mean" (px), "pairs"}`` in
+        pixels of the training resolution (a restorer at a larger size is measured on its own grid, divided by
+        the scale), or ``{}`` when no clip has true depth.
     """
     clips = {k: c for k, c in restorer.clips.items() if c["true_depth"]}
     if last_round_only and clips:
@@ -237,6 +238,8 @@ def teacher_diagnostics(
     t_err, t_bad, s_err, mags, pairs = [], [], [], [], 0
     for c in clips.values():
         cams, frames, depth = c["cameras"], c["frames"].float(), c["depth"].float()
+        # a restorer at a larger size (oracle-2x): the errors are measured on its grid, in render pixels
+        px = 1.0 / float(c.get("scale", 1.0))
         K, w2c = cams.K.float(), cams.w2c.float()
         r = trainer.render_chunked(K, w2c, cams.width, cams.height)
         a, b = torch.arange(len(frames) - 1), torch.arange(1, len(frames))
@@ -244,12 +247,12 @@ def teacher_diagnostics(
         pred = teacher(frames[a], frames[b]).float()
         stud, _ = v2g.geometry_induced_flow(r.depth[a].float().cpu(), cams[a], cams[b])
         ok_s = valid & (r.alpha[a].cpu() > 0.05) & (r.depth[a].cpu() > 0)
-        e_t = (pred - gt).norm(dim=1, keepdim=True)
-        e_s = (stud - gt).norm(dim=1, keepdim=True)
+        e_t = (pred - gt).norm(dim=1, keepdim=True) * px
+        e_s = (stud - gt).norm(dim=1, keepdim=True) * px
         t_err.append(e_t[valid])
         t_bad.append((e_t[valid] > 1.0).double())
         s_err.append(e_s[ok_s])
-        mags.append(gt.norm(dim=1, keepdim=True)[valid])
+        mags.append(gt.norm(dim=1, keepdim=True)[valid] * px)
         pairs += len(a)
     cat = lambda xs: torch.cat(xs).double()
     return {

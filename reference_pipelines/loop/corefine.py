@@ -51,6 +51,7 @@ from torch import Tensor
 
 import v2g
 from v2g.errors import ConfigError
+from v2g.resolution import resize_frames
 
 from ..config import PipelineConfig, lambda_pseudo
 from ..data.scene import SceneData
@@ -307,12 +308,15 @@ class CoRefinement:
             out = restore_clip(
                 self.restorer, clip, degrade_level=self.degrade, families=self.families, seed=self.cfg.seed
             )
-            restored = out.frames.float().clamp(0, 1)
+            # a restorer may work at a larger size (oracle-2x, video models): the teacher gets its frames as they
+            # are (the core resamples the flow exactly), the pseudo-views the area average on the render grid
+            restored_full = out.frames.float().clamp(0, 1)
+            restored = resize_frames(restored_full, h, w)
             labels = out.metadata
             write_video(self.out_dir / "clips" / f"{clip_id}_rendered.mp4", clip.frames)
-            write_video(self.out_dir / "clips" / f"{clip_id}_restored.mp4", restored)
+            write_video(self.out_dir / "clips" / f"{clip_id}_restored.mp4", restored_full)
             if self.reg is not None:
-                self.reg.add_clip(restored, cams, clip_id=clip_id)
+                self.reg.add_clip(restored_full, cams, clip_id=clip_id)
                 if self.cfg.loop.v2g_target_depth == "cached":
                     self._depth_cache.update(
                         {f"{clip_id}/{t}": render.depth[t : t + 1] for t in range(len(traj))}

@@ -9,6 +9,11 @@ before calling and the depth forward afterwards.
 
 Its output is ground truth: every result built on it must be labelled "oracle"
 (``RestoredClip.metadata["oracle"]`` is True), because no real restorer knows the scene this well.
+
+``scale`` > 1 renders the frames at ``scale`` x the clip's size (the restorer ``oracle-2x``): a stand-in for a video
+model whose output is larger than the trainer's renders (480 x 720 whatever the trainer's size). The cameras are
+resized exactly under the pixel-centre convention (:meth:`v2g.Cameras.resize`), so the fine frames show the same
+views; V2G's teacher then runs on them (``docs/core.md``, the teacher at the restorer's resolution).
 """
 
 from __future__ import annotations
@@ -26,10 +31,23 @@ from v2g.frames import check_restored_frames
 
 from .protocol import ClipToRestore
 
-__all__ = ["OracleFn", "OracleRestorer", "call_oracle", "load_callable", "load_oracle"]
+__all__ = ["OracleFn", "OracleRestorer", "call_oracle", "load_callable", "load_oracle", "oracle_scale"]
 
 OracleFn = Callable[[np.ndarray, np.ndarray, int, int], tuple[np.ndarray, np.ndarray]]
 DEMO_ORACLE = "v2g.reference_pipelines.demo_scene.oracle:demo_oracle"
+MAX_ORACLE_SCALE = 8
+
+
+def oracle_scale(name: str) -> int | None:
+    """The scale of an oracle restorer name: ``"oracle"`` -> 1, ``"oracle-2x"`` -> 2 (up to ``oracle-8x``), any
+    other name -> None."""
+    if name == "oracle":
+        return 1
+    head, sep, tail = name.partition("-")
+    if head == "oracle" and sep and tail.endswith("x") and tail[:-1].isdigit():
+        if 1 <= int(tail[:-1]) <= MAX_ORACLE_SCALE:
+            return int(tail[:-1])
+    return None
 
 
 def load_oracle(spec: str) -> OracleFn:
@@ -129,30 +147,41 @@ class OracleRestorer:
         oracle: a callable, a ``"MODULE:CALLABLE"`` string, or ``"demo"`` (default).
         normalization: the scene normalisation the pipeline applied (None: the clip's cameras are in the
             dataset frame).
+        scale: the frames are ``scale`` x the clip's height and width (an integer in [1, 8]).
     """
 
-    name = "oracle"
     is_oracle = True
 
-    def __init__(self, oracle: OracleFn | str = "demo", normalization: Any = None) -> None:
+    def __init__(self, oracle: OracleFn | str = "demo", normalization: Any = None, scale: int = 1) -> None:
         self.oracle = load_oracle(oracle) if isinstance(oracle, str) else oracle
         if not callable(self.oracle):
             raise ConfigError(
                 f"OracleRestorer: expected a callable or 'MODULE:CALLABLE', got {type(oracle).__name__}."
             )
+        if isinstance(scale, bool) or not isinstance(scale, int) or not 1 <= scale <= MAX_ORACLE_SCALE:
+            raise ConfigError(
+                f"OracleRestorer: expected scale an integer in [1, {MAX_ORACLE_SCALE}], got {scale!r}.",
+                expected=f"1..{MAX_ORACLE_SCALE}",
+                actual=scale,
+            )
         self.normalization = normalization
+        self.scale = scale
+        self.name = "oracle" if scale == 1 else f"oracle-{scale}x"
 
     def restore_with_depth(self, clip: ClipToRestore) -> tuple[Tensor, Tensor]:
-        """Ground-truth frames (T, 3, H, W) and true z-depth (T, 1, H, W), in the clip's (pipeline) frame."""
+        """Ground-truth frames (T, 3, s H, s W) and true z-depth (T, 1, s H, s W), in the clip's (pipeline)
+        frame (s = :attr:`scale`)."""
         w2c = clip.w2c.double()
         if self.normalization is not None:
             w2c = self.normalization.w2c_to_dataset(w2c)
-        rgb, depth = call_oracle(self.oracle, clip.K, w2c, clip.height, clip.width)
+        height, width = clip.height * self.scale, clip.width * self.scale
+        K = clip.K.double() * torch.tensor([self.scale, self.scale, 1.0], dtype=torch.float64).view(1, 3, 1)
+        rgb, depth = call_oracle(self.oracle, K, w2c, height, width)
         if self.normalization is not None:
             depth = depth * float(self.normalization.scale)
         dev, dt = clip.frames.device, clip.frames.dtype
         return rgb.to(dev, dt), depth.to(dev, clip.depths.dtype)
 
     def restore(self, clip: ClipToRestore) -> Tensor:
-        """Ground-truth frames (T, 3, H, W) in [0, 1]."""
+        """Ground-truth frames (T, 3, s H, s W) in [0, 1]."""
         return self.restore_with_depth(clip)[0]

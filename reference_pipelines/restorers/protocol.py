@@ -133,8 +133,8 @@ class RestoredClip:
 
     Attributes:
         frames: (T, 3, H, W) restored RGB in [0, 1] (after ``degrade`` when asked for).
-        cameras: the cameras the frames are supervised at (the clip's cameras; pose drift, when simulated, is
-            in the pixels, not here).
+        cameras: the cameras the frames are supervised at (the clip's cameras, resized to the frames when the
+            restorer works at a larger resolution; pose drift, when simulated, is in the pixels, not here).
         clip_id: the clip's id.
         metadata: at least ``restorer`` (its name), ``oracle`` (True when the frames come from a ground-truth
             oracle: any figure built on them must say so), ``degrade`` (level and families, or None).

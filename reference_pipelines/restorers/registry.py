@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import torch
 from torch import Tensor
 
 from v2g.errors import ConfigError, ShapeError
@@ -24,7 +25,7 @@ from ..data.cameras import as_cameras
 from .classical import ClassicalRestorer
 from .degrade import MOTION_PRESERVING, degrade, parse_families
 from .none import NoneRestorer
-from .oracle import OracleRestorer, load_callable
+from .oracle import OracleRestorer, load_callable, oracle_scale
 from .protocol import ClipToRestore, RestoredClip, Restorer
 
 __all__ = [
@@ -69,11 +70,14 @@ def make_restorer(name: str, **options: Any) -> Restorer:
             ``restore``.
     """
     factory = _FACTORIES.get(name)
+    scale = oracle_scale(name)
+    if factory is None and scale is not None:  # "oracle-2x": the oracle at 2 x the clip's size
+        factory, options = OracleRestorer, {**options, "scale": scale}
     if factory is None:
         if ":" not in name:
             raise ConfigError(
-                f"make_restorer: unknown restorer {name!r}; available: {available_restorers()} or "
-                "'MODULE:CALLABLE'.",
+                f"make_restorer: unknown restorer {name!r}; available: {available_restorers()}, 'oracle-Nx' "
+                "(the oracle at N x the clip's size) or 'MODULE:CALLABLE'.",
                 expected=available_restorers(),
                 actual=name,
             )
@@ -121,10 +125,29 @@ def checked_restore(restorer: Restorer, clip: ClipToRestore) -> tuple[Tensor, Te
             )
         frames, depth = out
         valid = None if not isinstance(depth, Tensor) else depth != 0
-        check_restored_frames(frames, source=source, cameras=cams, depth=depth, depth_valid=valid)
+        check_restored_frames(
+            frames, source=source, cameras=restorer_cameras(cams, frames), depth=depth, depth_valid=valid
+        )
     else:
-        frames = check_restored_frames(restorer.restore(clip), source=source, cameras=cams)
+        frames = restorer.restore(clip)
+        frames = check_restored_frames(frames, source=source, cameras=restorer_cameras(cams, frames))
     return frames, depth
+
+
+def restorer_cameras(cameras: Any, frames: Any) -> Any:
+    """The clip's cameras at the restorer's resolution: resized (:meth:`v2g.Cameras.resize`) when ``frames`` are
+    at least as large as the clip in both axes (a restorer may work at its own, larger resolution), else as they
+    are (so that a smaller or malformed output fails validation against the clip's size)."""
+    if not isinstance(frames, Tensor) or frames.dim() != 4:
+        return cameras
+    height, width = int(frames.shape[-2]), int(frames.shape[-1])
+    if (
+        (height, width) != (cameras.height, cameras.width)
+        and height >= cameras.height
+        and width >= cameras.width
+    ):
+        return cameras.resize(height, width)
+    return cameras
 
 
 def restore_clip(
@@ -151,7 +174,12 @@ def restore_clip(
         ConfigError: an unknown artefact family, or ``degrade_level < 0``.
     """
     frames, own_depth = checked_restore(restorer, clip)
+    cameras = restorer_cameras(as_cameras(clip.cameras, clip.height, clip.width), frames)
     depth = clip.depths if own_depth is None else own_depth
+    if tuple(depth.shape[-2:]) != tuple(
+        frames.shape[-2:]
+    ):  # a larger restorer grid: nearest keeps depth edges
+        depth = torch.nn.functional.interpolate(depth, size=tuple(frames.shape[-2:]), mode="nearest-exact")
     info: dict[str, Any] | None = None
     if degrade_level > 0:
         fams = parse_families(families)
@@ -162,7 +190,7 @@ def restore_clip(
             seed=seed,
             clip_id=clip.clip_id,
             depths=depth,
-            cameras=clip.cameras,
+            cameras=cameras,
             feature_size=feature_size,
         )
         info = {"level": float(degrade_level), "families": list(fams), "seed": int(seed)}
@@ -170,7 +198,7 @@ def restore_clip(
     meta = {"restorer": restorer_name(restorer), "oracle": is_oracle, "degrade": info}
     return RestoredClip(
         frames=frames,
-        cameras=clip.cameras,
+        cameras=cameras,
         clip_id=clip.clip_id,
         metadata=meta,
         depth=depth,
@@ -203,7 +231,8 @@ class DegradingRestorer:
         out = restore_clip(self.inner, clip, degrade_level=level, families=self.families, seed=self.seed)
         self.clips[clip.clip_id] = {
             "frames": out.frames.detach().cpu(),
-            "cameras": clip.cameras,
+            "cameras": out.cameras,
+            "scale": out.frames.shape[-1] / clip.width,  # restorer pixels per render pixel
             "depth": out.depth.detach().cpu(),
             "true_depth": out.true_depth,
         }

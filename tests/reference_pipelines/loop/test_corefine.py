@@ -4,6 +4,7 @@ killed run resumes to exactly the same result."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -195,3 +196,28 @@ def test_evaluate_views_known_answer(tiny_scene_dir: Path, tmp_path: Path) -> No
     run.trainer.model.params["means"].data += 0.05  # a shifted scene is measurably worse
     worse = evaluate_views(run.trainer, run.scene, views)
     assert worse["psnr"] < res["psnr"] - 10 and worse["depth_abs_rel"] > 100 * res["depth_abs_rel"]
+
+
+class RenderedAsRestoredAt2x:
+    """The renders, each pixel repeated 2 x 2: a restorer working at twice the training size."""
+
+    name = "none-2x"
+
+    def restore(self, clip: Any) -> torch.Tensor:
+        return clip.frames.repeat_interleave(2, -2).repeat_interleave(2, -1)
+
+
+def test_a_restorer_at_a_larger_size_gives_the_teacher_its_frames_and_the_pseudo_views_the_render_grid(
+    tiny_scene_dir: Path, tmp_path: Path
+) -> None:
+    first = tiny_config().loop.iterations_initial
+    plain = _make(tiny_scene_dir, tmp_path / "plain")
+    plain.run(stop_at=first + 1)
+    fine = _make(tiny_scene_dir, tmp_path / "fine")
+    fine.restorer = RenderedAsRestoredAt2x()
+    fine.run(stop_at=first + 1)
+    # the area average of a 2 x 2 repetition is the frame itself: the same pseudo-views
+    assert torch.equal(fine.pseudo.frames, plain.pseudo.frames)
+    assert fine.pseudo.frames.shape[-2:] == (fine.height, fine.width)
+    rec = next(r for r in _log(tmp_path / "fine") if r.get("step") == first and "event" not in r)
+    assert rec["v2g"]["pair"] is not None and math.isfinite(rec["v2g"]["raw_loss"])

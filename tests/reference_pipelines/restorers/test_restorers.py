@@ -217,3 +217,52 @@ def test_registry():
         make_restorer("builtins:dict")
     register_restorer("none", type(make_restorer("none")), replace=True)
     assert make_restorer("v2g.reference_pipelines.restorers.none:NoneRestorer").name == "none"
+
+
+def _ray_oracle(K, w2c, height, width):
+    """rgb = an affine function of each pixel centre's ray direction (x/z, y/z): its area average over 2 x 2 fine
+    pixels is exactly the coarse pixel's value when the fine cameras are the exact resize."""
+    j, i = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    rx = (j[None] - K[:, 0, 2, None, None]) / K[:, 0, 0, None, None]
+    ry = (i[None] - K[:, 1, 2, None, None]) / K[:, 1, 1, None, None]
+    rgb = np.stack([0.5 + 0.3 * rx, 0.5 + 0.3 * ry, 0.5 + 0.1 * rx - 0.1 * ry], -1).astype(np.float32)
+    return rgb, np.full((len(K), height, width), 2.0, np.float32)
+
+
+def test_oracle_at_twice_the_size_is_the_exact_fine_view():
+    from v2g.reference_pipelines.restorers.oracle import oracle_scale
+
+    assert [
+        oracle_scale(n) for n in ("oracle", "oracle-2x", "oracle-8x", "oracle-9x", "oracle-x", "classical")
+    ] == [
+        1,
+        2,
+        8,
+        None,
+        None,
+        None,
+    ]
+    clip = _demo_clip()
+    coarse = make_restorer("oracle", oracle=_ray_oracle).restore(clip)
+    fine_r = make_restorer("oracle-2x", oracle=_ray_oracle)
+    assert fine_r.name == "oracle-2x" and fine_r.is_oracle
+    fine = fine_r.restore(clip)
+    assert fine.shape == (2, 3, 48, 64)
+    torch.testing.assert_close(v2g.resolution.resize_frames(fine, 24, 32), coarse, atol=1e-6, rtol=0)
+    res = restore_clip(fine_r, clip, degrade_level=0.5, families="texture", seed=3)
+    assert res.frames.shape == (2, 3, 48, 64) and res.metadata["restorer"] == "oracle-2x"
+    assert (res.cameras.height, res.cameras.width) == (48, 64)
+    torch.testing.assert_close(res.cameras.K[:, :2], clip.K[:, :2] * 2, atol=1e-6, rtol=0)
+    with pytest.raises(ConfigError, match="scale an integer"):
+        OracleRestorer(oracle=_ray_oracle, scale=0)
+
+
+def test_smaller_restorer_output_is_still_an_error():
+    class Half:
+        name = "half"
+
+        def restore(self, clip):
+            return clip.frames[..., ::2, ::2]
+
+    with pytest.raises(ShapeError, match="cameras are for 24x32"):
+        restore_clip(Half(), _demo_clip())
