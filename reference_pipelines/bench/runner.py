@@ -463,6 +463,8 @@ def run_method(
         curve.append(
             {"step": step, "psnr": float(psnr(r.rgb, ev.images).mean()), "abs_rel": sparse_abs_rel(r, ev)}
         )
+        if run.tb is not None:  # the curve's points are the run's test scalars too (tensorboard's test/*)
+            run.tb.test(step, {"psnr": curve[-1]["psnr"], "depth_abs_rel": curve[-1]["abs_rel"]})
 
     evaluate(0)
     load = [_load_average()]
@@ -478,6 +480,8 @@ def run_method(
                 f"{tag} step {run.trainer.step}/{total}: test PSNR {c['psnr']:.2f} dB, AbsRel "
                 f"{c['abs_rel']:.4f}, {len(run.trainer.model)} Gaussians"
             )
+    if run.tb is not None:
+        run.tb.close()  # the last curve point came after run() closed its writer
     log = [json.loads(ln) for ln in (out_dir / "log.jsonl").read_text().splitlines() if ln.strip()]
     result = RunResult(
         method=spec.name,
