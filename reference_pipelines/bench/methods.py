@@ -28,6 +28,7 @@ from dataclasses import dataclass, replace
 from v2g.errors import ConfigError
 
 from ..restorers.degrade import parse_families
+from ..restorers.oracle import oracle_scale
 from ..restorers.registry import DegradingRestorer  # the one restore-then-degrade; re-exported for the bench
 
 __all__ = [
@@ -80,7 +81,7 @@ class MethodSpec:
 
     @property
     def oracle(self) -> bool:
-        return self.restorer == "oracle"
+        return self.restorer is not None and oracle_scale(self.restorer) is not None
 
     @property
     def use_v2g(self) -> bool:

@@ -15,6 +15,7 @@ import torch
 from v2g.errors import ConfigError
 
 from ..data.arguments import add_data_arguments, read_options
+from ..restorers.oracle import oracle_scale
 from ..session import RESTORER_HELP, families, load_scene, make_device, make_renderer_for, make_restorer_for
 
 __all__ = [
@@ -143,7 +144,7 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
         **evaluate_views(run.trainer, scene, split.test),
         "seconds": seconds,
         "restorer": args.restorer,
-        "oracle": args.restorer == "oracle",
+        "oracle": oracle_scale(args.restorer) is not None,
         "degrade": args.degrade,
         "v2g": not args.no_v2g,
         "init": run.init_method,

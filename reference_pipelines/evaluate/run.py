@@ -14,6 +14,7 @@ import v2g.eval as ve
 from v2g.errors import MissingDependencyError
 
 from ..data.scene import SceneData
+from ..restorers.oracle import oracle_scale
 from ..runs import RunFolder
 from ..viz.views import write_view_pictures
 from .fscore import gt_points_from_depth, read_points
@@ -79,7 +80,7 @@ def evaluate_run(
             "test_views": ev.names,
             "train_views": config["run"]["train_names"],
             "restorer": config["run"].get("restorer"),
-            "oracle": config["run"].get("restorer") == "oracle",
+            "oracle": oracle_scale(str(config["run"].get("restorer"))) is not None,
             "v2g": not config["run"].get("no_v2g"),
             "depth_units": "dataset",
             "intersection": "single method (no intersection)",

@@ -33,7 +33,7 @@ ALLOWED: dict[str, set[str]] = {
     "demo_scene": {"core", "data", "loop"},
     "session": {"core", "data", "demo_scene", "g2v", "render", "restorers"},
     "runs": {"core", "config", "gs", "session"},
-    "evaluate": {"core", "data", "files", "gs", "loop", "runs", "session", "viz"},
+    "evaluate": {"core", "data", "files", "gs", "loop", "restorers", "runs", "session", "viz"},
     "bench": {
         "core",
         "config",

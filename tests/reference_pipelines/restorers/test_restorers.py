@@ -255,6 +255,9 @@ def test_oracle_at_twice_the_size_is_the_exact_fine_view():
     torch.testing.assert_close(res.cameras.K[:, :2], clip.K[:, :2] * 2, atol=1e-6, rtol=0)
     with pytest.raises(ConfigError, match="scale an integer"):
         OracleRestorer(oracle=_ray_oracle, scale=0)
+    from v2g.reference_pipelines.bench.methods import parse_method
+
+    assert parse_method("v2g:oracle-2x+texture").oracle  # labelled as ground truth like the oracle
 
 
 def test_smaller_restorer_output_is_still_an_error():
