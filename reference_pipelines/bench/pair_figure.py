@@ -23,12 +23,11 @@ def pair_maps(run: Any) -> dict[str, Any]:
     """``{"teacher", "student": (2, H, W) px, "mask": (H, W), "source", "target": (3, H, W), "clip": id}`` of a
     :class:`~..loop.corefine.CoRefinement` after training; ``{}`` without V2G or pseudo-views."""
     reg, pseudo = run.reg, run.pseudo
-    if reg is None or pseudo is None or len(pseudo) < 2:
+    if reg is None or not pseudo.clip_ids or len(pseudo.frames(pseudo.clip_ids[0])) < 2:
         return {}
     cfg = reg.config
     clip = pseudo.clip_ids[0]
-    a, b = [k for k, c in enumerate(pseudo.clip_ids) if c == clip][:2]
-    frames = pseudo.frames[[a, b]].float().cpu()
+    frames = pseudo.frames(clip)[:2].float().cpu()
     h, w = frames.shape[-2:]
     teacher = v2g.DISTeacher()
     fw, bw = teacher(frames[:1], frames[1:]).float(), teacher(frames[1:], frames[:1]).float()
@@ -42,7 +41,7 @@ def pair_maps(run: Any) -> dict[str, Any]:
         cycle_sigma_ratio=cfg.cycle_sigma_ratio,
         magnitude_sigma=cfg.magnitude_sigma_px / scale,
     )
-    K, w2c = pseudo.K[[a, b]].float(), pseudo.w2c[[a, b]].float()
+    K, w2c = pseudo.cameras(clip).K[:2].float(), pseudo.cameras(clip).w2c[:2].float()
     r = run.trainer.render_chunked(K, w2c, w, h)
     depth, alpha = r.depth.float().cpu(), r.alpha.float().cpu()
     cams = v2g.Cameras(K.cpu(), w2c.cpu(), h, w)

@@ -6,7 +6,8 @@ Schedule (``cfg.loop``; ``I0 = iterations_initial``, ``IR = iterations_per_round
    seeded random order, as in 3DGS).
 2. For each round ``r = 0 .. rounds - 1``, at step ``I0 + r IR``: render ``clips_per_round`` clips along the
    trajectory (appendix A.3) from the current Gaussians, with depth and alpha; restore them with the restorer (then
-   ``degrade``, when asked); **replace** the pseudo-view buffer with the restored frames; ``reg.clear()`` and
+   ``degrade``, when asked); **replace** the pseudo-view store (:class:`~.pseudo_views.PseudoViews`: frames,
+   cameras and cached target depths by ``(clip_id, t)``) with the restored clips; ``reg.clear()`` and
    ``reg.add_clip(...)`` for each clip; then ``IR`` steps of
    ``L = L_real + lambda_pseudo(t) L_pseudo + lambda_V2G L_V2G`` with one real and one pseudo view per step
    (rendered together in one call) and one V2G pair.
@@ -28,8 +29,9 @@ frames of a clip have fewer partners and are drawn a little more often per pair.
 draws (the pipeline's generators never feed V2G, whose sampler has its own).
 
 Checkpoints hold everything that determines the next steps (the Gaussians, Adam, density statistics, all
-generators, the pseudo-view buffer, the regularizer's state and teacher cache), so ``--resume`` continues bitwise
-identically on the CPU. One is written after the initial phase, after each round's restoration (a finished
+generators, the pseudo-view store with its cached depths, the regularizer's state and teacher cache), so
+``--resume`` continues bitwise identically on the CPU; checkpoints of the layout before the store (a flat buffer
+and a separate depth cache) still resume (:func:`~.pseudo_views.legacy_state_dict`). One is written after the initial phase, after each round's restoration (a finished
 restoration is never redone), every ``checkpoint_every`` steps and at the end.
 """
 
@@ -41,7 +43,6 @@ import os
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -62,10 +63,11 @@ from ..gs.viewer import write_graphdeco_layout
 from ..render.protocol import Renderer, RenderOutput
 from ..restorers.protocol import ClipToRestore, Restorer
 from ..viz.video import write_video
+from .pseudo_views import PseudoViews, legacy_state_dict
 from .tensorboard import ScalarLog
 from .trajectories import Trajectory, ellipse_trajectory, gsfixer_clips, pca_circle_trajectory
 
-__all__ = ["CoRefinement", "PseudoViews", "dataset_frame_model"]
+__all__ = ["CoRefinement", "dataset_frame_model"]
 
 
 def dataset_frame_model(model: GaussianModel, scene: SceneData) -> GaussianModel:
@@ -78,41 +80,6 @@ def dataset_frame_model(model: GaussianModel, scene: SceneData) -> GaussianModel
         params["means"] = norm.points_to_dataset(params["means"].double()).float()
         params["scales"] = params["scales"] - math.log(norm.scale)
     return GaussianModel(params, sh_degree=model.sh_degree)
-
-
-@dataclass
-class PseudoViews:
-    """The pseudo-view buffer: the restored frames of the current round.
-
-    Attributes:
-        frames: (M, 3, H, W) restored frames in [0, 1].
-        K: (M, 3, 3) intrinsics; w2c: (M, 4, 4) world-to-camera.
-        clip_ids: per frame, its clip; frame_index: per frame, its index in the clip.
-    """
-
-    frames: Tensor
-    K: Tensor
-    w2c: Tensor
-    clip_ids: list[str] = field(default_factory=list)
-    frame_index: list[int] = field(default_factory=list)
-
-    def __len__(self) -> int:
-        return int(self.frames.shape[0])
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "frames": self.frames,
-            "K": self.K,
-            "w2c": self.w2c,
-            "clip_ids": self.clip_ids,
-            "frame_index": self.frame_index,
-        }
-
-    @classmethod
-    def from_state_dict(cls, sd: dict[str, Any]) -> PseudoViews:
-        return cls(
-            sd["frames"], sd["K"], sd["w2c"], list(sd["clip_ids"]), [int(i) for i in sd["frame_index"]]
-        )
 
 
 class CoRefinement:
@@ -213,9 +180,9 @@ class CoRefinement:
         self.train_K, self.train_w2c = scene.K[self.train].float(), scene.w2c[self.train].float()
         model, self.init_method = self._initial_model(centres.mean(0).float())
         self.trainer = SceneTrainer(model, cfg, renderer, self.scene_extent, device)
-        self.pseudo: PseudoViews | None = None
+        #: the round's pseudo views: frames, cameras and cached target depths (:mod:`.pseudo_views`)
+        self.pseudo = PseudoViews()
         self.restored_round = -1
-        self._depth_cache: dict[str, Tensor] = {}  # "clip/frame" -> latest detached depth (1, 1, H, W)
         self.reg: v2g.V2GRegularizer | None = None
         self.on_restored = on_restored
         if cfg.loop.use_v2g:
@@ -281,11 +248,11 @@ class CoRefinement:
         h, w = self.height, self.width
         from ..restorers.registry import restore_clip  # restorers import their own optional pieces lazily
 
-        frames, Ks, w2cs, ids, idx = [], [], [], [], []
+        pseudo = PseudoViews()
+        cache_depth = self.reg is not None and self.cfg.loop.v2g_target_depth == "cached"
         labels: dict[str, Any] = {}
         if self.reg is not None:
             self.reg.clear()
-        self._depth_cache = {}
         trajectories = self.trajectories(round_index)
         for k, traj in enumerate(trajectories):
             if progress is not None:
@@ -313,20 +280,20 @@ class CoRefinement:
             write_video(self.out_dir / "clips" / f"{clip_id}_restored.mp4", restored)
             if self.reg is not None:
                 self.reg.add_clip(restored, cams, clip_id=clip_id)
-                if self.cfg.loop.v2g_target_depth == "cached":
-                    self._depth_cache.update(
-                        {f"{clip_id}/{t}": render.depth[t : t + 1] for t in range(len(traj))}
-                    )
-            frames.append(restored.cpu())
-            Ks.append(K)
-            w2cs.append(w2c)
-            ids += [clip_id] * len(traj)
-            idx += list(range(len(traj)))
+            pseudo.add_clip(clip_id, restored.cpu(), cams, depths=render.depth if cache_depth else None)
         if progress is not None:
             progress(len(trajectories), len(trajectories))
-        self.pseudo = PseudoViews(torch.cat(frames), torch.cat(Ks), torch.cat(w2cs), ids, idx)
+        self.pseudo = pseudo
         self.restored_round = round_index
-        self._log({"event": "restored", "round": round_index, "clips": len(Ks), "frames": len(ids), **labels})
+        self._log(
+            {
+                "event": "restored",
+                "round": round_index,
+                "clips": len(pseudo.clip_ids),
+                "frames": len(pseudo),
+                **labels,
+            }
+        )
 
     # -- one step ---------------------------------------------------------------------------------------------------
     def _next_real(self) -> int:
@@ -346,16 +313,16 @@ class CoRefinement:
             [1.0],
         )
         extra = None
-        if self.round_at(tr.step) >= 0 and self.pseudo is not None:
-            p = int(torch.randint(len(self.pseudo), (1,), generator=self.pseudo_gen))
+        if self.round_at(tr.step) >= 0 and len(self.pseudo):
+            view = self.pseudo.sample(self.pseudo_gen)
             lam = lambda_pseudo(tr.step - self.cfg.loop.iterations_initial, self.cfg.loop)
-            K = torch.cat([K, self.pseudo.K[p : p + 1]])
-            w2c = torch.cat([w2c, self.pseudo.w2c[p : p + 1]])
-            targets = torch.cat([targets, self.pseudo.frames[p : p + 1]])
+            K = torch.cat([K, view.K])
+            w2c = torch.cat([w2c, view.w2c])
+            targets = torch.cat([targets, view.frame])
             weights = [1.0, lam]
-            self.last_views = (self.train[real], p)
+            self.last_views = (self.train[real], view.index)
             if self.reg is not None:
-                extra = self._v2g_term((self.pseudo.clip_ids[p], self.pseudo.frame_index[p]))
+                extra = self._v2g_term((view.clip_id, view.t))
         result = tr.train_step(K, w2c, targets, weights, extra)
         return result
 
@@ -379,8 +346,8 @@ class CoRefinement:
                 src = tr.render(pair.cameras_src.K, pair.cameras_src.w2c, w, h)
                 depth_src, alpha_src = src.depth, src.alpha
             if cached:
-                self._depth_cache[f"{want[0]}/{want[1]}"] = out.depth[1:2].detach()
-                depth_dst = self._depth_cache[f"{pair.clip_id}/{pair.dst}"]
+                self.pseudo.refresh_depth(*want, out.depth[1:2])
+                depth_dst = self.pseudo.cached_depth(pair.clip_id, pair.dst)
             else:
                 with torch.no_grad():
                     depth_dst = tr.render(pair.cameras_dst.K, pair.cameras_dst.w2c, w, h).depth
@@ -550,12 +517,11 @@ class CoRefinement:
                 "real_gen": self.real_gen.get_state(),
                 "pseudo_gen": self.pseudo_gen.get_state(),
                 "perm": list(self._perm),
-                "pseudo": None if self.pseudo is None else self.pseudo.state_dict(),
+                "pseudo": self.pseudo.state_dict(),  # frames, cameras and cached target depths
                 "restored_round": self.restored_round,
                 "reg": None
                 if self.reg is None
                 else self.reg.state_dict(include_cache=True),  # resume needs no re-restore
-                "depth_cache": {k: v.cpu() for k, v in self._depth_cache.items()},
                 "init_method": self.init_method,
             },
         )
@@ -583,10 +549,13 @@ class CoRefinement:
         self.real_gen.set_state(ck["real_gen"])
         self.pseudo_gen.set_state(ck["pseudo_gen"])
         self._perm = [int(i) for i in ck["perm"]]
-        self.pseudo = None if ck["pseudo"] is None else PseudoViews.from_state_dict(ck["pseudo"])
+        pseudo = ck["pseudo"]
+        if "depth_cache" in ck:  # written before PseudoViews held the depths: a flat buffer + "clip/t" depths
+            pseudo = legacy_state_dict(pseudo, ck["depth_cache"])
+        self.pseudo = PseudoViews()
+        self.pseudo.load_state_dict(pseudo, depth_device=self.trainer.device)
         self.restored_round = int(ck["restored_round"])
         self.init_method = ck["init_method"]
-        self._depth_cache = {k: v.to(self.trainer.device) for k, v in ck["depth_cache"].items()}
         if self.reg is not None:
             self.reg.load_state_dict(ck["reg"])
         log = self.out_dir / "log.jsonl"

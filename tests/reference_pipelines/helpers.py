@@ -8,6 +8,7 @@ The fixtures in ``conftest.py`` build it once per test session (about a second) 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -137,3 +138,38 @@ def timing_free_reports(out: Path) -> dict[str, object]:
     return {
         str(f.relative_to(out)): strip(json.loads(f.read_text())) for f in sorted(out.rglob("results.json"))
     }
+
+
+def legacy_pseudo_layout(store: Any) -> tuple[dict[str, Any] | None, dict[str, torch.Tensor]]:
+    """A :class:`~v2g.reference_pipelines.loop.pseudo_views.PseudoViews` in the checkpoint layout written before it
+    existed: ``("pseudo" entry, "depth_cache" entry)``, a flat buffer (None when empty) and ``"clip/t"`` depths."""
+    views = [store.view(i) for i in range(len(store))]
+    buffer = (
+        {
+            "frames": torch.cat([v.frame for v in views]),
+            "K": torch.cat([v.K for v in views]),
+            "w2c": torch.cat([v.w2c for v in views]),
+            "clip_ids": [v.clip_id for v in views],
+            "frame_index": [v.t for v in views],
+        }
+        if views
+        else None
+    )
+    depths = {f"{c['clip_id']}/{t}": d for c in store.state_dict()["clips"] for t, d in c["depths"].items()}
+    return buffer, depths
+
+
+def assert_same_state(a: object, b: object, where: str = "state") -> None:
+    """Asserts two nested state dicts (dicts, lists, tensors, plain values) are equal, tensors bitwise."""
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a.cpu(), b.cpu()), where
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and list(a) == list(b), (where, list(a), b)
+        for k in a:
+            assert_same_state(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, (list, tuple)):
+        assert isinstance(b, (list, tuple)) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same_state(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, (where, a, b)

@@ -13,6 +13,7 @@ from v2g.reference_pipelines.data.colmap import read_colmap
 from v2g.reference_pipelines.data.scene import normalize_scene
 from v2g.reference_pipelines.data.splits import load_split
 from v2g.reference_pipelines.evaluate.views import evaluate_views
+from v2g.reference_pipelines.gs.checkpoint import load_checkpoint, save_checkpoint
 from v2g.reference_pipelines.gs.gaussians import GaussianModel, rgb_to_sh0
 from v2g.reference_pipelines.gs.photometric import photometric_loss
 from v2g.reference_pipelines.gs.ply import read_ply
@@ -21,7 +22,7 @@ from v2g.reference_pipelines.render import make_renderer
 
 from v2g.errors import ConfigError
 
-from ..helpers import tiny_config, tiny_gt_gaussians
+from ..helpers import assert_same_state, legacy_pseudo_layout, tiny_config, tiny_gt_gaussians
 
 
 class RenderedAsRestored:
@@ -155,6 +156,20 @@ def test_resume_errors(runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Pat
         _make(tiny_scene_dir, out, clip_frames=6).resume()
 
 
+def test_resume_reads_the_checkpoint_layout_before_the_pseudo_view_store(
+    runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path
+) -> None:
+    """A checkpoint with the flat pseudo-view buffer and the separate ``depth_cache`` resumes into the same store."""
+    ck = load_checkpoint(runs["v2g"]["out"] / "checkpoint.pt")
+    store = runs["v2g"]["run"].pseudo
+    ck["pseudo"], ck["depth_cache"] = legacy_pseudo_layout(store)
+    assert len(ck["depth_cache"]) == len(store) > 0
+    save_checkpoint(tmp_path / "checkpoint.pt", ck)
+    resumed = _make(tiny_scene_dir, tmp_path)
+    resumed.resume()
+    assert_same_state(resumed.pseudo.state_dict(), store.state_dict())
+
+
 def test_cached_target_depth_equals_the_render_right_after_restoration(
     runs: dict[str, Any], tiny_scene_dir: Path, tmp_path: Path
 ) -> None:
@@ -168,9 +183,10 @@ def test_cached_target_depth_equals_the_render_right_after_restoration(
     ref = next(r for r in runs["v2g"]["log"] if r.get("step") == first and "event" not in r)
     assert got["views"] == ref["views"] and got["v2g"]["pair"] == ref["v2g"]["pair"]
     assert got["v2g"]["raw_loss"] == pytest.approx(ref["v2g"]["raw_loss"], rel=1e-5)
-    assert (
-        len(run._depth_cache) == 0 and len(runs["v2g"]["run"]._depth_cache) == tiny_config().loop.clip_frames
-    )
+    # "render" caches no depth; "cached" holds one per frame of the round's clips
+    cached = runs["v2g"]["run"].pseudo
+    assert run.pseudo.num_cached_depths == 0 and cached.num_cached_depths == len(cached)
+    assert len(cached) == tiny_config().loop.clip_frames * tiny_config().loop.clips_per_round
 
 
 def test_evaluate_views_known_answer(tiny_scene_dir: Path, tmp_path: Path) -> None:
