@@ -28,26 +28,81 @@ def check_float(func: str, name: str, x: torch.Tensor) -> None:
         )
 
 
-def check_map(func: str, name: str, x: object, channels: int, *, hint: str = "") -> torch.Tensor:
-    """Checks a channels-first map of shape (B, channels, H, W) and returns it.
+def _layout_hint(x: torch.Tensor, channels: int, batch: str, subject: str = "It") -> str:
+    """The fix for the common layout mistakes of a map meant to be (batch, channels, H, W), or ``""``; ``subject``
+    names the map in the sentence (``"It"``: the message named it already) and in the code of the fix."""
+    var = "x" if subject == "It" else subject
+    if x.ndim == 4 and x.shape[-1] == channels:
+        return f" {subject} looks channels-last ({batch}, H, W, {channels}): pass {var}.permute(0, 3, 1, 2)."
+    if x.ndim == 3 and channels == 1:
+        return f" {subject} has no channel axis: pass {var}.unsqueeze(1)."
+    if x.ndim == 3 and x.shape[0] == channels:
+        return f" {subject} has no batch axis: pass {var}.unsqueeze(0)."
+    return ""
+
+
+def check_map(
+    func: str, name: str, x: object, channels: int, *, hint: str = "", batch: str = "B"
+) -> torch.Tensor:
+    """Checks a channels-first map of shape (batch, channels, H, W) and returns it.
 
     Recognises the common channels-last mistake ``(B, H, W, channels)`` and a missing channel axis ``(B, H, W)`` and
     names the fix in the message.
+
+    Args:
+        func: the public function, first word of the message.
+        name: the caller's argument name.
+        x: the value to check.
+        channels: the expected channel count.
+        hint: appended to the message when no layout fix is recognised.
+        batch: how the message names the batch axis (``"B"``; ``"V"`` views, ``"T"`` frames).
+
+    Raises:
+        ShapeError: ``x`` is not a tensor of that shape.
     """
     x = check_tensor(func, name, x)
     if x.ndim == 4 and x.shape[1] == channels:
         return x
-    fix = hint
-    if x.ndim == 4 and x.shape[-1] == channels:
-        fix = f" It looks channels-last (B, H, W, {channels}): pass x.permute(0, 3, 1, 2)."
-    elif x.ndim == 3 and channels == 1:
-        fix = " It has no channel axis: pass x.unsqueeze(1)."
-    elif x.ndim == 3 and x.shape[0] == channels:
-        fix = " It has no batch axis: pass x.unsqueeze(0)."
+    fix = _layout_hint(x, channels, batch) or hint
     raise ShapeError(
-        f"{func}: expected {name} of shape (B, {channels}, H, W), got {tuple(x.shape)}.{fix}",
-        expected=f"(B, {channels}, H, W)",
+        f"{func}: expected {name} of shape ({batch}, {channels}, H, W), got {tuple(x.shape)}.{fix}",
+        expected=f"({batch}, {channels}, H, W)",
         actual=tuple(x.shape),
+    )
+
+
+def check_pair(
+    func: str,
+    a: object,
+    b: object,
+    *,
+    names: tuple[str, str] = ("pred", "target"),
+    channels: int = 3,
+    batch: str = "B",
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Checks two maps of one shape (batch, channels, H, W), e.g. a render and its target image, and returns them.
+
+    Args:
+        func: the public function, first word of the message.
+        a: the first map; b: the second.
+        names: the caller's names of ``a`` and ``b``.
+        channels: the expected channel count (3: RGB images).
+        batch: how the message names the batch axis.
+
+    Raises:
+        ShapeError: either is not a tensor of that shape, or they differ in shape (the message shows both shapes
+            and the fix for a channels-last or unbatched one).
+    """
+    a = check_tensor(func, names[0], a)
+    b = check_tensor(func, names[1], b)
+    if a.ndim == 4 and a.shape[1] == channels and a.shape == b.shape:
+        return a, b
+    fix = _layout_hint(a, channels, batch, names[0]) or _layout_hint(b, channels, batch, names[1])
+    raise ShapeError(
+        f"{func}: expected {names[0]} and {names[1]} of the same shape ({batch}, {channels}, H, W), got "
+        f"{tuple(a.shape)} and {tuple(b.shape)}.{fix}",
+        expected=f"({batch}, {channels}, H, W) twice",
+        actual=(tuple(a.shape), tuple(b.shape)),
     )
 
 

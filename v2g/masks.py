@@ -10,8 +10,8 @@ import math
 
 import torch
 
-from v2g._checks import check_float, check_map
-from v2g.errors import ConfigError, ShapeError
+from v2g._checks import check_float, check_pair
+from v2g.errors import ConfigError
 from v2g.flow import pixel_grid, sample_at
 
 __all__ = ["forward_backward_cycle_error", "teacher_reliability"]
@@ -83,15 +83,8 @@ def teacher_reliability(
         confidence: (B, 1, H, W) float C^T in [0, 1], zero where invalid. Both are detached.
     """
     fn = "teacher_reliability"
-    flow_fw = check_map(fn, "flow_fw", flow_fw, 2)
-    flow_bw = check_map(fn, "flow_bw", flow_bw, 2)
+    flow_fw, flow_bw = check_pair(fn, flow_fw, flow_bw, names=("flow_fw", "flow_bw"), channels=2)
     check_float(fn, "flow_fw", flow_fw)
-    if flow_fw.shape != flow_bw.shape:
-        raise ShapeError(
-            f"{fn}: flow_fw {tuple(flow_fw.shape)} and flow_bw {tuple(flow_bw.shape)} differ.",
-            expected=tuple(flow_fw.shape),
-            actual=tuple(flow_bw.shape),
-        )
     if cycle_sigma_ratio is None:
         cycle_sigma_ratio = (
             cycle_ratio / math.log(1.0 / min_confidence) if 0 < min_confidence < 1 else cycle_ratio

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from v2g._checks import check_map
+from v2g._checks import check_map, check_pair
 from v2g.errors import ConfigError, MissingWeightsError, ShapeError
 
 __all__ = ["DISTeacher", "FlowTeacher", "TorchFlowTeacher"]
@@ -28,17 +28,6 @@ class FlowTeacher(Protocol):
     """Anything that maps two image batches (B, 3, H, W) in [0, 1] to forward flow (B, 2, H, W) in pixels."""
 
     def __call__(self, images_a: torch.Tensor, images_b: torch.Tensor) -> torch.Tensor: ...
-
-
-def _check_pair(fn: str, images_a: torch.Tensor, images_b: torch.Tensor) -> None:
-    check_map(fn, "images_a", images_a, 3)
-    check_map(fn, "images_b", images_b, 3)
-    if images_a.shape != images_b.shape:
-        raise ShapeError(
-            f"{fn}: images_a {tuple(images_a.shape)} and images_b {tuple(images_b.shape)} differ.",
-            expected=tuple(images_a.shape),
-            actual=tuple(images_b.shape),
-        )
 
 
 def _to_gray_u8(images: torch.Tensor) -> list[np.ndarray]:
@@ -140,7 +129,7 @@ class DISTeacher:
         return torch.from_numpy(np.stack(flows)).permute(0, 3, 1, 2).contiguous().to(frames.device)
 
     def __call__(self, images_a: torch.Tensor, images_b: torch.Tensor) -> torch.Tensor:
-        _check_pair("DISTeacher", images_a, images_b)
+        check_pair("DISTeacher", images_a, images_b, names=("images_a", "images_b"))
         flows = self.estimate_gray(list(zip(_to_gray_u8(images_a), _to_gray_u8(images_b))))
         out = torch.from_numpy(np.stack(flows)).permute(0, 3, 1, 2).contiguous()
         return out.to(images_a.device)
@@ -279,7 +268,7 @@ class TorchFlowTeacher:
         return (images - mean_t) / std_t
 
     def __call__(self, images_a: torch.Tensor, images_b: torch.Tensor) -> torch.Tensor:
-        _check_pair("TorchFlowTeacher", images_a, images_b)
+        check_pair("TorchFlowTeacher", images_a, images_b, names=("images_a", "images_b"))
         height, width = images_a.shape[-2:]
         pad_h = (-height) % self.stride
         pad_w = (-width) % self.stride

@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from v2g._checks import check_map
 from v2g.errors import ConfigError, ShapeError
 
 __all__ = [
@@ -41,12 +42,6 @@ __all__ = [
 ]
 
 FlowTeacher = Callable[[Tensor, Tensor], Tensor]
-
-
-def _check_map(func: str, name: str, x: Tensor, channels: int) -> None:
-    if not isinstance(x, Tensor) or x.ndim != 4 or x.shape[1] != channels:
-        shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
-        raise ShapeError(f"{func}: expected {name} of shape (T, {channels}, H, W), got {shape}.")
 
 
 def align_scale_shift(pred: Tensor, target: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
@@ -107,7 +102,7 @@ def depth_consistency(
         ConfigError: ``rel_scale <= 0`` or ``trim_quantile`` outside (0, 1].
     """
     func = "depth_consistency"
-    _check_map(func, "rendered_depth", rendered_depth, 1)
+    check_map(func, "rendered_depth", rendered_depth, 1, batch="T")
     if mono.shape != rendered_depth.shape:
         raise ShapeError(
             f"{func}: expected mono of shape {tuple(rendered_depth.shape)}, got {tuple(mono.shape)}."
@@ -162,7 +157,7 @@ def depth_gradient(mono: Tensor, *, low: float = 0.02, high: float = 0.98, eps: 
     """
     import kornia
 
-    _check_map("depth_gradient", "mono", mono, 1)
+    check_map("depth_gradient", "mono", mono, 1, batch="T")
     flat = mono.flatten(1).float()
     lo = torch.quantile(flat, low, dim=1).view(-1, 1, 1, 1).to(mono.dtype)
     hi = torch.quantile(flat, high, dim=1).view(-1, 1, 1, 1).to(mono.dtype)
@@ -187,7 +182,7 @@ def normalize_flow(
     Returns:
         (T, 2, H, W) normalised flow.
     """
-    _check_map("normalize_flow", "flow", flow, 2)
+    check_map("normalize_flow", "flow", flow, 2, batch="T")
     H, W = flow.shape[-2:]
     s = flow.new_tensor([scale_px[0] * W / ref_size[1], scale_px[1] * H / ref_size[0]]).view(1, 2, 1, 1)
     return (torch.sign(flow) * torch.sqrt(flow.abs() / s)).clamp(-1, 1)
@@ -205,7 +200,7 @@ def adjacent_flows(frames: Tensor, teacher: FlowTeacher, *, chunk: int = 8) -> T
     Returns:
         (T - 1, 2, H, W) flow in pixels.
     """
-    _check_map("adjacent_flows", "frames", frames, 3)
+    check_map("adjacent_flows", "frames", frames, 3, batch="T")
     if frames.shape[0] < 2:
         raise ShapeError(f"adjacent_flows: expected at least 2 frames, got {frames.shape[0]}.")
     out = []
@@ -245,7 +240,7 @@ def build_flow_geometry(
     Raises:
         ShapeError: the frame counts or sizes disagree.
     """
-    _check_map("build_flow_geometry", "flows", flows, 2)
+    check_map("build_flow_geometry", "flows", flows, 2, batch="T")
     T, _, H, W = rendered_depth.shape
     if flows.shape[0] == T - 1:
         flows = torch.cat([flows, flows.new_zeros(1, 2, H, W)])
@@ -320,7 +315,7 @@ def endpoint_correspondences(
 
     from ..data.cameras import camera_tensors
 
-    _check_map("endpoint_correspondences", "depths", depths, 1)
+    check_map("endpoint_correspondences", "depths", depths, 1, batch="T")
     K, w2c = camera_tensors(cameras)
     T, _, H, W = depths.shape
     if K.shape[0] != T:

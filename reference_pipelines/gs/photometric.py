@@ -14,32 +14,22 @@ import torch
 from kornia.metrics import ssim as kornia_ssim
 from torch import Tensor
 
-from v2g.errors import ShapeError
+from v2g._checks import check_pair
 
 __all__ = ["l1", "photometric_loss", "psnr"]
 
 SSIM_WINDOW = 11
 
 
-def _check_pair(name: str, pred: Tensor, target: Tensor) -> None:
-    if pred.ndim != 4 or pred.shape[1] != 3 or pred.shape != target.shape:
-        raise ShapeError(
-            f"{name}: expected pred and target of the same shape (B, 3, H, W), got {tuple(pred.shape)} and "
-            f"{tuple(target.shape)}.",
-            expected="(B, 3, H, W) twice",
-            actual=(tuple(pred.shape), tuple(target.shape)),
-        )
-
-
 def l1(pred: Tensor, target: Tensor) -> Tensor:
     """Mean absolute error over all pixels and channels (scalar)."""
-    _check_pair("l1", pred, target)
+    check_pair("l1", pred, target)
     return (pred - target).abs().mean()
 
 
 def photometric_loss(pred: Tensor, target: Tensor, lambda_ssim: float = 0.2) -> Tensor:
     """``(1 - lambda_ssim) * L1 + lambda_ssim * (1 - SSIM)`` of (B, 3, H, W) images (scalar, differentiable)."""
-    _check_pair("photometric_loss", pred, target)
+    check_pair("photometric_loss", pred, target)
     loss = (1.0 - lambda_ssim) * (pred - target).abs().mean()
     if lambda_ssim > 0.0:
         loss = loss + lambda_ssim * (1.0 - kornia_ssim(pred, target, SSIM_WINDOW).mean())
@@ -50,6 +40,6 @@ def photometric_loss(pred: Tensor, target: Tensor, lambda_ssim: float = 0.2) -> 
 def psnr(pred: Tensor, target: Tensor) -> Tensor:
     """PSNR in dB of (B, 3, H, W) images with peak 1, averaged over the batch (per-image PSNR, then the mean);
     ``pred`` is clamped to [0, 1] first, as saved images would be."""
-    _check_pair("psnr", pred, target)
+    check_pair("psnr", pred, target)
     mse = ((pred.clamp(0.0, 1.0) - target) ** 2).flatten(1).mean(dim=1).clamp_min(1e-10)
     return (-10.0 * torch.log10(mse)).mean()

@@ -69,7 +69,9 @@ class TestTeacherReliability:
     def test_errors(self):
         with pytest.raises(v2g.ShapeError, match=r"\(B, 2, H, W\)"):
             v2g.teacher_reliability(torch.zeros(1, 3, 4, 4), torch.zeros(1, 3, 4, 4))
-        with pytest.raises(v2g.ShapeError, match="differ"):
+        with pytest.raises(
+            v2g.ShapeError, match="teacher_reliability: expected flow_fw and flow_bw of the same shape"
+        ):
             v2g.teacher_reliability(torch.zeros(1, 2, 4, 4), torch.zeros(1, 2, 4, 5))
         with pytest.raises(v2g.ConfigError, match="max_flow > 0"):
             v2g.teacher_reliability(torch.zeros(1, 2, 4, 4), torch.zeros(1, 2, 4, 4), max_flow=0)

@@ -91,7 +91,7 @@ def test_dis_errors():
         v2g.DISTeacher("slow")
     with pytest.raises(v2g.ConfigError, match="min_finest_width"):
         v2g.DISTeacher(min_finest_width=0)
-    with pytest.raises(v2g.ShapeError, match="differ"):
+    with pytest.raises(v2g.ShapeError, match="DISTeacher: expected images_a and images_b of the same shape"):
         v2g.DISTeacher()(torch.zeros(1, 3, 8, 8), torch.zeros(1, 3, 8, 9))
 
 

@@ -222,7 +222,7 @@ class TestSampleSparseDepth:
 
     def test_shape_errors(self):
         K, w2c = torch.eye(3)[None], torch.eye(4)[None]
-        with pytest.raises(ShapeError, match=r"depth must have shape \(V, 1, H, W\)"):
+        with pytest.raises(ShapeError, match=r"sample_sparse_depth: expected depth of shape \(V, 1, H, W\)"):
             sample_sparse_depth(torch.zeros(1, 3), K, w2c, torch.ones(1, 4, 4), None)
         with pytest.raises(ShapeError, match="alpha must have"):
             sample_sparse_depth(torch.zeros(1, 3), K, w2c, torch.ones(1, 1, 4, 4), torch.ones(1, 1, 4, 3))

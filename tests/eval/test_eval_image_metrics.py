@@ -53,7 +53,7 @@ def test_ssim_identical_and_same_padding():
 
 
 def test_shape_errors():
-    with pytest.raises(ShapeError, match=r"must both be \(B, 3, H, W\)"):
+    with pytest.raises(ShapeError, match=r"psnr: expected pred and target of the same shape \(B, 3, H, W\)"):
         psnr(torch.rand(1, 3, 8, 8), torch.rand(1, 3, 8, 9))
     with pytest.raises(ShapeError, match="at least 11x11"):
         ssim(torch.rand(1, 3, 8, 8), torch.rand(1, 3, 8, 8))

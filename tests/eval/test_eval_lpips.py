@@ -144,5 +144,7 @@ class TestErrors:
     def test_bad_net_and_shapes(self):
         with pytest.raises(ConfigError, match="net must be 'alex' or 'vgg'"):
             LPIPS("squeeze")  # type: ignore[arg-type]
-        with pytest.raises(ShapeError, match=r"must both be \(B, 3, H, W\)"):
+        with pytest.raises(
+            ShapeError, match=r"LPIPS: expected pred and target of the same shape \(B, 3, H, W\)"
+        ):
             LPIPS("alex")(torch.rand(1, 3, 64, 64), torch.rand(1, 3, 64, 32))

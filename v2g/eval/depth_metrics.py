@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from v2g._checks import check_map
 from v2g.errors import ConfigError, ShapeError
 from v2g.eval.projection import inside_image, project_points, sample_bilinear
 
@@ -92,14 +93,6 @@ class DepthSamples:
             )
 
 
-def _check_map(name: str, x: torch.Tensor, V: int | None = None) -> None:
-    if x.ndim != 4 or x.shape[1] != 1 or (V is not None and x.shape[0] != V):
-        want = f"({V if V is not None else 'V'}, 1, H, W)"
-        raise ShapeError(
-            f"{name} must have shape {want}, got {tuple(x.shape)}", expected=want, actual=x.shape
-        )
-
-
 def _valid_depth(d: torch.Tensor) -> torch.Tensor:
     return torch.isfinite(d) & (d > 0)
 
@@ -137,10 +130,10 @@ def sample_sparse_depth(
     Raises:
         ShapeError: a tensor has the wrong shape.
     """
-    _check_map("depth", depth)
+    check_map("sample_sparse_depth", "depth", depth, 1, batch="V")
     V = depth.shape[0]
     if alpha is not None:
-        _check_map("alpha", alpha, V)
+        check_map("sample_sparse_depth", "alpha", alpha, 1, batch="V")
         if alpha.shape != depth.shape:
             raise ShapeError(
                 f"alpha must have the shape of depth {tuple(depth.shape)}, got {tuple(alpha.shape)}",
@@ -192,7 +185,7 @@ def dense_depth_samples(
     Raises:
         ShapeError: the maps do not share one ``(V, 1, H, W)`` shape.
     """
-    _check_map("gt_depth", gt_depth)
+    check_map("dense_depth_samples", "gt_depth", gt_depth, 1, batch="V")
     for name, x in (("depth", depth), ("alpha", alpha)):
         if x is not None and x.shape != gt_depth.shape:
             raise ShapeError(

@@ -12,6 +12,7 @@ from typing import Literal
 import kornia
 import torch
 
+from v2g._checks import check_pair
 from v2g.errors import ShapeError
 from v2g.eval.lpips import LPIPS
 
@@ -19,15 +20,6 @@ __all__ = ["SSIM_WINDOW", "psnr", "rendering_metrics", "ssim"]
 
 #: The standard SSIM window (Wang et al. 2004): 11 x 11 Gaussian, sigma 1.5 (kornia's kernel).
 SSIM_WINDOW = 11
-
-
-def _check_pair(pred: torch.Tensor, target: torch.Tensor) -> None:
-    if pred.ndim != 4 or pred.shape[1] != 3 or pred.shape != target.shape:
-        raise ShapeError(
-            f"pred and target must both be (B, 3, H, W), got {tuple(pred.shape)} and {tuple(target.shape)}",
-            expected="(B, 3, H, W)",
-            actual=(pred.shape, target.shape),
-        )
 
 
 def psnr(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -43,7 +35,7 @@ def psnr(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     Raises:
         ShapeError: shapes differ or are not ``(B, 3, H, W)``.
     """
-    _check_pair(pred, target)
+    check_pair("psnr", pred, target)
     p, t = pred.detach().to(torch.float64), target.detach().to(torch.float64)
     return torch.stack([kornia.metrics.psnr(p[i], t[i], max_val=1.0) for i in range(p.shape[0])])
 
@@ -74,7 +66,7 @@ def ssim(
     Raises:
         ShapeError: shapes differ, are not ``(B, 3, H, W)``, or the image is smaller than the window.
     """
-    _check_pair(pred, target)
+    check_pair("ssim", pred, target)
     if min(pred.shape[-2:]) < window_size:
         raise ShapeError(
             f"SSIM needs images of at least {window_size}x{window_size} px, got {tuple(pred.shape[-2:])}",
@@ -114,7 +106,7 @@ def rendering_metrics(
     Raises:
         ShapeError: shapes differ or are not ``(B, 3, H, W)``.
     """
-    _check_pair(pred, target)
+    check_pair("rendering_metrics", pred, target)
     out: dict[str, float | str | None] = {
         "psnr": psnr(pred, target).mean().item(),
         "ssim": ssim(pred, target).mean().item(),

@@ -27,7 +27,8 @@ from typing import Literal, cast
 import torch
 from torch import nn
 
-from v2g.errors import ConfigError, MissingDependencyError, MissingWeightsError, ShapeError
+from v2g._checks import check_pair
+from v2g.errors import ConfigError, MissingDependencyError, MissingWeightsError
 
 __all__ = [
     "LPIPS",
@@ -202,13 +203,7 @@ class LPIPS(nn.Module):
         Raises:
             ShapeError: the inputs differ in shape or are not ``(B, 3, H, W)``.
         """
-        if pred.shape != target.shape or pred.ndim != 4 or pred.shape[1] != 3:
-            raise ShapeError(
-                f"pred and target must both be (B, 3, H, W), got {tuple(pred.shape)} and "
-                f"{tuple(target.shape)}",
-                expected="(B, 3, H, W)",
-                actual=(pred.shape, target.shape),
-            )
+        check_pair("LPIPS", pred, target)
         dtype = self.shift.dtype
         fa = self._taps(((pred.to(dtype) * 2 - 1) - self.shift) / self.scale)
         fb = self._taps(((target.to(dtype) * 2 - 1) - self.shift) / self.scale)
