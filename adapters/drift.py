@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import torch
 
 from v2g import Cameras, DISTeacher, FlowTeacher, geometry_induced_flow
+from v2g._checks import split_depth_result
 from v2g.errors import ConfigError
 from v2g.regularizer import RenderDepthFn
 
@@ -51,16 +52,6 @@ class DriftReport:
     valid_fraction: float
     judged: bool
     drifted: bool
-
-
-def _split_depth(result: object) -> tuple[torch.Tensor, torch.Tensor | None]:
-    if isinstance(result, (tuple, list)):
-        return result[0], (result[1] if len(result) > 1 else None)
-    if isinstance(result, torch.Tensor):
-        return result, None
-    raise ConfigError(
-        f"PoseDriftGuard: render_depth must return depth or (depth, alpha), got {type(result).__name__}."
-    )
 
 
 class PoseDriftGuard:
@@ -123,7 +114,9 @@ class PoseDriftGuard:
         scale = self.reference_width / width
         depths, alphas = [], []
         for i in range(count):
-            depth, alpha = _split_depth(render_depth(cameras[i], False))
+            depth, alpha = split_depth_result(
+                "PoseDriftGuard.assess", "render_depth", render_depth(cameras[i], False), allow_none=False
+            )
             depths.append(depth.detach().float())
             alphas.append(None if alpha is None else alpha.detach().float())
         flows = []

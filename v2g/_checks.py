@@ -127,3 +127,46 @@ def check_spatial(func: str, name: str, x: torch.Tensor, batch: int, height: int
             expected=(batch, height, width),
             actual=tuple(x.shape),
         )
+
+
+def split_depth_result(
+    func: str, name: str, result: object, *, allow_none: bool = True
+) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """The ``(depth, alpha)`` of what a ``render_depth(cameras, requires_grad)`` callable returned.
+
+    Such a callable may return the depth (B, 1, H, W), a ``(depth, alpha)`` pair (alpha (B, 1, H, W) opacity), a
+    ``(depth,)`` one-tuple, or a list of the same; the elements themselves are checked by whoever uses them.
+
+    Args:
+        func: the public function, first word of the message.
+        name: the caller's name of the callable (``"render_depth"``).
+        result: what it returned.
+        allow_none: a None depth (returned alone, or first in the tuple) gives ``(None, alpha)`` (no depth for these
+            cameras); False: it is an error.
+
+    Returns:
+        ``(depth, alpha)``, alpha None when the callable gave none.
+
+    Raises:
+        ShapeError: ``result`` is none of these forms, or holds no depth while ``allow_none`` is False.
+    """
+    if isinstance(result, (tuple, list)) and 1 <= len(result) <= 2:
+        depth, alpha = result[0], (result[1] if len(result) == 2 else None)
+    elif result is None or isinstance(result, torch.Tensor):
+        depth, alpha = result, None
+    else:
+        got = type(result).__name__ + (
+            f" of length {len(result)}" if isinstance(result, (tuple, list)) else ""
+        )
+        raise ShapeError(
+            f"{func}: {name} must return depth or (depth, alpha), got {got}.",
+            expected="depth or (depth, alpha)",
+            actual=got,
+        )
+    if depth is None and not allow_none:
+        raise ShapeError(
+            f"{func}: {name} must return depth or (depth, alpha), got no depth (None).",
+            expected="depth or (depth, alpha)",
+            actual=None,
+        )
+    return depth, alpha

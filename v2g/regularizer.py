@@ -26,6 +26,7 @@ from typing import Any, cast
 import pluggy
 import torch
 
+from v2g._checks import split_depth_result
 from v2g._fused import fused_v2g_terms
 from v2g.cache import DEFAULT_CACHE_BUDGET, TeacherCache, TeacherRecord, release_freed_memory, weight_table
 from v2g.cameras import Cameras
@@ -139,16 +140,6 @@ class _Clip:
                 m, b = m.pin_memory(), b.pin_memory()
             self.on_device[key] = (m.to(device, non_blocking=True), b.to(device, non_blocking=True))
         return self.on_device[key]
-
-
-def _split_render(result: Any, name: str) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-    if result is None or isinstance(result, torch.Tensor):
-        return result, None
-    if isinstance(result, (tuple, list)) and 1 <= len(result) <= 2:
-        return result[0], (result[1] if len(result) == 2 else None)
-    raise ShapeError(
-        f"V2GRegularizer.step: {name} must return depth or (depth, alpha), got {type(result).__name__}."
-    )
 
 
 def _resolve_device(name: str, map_location: torch.device | str | None) -> torch.device:
@@ -1056,27 +1047,35 @@ class V2GRegularizer:
         if batched_render and len({(p.cameras_src.height, p.cameras_src.width) for p in pairs}) == 1:
             src_cams = Cameras.cat([p.cameras_src for p in pairs])
             dst_cams = Cameras.cat([p.cameras_dst for p in pairs])
-            depth_src, alpha_src = _split_render(render(src_cams, True), "render_depth")
+            depth_src, alpha_src = split_depth_result(
+                "V2GRegularizer.step", "render_depth", render(src_cams, True)
+            )
             if depth_src is None:
                 raise ShapeError(
                     "V2GRegularizer.step: render_depth returned None for the source views; it must "
                     f"return the ({len(pairs)}, 1, H, W) depth of the given cameras."
                 )
             with torch.no_grad():
-                depth_dst, _ = _split_render(render(dst_cams, False), "render_depth")
+                depth_dst, _ = split_depth_result(
+                    "V2GRegularizer.step", "render_depth", render(dst_cams, False)
+                )
             return self.loss_from_depths(
                 pairs, depth_src, depth_dst, alpha_src=alpha_src, base_loss=base_loss, sync=sync
             )
         sources, alphas, targets = [], [], []
         for p in pairs:
-            depth, alpha = _split_render(render(p.cameras_src, True), "render_depth")
+            depth, alpha = split_depth_result(
+                "V2GRegularizer.step", "render_depth", render(p.cameras_src, True)
+            )
             if depth is None:
                 raise ShapeError(
                     "V2GRegularizer.step: render_depth returned None for the source view; it must "
                     "return the (1, 1, H, W) depth of the given cameras."
                 )
             with torch.no_grad():
-                target, _ = _split_render(render(p.cameras_dst, False), "render_depth")
+                target, _ = split_depth_result(
+                    "V2GRegularizer.step", "render_depth", render(p.cameras_dst, False)
+                )
             sources.append(depth)
             alphas.append(alpha)
             targets.append(target)

@@ -11,7 +11,7 @@ from v2g.adapters.drift import PoseDriftGuard
 from v2g.adapters.genfusion import GenFusionAdapter
 
 import v2g
-from v2g.errors import ConfigError
+from v2g.errors import ConfigError, ShapeError
 
 from . import loops
 from .hosts import scene as sc
@@ -97,5 +97,9 @@ def test_errors(clip) -> None:
     guard = PoseDriftGuard(clip["teacher"])
     with pytest.raises(ConfigError, match="9 frames of 24x32 but 8 cameras"):
         guard.assess(clip["frames"], clip["cams"][list(range(8))], clip["render_depth"])
-    with pytest.raises(ConfigError, match="must return depth or"):
+    with pytest.raises(
+        ShapeError, match="PoseDriftGuard.assess: render_depth must return depth or .* got str"
+    ):
         guard.assess(clip["frames"], clip["cams"], lambda cams, grad: "depth")
+    with pytest.raises(ShapeError, match=r"must return depth or \(depth, alpha\), got no depth \(None\)"):
+        guard.assess(clip["frames"], clip["cams"], lambda cams, grad: None)

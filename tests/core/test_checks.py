@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from v2g._checks import check_map, check_pair
+from v2g._checks import check_map, check_pair, split_depth_result
 from v2g.errors import ShapeError
 
 
@@ -75,3 +75,32 @@ class TestCheckPair:
     def test_non_tensors_name_the_argument(self) -> None:
         with pytest.raises(ShapeError, match="l1: expected target to be a torch.Tensor, got ndarray"):
             check_pair("l1", torch.zeros(1, 3, 2, 2), np.zeros((1, 3, 2, 2)))
+
+
+class TestSplitDepthResult:
+    """The one reading of a ``render_depth`` return value (the regularizer's and the drift guard's)."""
+
+    def test_forms(self) -> None:
+        d, a = torch.ones(1, 1, 2, 2), torch.zeros(1, 1, 2, 2)
+        assert split_depth_result("f", "render_depth", d) == (d, None)
+        assert split_depth_result("f", "render_depth", (d, a)) == (d, a)
+        assert split_depth_result("f", "render_depth", [d]) == (d, None)
+        assert split_depth_result("f", "render_depth", None) == (None, None)
+        assert split_depth_result("f", "render_depth", (None, a)) == (None, a)
+
+    @pytest.mark.parametrize(
+        ("result", "got"),
+        [("depth", "str"), ((), "tuple of length 0"), ([1, 2, 3], "list of length 3"), ({"d": 1}, "dict")],
+    )
+    def test_other_values_are_errors(self, result: object, got: str) -> None:
+        with pytest.raises(
+            ShapeError, match=rf"^g: render_depth must return depth or \(depth, alpha\), got {got}\.$"
+        ):
+            split_depth_result("g", "render_depth", result)
+
+    def test_no_depth_when_one_is_required(self) -> None:
+        for result in (None, (None, torch.zeros(1, 1, 2, 2))):
+            with pytest.raises(
+                ShapeError, match=r"g: fn must return depth or \(depth, alpha\), got no depth"
+            ):
+                split_depth_result("g", "fn", result, allow_none=False)
