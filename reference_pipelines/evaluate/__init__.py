@@ -16,8 +16,9 @@ a normalised copy of the scene, so rendered depths are mapped back with the run'
   tracks (the same pairs for every method); per pair and pooled summaries, heat maps with one shared colour
   scale;
 - optionally the T&T F-score of the Gaussian centres (``--tau``), against ``--gt-points`` or, on scenes with
-  ``depth_gt``, the ground-truth depth of every view back-projected; ICP refinement when open3d is installed
-  (else evaluated as aligned and labelled ``"icp": false``).
+  ``depth_gt``, the ground-truth depth of every view back-projected; similarity ICP when open3d is installed
+  (else evaluated as aligned and labelled ``"icp": "none"`` with the reason in ``icp_unavailable``), scored by
+  :func:`~.fscore.centres_fscore`, the bench's own.
 
 A single run's evaluation intersects nothing (one method); the bench evaluates several methods together
 through :func:`evaluate_methods`, which applies the intersection.
@@ -28,7 +29,14 @@ the intersection), :mod:`.fscore` (T&T F-scores), :mod:`.run` (one run folder, `
 
 from __future__ import annotations
 
-from .fscore import FScoreReference, fscore_reference, gt_points_from_depth, model_fscores, read_points
+from .fscore import (
+    FScoreReference,
+    centres_fscore,
+    fscore_reference,
+    gt_points_from_depth,
+    model_fscores,
+    read_points,
+)
 from .methods import (
     EVAL_COLUMNS,
     evaluate_methods,
@@ -36,7 +44,7 @@ from .methods import (
     sparse_abs_rel,
     write_reprojection_maps,
 )
-from .run import evaluate_run, fscore_of_model
+from .run import evaluate_run
 from .views import EvalScene, ViewRenders, render_views
 
 __all__ = [
@@ -44,9 +52,9 @@ __all__ = [
     "EvalScene",
     "FScoreReference",
     "ViewRenders",
+    "centres_fscore",
     "evaluate_methods",
     "evaluate_run",
-    "fscore_of_model",
     "fscore_reference",
     "gt_points_from_depth",
     "model_fscores",

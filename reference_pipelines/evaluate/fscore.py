@@ -45,6 +45,7 @@ from .views import EvalScene, render_views
 __all__ = [
     "ICP_MODES",
     "FScoreReference",
+    "centres_fscore",
     "default_tau",
     "fscore_cells",
     "fscore_reference",
@@ -199,8 +200,47 @@ def fscore_reference(
     return FScoreReference(points.double(), float(tau), source, rule, icp)
 
 
+def _alignment(reference: FScoreReference) -> tuple[bool, dict[str, str], str | None]:
+    """``(run ICP, the result's "icp" note, why open3d is missing or None)`` for ``reference.icp``."""
+    try:
+        ve.import_open3d()
+        missing = None
+    except MissingDependencyError as e:
+        missing = str(e)
+    if reference.icp == "none":
+        return False, {"icp": "none (the reference is in the model's frame)"}, missing
+    if missing is None:
+        return True, {"icp": reference.icp}, None
+    return False, {"icp": "none", "icp_unavailable": missing}, missing
+
+
+def centres_fscore(model: Any, scene: SceneData, reference: FScoreReference) -> dict[str, Any]:
+    """The "official" T&T F-score of a model's Gaussian centres (dataset frame) against ``reference``.
+
+    Non-finite centres (diverged Gaussians render nothing) are left out and counted. ICP follows
+    ``reference.icp``; without open3d the centres are scored as aligned and the result says why.
+
+    Args:
+        model: a :class:`~..gs.gaussians.GaussianModel` in the run's normalised frame.
+        scene: the run's (normalised) scene.
+        reference: :func:`fscore_reference` (or an :class:`FScoreReference` built by the caller).
+
+    Returns:
+        ``{precision, recall, fscore, tau, num_pred, num_gt, icp (the alignment used)[, icp_unavailable],
+        nonfinite_centres}``.
+    """
+    from ..loop.corefine import dataset_frame_model
+
+    icp, note, _ = _alignment(reference)
+    means = dataset_frame_model(model, scene).means.detach().double().cpu()
+    finite = torch.isfinite(means).all(dim=1)  # a non-finite centre renders nothing; count it, score the rest
+    scaling = reference.icp == "similarity"
+    res = ve.tnt_fscore(means[finite], reference.points, reference.tau, icp=icp, with_scaling=scaling)
+    return {**res.as_dict(), **note, "nonfinite_centres": int((~finite).sum())}
+
+
 def model_fscores(trainer: Any, scene: SceneData, reference: FScoreReference) -> dict[str, Any]:
-    """Both F-scores of a trained model.
+    """Both F-scores of a trained model (the bench's).
 
     Args:
         trainer: a :class:`~..gs.trainer.SceneTrainer` (its model and ``render_chunked``).
@@ -208,29 +248,11 @@ def model_fscores(trainer: Any, scene: SceneData, reference: FScoreReference) ->
         reference: :func:`fscore_reference`.
 
     Returns:
-        ``{"gaussians": {precision, recall, fscore, tau, num_pred, num_gt, icp (the alignment used)[,
-        icp_unavailable]}, "surface": the same, or {"unavailable": reason}}``.
+        ``{"gaussians": :func:`centres_fscore`, "surface": the same keys (without ``nonfinite_centres``), or
+        {"unavailable": reason}}``.
     """
-    from ..loop.corefine import dataset_frame_model
-
-    try:
-        ve.import_open3d()
-        missing = None
-    except MissingDependencyError as e:
-        missing = str(e)
-    if reference.icp == "none":
-        icp, note = False, {"icp": "none (the reference is in the model's frame)"}
-    elif missing is None:
-        icp, note = True, {"icp": reference.icp}
-    else:
-        icp, note = False, {"icp": "none", "icp_unavailable": missing}
-    scaling = reference.icp == "similarity"
-    means = dataset_frame_model(trainer.model, scene).means.detach().double().cpu()
-    finite = torch.isfinite(means).all(dim=1)  # a non-finite centre renders nothing; count it, score the rest
-    centres = ve.tnt_fscore(means[finite], reference.points, reference.tau, icp=icp, with_scaling=scaling)
-    out: dict[str, Any] = {
-        "gaussians": {**centres.as_dict(), **note, "nonfinite_centres": int((~finite).sum())}
-    }
+    icp, note, missing = _alignment(reference)
+    out: dict[str, Any] = {"gaussians": centres_fscore(trainer.model, scene, reference)}
     if missing is not None:
         out["surface"] = {"unavailable": f"TSDF fusion needs open3d: {missing}"}
         return out
@@ -238,6 +260,7 @@ def model_fscores(trainer: Any, scene: SceneData, reference: FScoreReference) ->
     r = render_views(trainer, scene, views)
     K, w2c = _dataset_cameras(scene)
     points = ve.fuse_tsdf(r.depth, K, w2c, voxel_length=0.5 * reference.tau, alpha=r.alpha)
+    scaling = reference.icp == "similarity"
     surface = ve.tnt_fscore(points, reference.points, reference.tau, icp=icp, with_scaling=scaling)
     out["surface"] = {**surface.as_dict(), **note}
     return out

@@ -11,30 +11,14 @@ import numpy as np
 from torch import Tensor
 
 import v2g.eval as ve
-from v2g.errors import MissingDependencyError
 
-from ..data.scene import SceneData
 from ..runs import RunFolder
 from ..viz.views import write_view_pictures
-from .fscore import gt_points_from_depth, read_points
+from .fscore import FScoreReference, centres_fscore, gt_points_from_depth, read_points
 from .methods import EVAL_COLUMNS, evaluate_methods, write_reprojection_maps
 from .views import EvalScene, render_views
 
-__all__ = ["evaluate_run", "fscore_of_model"]
-
-
-def fscore_of_model(model: Any, scene: SceneData, gt: Tensor, tau: float) -> dict[str, Any]:
-    """T&T F-score of the Gaussian centres (dataset frame) against ``gt``; ICP only with open3d installed."""
-    from ..loop.corefine import dataset_frame_model
-
-    means = dataset_frame_model(model, scene).means.detach().double()
-    try:
-        ve.import_open3d()
-        icp, why = True, None
-    except MissingDependencyError as e:
-        icp, why = False, str(e)
-    res = ve.tnt_fscore(means, gt, tau, icp=icp).as_dict()
-    return {**res, "icp": icp, **({"icp_unavailable": why} if why else {})}
+__all__ = ["evaluate_run"]
 
 
 def evaluate_run(
@@ -58,7 +42,9 @@ def evaluate_run(
         device: ``cpu`` or ``cuda``.
         lpips_backbone, lpips_linear, lpips_net: local LPIPS weights (see :func:`v2g.eval.load_lpips`).
         tau: F-score threshold in dataset units (None: no F-score).
-        gt_points: reference points for the F-score (default: from ``depth_gt``).
+        gt_points: reference points for the F-score (default: from ``depth_gt``); the centres are scored by
+            :func:`.fscore.centres_fscore` (the bench's), with similarity ICP (the T&T toolbox's) when open3d is
+            installed.
 
     Returns:
         The metrics dict written to ``metrics.json``.
@@ -87,7 +73,9 @@ def evaluate_run(
     )
     if tau is not None:
         gt = read_points(Path(gt_points)) if gt_points is not None else gt_points_from_depth(scene)
-        metrics["fscore_gaussians"] = fscore_of_model(trainer.model, scene, gt, float(tau))
+        source = str(gt_points) if gt_points is not None else "depth_gt"
+        reference = FScoreReference(gt.double(), float(tau), source, "given", icp="similarity")
+        metrics["fscore_gaussians"] = centres_fscore(trainer.model, scene, reference)
     vmax, _ = write_reprojection_maps({name: r}, ev, out_dir / "reprojection")
     metrics["reproj_vmax"] = vmax
     for k, n in enumerate(ev.names):
@@ -117,9 +105,10 @@ def evaluate_run(
         )
     if "fscore_gaussians" in metrics:
         f = metrics["fscore_gaussians"]
+        icp = "no, open3d missing" if "icp_unavailable" in f else "yes"
         extra.append(
             f"\nF-score of the Gaussian centres at tau {f['tau']:g}: P {f['precision']:.4f}, R "
-            f"{f['recall']:.4f}, F {f['fscore']:.4f} (ICP: {'yes' if f['icp'] else 'no, open3d missing'})."
+            f"{f['recall']:.4f}, F {f['fscore']:.4f} (ICP: {icp})."
         )
     (out_dir / "metrics.md").write_text(f"# Evaluation of {run_dir}\n\n" + table + "\n".join(extra) + "\n")
     return metrics

@@ -12,9 +12,12 @@ import torch
 from v2g.reference_pipelines.cli.eval import add_eval_parser
 from v2g.reference_pipelines.evaluate import (
     EvalScene,
+    FScoreReference,
     ViewRenders,
+    centres_fscore,
     evaluate_methods,
     evaluate_run,
+    gt_points_from_depth,
     reprojection_errors,
 )
 from v2g.reference_pipelines.evaluate.views import _pairs_by_shared_tracks
@@ -57,6 +60,22 @@ def test_eval_run_writes_metrics_json_and_table(tiny_run: Path, bench_scene: Pat
     )
     trained = json.loads((tiny_run / "metrics.json").read_text())
     assert trained["ssim"] == pytest.approx(m["ssim"], rel=1e-6)
+
+
+def test_eval_fscore_is_the_bench_centres_fscore(tiny_run: Path, bench_scene: Path, tmp_path: Path) -> None:
+    """``eval --tau`` scores the centres with the bench's function: similarity ICP (with open3d), depth_gt points."""
+    m = evaluate_run(tiny_run, bench_scene, out=tmp_path, tau=0.1)
+    run = RunFolder(tiny_run).load(bench_scene)
+    reference = FScoreReference(gt_points_from_depth(run.scene), 0.1, "depth_gt", "given", icp="similarity")
+    f = m["fscore_gaussians"]
+    assert f == centres_fscore(run.trainer.model, run.scene, reference)
+    assert f["tau"] == 0.1 and f["num_gt"] > 0 and 0.0 <= f["fscore"] <= 1.0 and f["nonfinite_centres"] == 0
+    assert json.loads((tmp_path / "metrics.json").read_text())["fscore_gaussians"] == f
+    icp = "no, open3d missing" if "icp_unavailable" in f else "yes"
+    assert (
+        f"F-score of the Gaussian centres at tau 0.1: P {f['precision']:.4f}, R {f['recall']:.4f}, "
+        f"F {f['fscore']:.4f} (ICP: {icp})." in (tmp_path / "metrics.md").read_text()
+    )
 
 
 def test_eval_run_bad_folder(tmp_path: Path, bench_scene: Path) -> None:

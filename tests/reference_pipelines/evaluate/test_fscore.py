@@ -12,6 +12,7 @@ import pytest
 import torch
 from v2g.reference_pipelines.evaluate.fscore import (
     FScoreReference,
+    centres_fscore,
     default_tau,
     fscore_cells,
     fscore_reference,
@@ -106,6 +107,7 @@ def test_centres_on_the_reference_score_one_and_far_centres_zero(monkeypatch: py
     far = model_fscores(SimpleNamespace(model=_model_at(pts + 10.0)), scene, ref)  # type: ignore[arg-type]
     assert far["gaussians"]["fscore"] == 0.0
     assert fscore_cells(on) == {"fscore_gaussians": pytest.approx(1.0), "fscore_surface": None}
+    assert centres_fscore(_model_at(pts), scene, ref) == on["gaussians"]  # type: ignore[arg-type]
     with_nan = pts.clone()
     with_nan[0, 1] = float("nan")  # a diverged Gaussian: scored without it, and counted
     res = model_fscores(SimpleNamespace(model=_model_at(with_nan)), scene, ref)  # type: ignore[arg-type]
