@@ -8,12 +8,17 @@ The configuration nests one dataclass per concern (initialisation, optimiser, de
 under :class:`PipelineConfig`; ``to_dict``/``from_dict`` round-trip it through JSON for the run folder's
 ``config.json``. The V2G regularizer's own settings stay in :class:`v2g.V2GConfig` (paper defaults); the pipeline only
 decides whether V2G is on.
+
+Two presets (:data:`PRESETS`, ``bi-flowgs train --preset cpu|paper``): :meth:`PipelineConfig.cpu` is the dataclass
+defaults (the CPU budget); :meth:`PipelineConfig.paper` is the GPU original of every CPU-scaled value (the table in
+``docs/pipeline.md``), with full-resolution images.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,7 +29,21 @@ MIN_REFINE_EVERY = 10
 MIN_RESET_EVERY = 200
 """Rescaled schedules drop opacity resets that would come more often than this."""
 
-__all__ = ["DensifyConfig", "InitConfig", "LoopConfig", "OptimConfig", "PipelineConfig", "lambda_pseudo"]
+PAPER_MAX_GAUSSIANS = 6_000_000
+"""The paper preset's ``densify.max_gaussians`` and ``init.max_points``: 3DGS has no cap; this one only guards memory
+(about 1.5 GB of parameters and Adam moments at SH degree 3), above the 1-6 M Gaussians 3DGS reaches on its scenes."""
+
+__all__ = [
+    "PAPER_MAX_GAUSSIANS",
+    "PRESETS",
+    "DensifyConfig",
+    "InitConfig",
+    "LoopConfig",
+    "OptimConfig",
+    "PipelineConfig",
+    "Preset",
+    "lambda_pseudo",
+]
 
 
 @dataclass
@@ -110,7 +129,7 @@ class DensifyConfig:
         reset_every: reset opacities every this many steps while ``step < stop`` (3DGS: 3000); 0 disables.
         max_gaussians: growth stops at this many Gaussians (the highest gradients win); a CPU-budget bound, not in
             3DGS (on the demo scene at 128 x 96 growth reaches 30k by step 550 and a step then takes ~2 s on a
-            core; raise it on a GPU).
+            core; raise it on a GPU: ``--preset paper``).
     """
 
     grad_threshold: float = 2e-4
@@ -194,6 +213,36 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         self.validate()
 
+    @classmethod
+    def cpu(cls) -> PipelineConfig:
+        """The CPU budget: the dataclass defaults (the paper's settings scaled to a CPU, see the module docstring)."""
+        return cls()
+
+    @classmethod
+    def paper(cls) -> PipelineConfig:
+        """The paper's GPU settings: the GPU original of every CPU-scaled default (``docs/pipeline.md``).
+
+        3DGS's schedule (30k steps: the paper's 7k initial steps, then two rounds of 11.5k; the split of the rounds
+        is ours, the paper does not give it), SH degree +1 every 1000 steps, density control from step 500 to 15k
+        every 100 with an opacity reset every 3000, 49-frame clips, no Gaussian or initial-point cap (a memory guard
+        of :data:`PAPER_MAX_GAUSSIANS`), 100k random points (gsplat), a checkpoint every 1000 steps (ours: millions of
+        Gaussians make the CPU's every 200 costly). Learning rates, thresholds and loss weights are the same in both
+        presets; the image size (full resolution, ``--downscale 1``) is a command option (:data:`PRESETS`).
+        """
+        cfg = cls()
+        cfg.init.max_points = PAPER_MAX_GAUSSIANS
+        cfg.init.random_points = 100_000
+        cfg.optim.sh_degree_every = 1000
+        d = cfg.densify
+        d.start, d.stop, d.every, d.reset_every = 500, 15_000, 100, 3000
+        d.max_gaussians = PAPER_MAX_GAUSSIANS
+        loop = cfg.loop
+        loop.iterations_initial, loop.rounds, loop.iterations_per_round = 7000, 2, 11_500
+        loop.clip_frames = 49
+        loop.checkpoint_every = 1000
+        cfg.validate()
+        return cfg
+
     @property
     def total_iterations(self) -> int:
         """All training steps: the initial phase plus every round."""
@@ -235,6 +284,18 @@ class PipelineConfig:
 
     def validate(self) -> None:
         """Raise :class:`~v2g.errors.ConfigError` naming the first value out of its range."""
+        bad = self.invalid_field()
+        if bad is not None:
+            name, value, expected = bad
+            raise ConfigError(
+                f"PipelineConfig: expected {name} {expected}, got {value!r}.", expected=expected, actual=value
+            )
+
+    def invalid_field(self) -> tuple[str, Any, str] | None:
+        """The first value out of its range as ``(dotted name, value, expected)``, or None when all are valid.
+
+        The command line uses it to name the option (``densify.max_gaussians`` is ``--densify.max-gaussians``).
+        """
         checks: list[tuple[str, Any, bool, str]] = [
             (
                 "init.method",
@@ -321,28 +382,38 @@ class PipelineConfig:
         ]
         for name, value, ok, expected in checks:
             if not ok:
-                raise ConfigError(
-                    f"PipelineConfig: expected {name} {expected}, got {value!r}.",
-                    expected=expected,
-                    actual=value,
-                )
+                return name, value, expected
+        return None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable nested dict (tuples become lists)."""
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> PipelineConfig:
-        """Rebuild a config from :meth:`to_dict` output.
+    def from_dict(cls, data: dict[str, Any], *, validate: bool = True) -> PipelineConfig:
+        """Rebuild a config from :meth:`to_dict` output (missing keys keep their defaults).
+
+        Args:
+            data: the nested dict.
+            validate: check the ranges (:meth:`validate`); False leaves that to the caller, which then names the
+                value's source (the command line checks once all its layers are applied).
 
         Raises:
-            ConfigError: an unknown key (for example a config written by another version), naming it.
+            ConfigError: an unknown key (for example a config written by another version), naming it; with
+                ``validate``, a value out of its range.
         """
         sections = {"init": InitConfig, "optim": OptimConfig, "densify": DensifyConfig, "loop": LoopConfig}
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
             if key in sections:
                 sub = sections[key]
+                if not isinstance(value, dict):
+                    raise ConfigError(
+                        f"PipelineConfig.from_dict: expected section {key!r} to be a mapping of its fields, got "
+                        f"{value!r}.",
+                        expected="a mapping",
+                        actual=value,
+                    )
                 known = {f.name for f in dataclasses.fields(sub)}
                 unknown = sorted(set(value) - known)
                 if unknown:
@@ -363,7 +434,46 @@ class PipelineConfig:
                     expected=["seed", *sections],
                     actual=key,
                 )
-        return cls(**kwargs)
+        if validate:
+            return cls(**kwargs)
+        cfg = cls()  # valid defaults; plain attribute assignment below skips __post_init__'s check
+        for key, value in kwargs.items():
+            setattr(cfg, key, value)
+        return cfg
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named starting point of the command line (``--preset NAME``): a pipeline config and the image size.
+
+    Attributes:
+        name: ``"cpu"`` or ``"paper"``.
+        make: builds a fresh :class:`PipelineConfig` (the presets are mutable dataclasses: never shared).
+        downscale: the ``--downscale`` factor that goes with it (CPU: 2, the paper: full resolution).
+        summary: one line for ``--help``.
+    """
+
+    name: str
+    make: Callable[[], PipelineConfig]
+    downscale: float
+    summary: str
+
+
+PRESETS: dict[str, Preset] = {
+    "cpu": Preset(
+        "cpu",
+        PipelineConfig.cpu,
+        2.0,
+        "the CPU budget (the defaults): 1500 steps, 10k Gaussians, 13-frame clips",
+    ),
+    "paper": Preset(
+        "paper",
+        PipelineConfig.paper,
+        1.0,
+        "the paper's GPU settings: 30k steps (7k initial), no Gaussian cap, 49-frame clips, full resolution",
+    ),
+}
+"""``--preset`` choices; the precedence on the command line is preset < ``--config`` file < explicit options."""
 
 
 def lambda_pseudo(step: int, cfg: LoopConfig) -> float:

@@ -1,4 +1,4 @@
-"""PipelineConfig: JSON round trip, validation, schedule rescaling, the lambda_pseudo annealing."""
+"""PipelineConfig: JSON round trip, validation, schedule rescaling, the presets, the lambda_pseudo annealing."""
 
 from __future__ import annotations
 
@@ -7,7 +7,14 @@ import json
 import math
 
 import pytest
-from v2g.reference_pipelines.config import LoopConfig, PipelineConfig, lambda_pseudo
+from v2g.reference_pipelines.config import (
+    PAPER_MAX_GAUSSIANS,
+    PRESETS,
+    LoopConfig,
+    OptimConfig,
+    PipelineConfig,
+    lambda_pseudo,
+)
 
 from v2g.errors import ConfigError
 
@@ -74,3 +81,58 @@ def test_lambda_pseudo_cosine_from_start_to_end() -> None:
     values = [lambda_pseudo(t, loop) for t in range(last + 1)]
     assert all(a >= b for a, b in itertools.pairwise(values))
     assert math.isclose(values[25], 0.1 + 0.2 * (1 + math.cos(math.pi * 25 / last)))
+
+
+def _leaves(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_leaves(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def test_cpu_preset_is_the_defaults() -> None:
+    assert PipelineConfig.cpu() == PipelineConfig()
+    assert PRESETS["cpu"].make() == PipelineConfig() and PRESETS["cpu"].downscale == 2.0
+    assert PRESETS["cpu"].make() is not PRESETS["cpu"].make()  # a fresh, mutable config each time
+
+
+def test_paper_preset_is_the_documented_gpu_setting() -> None:
+    """The GPU column of docs/pipeline.md's defaults table, and nothing else changed."""
+    paper, cpu = _leaves(PipelineConfig.paper().to_dict()), _leaves(PipelineConfig.cpu().to_dict())
+    changed = {k: v for k, v in paper.items() if v != cpu[k]}
+    assert changed == {
+        "loop.iterations_initial": 7000,  # the paper's initial 3DGS steps
+        "loop.iterations_per_round": 11_500,  # 7k + 2 x 11.5k = 3DGS's 30k
+        "loop.clip_frames": 49,
+        "loop.checkpoint_every": 1000,
+        "optim.sh_degree_every": 1000,
+        "densify.start": 500,
+        "densify.stop": 15_000,
+        "densify.every": 100,
+        "densify.reset_every": 3000,
+        "densify.max_gaussians": PAPER_MAX_GAUSSIANS,
+        "init.max_points": PAPER_MAX_GAUSSIANS,
+        "init.random_points": 100_000,
+    }
+    cfg = PipelineConfig.paper()
+    assert cfg.total_iterations == 30_000 and cfg.loop.rounds == 2 and cfg.loop.clips_per_round == 2
+    assert PRESETS["paper"].downscale == 1.0  # full resolution
+    # the learning rates, thresholds and loss weights are the same in both presets
+    assert cfg.optim == OptimConfig(sh_degree_every=1000)
+    assert (cfg.densify.grad_threshold, cfg.densify.clone_scale, cfg.densify.prune_opacity) == (
+        2e-4,
+        0.01,
+        0.005,
+    )
+
+
+def test_invalid_field_names_the_value_and_from_dict_can_defer_the_check() -> None:
+    cfg = PipelineConfig.from_dict({"densify": {"max_gaussians": 0}}, validate=False)
+    assert cfg.invalid_field() == ("densify.max_gaussians", 0, ">= 1")
+    with pytest.raises(ConfigError, match="densify.max_gaussians >= 1, got 0"):
+        cfg.validate()
+    with pytest.raises(ConfigError, match="densify.max_gaussians >= 1"):
+        PipelineConfig.from_dict({"densify": {"max_gaussians": 0}})
+    with pytest.raises(ConfigError, match="section 'loop' to be a mapping"):
+        PipelineConfig.from_dict({"loop": 3})
+    assert PipelineConfig().invalid_field() is None
