@@ -8,7 +8,8 @@ test views' scores, when the run finished).
 
 ``config.json`` is ``{"pipeline": PipelineConfig.to_dict(), "run": settings, "v2g": V2GConfig.to_dict() or None}``;
 ``settings`` holds at least ``data``, ``views``, ``downscale``, ``train_names`` and ``test_names`` (what
-:meth:`RunFolder.load` needs to rebuild the run) and the labels ``restorer`` and ``no_v2g``.
+:meth:`RunFolder.load` needs to rebuild the run; ``render`` and ``eval`` take the scene folder from ``data`` when
+``--data`` is not given) and the labels ``restorer`` and ``no_v2g``.
 
 A fresh run refuses a folder that holds another run's files (pass ``--resume`` to continue that run, or choose a new
 folder); every start removes the temporary files that a killed write left behind (``.*.tmp``).
@@ -164,8 +165,12 @@ class RunFolder:
             return None
         return dict(json.loads(self.metrics_path.read_text()))
 
-    def load(self, data: Path, device: str = "cpu") -> TrainedRun:
+    def load(self, data: Path | None = None, device: str = "cpu") -> TrainedRun:
         """Rebuild the run's trainer from its last checkpoint, with its scene and split read from ``data``.
+
+        Args:
+            data: the scene folder; None: the one the run recorded (``config.json``'s ``run.data``).
+            device: ``cpu`` or ``cuda``.
 
         Raises:
             ConfigError: not a run folder (no config or checkpoint), or ``data`` lacks the run's training views.
@@ -183,6 +188,13 @@ class RunFolder:
             )
         config = self.read_config()
         settings = config["run"]
+        if data is None:
+            if not settings.get("data"):
+                raise ConfigError(
+                    f"--data: {self.config_path} records no scene folder; pass --data DIR.",
+                    expected="--data DIR",
+                )
+            data = Path(settings["data"])
         scene, split = load_scene(
             Path(data),
             int(settings["views"]),

@@ -1,4 +1,4 @@
-"""``bi-flowgs eval --run RUN --data DIR``: evaluate a run folder on its test views (:mod:`..evaluate.run`)."""
+"""``bi-flowgs eval --run RUN [--data DIR]``: evaluate a run folder on its test views (:mod:`..evaluate.run`)."""
 
 from __future__ import annotations
 
@@ -18,12 +18,14 @@ def add_lpips_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``bi-flowgs eval --run RUN --data DIR`` on an ``argparse`` subparsers object."""
+    """Register ``bi-flowgs eval --run RUN [--data DIR]`` on an ``argparse`` subparsers object."""
     p = subparsers.add_parser(
         "eval", help="evaluate a run on its test views: metrics.json, a Markdown table, maps"
     )
     p.add_argument("--run", required=True, help="a run folder written by `bi-flowgs train` or the bench")
-    p.add_argument("--data", required=True, help="the run's scene folder")
+    p.add_argument(
+        "--data", default=None, help="the run's scene folder (default: the one its config.json records)"
+    )
     p.add_argument("--out", default=None, help="output folder (default: RUN/eval)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     add_lpips_options(p)

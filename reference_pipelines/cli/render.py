@@ -1,4 +1,4 @@
-"""``bi-flowgs render --run RUN --data DIR --split test --out OUT``: per-view RGB, depth (``.npy`` and a colour-mapped
+"""``bi-flowgs render --run RUN [--data DIR] --split test --out OUT``: per-view RGB, depth (``.npy`` and a colour-mapped
 PNG with a colour bar), alpha, the ground truth and the depth error against ``depth_gt``
 (:mod:`..viz.views`), and an H.264 trajectory video, from a finished (or checkpointed) run."""
 
@@ -18,7 +18,9 @@ def add_render_parser(sub: Any) -> None:
         help="render a run's views (rgb, depth and depth-error png, depth/alpha npy, ground truth) and a trajectory mp4",
     )
     p.add_argument("--run", required=True, help="a run folder written by `bi-flowgs train` or the bench")
-    p.add_argument("--data", required=True, help="the run's scene folder")
+    p.add_argument(
+        "--data", default=None, help="the run's scene folder (default: the one its config.json records)"
+    )
     p.add_argument("--split", choices=("test", "train", "all"), default="test")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--frames", type=int, default=60, help="frames of the trajectory video (0: none)")
@@ -34,7 +36,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from ..viz.video import write_video
     from ..viz.views import write_view_pictures
 
-    run = RunFolder(Path(args.run)).load(Path(args.data), args.device)
+    run = RunFolder(Path(args.run)).load(None if args.data is None else Path(args.data), args.device)
     trainer, scene, split = run.trainer, run.scene, run.split
     indices = {"test": split.test, "train": split.train, "all": list(range(len(scene)))}[args.split]
     out = Path(args.out)

@@ -39,7 +39,7 @@ def fscore_of_model(model: Any, scene: SceneData, gt: Tensor, tau: float) -> dic
 
 def evaluate_run(
     run_dir: str | Path,
-    data: str | Path,
+    data: str | Path | None = None,
     *,
     out: str | Path | None = None,
     device: str = "cpu",
@@ -53,7 +53,7 @@ def evaluate_run(
 
     Args:
         run_dir: a run folder (:mod:`..runs`; written by ``bi-flowgs train`` or the bench).
-        data: the scene folder it was trained on.
+        data: the scene folder it was trained on (None: the one its ``config.json`` records).
         out: output folder (default ``run_dir / "eval"``).
         device: ``cpu`` or ``cuda``.
         lpips_backbone, lpips_linear, lpips_net: local LPIPS weights (see :func:`v2g.eval.load_lpips`).
@@ -63,7 +63,7 @@ def evaluate_run(
     Returns:
         The metrics dict written to ``metrics.json``.
     """
-    run = RunFolder(Path(run_dir)).load(Path(data), device)
+    run = RunFolder(Path(run_dir)).load(None if data is None else Path(data), device)
     trainer, scene, split, config = run.trainer, run.scene, run.split, run.config
     out_dir = Path(out) if out is not None else Path(run_dir) / "eval"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -75,7 +75,7 @@ def evaluate_run(
     metrics.update(
         {
             "run": str(run_dir),
-            "data": str(data),
+            "data": str(data) if data is not None else str(config["run"]["data"]),
             "test_views": ev.names,
             "train_views": config["run"]["train_names"],
             "restorer": config["run"].get("restorer"),
