@@ -9,7 +9,8 @@ test views' scores, when the run finished).
 ``config.json`` is ``{"pipeline": PipelineConfig.to_dict(), "run": settings, "v2g": V2GConfig.to_dict() or None}``;
 ``settings`` holds at least ``data``, ``views``, ``downscale``, ``train_names`` and ``test_names`` (what
 :meth:`RunFolder.load` needs to rebuild the run; ``render`` and ``eval`` take the scene folder from ``data`` when
-``--data`` is not given) and the labels ``restorer`` and ``no_v2g``.
+``--data`` is not given) and the labels ``restorer`` and ``no_v2g``; ``bi-flowgs train --config`` and ``--resume``
+read the run options back from it (``cli/resolve.py``).
 
 A fresh run refuses a folder that holds another run's files (pass ``--resume`` to continue that run, or choose a new
 folder); every start removes the temporary files that a killed write left behind (``.*.tmp``).

@@ -1,23 +1,32 @@
 """``bi-flowgs train --data DIR --views 3 --out RUN [...]``: one co-refinement run into a run folder (see
-:mod:`..runs` for what the folder holds)."""
+:mod:`..runs` for what the folder holds).
+
+Every field of the pipeline config and of :class:`v2g.V2GConfig` is an option (``--densify.max-gaussians 50000``,
+``--v2g.lambda-v2g 0.028``: :mod:`.config_options`); ``--preset cpu|paper`` picks the starting point and ``--config
+RUN/config.json`` reuses a run's settings. The precedence (preset < ``--config`` < options) and the ``--resume`` rule
+are in :mod:`.resolve`.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from v2g.errors import ConfigError
-
+from ..config import PRESETS
 from ..data.arguments import add_data_arguments, read_options
-from ..session import RESTORER_HELP, families, load_scene, make_device, make_renderer_for, make_restorer_for
+from ..session import RESTORER_HELP, load_scene, make_device, make_renderer_for, make_restorer_for
+from .config_options import add_config_options
+from .resolve import MAX_DOWNSCALE, MAX_SEED, check_options, resolve_train
 
 __all__ = [
+    "MAX_DOWNSCALE",
+    "MAX_SEED",
+    "TRAIN_EPILOG",
     "add_train_options",
     "add_train_parser",
     "check_options",
@@ -28,90 +37,35 @@ __all__ = [
 
 
 def pipeline_config(args: argparse.Namespace) -> Any:
-    from ..config import PipelineConfig
-
-    cfg = PipelineConfig(seed=args.seed)
-    cfg.loop.use_v2g = not args.no_v2g
-    if getattr(args, "v2g_target_depth", None):
-        cfg.loop.v2g_target_depth = args.v2g_target_depth
-    if args.iterations is not None:
-        cfg.set_total_iterations(args.iterations)
-    return cfg
-
-
-#: ``--seed``: a 32-bit seed (the pipeline derives its generators' seeds from it).
-MAX_SEED = 2**32 - 1
-#: ``--downscale``: at most this factor (a larger one leaves too few pixels to train or evaluate on).
-MAX_DOWNSCALE = 32.0
-
-
-def check_options(args: argparse.Namespace) -> None:
-    """The ranges of the train (and demo) options, checked before anything is read or written.
-
-    Raises:
-        ConfigError: naming the option, its range and the value.
-    """
-
-    def bad(option: str, expected: str, value: object) -> ConfigError:
-        return ConfigError(f"{option}: expected {expected}, got {value}.", expected=expected, actual=value)
-
-    if not math.isfinite(args.degrade) or not 0.0 <= args.degrade <= 1.0:
-        raise bad("--degrade", "a level in [0, 1] (0 = none .. 1 = strong)", args.degrade)
-    if not math.isfinite(args.downscale) or not 1.0 <= args.downscale <= MAX_DOWNSCALE:
-        raise bad("--downscale", f"a factor in [1, {MAX_DOWNSCALE:g}]", args.downscale)
-    if not 0 <= args.seed <= MAX_SEED:
-        raise bad("--seed", f"an integer in [0, 2**32 - 1 = {MAX_SEED}]", args.seed)
-    if args.views < 1:
-        raise bad("--views", "at least 1 training view", args.views)
-    if getattr(args, "threads", None) is not None and args.threads < 1:
-        raise bad("--threads", "at least 1 thread", args.threads)
-    if getattr(args, "iterations", None) is not None and args.iterations < 1:
-        raise bad("--iterations", "at least 1 step", args.iterations)
+    """The :class:`~..config.PipelineConfig` that parsed ``train`` arguments ask for (see :mod:`.resolve`)."""
+    return resolve_train(args).cfg
 
 
 def train_run(args: argparse.Namespace) -> dict[str, Any]:
     """Run one training job as configured by the train options into the run folder ``--out``; returns the test
     metrics (also written to ``metrics.json``).
 
-    ``--resume`` continues from the folder's last checkpoint; a folder with no checkpoint yet (killed before the
-    first) starts anew. ``seconds`` in the metrics adds up the training time of every session.
+    Every setting is resolved and checked first (:func:`.resolve.resolve_train`): nothing is written before the
+    options, the config file and the artefact families are valid, the device exists and the scene and restorer
+    load. ``--resume`` continues from the folder's last checkpoint with the saved settings; a folder with no
+    checkpoint yet (killed before the first) starts anew. ``seconds`` in the metrics adds up the training time of
+    every session.
     """
-    from v2g import V2GConfig
-
     from ..evaluate.views import evaluate_views
     from ..loop.corefine import CoRefinement
     from ..runs import METRICS_NAME, RunFolder
 
-    check_options(args)
-    device = make_device(args.device)
+    plan = resolve_train(args)
+    opts, cfg, v2g_cfg = plan.options, plan.cfg, plan.v2g
+    device = make_device(opts.device)
     if getattr(args, "threads", None):
         torch.set_num_threads(args.threads)
     folder = RunFolder(Path(args.out))
-    scene, split = load_scene(Path(args.data), args.views, args.downscale, **read_options(args))
-    cfg = pipeline_config(args)
-    restorer = make_restorer_for(args.restorer, args.oracle, scene, args)
-    v2g_cfg = V2GConfig(seed=args.seed)
-    settings = {
-        k: getattr(args, k)
-        for k in (
-            "data",
-            "views",
-            "restorer",
-            "oracle",
-            "degrade",
-            "downscale",
-            "device",
-            "seed",
-            "no_v2g",
-            "iterations",
-        )
-    }
-    if getattr(args, "depth_scale", None) is not None:  # recorded only when given: older runs still resume
-        settings["depth_scale"] = args.depth_scale
-    settings["train_names"] = [scene.names[i] for i in split.train]
-    settings["test_names"] = [scene.names[i] for i in split.test]
+    scene, split = load_scene(Path(opts.data), opts.views, opts.downscale, **read_options(opts))
+    restorer = make_restorer_for(opts.restorer, opts.oracle, scene, opts)
+    settings = plan.run_settings([scene.names[i] for i in split.train], [scene.names[i] for i in split.test])
     config = {"pipeline": cfg.to_dict(), "run": settings, "v2g": v2g_cfg.to_dict()}
-    resume = bool(args.resume) and folder.checkpoint_path.is_file()
+    resume = plan.resume
     if args.resume and not resume:  # killed before its first checkpoint: nothing to continue, start anew
         folder.clear()
     folder.start(config, resume=resume)
@@ -124,8 +78,8 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
         restorer,
         folder.path,
         device=device,
-        degrade=args.degrade,
-        families=families(args.families),
+        degrade=opts.degrade,
+        families=plan.families,
         v2g_config=v2g_cfg,
         progress=not args.quiet,
         eval_views=split.test,
@@ -142,10 +96,10 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
     metrics = {
         **evaluate_views(run.trainer, scene, split.test),
         "seconds": seconds,
-        "restorer": args.restorer,
-        "oracle": args.restorer == "oracle",
-        "degrade": args.degrade,
-        "v2g": not args.no_v2g,
+        "restorer": opts.restorer,
+        "oracle": opts.restorer == "oracle",
+        "degrade": opts.degrade,
+        "v2g": cfg.loop.use_v2g,
         "init": run.init_method,
         "gaussians": len(run.trainer.model),
     }
@@ -154,19 +108,44 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 # -- train --------------------------------------------------------------------------------------------------------
-def add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True) -> None:
+TRAIN_EPILOG = """\
+every setting of the pipeline and of the V2G regularizer is an option, named --SECTION.FIELD with the field's
+underscores as hyphens (sections init, optim, densify, loop: PipelineConfig; v2g: v2g.V2GConfig), e.g.
+  --densify.max-gaussians 50000 --loop.clip-frames 25 --loop.background 1 1 1 --v2g.lambda-v2g 0.028
+  --v2g.reference-width none --loop.use-v2g false
+the groups above list them with their defaults and the paper preset's values.
+
+precedence, lowest first: the cpu preset's defaults < the saved config.json (with --resume) < --preset NAME <
+--config FILE < --iterations N (rescales the schedule) < the options given.
+--preset paper: the paper's GPU settings (30k steps, 7k initial; no Gaussian cap; 49-frame clips; full resolution).
+--config RUN/config.json reuses a run's settings, the run's data, views and restorer included.
+--resume alone continues the run in --out with its saved settings; an option that disagrees with them is an error
+naming it. docs/pipeline.md has the presets table.
+"""
+
+
+def add_train_options(p: argparse.ArgumentParser) -> None:
+    """The options of ``train`` (and of the demo's runs): the run's, ``--preset``, ``--config`` and one per config
+    field. Options whose value can come from a preset, a config file or a saved run default to None (not given)."""
     p.add_argument(
         "--data",
-        required=data_required,
-        help="scene folder in the COLMAP layout (images/, sparse/0) or a generated scene: demo, orbit, forward",
+        default=None,
+        help="scene folder in the COLMAP layout (images/, sparse/0) or a generated scene: demo, orbit, forward "
+        "(required unless --config or --resume names it)",
     )
     p.add_argument(
-        "--views", type=int, default=3, help="training views (split.json train_<views>, else default)"
+        "--views",
+        type=int,
+        default=None,
+        help="training views (split.json train_<views>, else default; default 3)",
     )
     p.add_argument(
-        "--no-v2g", action="store_true", help="the identical pipeline without the V2G term (ablation)"
+        "--no-v2g",
+        action="store_true",
+        default=None,
+        help="the identical pipeline without the V2G term (ablation; = --loop.use-v2g false)",
     )
-    p.add_argument("--restorer", default="classical", help=RESTORER_HELP + " (default: classical)")
+    p.add_argument("--restorer", default=None, help=RESTORER_HELP + " (default: classical)")
     p.add_argument(
         "--oracle",
         default=None,
@@ -176,9 +155,9 @@ def add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True)
     p.add_argument(
         "--degrade",
         type=float,
-        default=0.0,
+        default=None,
         metavar="L",
-        help="simulated restoration artefacts after the restorer, in [0, 1]: 0 = none .. 1 = strong",
+        help="simulated restoration artefacts after the restorer, in [0, 1]: 0 = none (default) .. 1 = strong",
     )
     p.add_argument(
         "--families",
@@ -193,21 +172,44 @@ def add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True)
         type=int,
         default=None,
         metavar="N",
-        help="total training steps (the schedule stretches to fit; default: the config's 1500)",
+        help="total training steps (the schedule stretches to fit; default: the preset's, cpu 1500, paper 30000)",
     )
     p.add_argument(
-        "--downscale", type=float, default=2.0, metavar="F", help="divide the image size by F, in [1, 32]"
+        "--downscale",
+        type=float,
+        default=None,
+        metavar="F",
+        help="divide the image size by F, in [1, 32] (default: the preset's, cpu 2, paper 1)",
     )
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    p.add_argument("--seed", type=int, default=0, help="the seed, in [0, 2**32 - 1]")
+    p.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cpu")
+    p.add_argument("--seed", type=int, default=None, help="the seed, in [0, 2**32 - 1] (default 0)")
     p.add_argument(
         "--v2g-target-depth",
         choices=("render", "cached"),
         default=None,
         help="V2G's occlusion-mask depth: a fresh no-grad render, or the frame's latest render (no extra "
-        "render); default: the config's",
+        "render); = --loop.v2g-target-depth; default: the config's",
     )
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default=None,
+        help="the starting point of every setting: "
+        + "; ".join(f"{n}: {pr.summary}" for n, pr in PRESETS.items())
+        + " (default: cpu, or the saved run's with --resume)",
+    )
+    p.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="reuse the settings of a run's config.json (its pipeline, run and v2g sections; any of them); "
+        "options given here override it",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last checkpoint, with its saved settings",
+    )
     p.add_argument(
         "--viewer-layout",
         action="store_true",
@@ -222,10 +224,18 @@ def add_train_options(p: argparse.ArgumentParser, *, data_required: bool = True)
     from ..g2v.restorer import add_cli_args as add_g2v_args  # light: diffusers is imported only when G2V runs
 
     add_g2v_args(p)
+    add_config_options(p)
 
 
 def add_train_parser(sub: Any) -> None:
-    p = sub.add_parser("train", help="train one sparse-view run (co-refinement loop)")
+    p = sub.add_parser(
+        "train",
+        help="train one sparse-view run (co-refinement loop)",
+        usage="bi-flowgs train --data DIR --out RUN [--views K] [--preset {cpu,paper}] [--config FILE] "
+        "[--resume] [--SECTION.FIELD VALUE ...] [options]",
+        epilog=TRAIN_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_train_options(p)
     p.add_argument("--out", required=True, help="the run folder")
     p.set_defaults(func=_cmd_train)

@@ -95,6 +95,27 @@ def tiny_config(**loop: object) -> PipelineConfig:
     return cfg
 
 
+def train_argv(data: Path, out: Path, *extra: str) -> list[str]:
+    """``bi-flowgs train`` on the tiny scene: 3 views, no restorer, 12 steps at full size, quiet."""
+    return [
+        "train",
+        "--data",
+        str(data),
+        "--views",
+        "3",
+        "--out",
+        str(out),
+        "--restorer",
+        "none",
+        "--iterations",
+        "12",
+        "--downscale",
+        "1",
+        "--quiet",
+        *extra,
+    ]
+
+
 # three scenes for multi-scene benches: the tiny scene with three train / test splits (so their figures differ)
 THREE_SPLITS = {
     "a": {"train_3": ["v01.png", "v03.png", "v06.png"], "test": ["v00.png", "v04.png", "v07.png"]},
