@@ -13,9 +13,20 @@ from v2g.errors import ConfigError
 from ..bench.executors import EXECUTORS
 from ..bench.methods import DEFAULT_METHODS, expand_methods
 from ..bench.runner import stderr_progress
+from ..config import PRESETS
+from .config_options import add_config_options
 from .eval import add_lpips_options
 
-__all__ = ["add_bench_parser", "add_scale_options", "executor_from_args", "settings_from_args"]
+__all__ = [
+    "add_bench_parser",
+    "add_scale_options",
+    "base_config_from_args",
+    "executor_from_args",
+    "settings_from_args",
+]
+
+#: Fields every bench method sets itself (:func:`..bench.runner.method_config`): no option for them.
+_METHOD_FIELDS = ("loop.use_v2g", "loop.log_every", "loop.checkpoint_every")
 
 
 def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -68,7 +79,16 @@ def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--iterations", type=int, default=None, metavar="N", help="steps per run (default: the config's)"
     )
-    p.add_argument("--downscale", type=float, default=2.0, metavar="F")
+    p.add_argument(
+        "--downscale", type=float, default=None, metavar="F", help="default: the preset's (cpu 2, paper 1)"
+    )
+    p.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default=None,
+        help="the base pipeline config of every run (see `bi-flowgs train --help`; default: cpu); the "
+        "--init.*, --optim.*, --densify.* and --loop.* options below override it (V2G is set per method)",
+    )
     p.add_argument("--eval-every", type=int, default=0, metavar="N", help="curve interval (default: a tenth)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (shared machines: 1 or 2)")
@@ -99,8 +119,25 @@ def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="never train: report from the finished runs in OUT/runs (also those of an older version)",
     )
     add_scale_options(p)
+    add_config_options(p, v2g=False, exclude=_METHOD_FIELDS)
     p.set_defaults(func=_cmd_bench)
     return p
+
+
+def base_config_from_args(args: argparse.Namespace) -> tuple[Any, float]:
+    """The bench's shared pipeline config and image downscale: ``--preset`` < ``--iterations`` < the given
+    ``--SECTION.FIELD`` options (the precedence of ``train``, :mod:`.resolve`).
+
+    Raises:
+        ConfigError: a value that does not parse or is out of its range, naming the option.
+    """
+    from .resolve import layered_pipeline, parsed_fields
+
+    preset = PRESETS[args.preset or "cpu"]
+    layers = [(f"--preset {preset.name}", preset.make().to_dict())] if args.preset else []
+    cfg, _ = layered_pipeline(layers, iterations=args.iterations, given=parsed_fields(args)[0])
+    downscale = preset.downscale if args.downscale is None else float(args.downscale)
+    return cfg, downscale
 
 
 def add_scale_options(p: argparse.ArgumentParser) -> None:
@@ -157,7 +194,6 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         ConfigError: no methods, fewer than one seed, a bad level, or a spec that does not parse.
     """
     from ..bench.suite import BenchSettings
-    from ..config import PipelineConfig
 
     if args.seeds < 1:
         raise ConfigError(
@@ -175,9 +211,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     )
     if not methods:
         raise ConfigError("--methods: expected at least one method (or --families / --lambdas), got none.")
-    cfg = PipelineConfig()
-    if args.iterations is not None:
-        cfg.set_total_iterations(args.iterations)
+    cfg, downscale = base_config_from_args(args)
     from ..bench.scene_list import read_scenes_file, scenes_from_data
     from ..demo_scene.scenes import resolve_data
 
@@ -198,7 +232,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         seeds=list(range(args.seeds)),
         base_config=cfg,
         degrade=args.degrade,
-        downscale=args.downscale,
+        downscale=downscale,
         baseline=args.baseline,
         eval_every=args.eval_every,
         device=args.device,

@@ -13,9 +13,12 @@ from typing import Any
 
 from v2g.errors import ConfigError
 
+from ..config import PRESETS
 from ..runs import RUN_FILES
 from ..session import RESTORER_HELP, make_device
-from .train import check_options, parse_train_argv, pipeline_config, train_run
+from .config_options import add_config_options, given_argv
+from .resolve import resolve_train
+from .train import check_options, parse_train_argv, train_run
 
 __all__ = ["add_demo_parser", "child_command"]
 
@@ -44,7 +47,9 @@ def add_demo_parser(sub: Any) -> None:
         help="total steps per run (default 600: the train schedule compressed so that the demo takes under "
         "2 minutes on an idle 2-core machine)",
     )
-    p.add_argument("--downscale", type=float, default=2.0, metavar="F")
+    p.add_argument(
+        "--downscale", type=float, default=None, metavar="F", help="default: the preset's (cpu 2, paper 1)"
+    )
     p.add_argument("--views", type=int, default=3)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--seed", type=int, default=0)
@@ -55,6 +60,14 @@ def add_demo_parser(sub: Any) -> None:
         "one thread each; always sequential with --device cuda)",
     )
     p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default=None,
+        help="the runs' starting point (see `bi-flowgs train --help`; default: cpu)",
+    )
+    # both runs get the same settings; only the V2G switch differs, so it is not an option here
+    add_config_options(p, exclude=("loop.use_v2g",))
     p.set_defaults(func=_cmd_demo)
 
 
@@ -71,13 +84,16 @@ def _demo_train_argv(args: argparse.Namespace, data: Path, out: Path, no_v2g: bo
         args.restorer,
         "--degrade",
         str(args.degrade),
-        "--downscale",
-        str(args.downscale),
         "--device",
         args.device,
         "--seed",
         str(args.seed),
     ]
+    if args.downscale is not None:
+        argv += ["--downscale", str(args.downscale)]
+    if args.preset is not None:
+        argv += ["--preset", args.preset]
+    argv += given_argv(args)
     if args.iterations is not None:
         argv += ["--iterations", str(args.iterations)]
     if no_v2g:
@@ -167,14 +183,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     data = ensure_demo_scene()
     outs = {"baseline": Path(args.out) / "baseline", "+V2G": Path(args.out) / "with_flow_distillation"}
     jobs = {name: _demo_train_argv(args, data, out, name == "baseline") for name, out in outs.items()}
+    # every setting of both runs is checked here, before either starts or writes
+    plans = {name: resolve_train(parse_train_argv(argv)) for name, argv in jobs.items()}
     start = time.perf_counter()
     if args.sequential or args.device == "cuda":
         for name, argv in jobs.items():
             train_args = parse_train_argv(argv + (["--quiet"] if args.quiet else []))
             train_run(train_args)
     else:
-        total = pipeline_config(parse_train_argv(jobs["baseline"])).total_iterations
-        _run_parallel(jobs, outs, total, args.quiet)
+        _run_parallel(jobs, outs, plans["baseline"].cfg.total_iterations, args.quiet)
     rows = [(name, json.loads((out / "metrics.json").read_text())) for name, out in outs.items()]
     label = args.restorer + (f" + degrade {args.degrade:g}" if args.degrade > 0 else "")
     print(

@@ -1,5 +1,5 @@
 """Where a run's settings come from: preset < --config < --iterations < options, the old flags, the seeds, the
-``--device cuda`` warning. Resolution reads but never writes or trains, so
+``--device cuda`` warning, and the demo's and the bench's options. Resolution reads but never writes or trains, so
 these tests run no training."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import warnings
 from pathlib import Path
 
 import pytest
+from v2g.reference_pipelines.cli import build_parser
 from v2g.reference_pipelines.cli.resolve import resolve_train
 from v2g.reference_pipelines.cli.train import parse_train_argv
 from v2g.reference_pipelines.config import PipelineConfig
@@ -201,3 +202,36 @@ def test_cuda_warns_while_cpu_budget_limits_are_in_force(tmp_path: Path) -> None
     cpu_run = _write(tmp_path / "c.json", {"pipeline": PipelineConfig().to_dict()})
     with pytest.warns(UserWarning, match="densify.max_gaussians 10000"):  # values from a CPU run's file count
         _plan(tmp_path, "--device", "cuda", "--preset", "paper", "--config", str(cpu_run))
+
+
+def test_bench_takes_the_preset_and_the_pipeline_options() -> None:
+    from v2g.reference_pipelines.cli.bench import base_config_from_args
+
+    args = build_parser().parse_args(
+        ["bench", "--preset", "paper", "--iterations", "3000", "--densify.max-gaussians", "5000"]
+    )
+    cfg, downscale = base_config_from_args(args)
+    assert cfg.total_iterations == 3000 and cfg.densify.max_gaussians == 5000 and downscale == 1.0
+    cfg, downscale = base_config_from_args(build_parser().parse_args(["bench", "--downscale", "4"]))
+    assert cfg == PipelineConfig() and downscale == 4.0
+    for option in ("--v2g.lambda-v2g", "--loop.use-v2g", "--loop.log-every"):  # set per method by the bench
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["bench", option, "1"])
+
+
+def test_demo_passes_the_options_to_both_runs(tmp_path: Path) -> None:
+    from v2g.reference_pipelines.cli.demo import _demo_train_argv
+
+    args = build_parser().parse_args(
+        ["demo", "--preset", "paper", "--densify.max-gaussians", "5000", "--v2g.lambda-v2g", "0.028"]
+    )
+    for no_v2g in (False, True):
+        argv = _demo_train_argv(args, tmp_path / "scene", tmp_path / "out", no_v2g)
+        plan = resolve_train(parse_train_argv(argv))
+        assert plan.cfg.densify.max_gaussians == 5000 and plan.cfg.loop.clip_frames == 49
+        assert plan.v2g.lambda_v2g == 0.028 and plan.options.downscale == 1.0
+        assert plan.cfg.loop.use_v2g is not no_v2g and plan.cfg.total_iterations == 600
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(
+            ["demo", "--loop.use-v2g", "false"]
+        )  # the one setting the two runs differ in
