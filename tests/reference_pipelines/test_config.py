@@ -126,6 +126,17 @@ def test_paper_preset_is_the_documented_gpu_setting() -> None:
     )
 
 
+def test_paper_preset_values_are_in_the_docs_table() -> None:
+    """docs/pipeline.md's presets table states the same paper values."""
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "pipeline.md").read_text()
+    section = doc[doc.index("## Presets") :]
+    section = section[: section.index("\n## ", 5)]
+    for text in ("7000", "2 x 11500", "49", "500 / 15000 / 100", "3000", "6000000", "`--downscale 1`"):
+        assert text in section, text
+
+
 def test_invalid_field_names_the_value_and_from_dict_can_defer_the_check() -> None:
     cfg = PipelineConfig.from_dict({"densify": {"max_gaussians": 0}}, validate=False)
     assert cfg.invalid_field() == ("densify.max_gaussians", 0, ">= 1")
