@@ -5,9 +5,10 @@ Subcommands (one module each, with an ``add_<name>_parser`` that declares the op
 - ``bi-flowgs demo`` (:mod:`.demo`): the embedded demo scene, baseline (``--no-v2g``) and +V2G, then a table of
   PSNR, SSIM and depth error on the test views against ground truth.
 - ``bi-flowgs train --data DIR --views 3 --out RUN [...]`` (:mod:`.train`): one co-refinement run into a run folder
-  (:mod:`..runs`).
-- ``bi-flowgs render --run RUN --data DIR --split test --out OUT`` (:mod:`.render`): per-view RGB / depth / alpha and
-  a trajectory video from a finished (or checkpointed) run.
+  (:mod:`..runs`); every config field is an option (:mod:`.config_options`), with ``--preset``, ``--config`` and
+  ``--resume`` resolved by :mod:`.resolve`.
+- ``bi-flowgs render --run RUN [--data DIR] --split test --out OUT`` (:mod:`.render`): per-view RGB / depth / alpha
+  and a trajectory video from a finished (or checkpointed) run.
 - ``bi-flowgs eval`` (:mod:`.eval`) and ``bi-flowgs bench`` (:mod:`.bench`).
 
 Errors in the input (missing folders, bad splits, non-pinhole cameras, ``--device cuda`` without CUDA, ...) end the

@@ -34,6 +34,7 @@ import typing
 from dataclasses import dataclass
 from typing import Any
 
+from v2g import V2GConfig
 from v2g.errors import ConfigError
 
 from ..config import DensifyConfig, InitConfig, LoopConfig, OptimConfig, PipelineConfig
@@ -90,12 +91,6 @@ class FieldOption:
         return f"--{self.section}.{self.name.replace('_', '-')}"
 
 
-def _v2g_class() -> type:
-    from v2g import V2GConfig
-
-    return V2GConfig
-
-
 def _attribute_docs(cls: type) -> dict[str, str]:
     """``{field: text}`` from the ``Attributes:`` section of a Google-style class docstring, markup removed."""
     doc = (cls.__doc__ or "").expandtabs()
@@ -128,7 +123,7 @@ def _attribute_docs(cls: type) -> dict[str, str]:
 def _defaults_of(section: str) -> tuple[object, object | None]:
     """The default instance of ``section`` and, for the pipeline's sections, the paper preset's."""
     if section == "v2g":
-        return _v2g_class()(), None
+        return V2GConfig(), None
     return getattr(PipelineConfig(), section), getattr(PipelineConfig.paper(), section)
 
 
@@ -136,7 +131,7 @@ def field_options(*, v2g: bool = True) -> list[FieldOption]:
     """The options of every field of the pipeline's sections and (``v2g``) of :class:`v2g.V2GConfig`."""
     classes = dict(PIPELINE_SECTIONS)
     if v2g:
-        classes["v2g"] = _v2g_class()
+        classes["v2g"] = V2GConfig
     out = []
     for section, cls in classes.items():
         hints = typing.get_type_hints(cls)

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from v2g import V2GConfig
 from v2g.errors import ConfigError
 
 from ..config import PRESETS, PipelineConfig
@@ -134,7 +135,7 @@ class TrainPlan:
 
     options: argparse.Namespace
     cfg: PipelineConfig
-    v2g: Any
+    v2g: V2GConfig
     families: str | tuple[str, ...]
     saved: dict[str, Any] | None
     resume: bool
@@ -225,11 +226,7 @@ def _unknown(keys: Any, known: Any, where: str, label: str) -> None:
 def _check_section(values: Any, section: str, label: str) -> dict[str, Any]:
     if not isinstance(values, dict):
         raise ConfigError(f"{label}: expected {section!r} to be an object of its fields, got {values!r}.")
-    cls = PIPELINE_SECTIONS.get(section)
-    if cls is None:
-        from v2g import V2GConfig
-
-        cls = V2GConfig
+    cls = PIPELINE_SECTIONS.get(section, V2GConfig)
     _unknown(values, [f.name for f in dataclasses.fields(cls)], repr(section), label)
     return {k: coerce_value(option_for(f"{section}.{k}"), v, label) for k, v in values.items()}
 
@@ -377,10 +374,8 @@ def _v2g_config(
     seed_given: bool,
     given: dict[str, Any],
     sources: dict[str, str],
-) -> Any:
+) -> V2GConfig:
     """The regularizer's config: defaults with the pipeline's seed < the layers < ``--seed`` < ``--v2g.*``."""
-    from v2g import V2GConfig
-
     merged = V2GConfig(seed=seed).to_dict()
     src = {f"v2g.{k}": "the default" for k in merged}
     src["v2g.seed"] = "the pipeline seed"
