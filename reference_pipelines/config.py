@@ -130,6 +130,11 @@ class DensifyConfig:
         max_gaussians: growth stops at this many Gaussians (the highest gradients win); a CPU-budget bound, not in
             3DGS (on the demo scene at 128 x 96 growth reaches 30k by step 550 and a step then takes ~2 s on a
             core; raise it on a GPU: ``--preset paper``).
+        prune_scale_by_distance: the size rule of pruning allows ``prune_scale x max(E, d)``, d = the Gaussian's
+            distance to the nearest training camera (ours; 3DGS: ``prune_scale x E``, E from the camera spread).
+            With a few views on a short baseline E is far smaller than the scene's depth, and 3DGS's rule deletes
+            every far Gaussian after the first opacity reset (forward-facing scene, 3 views: 9988 -> 6123
+            Gaussians, training PSNR 31.6 -> 6.8 dB for 450 steps); within E of a camera nothing changes.
     """
 
     grad_threshold: float = 2e-4
@@ -142,6 +147,7 @@ class DensifyConfig:
     every: int = 50
     reset_every: int = 500
     max_gaussians: int = 10_000
+    prune_scale_by_distance: bool = True
 
 
 @dataclass

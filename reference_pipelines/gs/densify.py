@@ -17,7 +17,9 @@ The rules (``cfg`` = :class:`~.config.DensifyConfig`, ``E`` = scene extent):
    split_factor`` and the parent's rotation, opacity and colour. Clones made in this step are not split. Growth stops
    at ``max_gaussians`` (the highest mean gradients win; a CPU-budget bound that 3DGS does not have).
 3. **Pruning**, right after growth: Gaussians with opacity below ``prune_opacity``, and, once the first opacity reset
-   has happened (``step > reset_every``), those with ``max(scale) > prune_scale * E``. (3DGS's screen-size rule is
+   has happened (``step > reset_every``), those with ``max(scale) > prune_scale * E`` (with
+   ``prune_scale_by_distance`` and the training cameras' centres: ``prune_scale * max(E, d)``, d the distance to the
+   nearest centre, so a far Gaussian may be as large as its distance allows). (3DGS's screen-size rule is
    off, as in gsplat's default: graphdeco's implementation never applies it.) The statistics are then zeroed.
 4. **Opacity reset**, at steps ``0 < step < stop`` with ``step % reset_every == 0``: opacities are clamped to at most
    ``2 * prune_opacity`` and their Adam moments zeroed (graphdeco counts steps from 1, so there is no reset at the
@@ -239,6 +241,16 @@ def reset_opacity(model: GaussianModel, optimizer: torch.optim.Optimizer, value:
                 v.zero_()
 
 
+def size_allowance(means: Tensor, scene_extent: float, camera_centres: Tensor | None) -> Tensor:
+    """(N,) the length the pruning size rule scales: ``max(E, distance to the nearest camera centre)``, or E for
+    every Gaussian without centres. ``means`` (N, 3) and ``camera_centres`` (C, 3) in the same frame."""
+    extent = means.new_full((means.shape[0],), float(scene_extent))
+    if camera_centres is None or camera_centres.numel() == 0 or means.shape[0] == 0:
+        return extent
+    nearest = torch.cdist(means.detach().float(), camera_centres.to(means.device).float()).min(dim=1).values
+    return torch.maximum(extent, nearest.to(extent.dtype))
+
+
 def density_control(
     model: GaussianModel,
     optimizer: torch.optim.Optimizer,
@@ -247,8 +259,12 @@ def density_control(
     cfg: DensifyConfig,
     scene_extent: float,
     generator: torch.Generator | None = None,
+    camera_centres: Tensor | None = None,
 ) -> dict[str, int]:
     """Run rules 2 to 4 of the module docstring at ``step``.
+
+    ``camera_centres`` (C, 3), the training cameras' centres in the model's frame, turns on the distance-aware size
+    rule of pruning when ``cfg.prune_scale_by_distance`` (None: 3DGS's rule).
 
     The trainer calls it after ``optimizer.step()`` (so that no step is lost: a replaced parameter has no gradient)
     and after :func:`accumulate` has added this step's statistics.
@@ -283,7 +299,9 @@ def density_control(
         with torch.no_grad():
             prune = model.opacities < cfg.prune_opacity
             if cfg.reset_every > 0 and step > cfg.reset_every:
-                prune |= model.scales.max(dim=-1).values > cfg.prune_scale * scene_extent
+                prune |= model.scales.max(dim=-1).values > cfg.prune_scale * size_allowance(
+                    model.means, scene_extent, camera_centres if cfg.prune_scale_by_distance else None
+                )
             out["pruned"] = int(prune.sum())
         if out["pruned"]:
             remove(model, optimizer, state, prune)

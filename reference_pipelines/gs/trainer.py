@@ -72,6 +72,8 @@ class SceneTrainer:
         renderer: a :class:`~.render.protocol.Renderer`.
         scene_extent: the scene radius (position lr and density thresholds scale with it).
         device: where the model and the renders live.
+        camera_centres: (C, 3) the training cameras' centres (the distance-aware pruning rule,
+            ``densify.prune_scale_by_distance``; None: 3DGS's rule).
     """
 
     def __init__(
@@ -81,8 +83,12 @@ class SceneTrainer:
         renderer: Renderer,
         scene_extent: float,
         device: torch.device | str = "cpu",
+        camera_centres: Tensor | None = None,
     ) -> None:
         self.device = torch.device(device)
+        self.camera_centres = (
+            None if camera_centres is None else camera_centres.detach().float().to(self.device)
+        )
         self.model = model.to(self.device)
         self.cfg = cfg
         self.renderer = renderer
@@ -196,6 +202,7 @@ class SceneTrainer:
             cfg.densify,
             self.scene_extent,
             self.generator,
+            camera_centres=self.camera_centres,
         )
         counts["nonfinite_grad"], counts["nonfinite_removed"] = bad_grad, bad_params
         result = StepResult(

@@ -180,7 +180,9 @@ class CoRefinement:
         self.train_images = torch.stack([scene.image(i) for i in self.train])
         self.train_K, self.train_w2c = scene.K[self.train].float(), scene.w2c[self.train].float()
         model, self.init_method = self._initial_model(centres.mean(0).float())
-        self.trainer = SceneTrainer(model, cfg, renderer, self.scene_extent, device)
+        self.trainer = SceneTrainer(
+            model, cfg, renderer, self.scene_extent, device, camera_centres=centres.float()
+        )
         #: the round's pseudo views: frames, cameras and cached target depths (:mod:`.pseudo_views`)
         self.pseudo = PseudoViews()
         self.restored_round = -1

@@ -13,6 +13,7 @@ from v2g.reference_pipelines.gs.densify import (
     density_control,
     quat_to_rotmat,
     reset_opacity,
+    size_allowance,
 )
 from v2g.reference_pipelines.gs.gaussians import PARAM_NAMES, GaussianModel
 from v2g.reference_pipelines.gs.optim import make_optimizer
@@ -102,6 +103,26 @@ def test_too_big_pruned_only_after_the_first_reset() -> None:
     out = density_control(model, opt, state, 21, cfg, 1.0)
     assert out["pruned"] == 4
     assert (model.scales.max(dim=-1).values > 0.4).sum() == 0
+
+
+def test_size_rule_scales_with_the_distance_to_the_nearest_camera() -> None:
+    """Gaussian 5 (scale 0.5 at (5, 5, 5)) is too big for E = 1 (limit 0.1), but 8.66 from a camera at the origin
+    allows 0.866; next to a camera the limit is E's again, and 3DGS's rule ignores the cameras."""
+    cfg = DensifyConfig(start=0, every=1, stop=100, reset_every=20)
+    far = torch.zeros(1, 3)
+    near = torch.tensor([[5.0, 5.0, 5.1]])
+    model, opt, state = _scene()
+    assert density_control(model, opt, state, 21, cfg, 1.0, camera_centres=far)["pruned"] == 3
+    assert (model.scales.max(dim=-1).values > 0.4).sum() == 1
+    model, opt, state = _scene()
+    assert (
+        density_control(model, opt, state, 21, cfg, 1.0, camera_centres=torch.cat([far, near]))["pruned"] == 4
+    )
+    model, opt, state = _scene()
+    off = DensifyConfig(start=0, every=1, stop=100, reset_every=20, prune_scale_by_distance=False)
+    assert density_control(model, opt, state, 21, off, 1.0, camera_centres=far)["pruned"] == 4
+    got = size_allowance(torch.tensor([[0.0, 0.0, 3.0], [0.0, 0.0, 0.5]]), 1.0, torch.zeros(2, 3))
+    assert got.tolist() == [3.0, 1.0]
 
 
 def test_growth_budget_keeps_the_highest_gradients() -> None:
