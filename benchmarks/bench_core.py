@@ -31,10 +31,16 @@ def _clip(num_frames: int, height: int, width: int) -> tuple[torch.Tensor, torch
 
 
 def bench_step(
-    device: str, frames: torch.Tensor, depth: torch.Tensor, cams: v2g.Cameras, repeats: int
+    device: str,
+    frames: torch.Tensor,
+    depth: torch.Tensor,
+    cams: v2g.Cameras,
+    repeats: int,
+    config: v2g.V2GConfig | None = None,
 ) -> float:
-    """Median milliseconds of one V2G update from given depths, forward + backward."""
-    reg = v2g.V2GRegularizer(v2g.V2GConfig(), teacher=v2g.DISTeacher())
+    """Median milliseconds of one V2G update from given depths, forward + backward (``config``: default
+    ``V2GConfig()``)."""
+    reg = v2g.V2GRegularizer(config if config is not None else v2g.V2GConfig(), teacher=v2g.DISTeacher())
     reg.add_clip(frames[:3], cams[:3], clip_id="bench")
     depth_dev = depth.to(device)
     base = torch.tensor(1.0, device=device)
@@ -76,6 +82,8 @@ def main() -> None:
     for device in ["cpu"] + (["cuda"] if torch.cuda.is_available() else []):
         ms = bench_step(device, frames, depth, cams, args.repeats)
         print(f"V2G step (flow + masks + loss, forward + backward) on {device}: {ms:.2f} ms median")
+        ms = bench_step(device, frames, depth, cams, args.repeats, v2g.V2GConfig.ungated())
+        print(f"  the same without the trust gates (V2GConfig.ungated()): {ms:.2f} ms median")
 
     reg = v2g.V2GRegularizer(v2g.V2GConfig(), teacher=v2g.DISTeacher("medium"))
     start = time.perf_counter()

@@ -41,17 +41,21 @@ class V2GConfig:
         bidirectional: also draw the reversed direction j -> i of a pair (teacher flow of both directions is
             computed anyway for the cycle check).
         seed: seed of the pair sampler.
-        arbitration_margin: trust gate (ours; ``None`` = off): the teacher's flow supervises a pixel only where it
-            explains the restored target frame better than the current geometry's flow, by this margin of the
-            3 x 3 mean absolute colour residual (intensity in [0, 1]); full weight at twice the margin
-            (:mod:`v2g.arbitration`). Needs the clip's frames, which the regularizer then keeps (uint8).
+        arbitration_margin: trust gate (ours, default 0.01; ``None`` = off): the teacher's flow supervises a pixel
+            only where it explains the restored target frame better than the current geometry's flow, by this
+            margin of the 3 x 3 mean absolute colour residual (intensity in [0, 1]); full weight at twice the
+            margin (:mod:`v2g.arbitration`). Needs the clip's frames, which the regularizer then keeps (uint8).
         arbitration_window: box size of the arbitration residuals in pixels (odd).
-        edge_rtol: occlusion-boundary gate (ours; ``None`` = off): no supervision within ``edge_radius`` pixels of a
-            relative depth jump above this in the rendered source depth, or in the rendered target depth at the
-            teacher's landing point (:mod:`v2g.edges`).
+        edge_rtol: occlusion-boundary gate (ours, default 0.1; ``None`` = off): no supervision within
+            ``edge_radius`` pixels of a relative depth jump above this in the rendered source depth, or in the
+            rendered target depth at the teacher's landing point (:mod:`v2g.edges`).
         edge_radius: half-width of that band in pixels of the render grid.
         reliability_weight: scale the term by the step's measured teacher reliability R, the share of the
-            confident, valid teacher mass that survives the gates (ours; :mod:`v2g.reliability`).
+            confident, valid teacher mass that survives the gates (ours, default on; :mod:`v2g.reliability`).
+
+    The three trust gates are on by default since the full-schedule bench (``docs/bench.md``): better geometry than
+    the loss without them on every measured scene and view setting, PSNR within 0.1 dB of the pipeline without V2G.
+    :meth:`ungated` gives the loss without them, :meth:`paper` appendix B exactly.
     """
 
     lambda_v2g: float = 0.014
@@ -72,17 +76,26 @@ class V2GConfig:
     min_baseline: float = 1e-6
     bidirectional: bool = True
     seed: int = 0
-    arbitration_margin: float | None = None
+    arbitration_margin: float | None = 0.01
     arbitration_window: int = 3
-    edge_rtol: float | None = None
+    edge_rtol: float | None = 0.1
     edge_radius: int = 1
-    reliability_weight: bool = False
+    reliability_weight: bool = True
 
     @classmethod
     def trust(cls, **overrides: Any) -> V2GConfig:
-        """The trust gates on (measured in docs/bench.md): arbitration margin 0.01, edge band (10 %, 1 px) and the
-        reliability weight; ``overrides`` set any other field."""
+        """The trust gates on: arbitration margin 0.01, edge band (10 %, 1 px) and the reliability weight, which
+        are the defaults (this name stays for code written while they were opt-in); ``overrides`` set any other
+        field."""
         base: dict[str, Any] = {"arbitration_margin": 0.01, "edge_rtol": 0.1, "reliability_weight": True}
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def ungated(cls, **overrides: Any) -> V2GConfig:
+        """The defaults without the trust gates (no arbitration, no edge band, no reliability weight): the loss the
+        regularizer computed before they existed, weighted by the confidence and bounded by the cap only."""
+        base: dict[str, Any] = {"arbitration_margin": None, "edge_rtol": None, "reliability_weight": False}
         base.update(overrides)
         return cls(**base)
 

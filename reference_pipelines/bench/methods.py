@@ -4,11 +4,11 @@ Spec grammar (``--methods``)::
 
     3dgs                                  3DGS on the real views only (no pseudo-views, no V2G)
     pseudo:RESTORER[+FAMILIES]            pseudo-views from RESTORER, no V2G
-    v2g:RESTORER[+FAMILIES][@lam=L][@raw][@paper|@trust][@FIELD=VALUE]...
+    v2g:RESTORER[+FAMILIES][@lam=L][@raw][@paper|@trust|@ungated][@FIELD=VALUE]...
                                           pseudo-views + V2G (lambda L; @raw: V2GConfig(reference_width=None);
-                                          @paper / @trust: V2GConfig.paper() / .trust(); @FIELD=VALUE: any
-                                          other V2GConfig field, VALUE a number, true/false or none, e.g.
-                                          @bidirectional=false)
+                                          @paper / @trust / @ungated: V2GConfig.paper() / .trust() /
+                                          .ungated(); @FIELD=VALUE: any other V2GConfig field, VALUE a
+                                          number, true/false or none, e.g. @bidirectional=false)
 
 ``RESTORER`` is any name :func:`~..restorers.registry.make_restorer` knows (``none``, ``classical``,
 ``oracle``, ``g2v``, ...). ``FAMILIES`` is a comma-separated list of :data:`~..restorers.degrade.FAMILIES` (or
@@ -40,7 +40,7 @@ __all__ = [
     "parse_method",
 ]
 
-V2G_PRESETS = ("paper", "trust")
+V2G_PRESETS = ("paper", "trust", "ungated")
 """``@NAME`` options that start from the :class:`v2g.V2GConfig` classmethod of that name instead of the defaults."""
 
 DEFAULT_METHODS = ("3dgs", "pseudo:classical", "v2g:classical", "pseudo:oracle", "v2g:oracle")
@@ -141,7 +141,7 @@ def parse_method(spec: str) -> MethodSpec:
             overrides.append((key, value))
         else:
             raise ConfigError(
-                f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw, @paper, @trust, "
+                f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw, @paper, @trust, @ungated, "
                 f"@FIELD=VALUE with FIELD one of {sorted(_v2g_fields())}).",
                 actual=spec,
             )

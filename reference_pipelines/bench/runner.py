@@ -140,8 +140,8 @@ def method_config(base: PipelineConfig, spec: MethodSpec, seed: int) -> Pipeline
 
 
 def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
-    """The regularizer's config: the core defaults (or ``V2GConfig.paper()`` / ``.trust()`` with ``@paper`` /
-    ``@trust``), the seed, and the spec's lambda / raw-pixel / ``@FIELD=VALUE`` options."""
+    """The regularizer's config: the core defaults (or ``V2GConfig.paper()`` / ``.trust()`` / ``.ungated()`` with
+    ``@paper`` / ``@trust`` / ``@ungated``), the seed, and the spec's lambda / raw-pixel / ``@FIELD=VALUE`` options."""
     kw: dict[str, Any] = {"seed": int(seed)}
     if spec.lambda_v2g is not None:
         kw["lambda_v2g"] = float(spec.lambda_v2g)

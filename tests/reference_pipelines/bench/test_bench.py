@@ -178,6 +178,7 @@ def test_method_presets_start_from_the_named_v2g_config() -> None:
 
     assert v2g_config(parse_method("v2g:oracle@paper"), 3) == v2g.V2GConfig.paper(seed=3)
     assert v2g_config(parse_method("v2g:oracle@trust"), 3) == v2g.V2GConfig.trust(seed=3)
+    assert v2g_config(parse_method("v2g:oracle@ungated"), 3) == v2g.V2GConfig.ungated(seed=3)
     # options after the preset override it
     got = v2g_config(parse_method("v2g:oracle@trust@bidirectional=false@edge_rtol=none"), 3)
     assert got == v2g.V2GConfig.trust(seed=3, bidirectional=False, edge_rtol=None)
