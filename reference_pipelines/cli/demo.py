@@ -44,8 +44,8 @@ def add_demo_parser(sub: Any) -> None:
         type=int,
         default=600,
         metavar="N",
-        help="total steps per run (default 600: the train schedule compressed so that the demo takes under "
-        "2 minutes on an idle 2-core machine)",
+        help="total steps per run (default 600: the train schedule compressed so that the demo takes "
+        "2 min 34 s on an idle 2-core machine, scene generation included; measured 2026-12-17)",
     )
     p.add_argument(
         "--downscale", type=float, default=None, metavar="F", help="default: the preset's (cpu 2, paper 1)"
