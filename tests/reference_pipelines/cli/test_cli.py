@@ -12,25 +12,7 @@ import pytest
 import torch
 from v2g.reference_pipelines.cli import build_parser, main
 
-
-def _train(data: Path, out: Path, *extra: str) -> list[str]:
-    return [
-        "train",
-        "--data",
-        str(data),
-        "--views",
-        "3",
-        "--out",
-        str(out),
-        "--restorer",
-        "none",
-        "--iterations",
-        "12",
-        "--downscale",
-        "1",
-        "--quiet",
-        *extra,
-    ]
+from ..helpers import train_argv as _train
 
 
 @pytest.mark.parametrize(
