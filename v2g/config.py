@@ -54,8 +54,9 @@ class V2GConfig:
             confident, valid teacher mass that survives the gates (ours, default on; :mod:`v2g.reliability`).
 
     The three trust gates are on by default since the full-schedule bench (``docs/bench.md``): better geometry than
-    the loss without them on every measured scene and view setting, PSNR within 0.1 dB of the pipeline without V2G.
-    :meth:`ungated` gives the loss without them, :meth:`paper` appendix B exactly.
+    the loss without them wherever the two differed by more than the seed spread, and no measured row with less
+    geometry than the pipeline without V2G. :meth:`ungated` gives the loss without them, :meth:`paper` appendix B
+    exactly.
     """
 
     lambda_v2g: float = 0.014
