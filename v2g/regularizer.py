@@ -44,7 +44,7 @@ from v2g.frames import check_restored_frames
 from v2g.hookspecs import hookimpl
 from v2g.masks import teacher_reliability
 from v2g.pairs import distributed_rank, drawable_pairs, shard_owner, step_seed
-from v2g.reliability import geometry_landing, trust_gates
+from v2g.reliability import TRUST_INFO_KEYS, geometry_landing, trust_gates
 from v2g.resolution import resample_flow, resize_frames
 from v2g.schedule import scheduled_term
 from v2g.teacher import DISTeacher, FlowTeacher
@@ -156,17 +156,6 @@ def _resolve_device(name: str, map_location: torch.device | str | None) -> torch
     return device
 
 
-_TRUST_INFO = (
-    "reliability",
-    "teacher_coverage",
-    "geometry_coverage",
-    "edge_coverage",
-    "arbitration_coverage",
-    "residual_teacher",
-    "residual_geometry",
-)
-
-
 def _pooled_reliability(records: list[dict[str, torch.Tensor]], like: torch.Tensor) -> torch.Tensor:
     """R over all pairs of an update: surviving confident mass / confident mass (1 when there is none)."""
     kept = cast(torch.Tensor, sum(r["kept_mass"] for r in records))
@@ -177,9 +166,9 @@ def _pooled_reliability(records: list[dict[str, torch.Tensor]], like: torch.Tens
 def _trust_stats(
     records: list[dict[str, torch.Tensor]], reliability: torch.Tensor, dtype: torch.dtype
 ) -> torch.Tensor:
-    """(len(_TRUST_INFO),) the gates' record averaged over the pairs (NaN where undefined), on the device."""
+    """(len(TRUST_INFO_KEYS),) the gates' record averaged over the pairs (NaN where undefined), on the device."""
     rows = [reliability.to(dtype).reshape(())]
-    for key in _TRUST_INFO[1:]:
+    for key in TRUST_INFO_KEYS[1:]:
         if records:
             rows.append(torch.stack([r[key].to(dtype).reshape(()) for r in records]).nanmean())
         else:  # no gate on: nothing was measured
@@ -875,7 +864,7 @@ class V2GRegularizer:
         """The info record of one update from its stats vector (the one device-to-host read)."""
         values = stats.tolist()
         raw, count, nonfinite, weight, factor, valid, base, n_valid, n_binds, shares = values[:10]
-        gates = dict(zip(_TRUST_INFO, values[10:]))
+        gates = dict(zip(TRUST_INFO_KEYS, values[10:]))
         reliability = gates["reliability"]
         raw = (
             raw / reliability if reliability > 0 else raw

@@ -21,7 +21,18 @@ import torch
 from v2g.arbitration import arbitration_weight, photometric_residual
 from v2g.edges import depth_edge_band, edge_band_at
 
-__all__ = ["geometry_landing", "trust_gates"]
+__all__ = ["TRUST_INFO_KEYS", "geometry_landing", "trust_gates"]
+
+TRUST_INFO_KEYS = (
+    "reliability",
+    "teacher_coverage",
+    "geometry_coverage",
+    "edge_coverage",
+    "arbitration_coverage",
+    "residual_teacher",
+    "residual_geometry",
+)
+"""The trust gates' keys in a step's ``info`` (besides ``effective_weight``), in the order the regularizer packs them."""
 
 
 def geometry_landing(

@@ -36,6 +36,7 @@ import torch
 
 import v2g
 from v2g.errors import ConfigError
+from v2g.reliability import TRUST_INFO_KEYS
 
 from ..config import PipelineConfig
 from ..data.scene import SceneData
@@ -160,16 +161,7 @@ def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
     return getattr(v2g.V2GConfig, preset)(**kw) if preset else v2g.V2GConfig(**kw)
 
 
-_TRUST_KEYS = (
-    "effective_weight",
-    "reliability",
-    "teacher_coverage",
-    "geometry_coverage",
-    "edge_coverage",
-    "arbitration_coverage",
-    "residual_teacher",
-    "residual_geometry",
-)
+_TRUST_KEYS = ("effective_weight", *TRUST_INFO_KEYS)
 """Per-step records of the trust gates (``v2g.trust_gates``) averaged over the active steps."""
 
 

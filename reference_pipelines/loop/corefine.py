@@ -52,6 +52,7 @@ from torch import Tensor
 
 import v2g
 from v2g.errors import ConfigError
+from v2g.reliability import TRUST_INFO_KEYS
 from v2g.resolution import resize_frames
 
 from ..config import PipelineConfig, lambda_pseudo
@@ -491,13 +492,7 @@ class CoRefinement:
             "pair",
             "reused_render",
             "effective_weight",
-            "reliability",
-            "teacher_coverage",
-            "geometry_coverage",
-            "edge_coverage",
-            "arbitration_coverage",
-            "residual_teacher",
-            "residual_geometry",
+            *TRUST_INFO_KEYS,
         )
         if res.extra:
             rec["v2g"] = {k: res.extra.get(k) for k in keys if k in res.extra}
