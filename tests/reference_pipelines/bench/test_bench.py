@@ -82,15 +82,20 @@ def test_curves_and_v2g_statistics(tiny_bench: dict[str, Any]) -> None:
     acc_mod = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
     folders = sorted({p.parent for p in tiny_bench["out"].rglob("events.out.tfevents.*")})
     assert len(folders) == len(result["_runs"])
+
+    # each run() call of the bench writes its own event file, read back in file-name order: compare by step
+    def points(acc: Any, tag: str) -> list[tuple[int, float]]:
+        return sorted((e.step, e.value) for e in acc.Scalars(tag))
+
     for folder in folders:
         acc = acc_mod.EventAccumulator(str(folder))
         acc.Reload()
-        assert [e.step for e in acc.Scalars("test/psnr")] == [0, 8, 16, total]
-        assert [e.step for e in acc.Scalars("test/abs_rel")] == [0, 8, 16, total]
+        assert [st for st, _ in points(acc, "test/psnr")] == [0, 8, 16, total]
+        assert [st for st, _ in points(acc, "test/abs_rel")] == [0, 8, 16, total]
     curve = result["_runs"][next(k for k in result["_runs"] if k[2] == "v2g:classical")].curve
     acc = acc_mod.EventAccumulator(str(next(f for f in folders if f.name == "v2g_classical")))
     acc.Reload()
-    assert [e.value for e in acc.Scalars("test/psnr")] == pytest.approx([c["psnr"] for c in curve])
+    assert [v for _, v in points(acc, "test/psnr")] == pytest.approx([c["psnr"] for c in curve])
     vs = result["vs_no_v2g"][3]["v2g:classical"]
     assert vs["baseline"] == "pseudo:classical" and len(vs["geo_avg"]) == 2
 
