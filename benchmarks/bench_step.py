@@ -3,7 +3,8 @@
 Both runs use the same scene, seed and schedule; each is brought to its first co-refinement round (pseudo-views and,
 for +V2G, the restored clips in the regularizer), then steps of the two are timed interleaved (so load changes on a
 shared machine hit both alike) and the medians compared; the last mode is the cached target without the trust gates
-(``v2g.V2GConfig(arbitration_margin=None, edge_rtol=None, reliability_weight=False)``). Target: ratio <= 1.25 (the paper's hosts pay +37 % to
+(``v2g.V2GConfig(arbitration_margin=None, edge_rtol=None, reliability_weight=False)``). Targets: ratio <= 1.25
+with the target depth rendered, <= 1.15 with the cached target and the trust gates on (the paper's hosts pay +37 % to
 +85 %). Prints the machine it ran on; never asserts.
 
 Usage::
@@ -119,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
             ""
             if name == "baseline"
             else (
-                f"  ratio {med / base:.3f} (target <= 1.25), pseudo render reused as "
+                f"  ratio {med / base:.3f} (target <= {1.25 if name == '+V2G' else 1.15}), pseudo render reused as "
                 f"V2G source in {reused[name]}/{args.steps} steps"
             )
         )

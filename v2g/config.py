@@ -184,6 +184,18 @@ class V2GConfig:
         """Factor from pixels of a ``width``-wide frame to reference pixels (1 without a reference width)."""
         return 1.0 if self.reference_width is None else float(self.reference_width) / float(width)
 
+    def reliability_kwargs(self, width: int) -> dict[str, float | None]:
+        """Keyword arguments of :func:`v2g.masks.teacher_reliability` for teacher flows of a ``width``-wide frame
+        (the pixel limits rescaled from the reference width)."""
+        scale = self.flow_scale(width)
+        return {
+            "max_flow": self.max_flow_px / scale,
+            "cycle_ratio": self.cycle_ratio,
+            "min_confidence": self.min_confidence,
+            "cycle_sigma_ratio": self.cycle_sigma,
+            "magnitude_sigma": self.magnitude_sigma_px / scale,
+        }
+
     def to_dict(self) -> dict[str, Any]:
         """Plain-dict form (JSON-friendly)."""
         out = asdict(self)

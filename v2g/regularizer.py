@@ -388,14 +388,7 @@ class V2GRegularizer:
         store = self._cache.open_clip(clip_id, directed, height, width, pin=pin)
         nonfinite = 0
         frames = frames.detach().float()
-        scale = cfg.flow_scale(width)
-        rel_kwargs = dict(
-            max_flow=cfg.max_flow_px / scale,
-            cycle_ratio=cfg.cycle_ratio,
-            min_confidence=cfg.min_confidence,
-            cycle_sigma_ratio=cfg.cycle_sigma,
-            magnitude_sigma=cfg.magnitude_sigma_px / scale,
-        )
+        rel_kwargs = cfg.reliability_kwargs(width)
         for start in range(0, len(pairs), _TEACHER_CHUNK):
             nonfinite += self._store_chunk(
                 store,

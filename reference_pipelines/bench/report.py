@@ -85,6 +85,9 @@ def _vs_table(result: dict[str, Any], views: int) -> str:
         "teacher EPE px",
         "student EPE px V2G",
         "student EPE px no V2G",
+        "teacher confident",
+        "EPE px where confident: teacher / no V2G",
+        "teacher better there",
     ]
     rows = []
     for n, r in vs.items():
@@ -105,6 +108,9 @@ def _vs_table(result: dict[str, Any], views: int) -> str:
                 _fmt(t.get("teacher_epe"), 2),
                 _fmt(t.get("student_epe"), 2),
                 _fmt(tb.get("student_epe"), 2),
+                _fmt(tb.get("confident_fraction"), 2),
+                f"{_fmt(tb.get('confident_teacher_epe'), 2)} / {_fmt(tb.get('confident_student_epe'), 2)}",
+                _fmt(tb.get("confident_teacher_better"), 2),
             ]
         )
     per_metric = ["V2G method"] + [COLUMNS[k][0] for k in ve.DEPTH_METRICS]
@@ -457,7 +463,10 @@ def write_report(result: dict[str, Any], settings: BenchSettings, out: Path | No
             "steps where the 0.9 x base-loss cap scaled the term down; mask cover = mean fraction of source "
             "pixels in the V2G mask; teacher EPE = DIS flow on the restored frames against the flow of the "
             "true depth (last round's clips, stride 1); student EPE = the final model's geometry-induced "
-            "flow against the same ground truth (only for restorers with true depth)."
+            "flow against the same ground truth (only for restorers with true depth); teacher confident = "
+            "fraction of those pixels in the teacher's validity mask M^T (cycle check, confidence), where the "
+            "two EPEs are given again for the teacher and the geometry of the pipeline without V2G, and teacher "
+            "better = the fraction of them where the teacher is the closer one (what the gates can find)."
         )
         notes = _na_notes(result, settings, views)
         if notes:

@@ -204,7 +204,12 @@ def v2g_statistics(log: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 @torch.no_grad()
 def teacher_diagnostics(
-    restorer: DegradingRestorer, trainer: Any, *, last_round_only: bool = True, teacher: Any = None
+    restorer: DegradingRestorer,
+    trainer: Any,
+    *,
+    last_round_only: bool = True,
+    teacher: Any = None,
+    config: v2g.V2GConfig | None = None,
 ) -> dict[str, Any]:
     """Flow errors against the ground-truth flow of the restored clips (restorers with true depth only).
 
@@ -215,10 +220,17 @@ def teacher_diagnostics(
     ``swim`` and ``pose_drift`` the nominal cameras are what V2G uses, so this is the error of V2G's
     supervision.
 
+    The same errors restricted to the pixels the teacher is confident about (its validity mask ``M^T`` under
+    ``config``'s reliability settings, forward-backward with the reverse teacher flow) tell whether the gates
+    could find evidence there: ``confident_teacher_better`` is the fraction of those pixels where the teacher's
+    flow is closer to the truth than the final geometry's.
+
     Returns:
-        ``{"teacher_epe", "teacher_bad1" (fraction > 1 px), "student_epe", "gt_flow_mean" (px), "pairs"}`` in
-        pixels of the training resolution (a restorer at a larger size is measured on its own grid, divided by
-        the scale), or ``{}`` when no clip has true depth.
+        ``{"teacher_epe", "teacher_bad1" (fraction > 1 px), "student_epe", "gt_flow_mean" (px), "pairs",
+        "confident_fraction" (of the ground-truth-valid pixels), "confident_teacher_epe",
+        "confident_student_epe", "confident_teacher_better"}`` in pixels of the training resolution (a restorer
+        at a larger size is measured on its own grid, divided by the scale), or ``{}`` when no clip has true
+        depth.
     """
     clips = {k: c for k, c in restorer.clips.items() if c["true_depth"]}
     if last_round_only and clips:
@@ -227,7 +239,9 @@ def teacher_diagnostics(
     if not clips:
         return {}
     teacher = teacher if teacher is not None else v2g.DISTeacher()
+    config = config if config is not None else v2g.V2GConfig()
     t_err, t_bad, s_err, mags, pairs = [], [], [], [], 0
+    n_valid, c_t, c_s, c_better = 0, [], [], []
     for c in clips.values():
         cams, frames, depth = c["cameras"], c["frames"].float(), c["depth"].float()
         # a restorer at a larger size (oracle-2x): the errors are measured on its grid, in render pixels
@@ -237,6 +251,8 @@ def teacher_diagnostics(
         a, b = torch.arange(len(frames) - 1), torch.arange(1, len(frames))
         gt, valid = v2g.geometry_induced_flow(depth[a], cams[a], cams[b], depth_dst=depth[b])
         pred = teacher(frames[a], frames[b]).float()
+        back = teacher(frames[b], frames[a]).float()
+        confident, _ = v2g.teacher_reliability(pred, back, **config.reliability_kwargs(cams.width))
         stud, _ = v2g.geometry_induced_flow(r.depth[a].float().cpu(), cams[a], cams[b])
         ok_s = valid & (r.alpha[a].cpu() > 0.05) & (r.depth[a].cpu() > 0)
         e_t = (pred - gt).norm(dim=1, keepdim=True) * px
@@ -245,6 +261,11 @@ def teacher_diagnostics(
         t_bad.append((e_t[valid] > 1.0).double())
         s_err.append(e_s[ok_s])
         mags.append(gt.norm(dim=1, keepdim=True)[valid] * px)
+        n_valid += int(valid.sum())
+        both = confident & ok_s
+        c_t.append(e_t[both])
+        c_s.append(e_s[both])
+        c_better.append((e_t[both] < e_s[both]).double())
         pairs += len(a)
     cat = lambda xs: torch.cat(xs).double()
     return {
@@ -253,6 +274,15 @@ def teacher_diagnostics(
         "student_epe": float(cat(s_err).mean()) if sum(x.numel() for x in s_err) else float("nan"),
         "gt_flow_mean": float(cat(mags).mean()),
         "pairs": pairs,
+        "confident_fraction": sum(x.numel() for x in c_t) / max(n_valid, 1),
+        **{
+            key: float(cat(xs).mean()) if sum(x.numel() for x in xs) else float("nan")
+            for key, xs in (
+                ("confident_teacher_epe", c_t),
+                ("confident_student_epe", c_s),
+                ("confident_teacher_better", c_better),
+            )
+        },
     }
 
 
@@ -486,7 +516,7 @@ def run_method(
         restore_seconds=restore_time[0],
         steps=total,
         v2g=v2g_statistics(log),
-        teacher=teacher_diagnostics(restorer, run.trainer) if spec.restorer is not None else {},
+        teacher=teacher_diagnostics(restorer, run.trainer, config=vcfg) if spec.restorer is not None else {},
         fingerprint=_fingerprint(run, ev, log),
         gaussians=len(run.trainer.model),
         fscore=model_fscores(run.trainer, scene, fscore_reference) if fscore_reference is not None else {},

@@ -420,7 +420,16 @@ def aggregate(
         out["teacher"][views] = {
             n: {
                 k: _mean_spread([runs[(views, s, n)].teacher.get(k) for s in seeds])
-                for k in ("teacher_epe", "teacher_bad1", "student_epe", "gt_flow_mean")
+                for k in (
+                    "teacher_epe",
+                    "teacher_bad1",
+                    "student_epe",
+                    "gt_flow_mean",
+                    "confident_fraction",
+                    "confident_teacher_epe",
+                    "confident_student_epe",
+                    "confident_teacher_better",
+                )
             }
             for n in names
             if runs[(views, seeds[0], n)].teacher
