@@ -13,8 +13,8 @@ Convention:
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 
+from v2g._filters import box_sum
 from v2g.errors import ConfigError, ShapeError
 from v2g.flow import sample_at
 
@@ -65,9 +65,8 @@ def photometric_residual(
     diff = diff * ok
     if window == 1:
         return diff, inside
-    pad = window // 2
-    total = F.avg_pool2d(diff, window, stride=1, padding=pad, count_include_pad=True)
-    count = F.avg_pool2d(ok, window, stride=1, padding=pad, count_include_pad=True)
+    total = box_sum(diff, window)
+    count = box_sum(ok, window)
     return torch.where(count > 0, total / count.clamp_min(1e-12), torch.zeros_like(total)), inside
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from v2g._filters import dilate
 from v2g.errors import ConfigError
 from v2g.flow import sample_at
 
@@ -50,7 +51,7 @@ def depth_edge_band(depth: torch.Tensor, *, rtol: float = 0.1, radius: int = 2) 
                 pad_hi[3], pad_lo[2] = 1, 1
             edge |= F.pad(pair, pad_hi) | F.pad(pair, pad_lo)
         if radius > 0:
-            edge = F.max_pool2d(edge.float(), 2 * radius + 1, stride=1, padding=radius) > 0
+            edge = dilate(edge, radius)
     return edge
 
 
