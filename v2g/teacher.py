@@ -63,6 +63,32 @@ def dis_finest_scale(preset: str, width: int, min_finest_width: int = 256) -> in
     return s
 
 
+_DIS_PATCH = {"ultrafast": (8, 4), "fast": (8, 4), "medium": (8, 3)}  # OpenCV's preset (size, stride)
+_MIN_DIS_PATCH = 4
+
+
+def dis_patch(preset: str, width: int, min_finest_width: int = 256) -> tuple[int, int]:
+    """Patch size and stride of DIS at this image width.
+
+    Where even full resolution is narrower than ``min_finest_width`` (:func:`dis_finest_scale` reached level 0),
+    OpenCV's 8 px patches cover a larger part of the image than at the presets' design size, and one patch spans
+    depth edges and texture-free areas. The patch shrinks in proportion to the width,
+    ``max(4, floor(8 w / min_finest_width))``, and the stride keeps the preset's overlap,
+    ``max(1, floor(stride * patch / 8))``: at 128 px MEDIUM uses 4 px patches at stride 1 (measured on the bench's
+    three scene kinds: teacher EPE -33 % on average, see docs/core.md); at 256 px and above the presets are
+    unchanged.
+
+    Returns:
+        ``(patch_size, patch_stride)`` in pixels of the finest level.
+    """
+    size, stride = _DIS_PATCH[preset]
+    finest = width / 2 ** dis_finest_scale(preset, width, min_finest_width)
+    if finest >= min_finest_width:
+        return size, stride
+    patch = max(_MIN_DIS_PATCH, min(size, int(size * width / min_finest_width)))
+    return patch, max(1, (stride * patch) // size)
+
+
 class DISTeacher:
     """OpenCV's Dense Inverse Search flow: a weights-free teacher that works offline.
 
@@ -72,7 +98,8 @@ class DISTeacher:
         min_finest_width: resolution adaption (:func:`dis_finest_scale`): the preset's finest pyramid level is
             lowered until it is at least this many pixels wide (default 256: the presets' own levels at 720 px,
             full resolution below 512 px; at 128 x 96 this halves the median error of MEDIUM on the demo
-            scene's clips). ``None`` keeps OpenCV's preset level at every size.
+            scene's clips), and below that width the patches shrink with it (:func:`dis_patch`). ``None`` keeps
+            OpenCV's preset at every size.
         num_threads: pairs estimated concurrently (OpenCV releases the GIL); default: all cores.
 
     Example:
@@ -107,8 +134,16 @@ class DISTeacher:
             _DIS_PRESETS[self.preset]
         )
         if self.min_finest_width is not None:
-            dis.setFinestScale(dis_finest_scale(self.preset, pair[0].shape[1], self.min_finest_width))
+            width = pair[0].shape[1]
+            dis.setFinestScale(dis_finest_scale(self.preset, width, self.min_finest_width))
+            patch, stride = dis_patch(self.preset, width, self.min_finest_width)
+            dis.setPatchSize(patch)
+            dis.setPatchStride(stride)
         return dis.calc(pair[0], pair[1], None)
+
+    def describe(self) -> dict[str, Any]:
+        """What determines this teacher's flows (for cache keys): preset, resolution adaption, rule version."""
+        return {"teacher": "dis", "preset": self.preset, "min_finest_width": self.min_finest_width, "rule": 2}
 
     def estimate_gray(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
         """Flows (H, W, 2) float32 for pairs of uint8 grey images; lets callers convert each frame once."""

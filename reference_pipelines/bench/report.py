@@ -59,6 +59,19 @@ def _fmt(v: Any, digits: int = 3, pct: bool = False, signed: bool = False) -> st
     return text + (" %" if pct else "")
 
 
+def _confident_columns(t: dict[str, Any], tb: dict[str, Any]) -> list[str]:
+    """The confident-pixel columns from the run without V2G, n/a where its diagnostics used another teacher rule
+    than the V2G run (a cached run of an older teacher)."""
+    rule, base_rule = (_mean(x.get("teacher_rule")) for x in (t, tb))
+    if rule is None or base_rule is None or rule != base_rule:
+        return ["n/a", "n/a", "n/a"]
+    return [
+        _fmt(tb.get("confident_fraction"), 2),
+        f"{_fmt(tb.get('confident_teacher_epe'), 2)} / {_fmt(tb.get('confident_student_epe'), 2)}",
+        _fmt(tb.get("confident_teacher_better"), 2),
+    ]
+
+
 def _md_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + [":-:"] * (len(header) - 1)) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -108,9 +121,7 @@ def _vs_table(result: dict[str, Any], views: int) -> str:
                 _fmt(t.get("teacher_epe"), 2),
                 _fmt(t.get("student_epe"), 2),
                 _fmt(tb.get("student_epe"), 2),
-                _fmt(tb.get("confident_fraction"), 2),
-                f"{_fmt(tb.get('confident_teacher_epe'), 2)} / {_fmt(tb.get('confident_student_epe'), 2)}",
-                _fmt(tb.get("confident_teacher_better"), 2),
+                *_confident_columns(t, tb),
             ]
         )
     per_metric = ["V2G method"] + [COLUMNS[k][0] for k in ve.DEPTH_METRICS]

@@ -274,6 +274,7 @@ def teacher_diagnostics(
         "student_epe": float(cat(s_err).mean()) if sum(x.numel() for x in s_err) else float("nan"),
         "gt_flow_mean": float(cat(mags).mean()),
         "pairs": pairs,
+        "teacher_rule": float(teacher.describe()["rule"]) if hasattr(teacher, "describe") else float("nan"),
         "confident_fraction": sum(x.numel() for x in c_t) / max(n_valid, 1),
         **{
             key: float(cat(xs).mean()) if sum(x.numel() for x in xs) else float("nan")
@@ -321,6 +322,8 @@ def run_key(
         "hw": [scene.height, scene.width],
         "eval_every": eval_every,
         "fscore": fscore_reference.key() if fscore_reference is not None else None,
+        # V2G's flows come from the default teacher: a change of its rule is a different run
+        "teacher": v2g.DISTeacher().describe() if spec.use_v2g else None,
     }
     return json.loads(json.dumps(key))  # the form it is stored and compared in (tuples become lists)
 

@@ -429,6 +429,7 @@ def aggregate(
                     "confident_teacher_epe",
                     "confident_student_epe",
                     "confident_teacher_better",
+                    "teacher_rule",
                 )
             }
             for n in names

@@ -44,6 +44,29 @@ def test_dis_finest_scale_known_levels():
     assert dis_finest_scale("medium", 720, min_finest_width=400) == 0
 
 
+def test_dis_patch_known_sizes():
+    from v2g.teacher import dis_patch
+
+    assert dis_patch("medium", 720) == (8, 3)  # the paper's clips: OpenCV's MEDIUM patches
+    assert dis_patch("medium", 256) == (8, 3)  # full resolution, already min_finest_width wide
+    assert dis_patch("medium", 300) == (8, 3)
+    assert dis_patch("medium", 128) == (4, 1)  # half the width: half the patch, the preset's overlap
+    assert dis_patch("medium", 192) == (6, 2)
+    assert dis_patch("medium", 64) == (4, 1)  # never below 4 px
+    assert dis_patch("ultrafast", 128) == (4, 2)
+    assert dis_patch("medium", 720, min_finest_width=1000) == (5, 1)  # level 0 at 720 < 1000
+
+
+def test_dis_describe_names_the_rule():
+    assert v2g.DISTeacher().describe() == {
+        "teacher": "dis",
+        "preset": "medium",
+        "min_finest_width": 256,
+        "rule": 2,
+    }
+    assert v2g.DISTeacher("fast", min_finest_width=None).describe()["min_finest_width"] is None
+
+
 def _smooth_flow_pair(seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """A 128 x 96 texture and its warp by a smooth, non-uniform flow (2..3.5 px in x, +-1 px in y)."""
     g = torch.Generator().manual_seed(seed)

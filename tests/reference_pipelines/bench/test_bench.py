@@ -111,6 +111,25 @@ def test_runs_are_cached(tiny_bench: dict[str, Any]) -> None:
     assert again["table"] == tiny_bench["result"]["table"]
 
 
+def test_run_key_names_the_teacher_of_v2g_runs(bench_scene: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from v2g.reference_pipelines.bench.runner import run_key
+    from v2g.reference_pipelines.session import load_scene
+
+    import v2g
+
+    scene, split = load_scene(bench_scene, 3, 1.0)
+
+    def key(method: str) -> dict[str, Any]:
+        args = (scene, split.train, split.test, tiny_config(), 0, 0.5, 8, None)
+        return run_key(parse_method(method), *args)
+
+    assert key("v2g:classical")["teacher"] == v2g.DISTeacher().describe()
+    assert key("pseudo:classical")["teacher"] is None  # trains without the teacher: no rerun for a new rule
+    before = key("v2g:classical")
+    monkeypatch.setattr(v2g.DISTeacher, "describe", lambda self: {"teacher": "dis", "rule": -1})
+    assert key("v2g:classical") != before
+
+
 # -- specs ---------------------------------------------------------------------------------------------------
 def test_parse_method_known_answers() -> None:
     assert parse_method("3dgs") == MethodSpec("3dgs")

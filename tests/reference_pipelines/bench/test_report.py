@@ -95,3 +95,25 @@ def test_markdown_through_markdown_it() -> None:
     assert (
         "<code>code</code>" in page and "<table>" in page and "<td" in page and '<video src="x.mp4">' in page
     )
+
+
+def test_confident_columns_need_the_same_teacher_rule() -> None:
+    from v2g.reference_pipelines.bench.report import _confident_columns
+
+    base = {
+        "teacher_rule": (2.0, 0.0),
+        "confident_fraction": (0.5, 0.01),
+        "confident_teacher_epe": (1.0, 0.1),
+        "confident_student_epe": (2.0, 0.2),
+        "confident_teacher_better": (0.75, 0.05),
+    }
+    assert _confident_columns({"teacher_rule": (2.0, 0.0)}, base) == [
+        "0.50 ± 0.01",
+        "1.00 ± 0.10 / 2.00 ± 0.20",
+        "0.75 ± 0.05",
+    ]
+    # a baseline whose diagnostics came from an older teacher (or none): not comparable
+    assert (
+        _confident_columns({"teacher_rule": (2.0, 0.0)}, {**base, "teacher_rule": (1.0, 0.0)}) == ["n/a"] * 3
+    )
+    assert _confident_columns({"teacher_rule": (2.0, 0.0)}, {"confident_fraction": 0.5}) == ["n/a"] * 3

@@ -72,6 +72,7 @@ def test_known_flows_and_confident_split() -> None:
     assert out["confident_teacher_epe"] == pytest.approx(0.5, abs=1e-4)
     assert out["confident_student_epe"] == pytest.approx(1.0, abs=1e-4)
     assert out["confident_teacher_better"] == pytest.approx(1.0)
+    assert math.isnan(out["teacher_rule"])  # a teacher without describe(): no rule to compare
     # the geometry at the true depth beats the teacher everywhere
     exact = teacher_diagnostics(restorer, _Trainer(4.0), teacher=_ConstantTeacher(clip, -1.5))
     assert exact["confident_student_epe"] == pytest.approx(0.0, abs=1e-4)
