@@ -322,9 +322,9 @@ def run_key(
         "hw": [scene.height, scene.width],
         "eval_every": eval_every,
         "fscore": fscore_reference.key() if fscore_reference is not None else None,
-        # V2G's flows come from the default teacher: a change of its rule is a different run
-        "teacher": v2g.DISTeacher().describe() if spec.use_v2g else None,
     }
+    if spec.use_v2g:  # V2G's flows come from the default teacher: a change of its rule is a different run
+        key["teacher"] = v2g.DISTeacher().describe()
     return json.loads(json.dumps(key))  # the form it is stored and compared in (tuples become lists)
 
 

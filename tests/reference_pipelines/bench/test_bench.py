@@ -124,7 +124,7 @@ def test_run_key_names_the_teacher_of_v2g_runs(bench_scene: Path, monkeypatch: p
         return run_key(parse_method(method), *args)
 
     assert key("v2g:classical")["teacher"] == v2g.DISTeacher().describe()
-    assert key("pseudo:classical")["teacher"] is None  # trains without the teacher: no rerun for a new rule
+    assert "teacher" not in key("pseudo:classical")  # trains without the teacher: its cache stays valid
     before = key("v2g:classical")
     monkeypatch.setattr(v2g.DISTeacher, "describe", lambda self: {"teacher": "dis", "rule": -1})
     assert key("v2g:classical") != before
