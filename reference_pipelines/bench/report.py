@@ -204,6 +204,9 @@ def _v2g_stats_section(result: dict[str, Any], settings: BenchSettings, views: i
         "mask cover",
         "raw loss",
         "final weight",
+        "R",
+        "cover: teacher / geometry / edge band / arbitration",
+        "residual: teacher / geometry",
         "teacher EPE px",
         "student EPE px",
     ]
@@ -224,6 +227,12 @@ def _v2g_stats_section(result: dict[str, Any], settings: BenchSettings, views: i
                 _fmt(st.get("mean_valid_fraction"), 2),
                 _fmt(st.get("mean_raw_loss"), 4),
                 _fmt(st.get("final_weight"), 4),
+                _fmt(st.get("mean_reliability"), 2),
+                " / ".join(
+                    _fmt(st.get(f"mean_{k}_coverage"), 2)
+                    for k in ("teacher", "geometry", "edge", "arbitration")
+                ),
+                f"{_fmt(st.get('mean_residual_teacher'), 3)} / {_fmt(st.get('mean_residual_geometry'), 3)}",
                 _fmt(t.get("teacher_epe"), 2),
                 _fmt(t.get("student_epe"), 2),
             ]
@@ -474,7 +483,12 @@ def write_report(result: dict[str, Any], settings: BenchSettings, out: Path | No
             "steps where the 0.9 x base-loss cap scaled the term down; mask cover = mean fraction of source "
             "pixels in the V2G mask; teacher EPE = DIS flow on the restored frames against the flow of the "
             "true depth (last round's clips, stride 1); student EPE = the final model's geometry-induced "
-            "flow against the same ground truth (only for restorers with true depth); teacher confident = "
+            "flow against the same ground truth (only for restorers with true depth); R = the trust gates' "
+            "mean reliability (share of the confident teacher mass they keep), cover = the mean fraction of "
+            "the image in the teacher's mask, the geometry's validity mask and the depth-edge band, and the "
+            "fraction of the confident pixels the teacher wins by the arbitration margin; residual = mean "
+            "photometric residual of the teacher's and the geometry's warp there (n/a with the gates off); "
+            "teacher confident = "
             "fraction of those pixels in the teacher's validity mask M^T (cycle check, confidence), where the "
             "two EPEs are given again for the teacher and the geometry of the pipeline without V2G, and teacher "
             "better = the fraction of them where the teacher is the closer one (what the gates can find)."

@@ -23,6 +23,7 @@ import torch
 
 import v2g.eval as ve
 from v2g.errors import ConfigError
+from v2g.reliability import TRUST_INFO_KEYS
 
 from ..config import PipelineConfig
 from ..evaluate.fscore import fscore_cells, reference_summary
@@ -411,6 +412,7 @@ def aggregate(
             "mean_raw_loss",
             "final_weight",
             "active",
+            *(f"mean_{k}" for k in ("effective_weight", *TRUST_INFO_KEYS)),
         )
         out["v2g_stats"][views] = {
             n: {k: _mean_spread([runs[(views, s, n)].v2g.get(k) for s in seeds]) for k in stat_keys}

@@ -78,6 +78,19 @@ def test_curves_and_v2g_statistics(tiny_bench: dict[str, Any]) -> None:
         assert bool(r.v2g) == name.startswith("v2g")
     stats = result["v2g_stats"][3]["v2g:classical"]
     assert 0 < stats["active"][0] <= 2 * tiny_config().loop.iterations_per_round
+    # the trust gates' figures are aggregated over seeds like the others (mean, spread) and reach the report
+    per_run = [r.v2g for (_, _, name), r in result["_runs"].items() if name == "v2g:classical"]
+    for key in (
+        "mean_reliability",
+        "mean_edge_coverage",
+        "mean_arbitration_coverage",
+        "mean_residual_teacher",
+    ):
+        values = [r[key] for r in per_run]
+        assert stats[key][0] == pytest.approx(float(np.mean(values)))
+    assert 0 <= stats["mean_reliability"][0] <= 1
+    report = (tiny_bench["out"] / "report.md").read_text()
+    assert "cover: teacher / geometry / edge band / arbitration" in report
     # every run folder's tensorboard file holds the curve as test/* scalars
     acc_mod = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
     folders = sorted({p.parent for p in tiny_bench["out"].rglob("events.out.tfevents.*")})
