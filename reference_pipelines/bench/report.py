@@ -64,11 +64,13 @@ def _confident_columns(t: dict[str, Any], tb: dict[str, Any]) -> list[str]:
     than the V2G run (a cached run of an older teacher)."""
     rule, base_rule = (_mean(x.get("teacher_rule")) for x in (t, tb))
     if rule is None or base_rule is None or rule != base_rule:
-        return ["n/a", "n/a", "n/a"]
+        return ["n/a"] * 5
     return [
         _fmt(tb.get("confident_fraction"), 2),
         f"{_fmt(tb.get('confident_teacher_epe'), 2)} / {_fmt(tb.get('confident_student_epe'), 2)}",
         _fmt(tb.get("confident_teacher_better"), 2),
+        _fmt(tb.get("kept_fraction"), 2),
+        _fmt(tb.get("kept_teacher_better"), 2),
     ]
 
 
@@ -101,6 +103,8 @@ def _vs_table(result: dict[str, Any], views: int) -> str:
         "teacher confident",
         "EPE px where confident: teacher / no V2G",
         "teacher better there",
+        "gates keep",
+        "teacher better where kept",
     ]
     rows = []
     for n, r in vs.items():
@@ -491,7 +495,9 @@ def write_report(result: dict[str, Any], settings: BenchSettings, out: Path | No
             "teacher confident = "
             "fraction of those pixels in the teacher's validity mask M^T (cycle check, confidence), where the "
             "two EPEs are given again for the teacher and the geometry of the pipeline without V2G, and teacher "
-            "better = the fraction of them where the teacher is the closer one (what the gates can find)."
+            "better = the fraction of them where the teacher is the closer one (what the gates can find); gates "
+            "keep = the share of them the default trust gates keep (evaluated once, with that final geometry), "
+            "and teacher better where kept = the gates' precision (weighted by the gated weight)."
         )
         notes = _na_notes(result, settings, views)
         if notes:

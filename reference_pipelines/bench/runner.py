@@ -36,7 +36,7 @@ import torch
 
 import v2g
 from v2g.errors import ConfigError
-from v2g.reliability import TRUST_INFO_KEYS
+from v2g.reliability import TRUST_INFO_KEYS, trust_gates
 
 from ..config import PipelineConfig
 from ..data.scene import SceneData
@@ -223,7 +223,9 @@ def teacher_diagnostics(
     The same errors restricted to the pixels the teacher is confident about (its validity mask ``M^T`` under
     ``config``'s reliability settings, forward-backward with the reverse teacher flow) tell whether the gates
     could find evidence there: ``confident_teacher_better`` is the fraction of those pixels where the teacher's
-    flow is closer to the truth than the final geometry's.
+    flow is closer to the truth than the final geometry's. The trust gates (``config``'s, evaluated once with the
+    final geometry) then keep ``kept_fraction`` of them, and ``kept_teacher_better`` is that fraction again over
+    what they keep, weighted by the gated weight: the gates' precision.
 
     Returns:
         ``{"teacher_epe", "teacher_bad1" (fraction > 1 px), "student_epe", "gt_flow_mean" (px), "pairs",
@@ -242,6 +244,7 @@ def teacher_diagnostics(
     config = config if config is not None else v2g.V2GConfig()
     t_err, t_bad, s_err, mags, pairs = [], [], [], [], 0
     n_valid, c_t, c_s, c_better = 0, [], [], []
+    kept_n, kept_w, kept_better_w = 0, 0.0, 0.0
     for c in clips.values():
         cams, frames, depth = c["cameras"], c["frames"].float(), c["depth"].float()
         # a restorer at a larger size (oracle-2x): the errors are measured on its grid, in render pixels
@@ -252,8 +255,9 @@ def teacher_diagnostics(
         gt, valid = v2g.geometry_induced_flow(depth[a], cams[a], cams[b], depth_dst=depth[b])
         pred = teacher(frames[a], frames[b]).float()
         back = teacher(frames[b], frames[a]).float()
-        confident, _ = v2g.teacher_reliability(pred, back, **config.reliability_kwargs(cams.width))
-        stud, _ = v2g.geometry_induced_flow(r.depth[a].float().cpu(), cams[a], cams[b])
+        confident, conf = v2g.teacher_reliability(pred, back, **config.reliability_kwargs(cams.width))
+        r_depth = r.depth.float().cpu()
+        stud, stud_ok = v2g.geometry_induced_flow(r_depth[a], cams[a], cams[b])
         ok_s = valid & (r.alpha[a].cpu() > 0.05) & (r.depth[a].cpu() > 0)
         e_t = (pred - gt).norm(dim=1, keepdim=True) * px
         e_s = (stud - gt).norm(dim=1, keepdim=True) * px
@@ -266,6 +270,27 @@ def teacher_diagnostics(
         c_t.append(e_t[both])
         c_s.append(e_s[both])
         c_better.append((e_t[both] < e_s[both]).double())
+        # what the trust gates keep of the confident pixels, judged against the geometry of this model
+        grid = v2g.pixel_grid(cams.height, cams.width)
+        for k in range(len(a)):
+            gated, _ = trust_gates(
+                (confident[k : k + 1] * conf[k : k + 1] ** config.gamma).float(),
+                grid + pred[k : k + 1],
+                grid + stud[k : k + 1],
+                stud_ok[k : k + 1],
+                frame_src=frames[a[k] : a[k] + 1],
+                frame_dst=frames[b[k] : b[k] + 1],
+                depth_src=r_depth[a[k] : a[k] + 1],
+                depth_dst=r_depth[b[k] : b[k] + 1],
+                arbitration_margin=config.arbitration_margin,
+                arbitration_window=config.arbitration_window,
+                edge_rtol=config.edge_rtol,
+                edge_radius=config.edge_radius,
+            )
+            w = torch.where(both[k : k + 1], gated, torch.zeros_like(gated)).double()
+            kept_n += int((w > 0).sum())
+            kept_w += float(w.sum())
+            kept_better_w += float((w * (e_t[k : k + 1] < e_s[k : k + 1])).sum())
         pairs += len(a)
     cat = lambda xs: torch.cat(xs).double()
     return {
@@ -276,6 +301,8 @@ def teacher_diagnostics(
         "pairs": pairs,
         "teacher_rule": float(teacher.describe()["rule"]) if hasattr(teacher, "describe") else float("nan"),
         "confident_fraction": sum(x.numel() for x in c_t) / max(n_valid, 1),
+        "kept_fraction": kept_n / max(sum(x.numel() for x in c_t), 1),
+        "kept_teacher_better": kept_better_w / kept_w if kept_w > 0 else float("nan"),
         **{
             key: float(cat(xs).mean()) if sum(x.numel() for x in xs) else float("nan")
             for key, xs in (

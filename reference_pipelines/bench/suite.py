@@ -431,6 +431,8 @@ def aggregate(
                     "confident_teacher_epe",
                     "confident_student_epe",
                     "confident_teacher_better",
+                    "kept_fraction",
+                    "kept_teacher_better",
                     "teacher_rule",
                 )
             }

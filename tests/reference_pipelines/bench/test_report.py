@@ -106,14 +106,18 @@ def test_confident_columns_need_the_same_teacher_rule() -> None:
         "confident_teacher_epe": (1.0, 0.1),
         "confident_student_epe": (2.0, 0.2),
         "confident_teacher_better": (0.75, 0.05),
+        "kept_fraction": (0.2, 0.0),
+        "kept_teacher_better": (0.9, 0.0),
     }
     assert _confident_columns({"teacher_rule": (2.0, 0.0)}, base) == [
         "0.50 ± 0.01",
         "1.00 ± 0.10 / 2.00 ± 0.20",
         "0.75 ± 0.05",
+        "0.20 ± 0.00",
+        "0.90 ± 0.00",
     ]
     # a baseline whose diagnostics came from an older teacher (or none): not comparable
     assert (
-        _confident_columns({"teacher_rule": (2.0, 0.0)}, {**base, "teacher_rule": (1.0, 0.0)}) == ["n/a"] * 3
+        _confident_columns({"teacher_rule": (2.0, 0.0)}, {**base, "teacher_rule": (1.0, 0.0)}) == ["n/a"] * 5
     )
-    assert _confident_columns({"teacher_rule": (2.0, 0.0)}, {"confident_fraction": 0.5}) == ["n/a"] * 3
+    assert _confident_columns({"teacher_rule": (2.0, 0.0)}, {"confident_fraction": 0.5}) == ["n/a"] * 5

@@ -79,6 +79,38 @@ def test_known_flows_and_confident_split() -> None:
     assert exact["confident_teacher_better"] == pytest.approx(0.0)
 
 
+def _sliding_clip(frames: int = 3) -> dict[str, Any]:
+    """The plane clip with frames that really move: frame k is a smooth texture shifted by k px to the left."""
+    clip = _clip(frames)
+    texture = torch.nn.functional.interpolate(
+        torch.rand(1, 3, 8, 12, generator=torch.Generator().manual_seed(1)), size=(H, W + 8), mode="bicubic"
+    ).clamp(0, 1)
+    clip["frames"] = torch.cat([texture[..., k : k + W] for k in range(frames)])
+    return clip
+
+
+def test_gates_keep_where_the_teacher_explains_the_frames_better() -> None:
+    clip = _sliding_clip()
+    restorer = SimpleNamespace(clips={"r0c0": clip})
+    # the truth is -1 px: a teacher at -1.0 px explains the frames, the geometry at depth 2 (-2 px) does not
+    out = teacher_diagnostics(restorer, _Trainer(2.0), teacher=_ConstantTeacher(clip, -1.0))
+    assert out["teacher_epe"] == pytest.approx(0.0, abs=1e-4)
+    assert out["kept_fraction"] > 0.5  # the edge band is empty (a plane); arbitration keeps most pixels
+    assert out["kept_teacher_better"] == pytest.approx(1.0)
+    # the geometry at the true depth explains them as well as the teacher: agreement never counts as trust
+    exact = teacher_diagnostics(restorer, _Trainer(4.0), teacher=_ConstantTeacher(clip, -1.0))
+    # ... except next to the first column, whose geometry flow is undefined (it leaves the image) but whose
+    # landing still enters the geometry's 3 x 3 residual box: at most the one column beside it (1 of 31)
+    assert exact["kept_fraction"] <= 1 / 31
+    assert exact["kept_teacher_better"] == 0.0 or math.isnan(exact["kept_teacher_better"])
+    # without the gates every confident pixel is kept
+    open_gates = v2g.V2GConfig(arbitration_margin=None, edge_rtol=None)
+    ungated = teacher_diagnostics(
+        restorer, _Trainer(2.0), teacher=_ConstantTeacher(clip, -1.0), config=open_gates
+    )
+    assert ungated["kept_fraction"] == pytest.approx(1.0)
+
+
 def test_inconsistent_teacher_is_never_confident() -> None:
     clip = _clip()
     restorer = SimpleNamespace(clips={"r0c0": clip})
