@@ -106,10 +106,7 @@ def gate_precision(run_dir: Path) -> dict[str, float]:
                         frame_dst=frames[[j]],
                         depth_src=depth[[i]],
                         depth_dst=depth[[j]],
-                        arbitration_margin=cfg.arbitration_margin,
-                        arbitration_window=cfg.arbitration_window,
-                        edge_rtol=cfg.edge_rtol,
-                        edge_radius=cfg.edge_radius,
+                        **cfg.gate_kwargs(),
                     )
                     err_t = (fw[[k]] - truth[[k]]).norm(dim=1, keepdim=True)
                     err_g = (landing - grid - truth[[k]]).norm(dim=1, keepdim=True)

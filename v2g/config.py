@@ -196,6 +196,15 @@ class V2GConfig:
             "magnitude_sigma": self.magnitude_sigma_px / scale,
         }
 
+    def gate_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`v2g.reliability.trust_gates` (margin, window, edge tolerance and radius)."""
+        return {
+            "arbitration_margin": self.arbitration_margin,
+            "arbitration_window": self.arbitration_window,
+            "edge_rtol": self.edge_rtol,
+            "edge_radius": self.edge_radius,
+        }
+
     def to_dict(self) -> dict[str, Any]:
         """Plain-dict form (JSON-friendly)."""
         out = asdict(self)

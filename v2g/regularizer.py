@@ -949,12 +949,12 @@ class V2GRegularizer:
         clip = self._clips[pair.clip_id]
         rays, offset = (m @ homog).view(1, 3, height, width), b.view(1, 3, 1, 1)
         landing, ok = geometry_landing(depth_src.to(weight.dtype), rays, offset, (height, width))
-        frames = {}
+        frame_src = frame_dst = None
         if cfg.arbitration_margin is not None and clip.frames is not None:
-            frames = {
-                k: clip.frames[i : i + 1].to(weight.device).to(weight.dtype) / 255.0
-                for k, i in (("frame_src", pair.src), ("frame_dst", pair.dst))
-            }
+            frame_src, frame_dst = (
+                clip.frames[i : i + 1].to(weight.device).to(weight.dtype) / 255.0
+                for i in (pair.src, pair.dst)
+            )
         gated, record = trust_gates(
             weight,
             target,
@@ -962,11 +962,9 @@ class V2GRegularizer:
             ok,
             depth_src=depth_src,
             depth_dst=depth_dst,
-            arbitration_margin=cfg.arbitration_margin,
-            arbitration_window=cfg.arbitration_window,
-            edge_rtol=cfg.edge_rtol,
-            edge_radius=cfg.edge_radius,
-            **frames,
+            frame_src=frame_src,
+            frame_dst=frame_dst,
+            **cfg.gate_kwargs(),
         )
         records.append(record)
         return gated

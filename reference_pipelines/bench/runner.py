@@ -282,10 +282,7 @@ def teacher_diagnostics(
                 frame_dst=frames[b[k] : b[k] + 1],
                 depth_src=r_depth[a[k] : a[k] + 1],
                 depth_dst=r_depth[b[k] : b[k] + 1],
-                arbitration_margin=config.arbitration_margin,
-                arbitration_window=config.arbitration_window,
-                edge_rtol=config.edge_rtol,
-                edge_radius=config.edge_radius,
+                **config.gate_kwargs(),
             )
             w = torch.where(both[k : k + 1], gated, torch.zeros_like(gated)).double()
             kept_n += int((w > 0).sum())

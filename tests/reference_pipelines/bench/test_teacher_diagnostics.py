@@ -134,3 +134,13 @@ def test_reliability_kwargs_follow_the_reference_width() -> None:
     assert at_ref["magnitude_sigma"] == pytest.approx(cfg.magnitude_sigma_px)
     assert cfg.reliability_kwargs(180)["max_flow"] == pytest.approx(cfg.max_flow_px / 4)
     assert at_ref["cycle_ratio"] == cfg.cycle_ratio and at_ref["min_confidence"] == cfg.min_confidence
+
+
+def test_gate_kwargs_name_the_config_fields() -> None:
+    cfg = v2g.V2GConfig(arbitration_margin=0.02, arbitration_window=5, edge_rtol=None, edge_radius=2)
+    assert cfg.gate_kwargs() == {
+        "arbitration_margin": 0.02,
+        "arbitration_window": 5,
+        "edge_rtol": None,
+        "edge_radius": 2,
+    }
