@@ -75,7 +75,7 @@ def dis_patch(preset: str, width: int, min_finest_width: int = 256) -> tuple[int
     depth edges and texture-free areas. The patch shrinks in proportion to the width,
     ``max(4, floor(8 w / min_finest_width))``, and the stride keeps the preset's overlap,
     ``max(1, floor(stride * patch / 8))``: at 128 px MEDIUM uses 4 px patches at stride 1 (measured on the bench's
-    three scene kinds: teacher EPE -33 % on average, see docs/core.md); at 256 px and above the presets are
+    three scene kinds: teacher EPE -1 to -46 %, -29 % on average, see docs/core.md); at 256 px and above the presets are
     unchanged.
 
     Returns:

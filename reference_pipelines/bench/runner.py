@@ -258,7 +258,7 @@ def teacher_diagnostics(
         confident, conf = v2g.teacher_reliability(pred, back, **config.reliability_kwargs(cams.width))
         r_depth = r.depth.float().cpu()
         stud, stud_ok = v2g.geometry_induced_flow(r_depth[a], cams[a], cams[b])
-        ok_s = valid & (r.alpha[a].cpu() > 0.05) & (r.depth[a].cpu() > 0)
+        ok_s = valid & (r.alpha[a].cpu() > 0.05) & (r_depth[a] > 0)
         e_t = (pred - gt).norm(dim=1, keepdim=True) * px
         e_s = (stud - gt).norm(dim=1, keepdim=True) * px
         t_err.append(e_t[valid])
