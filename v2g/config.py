@@ -52,6 +52,10 @@ class V2GConfig:
         edge_radius: half-width of that band in pixels of the render grid.
         reliability_weight: scale the term by the step's measured teacher reliability R, the share of the
             confident, valid teacher mass that survives the gates (ours, default on; :mod:`v2g.reliability`).
+        infinity_parallax_px: infinity rule (ours, default 0.5; ``None`` = off): a source pixel whose teacher
+            parallax over all of its frame's pairs (:func:`v2g.parallax.teacher_parallax`) is below this many pixels
+            of the teacher's frames is consistent with infinite depth (sky, far background) and leaves the teacher
+            mask ``M^T``: no finite depth can follow it. Applied once, when a clip is added.
 
     The three trust gates are on by default since the full-schedule bench (``docs/bench.md``): better geometry than
     the loss without them wherever the two differed by more than the seed spread, and no measured row with less
@@ -82,6 +86,7 @@ class V2GConfig:
     edge_rtol: float | None = 0.1
     edge_radius: int = 1
     reliability_weight: bool = True
+    infinity_parallax_px: float | None = 0.5
 
     @classmethod
     def trust(cls, **overrides: Any) -> V2GConfig:
@@ -94,9 +99,15 @@ class V2GConfig:
 
     @classmethod
     def ungated(cls, **overrides: Any) -> V2GConfig:
-        """The defaults without the trust gates (no arbitration, no edge band, no reliability weight): the loss the
-        regularizer computed before they existed, weighted by the confidence and bounded by the cap only."""
-        base: dict[str, Any] = {"arbitration_margin": None, "edge_rtol": None, "reliability_weight": False}
+        """The defaults without the trust gates (no arbitration, no edge band, no reliability weight, no infinity
+        rule): the loss the regularizer computed before they existed, weighted by the confidence and bounded by the
+        cap only."""
+        base: dict[str, Any] = {
+            "arbitration_margin": None,
+            "edge_rtol": None,
+            "reliability_weight": False,
+            "infinity_parallax_px": None,
+        }
         base.update(overrides)
         return cls(**base)
 
@@ -112,6 +123,7 @@ class V2GConfig:
             "edge_rtol": None,
             "reliability_weight": False,
             "cycle_sigma_ratio": None,
+            "infinity_parallax_px": None,
         }
         base.update(overrides)
         return cls(**base)
@@ -139,7 +151,7 @@ class V2GConfig:
         )
         positive += tuple(
             n
-            for n in ("cycle_sigma_ratio", "arbitration_margin", "edge_rtol")
+            for n in ("cycle_sigma_ratio", "arbitration_margin", "edge_rtol", "infinity_parallax_px")
             if getattr(self, n) is not None
         )
         for name in positive:

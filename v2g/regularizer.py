@@ -20,7 +20,7 @@ import math
 import os
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, cast
 
 import pluggy
@@ -44,6 +44,7 @@ from v2g.frames import check_restored_frames
 from v2g.hookspecs import hookimpl
 from v2g.masks import teacher_reliability
 from v2g.pairs import distributed_rank, drawable_pairs, shard_owner, step_seed
+from v2g.parallax import teacher_parallax
 from v2g.reliability import TRUST_INFO_KEYS, geometry_landing, trust_gates
 from v2g.resolution import resample_flow, resize_frames
 from v2g.schedule import scheduled_term
@@ -88,7 +89,9 @@ class V2GOutput:
             of a multi-pair step), ``num_pairs``, ``raw_loss``, ``weight`` (lambda after warm-up), ``cap_scale``,
             ``capped``, ``term``, ``base_loss``, ``share`` (term / base loss), ``valid_fraction``, ``valid_updates``,
             ``nonfinite_depth``, ``nonfinite_teacher``, ``cap_bind_rate`` and ``mean_share`` (over all valid updates
-            so far). Built on first access when the step ran with ``sync=False``: reading it is the step's one
+            so far), the trust gates' record (:data:`v2g.reliability.TRUST_INFO_KEYS`, ``effective_weight``) and
+            ``infinity_coverage`` (fraction of the drawn pairs' images the infinity rule took out of the teacher
+            mask; None when it is off). Built on first access when the step ran with ``sync=False``: reading it is the step's one
             device-to-host sync.
     """
 
@@ -130,6 +133,8 @@ class _Clip:
     frames: torch.Tensor | None = (
         None  # (T, 3, H, W) uint8 restored frames on the render grid (arbitration only)
     )
+    # directed pair -> fraction of the image the infinity rule took out of its teacher mask
+    at_infinity: dict[tuple[int, int], float] = field(default_factory=dict)
 
     def geometry(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
         """M and b of every pair on ``device`` in ``dtype``, copied there once (asynchronously from pinned memory)."""
@@ -174,6 +179,39 @@ def _trust_stats(
         else:  # no gate on: nothing was measured
             rows.append(torch.full((), float("nan"), dtype=dtype, device=reliability.device))
     return torch.stack(rows)
+
+
+def _drop_at_infinity(
+    records: dict[tuple[int, int], TeacherRecord],
+    keys: list[tuple[int, int]],
+    projection: torch.Tensor,
+    offset: torch.Tensor,
+    size: tuple[int, int],
+    tolerance: float,
+    gamma: float,
+) -> dict[tuple[int, int], float]:
+    """Zeroes, in place, the teacher codes of every source pixel whose parallax over all of its frame's pairs
+    (:func:`v2g.parallax.teacher_parallax`, weighted by ``C^gamma``) is below ``tolerance`` render pixels; returns
+    the fraction of each pair's image so removed (of pixels that were valid)."""
+    height, width = size
+    homog = homogeneous_grid(height, width, dtype=torch.float64)
+    grid = homog[:, :2].view(1, 2, height, width)
+    lut = weight_table(gamma, dtype=torch.float64)
+    by_source: dict[int, list[int]] = {}
+    for row, (i, _) in enumerate(keys):
+        by_source.setdefault(i, []).append(row)
+    removed: dict[tuple[int, int], float] = {}
+    for rows in by_source.values():  # one source frame at a time bounds memory
+        recs = [records[keys[r]] for r in rows]
+        landing = torch.stack([r.flow.double() for r in recs]) + grid
+        weight = torch.stack([lut[r.code.long()] for r in recs])
+        rays = (projection[rows] @ homog).view(len(rows), 3, height, width)
+        far = teacher_parallax(landing, rays, offset[rows].view(len(rows), 3, 1, 1), weight)[0] < tolerance
+        for r, rec in zip(rows, recs):
+            hit = far & (rec.code > 0)
+            removed[keys[r]] = float(hit.double().mean())
+            rec.code.masked_fill_(hit, 0)  # memory-mapped records are written through
+    return removed
 
 
 def _restorer_cameras(frames: Any, cameras: Cameras) -> Cameras:
@@ -408,6 +446,13 @@ class V2GRegularizer:
                 torch.zeros(0, 3, 3, dtype=torch.float64),
                 torch.zeros(0, 3, dtype=torch.float64),
             )
+        at_infinity: dict[tuple[int, int], float] = {}
+        if cfg.infinity_parallax_px is not None and keys:
+            # the tolerance is the teacher's resolution, in pixels of the frames it saw: on the render grid
+            tolerance = cfg.infinity_parallax_px * width / frames.shape[-1]
+            at_infinity = _drop_at_infinity(
+                store.records, keys, projection, offset, (height, width), tolerance, cfg.gamma
+            )
         given = cams.to(device=cameras.device, dtype=cameras.dtype)
         kept = None
         if cfg.arbitration_margin is not None:  # the arbitration reads the restored frames at step time
@@ -427,6 +472,7 @@ class V2GRegularizer:
             rotation_only,
             {},
             kept,
+            at_infinity,
         )
         self._candidates = [c for c in self._candidates if c[0] != clip_id]
         self._candidates.extend((clip_id, i, j) for (i, j) in keys)
@@ -483,13 +529,15 @@ class V2GRegularizer:
         return nonfinite
 
     def clip_stats(self, clip_id: str) -> dict[str, Any]:
-        """Per-clip facts: directed pairs (on this rank), mean teacher coverage, non-finite teacher values, pairs left
-        out for zero baseline or pure rotation, and whether the clip is memory-mapped."""
+        """Per-clip facts: directed pairs (on this rank), mean teacher coverage (after the infinity rule), the mean
+        fraction the infinity rule removed, non-finite teacher values, pairs left out for zero baseline or pure
+        rotation, and whether the clip is memory-mapped."""
         clip = self._clips[clip_id]
         coverage = [float((r.code > 0).float().mean()) for r in clip.records.values()]
         return {
             "pairs": len(clip.records),
             "teacher_coverage": sum(coverage) / max(len(coverage), 1),
+            "infinity_coverage": sum(clip.at_infinity.values()) / max(len(clip.at_infinity), 1),
             "nonfinite_teacher": clip.nonfinite_teacher,
             "zero_baseline_pairs": clip.zero_baseline_pairs,
             "rotation_only_pairs": clip.rotation_only_pairs,
@@ -877,6 +925,11 @@ class V2GRegularizer:
         if len(pairs) > 1:
             info["pairs"] = [(p.clip_id, p.src, p.dst) for p in pairs]
         info.update({k: (v if math.isfinite(v) else None) for k, v in gates.items()})
+        info["infinity_coverage"] = (
+            sum(self._clips[p.clip_id].at_infinity.get((p.src, p.dst), 0.0) for p in pairs) / len(pairs)
+            if self.config.infinity_parallax_px is not None
+            else None
+        )
         reason = None
         if count == 0 and reliability == 0 and gates["teacher_coverage"] > 0:
             reason = (
@@ -1146,8 +1199,9 @@ class V2GRegularizer:
                     "nonfinite_teacher": c.nonfinite_teacher,
                     "zero_baseline_pairs": c.zero_baseline_pairs,
                     "rotation_only_pairs": c.rotation_only_pairs,
-                    "frames": c.frames,
-                }  # uint8, kept for the arbitration (None when it is off)
+                    "frames": c.frames,  # uint8, kept for the arbitration (None when it is off)
+                    "at_infinity": [c.at_infinity.get(k, 0.0) for k in c.records],
+                }
                 for cid, c in self._clips.items()
             }
         return state
@@ -1212,6 +1266,7 @@ class V2GRegularizer:
                     int(c.get("rotation_only_pairs", 0)),
                     {},
                     c.get("frames"),
+                    dict(zip(keys, (float(v) for v in c.get("at_infinity", [0.0] * len(keys))))),
                 )
             self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
         elif "clip_pairs" in state:

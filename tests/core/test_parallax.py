@@ -1,0 +1,197 @@
+"""The teacher's parallax (v2g.parallax) and the infinity rule of the regularizer (V2GConfig.infinity_parallax_px)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import v2g
+from v2g.parallax import teacher_parallax
+
+from .conftest import frame_index, indexed_frames, look_cameras
+
+H, W = 24, 32
+
+
+def _pairs(cams: v2g.Cameras, src: int, dsts: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    rays, offsets = zip(*(v2g.pair_rays(cams[[src]], cams[[j]]) for j in dsts))
+    return torch.cat(rays), torch.cat(offsets)
+
+
+def _flows(depth: torch.Tensor, cams: v2g.Cameras, src: int, dsts: list[int]) -> torch.Tensor:
+    return torch.cat([v2g.geometry_induced_flow(depth, cams[[src]], cams[[j]])[0] for j in dsts])
+
+
+def _inside(depth: torch.Tensor, cams: v2g.Cameras, src: int, dsts: list[int]) -> torch.Tensor:
+    """(K, 1, H, W) float: the landing at ``depth`` and the landing at infinity both fall inside the target."""
+    far = torch.full_like(depth, 1e12)
+    return torch.cat(
+        [
+            v2g.geometry_induced_flow(depth, cams[[src]], cams[[j]])[1]
+            & v2g.geometry_induced_flow(far, cams[[src]], cams[[j]])[1]
+            for j in dsts
+        ]
+    ).double()
+
+
+def test_exact_landings_give_the_rms_parallax_against_infinity():
+    """With the true landings, P is the weighted RMS over the pairs of the distance between the landing at the
+    true depth and the landing at infinity (both from geometry_induced_flow, an independent path)."""
+    cams = look_cameras(4, H, W, step=0.2, yaw=0.05)
+    g = torch.Generator().manual_seed(0)
+    depth = 1.0 + 4.0 * torch.rand(1, 1, H, W, generator=g, dtype=torch.float64)
+    dsts = [0, 2, 3]
+    weight = (0.2 + 0.8 * torch.rand(3, 1, H, W, generator=g, dtype=torch.float64)) * _inside(
+        depth, cams, 1, dsts
+    )
+    rays, offset = _pairs(cams, 1, dsts)
+    grid = v2g.pixel_grid(H, W, dtype=torch.float64)
+    p = teacher_parallax(grid + _flows(depth, cams, 1, dsts), rays, offset, weight)
+    far = _flows(torch.full_like(depth, 1e12), cams, 1, dsts)
+    gap = (_flows(depth, cams, 1, dsts) - far).norm(dim=1, keepdim=True)
+    mass = weight.sum(0, keepdim=True)
+    expected = ((weight * gap**2).sum(0, keepdim=True) / mass.clamp_min(1e-300)).sqrt()
+    seen = mass > 0
+    assert p.shape == (1, 1, H, W) and float(seen.double().mean()) > 0.8
+    assert torch.allclose(p[seen], expected[seen], rtol=1e-9, atol=1e-9)
+    assert float(p[seen].min()) > 0 and torch.equal(p[~seen], torch.zeros_like(p[~seen]))
+
+
+def test_infinity_is_zero_past_infinity_negative_and_rotation_says_nothing():
+    cams = look_cameras(3, H, W, step=0.2, yaw=0.05)
+    grid = v2g.pixel_grid(H, W, dtype=torch.float64)
+    rays, offset = _pairs(cams, 0, [1, 2])
+    weight = _inside(torch.full((1, 1, H, W), 2.0, dtype=torch.float64), cams, 0, [1, 2])
+    at_inf = _flows(torch.full((1, 1, H, W), 1e12, dtype=torch.float64), cams, 0, [1, 2])
+    near = _flows(torch.full((1, 1, H, W), 2.0, dtype=torch.float64), cams, 0, [1, 2])
+    assert float(teacher_parallax(grid + at_inf, rays, offset, weight).abs().max()) < 1e-6
+    beyond = teacher_parallax(grid + at_inf - (near - at_inf), rays, offset, weight)  # mirrored past infinity
+    assert float(beyond[weight.sum(0, keepdim=True) > 0].max()) < 0
+    # a pure rotation (same centre): the landing does not depend on depth, so the parallax is 0 (uninformative)
+    rot = v2g.Cameras(cams.K[:2], cams.w2c[:2].clone(), H, W)
+    rot.w2c[1, :3, 3] = rot.w2c[1, :3, :3] @ (rot.w2c[0, :3, :3].T @ rot.w2c[0, :3, 3])
+    r_rays, r_off = _pairs(rot, 0, [1])
+    flow = _flows(torch.full((1, 1, H, W), 2.0, dtype=torch.float64), rot, 0, [1])
+    assert float(r_off.abs().max()) < 1e-12
+    assert torch.equal(
+        teacher_parallax(grid + flow, r_rays, r_off, torch.ones_like(weight[:1])),
+        torch.zeros(1, 1, H, W, dtype=torch.float64),
+    )
+    # no weight at a pixel: 0 there
+    none = teacher_parallax(grid + near, rays, offset, torch.zeros_like(weight))
+    assert torch.equal(none, torch.zeros_like(none))
+
+
+@settings(max_examples=25, deadline=None)
+@given(scale=st.floats(0.01, 100.0), seed=st.integers(0, 2**16), noise=st.floats(0.0, 2.0))
+def test_parallax_ignores_the_weights_scale(scale: float, seed: int, noise: float):
+    """Only the weights' ratios matter: scaling them all leaves P unchanged, even for noisy landings."""
+    cams = look_cameras(4, 8, 10, step=0.2, yaw=0.05)
+    g = torch.Generator().manual_seed(seed)
+    depth = 1.0 + 4.0 * torch.rand(1, 1, 8, 10, generator=g, dtype=torch.float64)
+    landing = v2g.pixel_grid(8, 10, dtype=torch.float64) + _flows(depth, cams, 2, [0, 1, 3])
+    landing = landing + noise * torch.randn(landing.shape, generator=g, dtype=torch.float64)
+    weight = torch.rand(3, 1, 8, 10, generator=g, dtype=torch.float64)
+    rays, offset = _pairs(cams, 2, [0, 1, 3])
+    a = teacher_parallax(landing, rays, offset, weight)
+    b = teacher_parallax(landing, rays, offset, weight * scale)
+    assert torch.allclose(a, b, rtol=1e-9, atol=1e-9)
+
+
+class _DepthMapTeacher:
+    """The true flow of a scene with a per-pixel depth map (at any size of the frames it is given)."""
+
+    def __init__(self, cameras: v2g.Cameras, depth: torch.Tensor) -> None:
+        self.cameras, self.depth = cameras, depth
+
+    def __call__(self, images_a: torch.Tensor, images_b: torch.Tensor) -> torch.Tensor:
+        h, w = images_a.shape[-2:]
+        cams = (
+            self.cameras.resize(h, w) if (h, w) != (self.cameras.height, self.cameras.width) else self.cameras
+        )
+        depth = torch.nn.functional.interpolate(self.depth, size=(h, w), mode="nearest")
+        flows = []
+        for a, b in zip(images_a, images_b):
+            i, j = frame_index(a), frame_index(b)
+            flows.append(v2g.geometry_induced_flow(depth, cams[[i]], cams[[j]])[0].float())
+        return torch.cat(flows)
+
+
+def _sky_scene(n: int = 5) -> tuple[v2g.Cameras, torch.Tensor]:
+    cams = look_cameras(n, H, W, step=0.3, yaw=0.0)
+    depth = torch.full((1, 1, H, W), 2.0, dtype=torch.float64)
+    depth[..., : H // 2, :] = 1e9  # the upper half is sky
+    return cams, depth
+
+
+@pytest.mark.parametrize("rule", [0.5, None])
+def test_the_infinity_rule_takes_the_sky_out_of_the_teacher_mask(rule: float | None):
+    cams, depth = _sky_scene()
+    cfg = v2g.V2GConfig(reference_width=None, warmup_updates=0, infinity_parallax_px=rule)
+    reg = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, depth))
+    reg.add_clip(indexed_frames(5, H, W), cams, clip_id="c")
+    records = reg._clips["c"].records
+    sky = torch.zeros(1, H, W, dtype=torch.bool)
+    sky[:, : H // 2] = True
+    for record in records.values():
+        valid = record.code > 0
+        if rule is None:
+            assert bool(valid[sky].any())
+        else:
+            assert not bool(valid[sky].any())  # the sky is gone from every pair
+            assert float(valid[~sky].double().mean()) > 0.5  # the ground at 2 m stays
+    stats = reg.clip_stats("c")
+    if rule is None:
+        assert stats["infinity_coverage"] == 0.0
+    else:
+        # the sky is half the image; the stub's zero flow where its landing leaves the image (a few valid pixels of
+        # the lowest row) is a flow at infinity too
+        assert 0.3 < stats["infinity_coverage"] <= 0.51
+    depth_f = depth.float()
+    out = reg.step(render_depth=lambda c, grad: depth_f.expand(len(c), 1, H, W).clone().requires_grad_(grad))
+    info = out.info
+    if rule is None:
+        assert info["infinity_coverage"] is None
+    else:
+        pair = info["pair"][1:]
+        assert info["infinity_coverage"] == pytest.approx(reg._clips["c"].at_infinity[pair])
+
+
+def test_the_infinity_rule_reads_pixels_of_the_teachers_frames():
+    """The tolerance is in pixels of the frames the teacher saw: 1.5 x a plane's parallax removes the plane from a
+    teacher at the render size, and nothing from one at twice the size (there it is 0.75 x on the render grid)."""
+    cams = look_cameras(3, H, W, step=0.3, yaw=0.0)
+    plane = torch.full((1, 1, H, W), 1.0, dtype=torch.float64)
+    grid = v2g.pixel_grid(H, W, dtype=torch.float64)
+    rays, offset = _pairs(cams, 1, [0, 2])
+    weight = _inside(plane, cams, 1, [0, 2])
+    p = teacher_parallax(grid + _flows(plane, cams, 1, [0, 2]), rays, offset, weight)
+    seen = weight.sum(0, keepdim=True) > 0
+    parallax = float(p[seen].max())
+    assert float(p[seen].min()) > 0.9 * parallax  # one plane, one baseline: one parallax
+    cfg = v2g.V2GConfig(reference_width=None, infinity_parallax_px=1.5 * parallax)
+    fine = torch.nn.functional.interpolate(indexed_frames(3, H, W), scale_factor=2, mode="nearest")
+    removed = {}
+    for name, frames in (("render", indexed_frames(3, H, W)), ("2x", fine)):
+        reg = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, plane))
+        reg.add_clip(frames, cams, clip_id="c")
+        removed[name] = reg._clips["c"].at_infinity[(1, 0)]
+        left = float((reg._clips["c"].records[(1, 0)].code > 0).double().mean())
+        assert (left == 0.0) if name == "render" else (left > 0.5)
+    # 2x: only the column where the area-averaged flow mixes landings inside and outside the image (a shorter flow)
+    assert removed["render"] > 0.5 and removed["2x"] < 1.5 / W
+
+
+def test_the_rule_survives_a_checkpoint():
+    cams, depth = _sky_scene()
+    cfg = v2g.V2GConfig(reference_width=None)
+    reg = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, depth))
+    reg.add_clip(indexed_frames(5, H, W), cams, clip_id="c")
+    state = reg.state_dict(include_cache=True)
+    back = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, depth))
+    back.load_state_dict(state)
+    assert back._clips["c"].at_infinity == reg._clips["c"].at_infinity
+    for key, record in reg._clips["c"].records.items():
+        assert torch.equal(back._clips["c"].records[key].code, record.code)

@@ -1,0 +1,57 @@
+"""The teacher's parallax: how far from infinity the teacher puts a source pixel, from all of its pairs at once.
+
+A source pixel at inverse depth ``s = 1 / d`` lands at ``pi(q + s b)`` in a target view (``q``, ``b``:
+:func:`v2g.flow.pair_rays`); ``s = 0`` is the point at infinity, whose flow no baseline changes. Each pair's teacher
+landing ``u`` gives one linear equation in ``s`` (in target pixels, scaled by the homogeneous ``q_z``)::
+
+    c + s a = 0,   c = (q_xy - u q_z) / q_z,   a = (b_xy - u b_z) / q_z
+
+and the weighted least-squares ``s_hat = -sum(w a.c) / sum(w |a|^2)`` over the pairs of one source frame averages
+the teacher's noise down. The *parallax* ``P = s_hat sqrt(sum(w |a|^2) / sum(w))`` is the (weighted RMS) distance in
+pixels between the landing at ``s_hat`` and the landing at infinity: what the teacher can tell of the pixel's depth.
+
+Where ``P`` is below the teacher's resolution, its flow is that of a point at infinity: it says "far" and nothing
+more, and no finite depth of the Gaussians can follow it. Sky is the case in point: the Gaussians that paint it sit
+at a few metres, and supervising them towards infinity moves them without ever arriving (``docs/core.md``). The
+regularizer removes such pixels from the teacher mask ``M^T`` (``V2GConfig.infinity_parallax_px``). The statistic
+reads the teacher alone: agreement with the current geometry plays no part in it.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["teacher_parallax"]
+
+
+def teacher_parallax(
+    landing: torch.Tensor, rays: torch.Tensor, offset: torch.Tensor, weight: torch.Tensor
+) -> torch.Tensor:
+    """The teacher's parallax ``P`` of one source frame from its K pairs (see the module docstring).
+
+    Args:
+        landing: (K, 2, H, W) teacher landing points ``p + F^T(p)`` in target pixels, one per pair.
+        rays: (K, 3, H, W) the pairs' ``q`` (:func:`v2g.flow.pair_rays`).
+        offset: (K, 3, 1, 1) the pairs' ``b``.
+        weight: (K, 1, H, W) the teacher's weight of each pair (0 = invalid), e.g. ``M^T C^gamma``.
+
+    Returns:
+        (1, 1, H, W) signed parallax in target pixels: positive for a point in front of the source camera, about 0
+        at infinity, negative where the teacher's flows point past infinity; 0 where no pair has weight or no pair
+        has a baseline (pure rotation: the flow says nothing of depth). Float64 inside, returned in the landing's
+        dtype.
+    """
+    dtype = landing.dtype
+    u, q, b = landing.double(), rays.double(), offset.double()
+    qz = q[:, 2:3]
+    w = torch.where(qz > 0, weight.double(), torch.zeros_like(qz))  # infinity behind the target: no equation
+    qz = torch.where(qz > 0, qz, torch.ones_like(qz))
+    c = (q[:, :2] - u * qz) / qz
+    a = (b[:, :2] - u * b[:, 2:3]) / qz
+    aa = (w * (a * a).sum(1, keepdim=True)).sum(0, keepdim=True)
+    ac = (w * (a * c).sum(1, keepdim=True)).sum(0, keepdim=True)
+    mass = w.sum(0, keepdim=True)
+    informative = (aa > 1e-18) & (mass > 0)
+    s_hat = -ac / torch.where(informative, aa, torch.ones_like(aa))
+    spread = (aa / torch.where(informative, mass, torch.ones_like(mass))).sqrt()
+    return torch.where(informative, s_hat * spread, torch.zeros_like(aa)).to(dtype)
