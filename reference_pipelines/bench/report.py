@@ -209,7 +209,7 @@ def _v2g_stats_section(result: dict[str, Any], settings: BenchSettings, views: i
         "raw loss",
         "final weight",
         "R",
-        "cover: teacher / geometry / edge band / arbitration",
+        "cover: teacher / geometry / edge band / arbitration / at infinity",
         "residual: teacher / geometry",
         "teacher EPE px",
         "student EPE px",
@@ -234,7 +234,7 @@ def _v2g_stats_section(result: dict[str, Any], settings: BenchSettings, views: i
                 _fmt(st.get("mean_reliability"), 2),
                 " / ".join(
                     _fmt(st.get(f"mean_{k}_coverage"), 2)
-                    for k in ("teacher", "geometry", "edge", "arbitration")
+                    for k in ("teacher", "geometry", "edge", "arbitration", "infinity")
                 ),
                 f"{_fmt(st.get('mean_residual_teacher'), 3)} / {_fmt(st.get('mean_residual_geometry'), 3)}",
                 _fmt(t.get("teacher_epe"), 2),

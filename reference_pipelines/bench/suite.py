@@ -23,7 +23,6 @@ import torch
 
 import v2g.eval as ve
 from v2g.errors import ConfigError
-from v2g.reliability import TRUST_INFO_KEYS
 
 from ..config import PipelineConfig
 from ..evaluate.fscore import fscore_cells, reference_summary
@@ -33,7 +32,7 @@ from .aggregate import mean_spread as _mean_spread
 from .executors import Executor, LocalExecutor, run_jobs
 from .jobs import BenchJob, SceneContext, SceneSetup, restorer_factory, run_job
 from .methods import MethodSpec
-from .runner import Progress, RunResult, identity_checks, load_cached, stderr_progress
+from .runner import TRUST_STAT_KEYS, Progress, RunResult, identity_checks, load_cached, stderr_progress
 from .scene_list import BenchScene
 
 __all__ = ["BenchSettings", "aggregate", "run_bench"]
@@ -412,7 +411,7 @@ def aggregate(
             "mean_raw_loss",
             "final_weight",
             "active",
-            *(f"mean_{k}" for k in ("effective_weight", *TRUST_INFO_KEYS)),
+            *(f"mean_{k}" for k in TRUST_STAT_KEYS),
         )
         out["v2g_stats"][views] = {
             n: {k: _mean_spread([runs[(views, s, n)].v2g.get(k) for s in seeds]) for k in stat_keys}

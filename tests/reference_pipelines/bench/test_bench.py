@@ -84,13 +84,14 @@ def test_curves_and_v2g_statistics(tiny_bench: dict[str, Any]) -> None:
         "mean_reliability",
         "mean_edge_coverage",
         "mean_arbitration_coverage",
+        "mean_infinity_coverage",
         "mean_residual_teacher",
     ):
         values = [r[key] for r in per_run]
         assert stats[key][0] == pytest.approx(float(np.mean(values)))
     assert 0 <= stats["mean_reliability"][0] <= 1
     report = (tiny_bench["out"] / "report.md").read_text()
-    assert "cover: teacher / geometry / edge band / arbitration" in report
+    assert "cover: teacher / geometry / edge band / arbitration / at infinity" in report
     # every run folder's tensorboard file holds the curve as test/* scalars
     acc_mod = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
     folders = sorted({p.parent for p in tiny_bench["out"].rglob("events.out.tfevents.*")})
