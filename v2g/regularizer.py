@@ -89,9 +89,8 @@ class V2GOutput:
             of a multi-pair step), ``num_pairs``, ``raw_loss``, ``weight`` (lambda after warm-up), ``cap_scale``,
             ``capped``, ``term``, ``base_loss``, ``share`` (term / base loss), ``valid_fraction``, ``valid_updates``,
             ``nonfinite_depth``, ``nonfinite_teacher``, ``cap_bind_rate`` and ``mean_share`` (over all valid updates
-            so far), the trust gates' record (:data:`v2g.reliability.TRUST_INFO_KEYS`, ``effective_weight``) and
-            ``infinity_coverage`` (fraction of the drawn pairs' images the infinity rule took out of the teacher
-            mask; None when it is off). Built on first access when the step ran with ``sync=False``: reading it is the step's one
+            so far) and the trust gates' record (:data:`v2g.reliability.TRUST_INFO_KEYS`, ``effective_weight``;
+            None for a gate that is off). Built on first access when the step ran with ``sync=False``: reading it is the step's one
             device-to-host sync.
     """
 
@@ -133,8 +132,19 @@ class _Clip:
     frames: torch.Tensor | None = (
         None  # (T, 3, H, W) uint8 restored frames on the render grid (arbitration only)
     )
-    # directed pair -> fraction of the image the infinity rule took out of its teacher mask
-    at_infinity: dict[tuple[int, int], float] = field(default_factory=dict)
+    far: torch.Tensor | None = (
+        None  # (T, 1, H, W) bool: the teacher puts the pixel at infinity (infinity rule)
+    )
+    far_on_device: dict[str, torch.Tensor] = field(default_factory=dict)
+
+    def far_at(self, index: int, device: torch.device) -> torch.Tensor | None:
+        """(1, 1, H, W) bool infinity mask of source frame ``index`` on ``device`` (copied there once)."""
+        if self.far is None:
+            return None
+        key = str(device)
+        if key not in self.far_on_device:
+            self.far_on_device[key] = self.far.to(device)
+        return self.far_on_device[key][index : index + 1]
 
     def geometry(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
         """M and b of every pair on ``device`` in ``dtype``, copied there once (asynchronously from pinned memory)."""
@@ -181,18 +191,18 @@ def _trust_stats(
     return torch.stack(rows)
 
 
-def _drop_at_infinity(
+def _infinity_mask(
     records: dict[tuple[int, int], TeacherRecord],
     keys: list[tuple[int, int]],
     projection: torch.Tensor,
     offset: torch.Tensor,
+    frames: int,
     size: tuple[int, int],
     tolerance: float,
     gamma: float,
-) -> dict[tuple[int, int], float]:
-    """Zeroes, in place, the teacher codes of every source pixel whose parallax over all of its frame's pairs
-    (:func:`v2g.parallax.teacher_parallax`, weighted by ``C^gamma``) is below ``tolerance`` render pixels; returns
-    the fraction of each pair's image so removed (of pixels that were valid)."""
+) -> torch.Tensor:
+    """(T, 1, H, W) bool: source pixels whose parallax over all of their frame's pairs
+    (:func:`v2g.parallax.teacher_parallax`, weighted by ``C^gamma``) is below ``tolerance`` render pixels."""
     height, width = size
     homog = homogeneous_grid(height, width, dtype=torch.float64)
     grid = homog[:, :2].view(1, 2, height, width)
@@ -200,18 +210,15 @@ def _drop_at_infinity(
     by_source: dict[int, list[int]] = {}
     for row, (i, _) in enumerate(keys):
         by_source.setdefault(i, []).append(row)
-    removed: dict[tuple[int, int], float] = {}
-    for rows in by_source.values():  # one source frame at a time bounds memory
+    far = torch.zeros(frames, 1, height, width, dtype=torch.bool)
+    for i, rows in by_source.items():  # one source frame at a time bounds memory
         recs = [records[keys[r]] for r in rows]
         landing = torch.stack([r.flow.double() for r in recs]) + grid
         weight = torch.stack([lut[r.code.long()] for r in recs])
         rays = (projection[rows] @ homog).view(len(rows), 3, height, width)
-        far = teacher_parallax(landing, rays, offset[rows].view(len(rows), 3, 1, 1), weight)[0] < tolerance
-        for r, rec in zip(rows, recs):
-            hit = far & (rec.code > 0)
-            removed[keys[r]] = float(hit.double().mean())
-            rec.code.masked_fill_(hit, 0)  # memory-mapped records are written through
-    return removed
+        parallax = teacher_parallax(landing, rays, offset[rows].view(len(rows), 3, 1, 1), weight)
+        far[i] = parallax[0] < tolerance
+    return far
 
 
 def _restorer_cameras(frames: Any, cameras: Cameras) -> Cameras:
@@ -446,12 +453,12 @@ class V2GRegularizer:
                 torch.zeros(0, 3, 3, dtype=torch.float64),
                 torch.zeros(0, 3, dtype=torch.float64),
             )
-        at_infinity: dict[tuple[int, int], float] = {}
-        if cfg.infinity_parallax_px is not None and keys:
+        far = None
+        if cfg.infinity_parallax_px is not None:
             # the tolerance is the teacher's resolution, in pixels of the frames it saw: on the render grid
             tolerance = cfg.infinity_parallax_px * width / frames.shape[-1]
-            at_infinity = _drop_at_infinity(
-                store.records, keys, projection, offset, (height, width), tolerance, cfg.gamma
+            far = _infinity_mask(
+                store.records, keys, projection, offset, len(cams), (height, width), tolerance, cfg.gamma
             )
         given = cams.to(device=cameras.device, dtype=cameras.dtype)
         kept = None
@@ -472,7 +479,7 @@ class V2GRegularizer:
             rotation_only,
             {},
             kept,
-            at_infinity,
+            far,
         )
         self._candidates = [c for c in self._candidates if c[0] != clip_id]
         self._candidates.extend((clip_id, i, j) for (i, j) in keys)
@@ -529,15 +536,15 @@ class V2GRegularizer:
         return nonfinite
 
     def clip_stats(self, clip_id: str) -> dict[str, Any]:
-        """Per-clip facts: directed pairs (on this rank), mean teacher coverage (after the infinity rule), the mean
-        fraction the infinity rule removed, non-finite teacher values, pairs left out for zero baseline or pure
-        rotation, and whether the clip is memory-mapped."""
+        """Per-clip facts: directed pairs (on this rank), mean teacher coverage, the fraction of the frames' pixels the
+        infinity rule puts at infinity (None when it is off), non-finite teacher values, pairs left out for zero
+        baseline or pure rotation, and whether the clip is memory-mapped."""
         clip = self._clips[clip_id]
         coverage = [float((r.code > 0).float().mean()) for r in clip.records.values()]
         return {
             "pairs": len(clip.records),
             "teacher_coverage": sum(coverage) / max(len(coverage), 1),
-            "infinity_coverage": sum(clip.at_infinity.values()) / max(len(clip.at_infinity), 1),
+            "far_fraction": float(clip.far.double().mean()) if clip.far is not None else None,
             "nonfinite_teacher": clip.nonfinite_teacher,
             "zero_baseline_pairs": clip.zero_baseline_pairs,
             "rotation_only_pairs": clip.rotation_only_pairs,
@@ -925,11 +932,6 @@ class V2GRegularizer:
         if len(pairs) > 1:
             info["pairs"] = [(p.clip_id, p.src, p.dst) for p in pairs]
         info.update({k: (v if math.isfinite(v) else None) for k, v in gates.items()})
-        info["infinity_coverage"] = (
-            sum(self._clips[p.clip_id].at_infinity.get((p.src, p.dst), 0.0) for p in pairs) / len(pairs)
-            if self.config.infinity_parallax_px is not None
-            else None
-        )
         reason = None
         if count == 0 and reliability == 0 and gates["teacher_coverage"] > 0:
             reason = (
@@ -982,7 +984,12 @@ class V2GRegularizer:
 
     def _gates_on(self) -> bool:
         cfg = self.config
-        return cfg.arbitration_margin is not None or cfg.edge_rtol is not None or cfg.reliability_weight
+        return (
+            cfg.arbitration_margin is not None
+            or cfg.edge_rtol is not None
+            or cfg.reliability_weight
+            or cfg.infinity_parallax_px is not None
+        )
 
     def _trust(
         self,
@@ -1017,6 +1024,7 @@ class V2GRegularizer:
             depth_dst=depth_dst,
             frame_src=frame_src,
             frame_dst=frame_dst,
+            far=clip.far_at(pair.src, weight.device),
             **cfg.gate_kwargs(),
         )
         records.append(record)
@@ -1200,7 +1208,7 @@ class V2GRegularizer:
                     "zero_baseline_pairs": c.zero_baseline_pairs,
                     "rotation_only_pairs": c.rotation_only_pairs,
                     "frames": c.frames,  # uint8, kept for the arbitration (None when it is off)
-                    "at_infinity": [c.at_infinity.get(k, 0.0) for k in c.records],
+                    "far": c.far,  # bool, the infinity rule's mask (None when it is off)
                 }
                 for cid, c in self._clips.items()
             }
@@ -1266,7 +1274,7 @@ class V2GRegularizer:
                     int(c.get("rotation_only_pairs", 0)),
                     {},
                     c.get("frames"),
-                    dict(zip(keys, (float(v) for v in c.get("at_infinity", [0.0] * len(keys))))),
+                    c.get("far"),
                 )
             self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
         elif "clip_pairs" in state:

@@ -3,9 +3,10 @@
 :func:`trust_gates` turns the cached teacher weight ``M^T C^gamma`` of one drawn pair into the weight the loss uses,
 and measures the teacher's reliability for this step:
 
-    ``W = M^T C^gamma * A * (1 - E)``,   ``R = sum(W M^G) / sum(M^T C^gamma M^G)``
+    ``W = M^T C^gamma * (1 - F) * A * (1 - E)``,   ``R = sum(W M^G) / sum(M^T C^gamma M^G)``
 
-with ``A`` the arbitration weight (:func:`v2g.arbitration.arbitration_weight`: the teacher explains the restored
+with ``F`` the infinity mask (:mod:`v2g.parallax`: the teacher puts the pixel at infinity, which no finite depth can
+follow), ``A`` the arbitration weight (:func:`v2g.arbitration.arbitration_weight`: the teacher explains the restored
 target frame better than the current geometry, by a margin) and ``E`` the depth-edge band of the rendered source
 depth and of the rendered target depth at the teacher's landing point (:func:`v2g.edges.depth_edge_band`). ``R`` is
 the share of the teacher's confident, geometrically valid mass that survives the gates. Scaling the term by ``R``
@@ -29,6 +30,7 @@ TRUST_INFO_KEYS = (
     "geometry_coverage",
     "edge_coverage",
     "arbitration_coverage",
+    "infinity_coverage",
     "residual_teacher",
     "residual_geometry",
 )
@@ -74,6 +76,7 @@ def trust_gates(
     arbitration_window: int = 3,
     edge_rtol: float | None = 0.1,
     edge_radius: int = 1,
+    far: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The gated teacher weight and what each gate did, as device tensors (nothing is read back to the host).
 
@@ -90,14 +93,17 @@ def trust_gates(
         arbitration_window: box size of the residuals.
         edge_rtol: relative depth jump of an edge (None: no edge band).
         edge_radius: band half-width in pixels.
+        far: (1, 1, H, W) bool infinity mask of the source frame (None: no infinity rule). Its pixels count in the
+            base mass (the teacher is confident there) and are then removed, so ``R`` falls with them and no other
+            pixel's gradient grows.
 
     Returns:
         weight: (1, 1, H, W) gated weight (detached).
         record: 0-dim tensors ``base_mass`` (confident, valid teacher mass) and ``kept_mass`` (what survives the
             gates; ``R = kept / base``), ``teacher_coverage``, ``geometry_coverage``, ``edge_coverage`` (fractions
             of the image), ``arbitration_coverage`` (fraction of the confident, valid pixels the teacher wins) and
-            ``residual_teacher`` / ``residual_geometry`` (mean residuals there); NaN where a gate is off or nothing
-            is confident.
+            ``residual_teacher`` / ``residual_geometry`` (mean residuals there), ``infinity_coverage`` (fraction of
+            the confident, valid pixels the infinity mask removes); NaN where a gate is off or nothing is confident.
     """
     with torch.no_grad():
         weight = teacher_weight.detach()
@@ -111,9 +117,15 @@ def trust_gates(
             "geometry_coverage": ok.mean(),
             "edge_coverage": nan,
             "arbitration_coverage": nan,
+            "infinity_coverage": nan,
             "residual_teacher": nan,
             "residual_geometry": nan,
         }
+        if far is not None:
+            record["infinity_coverage"] = torch.where(
+                n_conf > 0, (far.to(weight.dtype) * confident).sum() / n_conf.clamp_min(1.0), nan
+            )
+            weight = torch.where(far, torch.zeros_like(weight), weight)
         if edge_rtol is not None and (depth_src is not None or depth_dst is not None):
             band = torch.zeros_like(geometry_ok)
             if depth_src is not None:

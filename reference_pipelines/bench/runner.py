@@ -161,9 +161,8 @@ def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
     return getattr(v2g.V2GConfig, preset)(**kw) if preset else v2g.V2GConfig(**kw)
 
 
-TRUST_STAT_KEYS = ("effective_weight", *TRUST_INFO_KEYS, "infinity_coverage")
-"""Per-step records of the trust gates (``v2g.trust_gates``) and of the infinity rule, averaged over the active
-steps (as ``mean_<key>``)."""
+TRUST_STAT_KEYS = ("effective_weight", *TRUST_INFO_KEYS)
+"""Per-step records of the trust gates (``v2g.trust_gates``) averaged over the active steps (as ``mean_<key>``)."""
 
 
 def v2g_statistics(log: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -226,8 +225,8 @@ def teacher_diagnostics(
     could find evidence there: ``confident_teacher_better`` is the fraction of those pixels where the teacher's
     flow is closer to the truth than the final geometry's. The trust gates (``config``'s, evaluated once with the
     final geometry) then keep ``kept_fraction`` of them, and ``kept_teacher_better`` is that fraction again over
-    what they keep, weighted by the gated weight: the gates' precision. (The infinity rule of the teacher mask,
-    which reads all pairs of a source frame at once, is not applied to these stride-1 pairs.)
+    what they keep, weighted by the gated weight: the gates' precision. (The infinity rule, which reads all pairs
+    of a source frame at once, is not applied to these stride-1 pairs.)
 
     Returns:
         ``{"teacher_epe", "teacher_bad1" (fraction > 1 px), "student_epe", "gt_flow_mean" (px), "pairs",

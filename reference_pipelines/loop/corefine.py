@@ -493,7 +493,6 @@ class CoRefinement:
             "reused_render",
             "effective_weight",
             *TRUST_INFO_KEYS,
-            "infinity_coverage",
         )
         if res.extra:
             rec["v2g"] = {k: res.extra.get(k) for k in keys if k in res.extra}

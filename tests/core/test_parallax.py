@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -126,41 +125,61 @@ def _sky_scene(n: int = 5) -> tuple[v2g.Cameras, torch.Tensor]:
     return cams, depth
 
 
-@pytest.mark.parametrize("rule", [0.5, None])
-def test_the_infinity_rule_takes_the_sky_out_of_the_teacher_mask(rule: float | None):
+def _sky_regularizer(rule: float | None, **overrides: object) -> v2g.V2GRegularizer:
     cams, depth = _sky_scene()
-    cfg = v2g.V2GConfig(reference_width=None, warmup_updates=0, infinity_parallax_px=rule)
+    cfg = v2g.V2GConfig(reference_width=None, warmup_updates=0, infinity_parallax_px=rule, **overrides)
     reg = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, depth))
     reg.add_clip(indexed_frames(5, H, W), cams, clip_id="c")
-    records = reg._clips["c"].records
-    sky = torch.zeros(1, H, W, dtype=torch.bool)
-    sky[:, : H // 2] = True
-    for record in records.values():
-        valid = record.code > 0
-        if rule is None:
-            assert bool(valid[sky].any())
-        else:
-            assert not bool(valid[sky].any())  # the sky is gone from every pair
-            assert float(valid[~sky].double().mean()) > 0.5  # the ground at 2 m stays
-    stats = reg.clip_stats("c")
-    if rule is None:
-        assert stats["infinity_coverage"] == 0.0
-    else:
-        # the sky is half the image; the stub's zero flow where its landing leaves the image (a few valid pixels of
-        # the lowest row) is a flow at infinity too
-        assert 0.3 < stats["infinity_coverage"] <= 0.51
-    depth_f = depth.float()
-    out = reg.step(render_depth=lambda c, grad: depth_f.expand(len(c), 1, H, W).clone().requires_grad_(grad))
-    info = out.info
-    if rule is None:
-        assert info["infinity_coverage"] is None
-    else:
-        pair = info["pair"][1:]
-        assert info["infinity_coverage"] == pytest.approx(reg._clips["c"].at_infinity[pair])
+    return reg
+
+
+def test_the_infinity_rule_marks_the_sky_and_leaves_the_teacher_cache_alone():
+    on, off = _sky_regularizer(0.5), _sky_regularizer(None)
+    far = on._clips["c"].far
+    assert off._clips["c"].far is None and off.clip_stats("c")["far_fraction"] is None
+    assert far is not None and far.shape == (5, 1, H, W) and far.dtype == torch.bool
+    assert bool(far[:, :, : H // 2].all())  # the sky, in every frame
+    assert (
+        float(far[:, :, H // 2 :].double().mean()) < 0.2
+    )  # the ground at 2 m is not (border pixels with no pair)
+    assert 0.5 <= on.clip_stats("c")["far_fraction"] < 0.6
+    for key, record in off._clips["c"].records.items():  # the mask is applied at step time, not in the cache
+        assert torch.equal(on._clips["c"].records[key].code, record.code)
+
+
+def test_the_sky_leaves_the_loss_and_no_other_pixel_gains_weight():
+    """The rule removes the sky's pixels from the loss but not from R's base mass: each ground pixel's gradient is
+    the same with and without it (cap not binding), the sky's is zero, and R falls with the sky's share."""
+    cams, depth = _sky_scene()
+    wrong = depth.float() * 1.3
+    wrong[..., : H // 2, :] = 2.5  # the Gaussians that paint the sky sit at finite depth
+    grads, infos = {}, {}
+    for rule in (0.5, None):
+        reg = _sky_regularizer(rule, arbitration_margin=None, edge_rtol=None)
+        seen: list[torch.Tensor] = []
+
+        def render(c: v2g.Cameras, grad: bool) -> torch.Tensor:
+            d = wrong.expand(len(c), 1, H, W).clone().requires_grad_(grad)
+            if grad:
+                seen.append(d)
+            return d
+
+        out = reg.step(render_depth=render)
+        out.loss.backward()
+        grads[rule], infos[rule] = seen[0].grad[0, 0], out.info
+    assert infos[0.5]["pair"] == infos[None]["pair"]
+    assert infos[None]["infinity_coverage"] is None
+    assert 0.3 < infos[0.5]["infinity_coverage"] < 0.7
+    # R counts mass (the sky's flow is short, its confidence high), the coverage pixels: R falls at least as much
+    assert infos[0.5]["reliability"] <= infos[None]["reliability"] * (1 - infos[0.5]["infinity_coverage"])
+    ground, sky = grads[0.5][H // 2 :], grads[0.5][: H // 2]
+    assert float(grads[None][: H // 2].abs().sum()) > 0 and float(sky.abs().sum()) == 0.0
+    assert float(grads[None][H // 2 :].abs().sum()) > 0
+    assert torch.allclose(ground, grads[None][H // 2 :], rtol=1e-5, atol=1e-12)
 
 
 def test_the_infinity_rule_reads_pixels_of_the_teachers_frames():
-    """The tolerance is in pixels of the frames the teacher saw: 1.5 x a plane's parallax removes the plane from a
+    """The tolerance is in pixels of the frames the teacher saw: 1.5 x a plane's parallax marks the plane from a
     teacher at the render size, and nothing from one at twice the size (there it is 0.75 x on the render grid)."""
     cams = look_cameras(3, H, W, step=0.3, yaw=0.0)
     plane = torch.full((1, 1, H, W), 1.0, dtype=torch.float64)
@@ -173,25 +192,19 @@ def test_the_infinity_rule_reads_pixels_of_the_teachers_frames():
     assert float(p[seen].min()) > 0.9 * parallax  # one plane, one baseline: one parallax
     cfg = v2g.V2GConfig(reference_width=None, infinity_parallax_px=1.5 * parallax)
     fine = torch.nn.functional.interpolate(indexed_frames(3, H, W), scale_factor=2, mode="nearest")
-    removed = {}
+    marked = {}
     for name, frames in (("render", indexed_frames(3, H, W)), ("2x", fine)):
         reg = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, plane))
         reg.add_clip(frames, cams, clip_id="c")
-        removed[name] = reg._clips["c"].at_infinity[(1, 0)]
-        left = float((reg._clips["c"].records[(1, 0)].code > 0).double().mean())
-        assert (left == 0.0) if name == "render" else (left > 0.5)
+        valid = reg._clips["c"].records[(1, 0)].code > 0
+        marked[name] = float(reg._clips["c"].far[1][valid].double().mean())
     # 2x: only the column where the area-averaged flow mixes landings inside and outside the image (a shorter flow)
-    assert removed["render"] > 0.5 and removed["2x"] < 1.5 / W
+    assert marked["render"] == 1.0 and marked["2x"] < 1.5 / W
 
 
 def test_the_rule_survives_a_checkpoint():
+    reg = _sky_regularizer(0.5)
     cams, depth = _sky_scene()
-    cfg = v2g.V2GConfig(reference_width=None)
-    reg = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, depth))
-    reg.add_clip(indexed_frames(5, H, W), cams, clip_id="c")
-    state = reg.state_dict(include_cache=True)
-    back = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, depth))
-    back.load_state_dict(state)
-    assert back._clips["c"].at_infinity == reg._clips["c"].at_infinity
-    for key, record in reg._clips["c"].records.items():
-        assert torch.equal(back._clips["c"].records[key].code, record.code)
+    back = v2g.V2GRegularizer(reg.config, teacher=_DepthMapTeacher(cams, depth))
+    back.load_state_dict(reg.state_dict(include_cache=True))
+    assert torch.equal(back._clips["c"].far, reg._clips["c"].far)
