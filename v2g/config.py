@@ -54,8 +54,11 @@ class V2GConfig:
             confident, valid teacher mass that survives the gates (ours, default on; :mod:`v2g.reliability`).
         infinity_parallax_px: infinity rule (ours, default 0.5; ``None`` = off): a source pixel whose teacher
             parallax over all of its frame's pairs (:func:`v2g.parallax.teacher_parallax`) is below this many pixels
-            of the teacher's frames is consistent with infinite depth (sky, far background) and leaves the teacher
-            mask ``M^T``: no finite depth can follow it. Applied once, when a clip is added.
+            of the teacher's frames is consistent with infinite depth (sky, far background), which no finite depth
+            can follow: it leaves the loss but stays in the reliability's base mass, so the term fades with it and
+            no other pixel's gradient grows. The far mask is computed once, when a clip is added.
+        infinity_radius: the far mask is dilated by this many pixels of the render grid (the teacher's flow is
+            smoothed across the boundary of the sky, so its pixels next to the sky look finite).
 
     The three trust gates are on by default since the full-schedule bench (``docs/bench.md``): better geometry than
     the loss without them wherever the two differed by more than the seed spread, and no measured row with less
@@ -87,6 +90,7 @@ class V2GConfig:
     edge_radius: int = 1
     reliability_weight: bool = True
     infinity_parallax_px: float | None = 0.5
+    infinity_radius: int = 2
 
     @classmethod
     def trust(cls, **overrides: Any) -> V2GConfig:
@@ -176,7 +180,7 @@ class V2GConfig:
         if not strides or any((not isinstance(s, int)) or s < 1 for s in strides):
             raise ConfigError(f"V2GConfig: expected strides to be positive ints, got {self.strides!r}.")
         object.__setattr__(self, "strides", strides)
-        for name in ("arbitration_window", "edge_radius"):
+        for name in ("arbitration_window", "edge_radius", "infinity_radius"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= (1 if name == "arbitration_window" else 0)):
                 raise ConfigError(

@@ -27,6 +27,7 @@ import pluggy
 import torch
 
 from v2g._checks import split_depth_result
+from v2g._filters import dilate
 from v2g._fused import fused_v2g_terms
 from v2g.cache import DEFAULT_CACHE_BUDGET, TeacherCache, TeacherRecord, release_freed_memory, weight_table
 from v2g.cameras import Cameras
@@ -200,9 +201,11 @@ def _infinity_mask(
     size: tuple[int, int],
     tolerance: float,
     gamma: float,
+    radius: int,
 ) -> torch.Tensor:
     """(T, 1, H, W) bool: source pixels whose parallax over all of their frame's pairs
-    (:func:`v2g.parallax.teacher_parallax`, weighted by ``C^gamma``) is below ``tolerance`` render pixels."""
+    (:func:`v2g.parallax.teacher_parallax`, weighted by ``C^gamma``) is below ``tolerance`` render pixels, dilated by
+    ``radius`` pixels (pixels without any teacher weight neither count nor spread)."""
     height, width = size
     homog = homogeneous_grid(height, width, dtype=torch.float64)
     grid = homog[:, :2].view(1, 2, height, width)
@@ -217,7 +220,8 @@ def _infinity_mask(
         weight = torch.stack([lut[r.code.long()] for r in recs])
         rays = (projection[rows] @ homog).view(len(rows), 3, height, width)
         parallax = teacher_parallax(landing, rays, offset[rows].view(len(rows), 3, 1, 1), weight)
-        far[i] = parallax[0] < tolerance
+        core = (parallax < tolerance) & (weight.sum(0, keepdim=True) > 0)
+        far[i] = (dilate(core, radius) if radius > 0 else core)[0]
     return far
 
 
@@ -458,7 +462,15 @@ class V2GRegularizer:
             # the tolerance is the teacher's resolution, in pixels of the frames it saw: on the render grid
             tolerance = cfg.infinity_parallax_px * width / frames.shape[-1]
             far = _infinity_mask(
-                store.records, keys, projection, offset, len(cams), (height, width), tolerance, cfg.gamma
+                store.records,
+                keys,
+                projection,
+                offset,
+                len(cams),
+                (height, width),
+                tolerance,
+                cfg.gamma,
+                cfg.infinity_radius,
             )
         given = cams.to(device=cameras.device, dtype=cameras.dtype)
         kept = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -139,10 +140,11 @@ def test_the_infinity_rule_marks_the_sky_and_leaves_the_teacher_cache_alone():
     assert off._clips["c"].far is None and off.clip_stats("c")["far_fraction"] is None
     assert far is not None and far.shape == (5, 1, H, W) and far.dtype == torch.bool
     assert bool(far[:, :, : H // 2].all())  # the sky, in every frame
-    assert (
-        float(far[:, :, H // 2 :].double().mean()) < 0.2
-    )  # the ground at 2 m is not (border pixels with no pair)
-    assert 0.5 <= on.clip_stats("c")["far_fraction"] < 0.6
+    # the ground at 2 m is not, except the band of infinity_radius rows next to the sky
+    r = on.config.infinity_radius
+    assert r == 2 and bool(far[:, :, H // 2 : H // 2 + r].all())
+    assert float(far[:, :, H // 2 + r :].double().mean()) < 0.1
+    assert 0.5 + r / H <= on.clip_stats("c")["far_fraction"] < 0.65
     for key, record in off._clips["c"].records.items():  # the mask is applied at step time, not in the cache
         assert torch.equal(on._clips["c"].records[key].code, record.code)
 
@@ -172,10 +174,11 @@ def test_the_sky_leaves_the_loss_and_no_other_pixel_gains_weight():
     assert 0.3 < infos[0.5]["infinity_coverage"] < 0.7
     # R counts mass (the sky's flow is short, its confidence high), the coverage pixels: R falls at least as much
     assert infos[0.5]["reliability"] <= infos[None]["reliability"] * (1 - infos[0.5]["infinity_coverage"])
-    ground, sky = grads[0.5][H // 2 :], grads[0.5][: H // 2]
-    assert float(grads[None][: H // 2].abs().sum()) > 0 and float(sky.abs().sum()) == 0.0
-    assert float(grads[None][H // 2 :].abs().sum()) > 0
-    assert torch.allclose(ground, grads[None][H // 2 :], rtol=1e-5, atol=1e-12)
+    band = H // 2 + 2  # the sky and the dilation band next to it
+    ground, sky = grads[0.5][band:], grads[0.5][:band]
+    assert float(grads[None][:band].abs().sum()) > 0 and float(sky.abs().sum()) == 0.0
+    assert float(grads[None][band:].abs().sum()) > 0
+    assert torch.allclose(ground, grads[None][band:], rtol=1e-5, atol=1e-12)
 
 
 def test_the_infinity_rule_reads_pixels_of_the_teachers_frames():
@@ -190,7 +193,7 @@ def test_the_infinity_rule_reads_pixels_of_the_teachers_frames():
     seen = weight.sum(0, keepdim=True) > 0
     parallax = float(p[seen].max())
     assert float(p[seen].min()) > 0.9 * parallax  # one plane, one baseline: one parallax
-    cfg = v2g.V2GConfig(reference_width=None, infinity_parallax_px=1.5 * parallax)
+    cfg = v2g.V2GConfig(reference_width=None, infinity_parallax_px=1.5 * parallax, infinity_radius=0)
     fine = torch.nn.functional.interpolate(indexed_frames(3, H, W), scale_factor=2, mode="nearest")
     marked = {}
     for name, frames in (("render", indexed_frames(3, H, W)), ("2x", fine)):
@@ -208,3 +211,12 @@ def test_the_rule_survives_a_checkpoint():
     back = v2g.V2GRegularizer(reg.config, teacher=_DepthMapTeacher(cams, depth))
     back.load_state_dict(reg.state_dict(include_cache=True))
     assert torch.equal(back._clips["c"].far, reg._clips["c"].far)
+
+
+@pytest.mark.parametrize("radius", [0, 1, 3])
+def test_the_far_mask_spreads_by_the_radius_and_only_from_weighted_pixels(radius: int):
+    on = _sky_regularizer(0.5, infinity_radius=radius)
+    far = on._clips["c"].far[2, 0]
+    assert bool(far[: H // 2 + radius].all())
+    row = far[H // 2 + radius, 4:-4]  # beyond the band (away from the image sides, which no pair reaches)
+    assert not bool(row.any())
