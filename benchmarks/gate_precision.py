@@ -3,7 +3,8 @@
 For the last round's restored clips stored in a run's checkpoint (oracle restorers: the scene's oracle gives the
 true depth at the clip cameras), every frame pair at strides 1 and 2, both directions: the default teacher's flow
 and reliability, the run's final geometry (rendered depth), and the default trust gates evaluated once with that
-geometry. Prints, over the pixels where the true flow is defined (finite true depth):
+geometry, the infinity rule's far mask (from all pairs of each source frame, as the regularizer builds it) included.
+Prints, over the pixels where the true flow is defined (finite true depth):
 
   * how often the teacher is closer to the true flow than the geometry, on its confident pixels, on those the gates
     keep (and weighted by the gated weight), and on those they reject;
@@ -33,6 +34,7 @@ from _machine import describe_machine
 
 import v2g
 from v2g.flow import pair_rays, pixel_grid
+from v2g.parallax import far_mask
 from v2g.reliability import geometry_landing, trust_gates
 
 
@@ -84,12 +86,31 @@ def gate_precision(run_dir: Path) -> dict[str, float]:
         )
         grid = pixel_grid(height, width)
         cams32 = cams.to(dtype=torch.float32)
+        teach: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}  # (i, j) -> flow, weight
         for stride in (1, 2):
             first, second = torch.arange(n - stride), torch.arange(stride, n)
             for src, dst in ((first, second), (second, first)):
                 fw, bw = teacher(frames[src], frames[dst]).float(), teacher(frames[dst], frames[src]).float()
                 valid, conf = v2g.teacher_reliability(fw, bw, **cfg.reliability_kwargs(width))
-                weight = valid.float() * conf**cfg.gamma
+                for k in range(len(src)):
+                    teach[(int(src[k]), int(dst[k]))] = fw[[k]], (valid.float() * conf**cfg.gamma)[[k]]
+        far = {}
+        for i in range(n):
+            pairs = [(key, val) for key, val in teach.items() if key[0] == i]
+            rays, offsets = zip(*(pair_rays(cams32[[i]], cams32[[j]]) for (_, j), _ in pairs))
+            far[i] = far_mask(
+                torch.cat([pixel_grid(height, width) + f for _, (f, _) in pairs]),
+                torch.cat(rays),
+                torch.cat(offsets),
+                torch.cat([w for _, (_, w) in pairs]),
+                tolerance=float(cfg.infinity_parallax_px or 0.0),
+                radius=cfg.infinity_radius,
+            )
+        for stride in (1, 2):
+            first, second = torch.arange(n - stride), torch.arange(stride, n)
+            for src, dst in ((first, second), (second, first)):
+                fw = torch.cat([teach[(int(i), int(j))][0] for i, j in zip(src, dst)])
+                weight = torch.cat([teach[(int(i), int(j))][1] for i, j in zip(src, dst)])
                 truth, truth_ok = v2g.geometry_induced_flow(
                     true_depth[src], cams[src], cams[dst], depth_dst=true_depth[dst]
                 )
@@ -106,6 +127,7 @@ def gate_precision(run_dir: Path) -> dict[str, float]:
                         frame_dst=frames[[j]],
                         depth_src=depth[[i]],
                         depth_dst=depth[[j]],
+                        far=far[i] if cfg.infinity_parallax_px is not None else None,
                         **cfg.gate_kwargs(),
                     )
                     err_t = (fw[[k]] - truth[[k]]).norm(dim=1, keepdim=True)

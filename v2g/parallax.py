@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["teacher_parallax"]
+from v2g._filters import dilate
+
+__all__ = ["far_mask", "teacher_parallax"]
 
 
 def teacher_parallax(
@@ -55,3 +57,23 @@ def teacher_parallax(
     s_hat = -ac / torch.where(informative, aa, torch.ones_like(aa))
     spread = (aa / torch.where(informative, mass, torch.ones_like(mass))).sqrt()
     return torch.where(informative, s_hat * spread, torch.zeros_like(aa)).to(dtype)
+
+
+def far_mask(
+    landing: torch.Tensor,
+    rays: torch.Tensor,
+    offset: torch.Tensor,
+    weight: torch.Tensor,
+    *,
+    tolerance: float,
+    radius: int = 0,
+) -> torch.Tensor:
+    """(1, 1, H, W) bool: the pixels of one source frame the teacher puts at infinity.
+
+    A pixel is far where :func:`teacher_parallax` (same arguments) is below ``tolerance`` pixels and some pair has
+    weight there; the mask is then dilated by ``radius`` pixels (the teacher's flow is smoothed across the
+    boundary of a sky, so its pixels next to the sky look finite). Pixels without weight neither count nor spread.
+    """
+    parallax = teacher_parallax(landing, rays, offset, weight)
+    core = (parallax < tolerance) & (weight.sum(0, keepdim=True) > 0)
+    return dilate(core, radius) if radius > 0 else core

@@ -27,7 +27,6 @@ import pluggy
 import torch
 
 from v2g._checks import split_depth_result
-from v2g._filters import dilate
 from v2g._fused import fused_v2g_terms
 from v2g.cache import DEFAULT_CACHE_BUDGET, TeacherCache, TeacherRecord, release_freed_memory, weight_table
 from v2g.cameras import Cameras
@@ -45,7 +44,7 @@ from v2g.frames import check_restored_frames
 from v2g.hookspecs import hookimpl
 from v2g.masks import teacher_reliability
 from v2g.pairs import distributed_rank, drawable_pairs, shard_owner, step_seed
-from v2g.parallax import teacher_parallax
+from v2g.parallax import far_mask
 from v2g.reliability import TRUST_INFO_KEYS, geometry_landing, trust_gates
 from v2g.resolution import resample_flow, resize_frames
 from v2g.schedule import scheduled_term
@@ -203,9 +202,8 @@ def _infinity_mask(
     gamma: float,
     radius: int,
 ) -> torch.Tensor:
-    """(T, 1, H, W) bool: source pixels whose parallax over all of their frame's pairs
-    (:func:`v2g.parallax.teacher_parallax`, weighted by ``C^gamma``) is below ``tolerance`` render pixels, dilated by
-    ``radius`` pixels (pixels without any teacher weight neither count nor spread)."""
+    """(T, 1, H, W) bool: :func:`v2g.parallax.far_mask` of every source frame from the cached records of its pairs
+    (weighted by ``C^gamma``; ``tolerance`` and ``radius`` in render pixels)."""
     height, width = size
     homog = homogeneous_grid(height, width, dtype=torch.float64)
     grid = homog[:, :2].view(1, 2, height, width)
@@ -219,9 +217,8 @@ def _infinity_mask(
         landing = torch.stack([r.flow.double() for r in recs]) + grid
         weight = torch.stack([lut[r.code.long()] for r in recs])
         rays = (projection[rows] @ homog).view(len(rows), 3, height, width)
-        parallax = teacher_parallax(landing, rays, offset[rows].view(len(rows), 3, 1, 1), weight)
-        core = (parallax < tolerance) & (weight.sum(0, keepdim=True) > 0)
-        far[i] = (dilate(core, radius) if radius > 0 else core)[0]
+        b = offset[rows].view(len(rows), 3, 1, 1)
+        far[i] = far_mask(landing, rays, b, weight, tolerance=tolerance, radius=radius)[0]
     return far
 
 
