@@ -57,8 +57,8 @@ class V2GConfig:
             of the teacher's frames is consistent with infinite depth (sky, far background), which no finite depth
             can follow: it leaves the loss but stays in the reliability's base mass, so the term fades with it and
             no other pixel's gradient grows. The far mask is computed once, when a clip is added.
-        infinity_radius: the far mask is dilated by this many pixels of the render grid (the teacher's flow is
-            smoothed across the boundary of the sky, so its pixels next to the sky look finite).
+        infinity_radius: the far mask is dilated by this many pixels of the render grid (default 0: measured worse at
+            2 and 4 on the forward scene, ``docs/core.md``).
 
     The three trust gates are on by default since the full-schedule bench (``docs/bench.md``): better geometry than
     the loss without them wherever the two differed by more than the seed spread, and no measured row with less
@@ -90,7 +90,7 @@ class V2GConfig:
     edge_radius: int = 1
     reliability_weight: bool = True
     infinity_parallax_px: float | None = 0.5
-    infinity_radius: int = 2
+    infinity_radius: int = 0
 
     @classmethod
     def trust(cls, **overrides: Any) -> V2GConfig:

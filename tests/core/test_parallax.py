@@ -135,7 +135,7 @@ def _sky_regularizer(rule: float | None, **overrides: object) -> v2g.V2GRegulari
 
 
 def test_the_infinity_rule_marks_the_sky_and_leaves_the_teacher_cache_alone():
-    on, off = _sky_regularizer(0.5), _sky_regularizer(None)
+    on, off = _sky_regularizer(0.5, infinity_radius=2), _sky_regularizer(None)
     far = on._clips["c"].far
     assert off._clips["c"].far is None and off.clip_stats("c")["far_fraction"] is None
     assert far is not None and far.shape == (5, 1, H, W) and far.dtype == torch.bool
@@ -157,7 +157,7 @@ def test_the_sky_leaves_the_loss_and_no_other_pixel_gains_weight():
     wrong[..., : H // 2, :] = 2.5  # the Gaussians that paint the sky sit at finite depth
     grads, infos = {}, {}
     for rule in (0.5, None):
-        reg = _sky_regularizer(rule, arbitration_margin=None, edge_rtol=None)
+        reg = _sky_regularizer(rule, arbitration_margin=None, edge_rtol=None, infinity_radius=2)
         seen: list[torch.Tensor] = []
 
         def render(c: v2g.Cameras, grad: bool) -> torch.Tensor:

@@ -327,7 +327,7 @@ def test_paper_preset_is_appendix_b():
     u = v2g.V2GConfig.ungated(seed=2)
     assert (u.arbitration_margin, u.edge_rtol, u.reliability_weight, u.seed) == (None, None, False, 2)
     assert u.infinity_parallax_px is None and p.infinity_parallax_px is None
-    assert v2g.V2GConfig().infinity_parallax_px == 0.5
+    assert (v2g.V2GConfig().infinity_parallax_px, v2g.V2GConfig().infinity_radius) == (0.5, 0)
     assert u == v2g.V2GConfig(
         arbitration_margin=None, edge_rtol=None, reliability_weight=False, infinity_parallax_px=None, seed=2
     )
