@@ -3,7 +3,8 @@
 Prints:
   * the regularizer's own work per step (pair draw, teacher decode, geometry-induced flow, masks, loss, forward and
     backward; depth renders and the teacher excluded), on the CPU and, when available, on CUDA;
-  * the teacher precompute of one 49-frame clip (strides 1 and 2, both directions) with DIS MEDIUM;
+  * the teacher precompute of one 49-frame clip (strides 1 and 2, both directions) with DIS MEDIUM, with and
+    without the infinity rule's far mask;
   * the teacher cache per directed frame pair.
 
 Run: ``python benchmarks/bench_core.py [--frames 49] [--repeats 50]``.
@@ -93,6 +94,14 @@ def main() -> None:
     print(
         f"teacher precompute, {args.frames} frames, strides 1+2, both directions ({stats['pairs']} directed pairs, "
         f"DIS MEDIUM): {seconds:.2f} s; mean teacher coverage {stats['teacher_coverage']:.2f}"
+    )
+    off = v2g.V2GRegularizer(v2g.V2GConfig(infinity_parallax_px=None), teacher=v2g.DISTeacher("medium"))
+    start = time.perf_counter()
+    off.add_clip(frames, cams, clip_id="clip")
+    without = time.perf_counter() - start
+    print(
+        f"  the same without the infinity rule: {without:.2f} s (the rule's far mask: {seconds - without:+.2f} s; "
+        f"far fraction {stats['far_fraction']:.3f})"
     )
     per_pair = reg.cache_nbytes() / max(reg.num_pairs, 1)
     print(

@@ -40,23 +40,23 @@ def teacher_parallax(
     Returns:
         (1, 1, H, W) signed parallax in target pixels: positive for a point in front of the source camera, about 0
         at infinity, negative where the teacher's flows point past infinity; 0 where no pair has weight or no pair
-        has a baseline (pure rotation: the flow says nothing of depth). Float64 inside, returned in the landing's
-        dtype.
+        has a baseline (pure rotation: the flow says nothing of depth). Computed in the landing's dtype, float32 at
+        least (pixel coordinates of a 720 px frame keep 1e-4 px in float32, far below any useful tolerance).
     """
-    dtype = landing.dtype
-    u, q, b = landing.double(), rays.double(), offset.double()
+    dtype = landing.dtype if landing.dtype == torch.float64 else torch.float32
+    u, q, b = landing.to(dtype), rays.to(dtype), offset.to(dtype)
     qz = q[:, 2:3]
-    w = torch.where(qz > 0, weight.double(), torch.zeros_like(qz))  # infinity behind the target: no equation
+    w = torch.where(qz > 0, weight.to(dtype), torch.zeros_like(qz))  # infinity behind the target: no equation
     qz = torch.where(qz > 0, qz, torch.ones_like(qz))
     c = (q[:, :2] - u * qz) / qz
     a = (b[:, :2] - u * b[:, 2:3]) / qz
     aa = (w * (a * a).sum(1, keepdim=True)).sum(0, keepdim=True)
     ac = (w * (a * c).sum(1, keepdim=True)).sum(0, keepdim=True)
     mass = w.sum(0, keepdim=True)
-    informative = (aa > 1e-18) & (mass > 0)
+    informative = (aa > torch.finfo(dtype).tiny) & (mass > 0)
     s_hat = -ac / torch.where(informative, aa, torch.ones_like(aa))
     spread = (aa / torch.where(informative, mass, torch.ones_like(mass))).sqrt()
-    return torch.where(informative, s_hat * spread, torch.zeros_like(aa)).to(dtype)
+    return torch.where(informative, s_hat * spread, torch.zeros_like(aa))
 
 
 def far_mask(

@@ -90,8 +90,8 @@ class V2GOutput:
             ``capped``, ``term``, ``base_loss``, ``share`` (term / base loss), ``valid_fraction``, ``valid_updates``,
             ``nonfinite_depth``, ``nonfinite_teacher``, ``cap_bind_rate`` and ``mean_share`` (over all valid updates
             so far) and the trust gates' record (:data:`v2g.reliability.TRUST_INFO_KEYS`, ``effective_weight``;
-            None for a gate that is off). Built on first access when the step ran with ``sync=False``: reading it is the step's one
-            device-to-host sync.
+            None for a gate that is off). Built on first access when the step ran with ``sync=False``: reading it is
+            the step's one device-to-host sync.
     """
 
     def __init__(
@@ -205,16 +205,17 @@ def _infinity_mask(
     """(T, 1, H, W) bool: :func:`v2g.parallax.far_mask` of every source frame from the cached records of its pairs
     (weighted by ``C^gamma``; ``tolerance`` and ``radius`` in render pixels)."""
     height, width = size
-    homog = homogeneous_grid(height, width, dtype=torch.float64)
+    homog = homogeneous_grid(height, width, dtype=torch.float32)
     grid = homog[:, :2].view(1, 2, height, width)
-    lut = weight_table(gamma, dtype=torch.float64)
+    lut = weight_table(gamma, dtype=torch.float32)
+    projection, offset = projection.float(), offset.float()
     by_source: dict[int, list[int]] = {}
     for row, (i, _) in enumerate(keys):
         by_source.setdefault(i, []).append(row)
     far = torch.zeros(frames, 1, height, width, dtype=torch.bool)
     for i, rows in by_source.items():  # one source frame at a time bounds memory
         recs = [records[keys[r]] for r in rows]
-        landing = torch.stack([r.flow.double() for r in recs]) + grid
+        landing = torch.stack([r.flow.float() for r in recs]) + grid
         weight = torch.stack([lut[r.code.long()] for r in recs])
         rays = (projection[rows] @ homog).view(len(rows), 3, height, width)
         b = offset[rows].view(len(rows), 3, 1, 1)
@@ -942,7 +943,9 @@ class V2GRegularizer:
             info["pairs"] = [(p.clip_id, p.src, p.dst) for p in pairs]
         info.update({k: (v if math.isfinite(v) else None) for k, v in gates.items()})
         reason = None
-        if count == 0 and reliability == 0 and gates["teacher_coverage"] > 0:
+        if count == 0 and reliability == 0 and (gates["infinity_coverage"] or 0.0) >= 1.0:
+            reason = "no trusted pixel: the teacher puts every confident pixel at infinity (infinity rule)"
+        elif count == 0 and reliability == 0 and gates["teacher_coverage"] > 0:
             reason = (
                 "no trusted pixel: the current geometry explains the restored frames as well as the teacher"
             )

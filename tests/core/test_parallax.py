@@ -220,3 +220,16 @@ def test_the_far_mask_spreads_by_the_radius_and_only_from_weighted_pixels(radius
     assert bool(far[: H // 2 + radius].all())
     row = far[H // 2 + radius, 4:-4]  # beyond the band (away from the image sides, which no pair reaches)
     assert not bool(row.any())
+
+
+def test_an_all_sky_clip_is_skipped_with_the_reason():
+    cams = look_cameras(5, H, W, step=0.3, yaw=0.0)
+    sky = torch.full((1, 1, H, W), 1e9, dtype=torch.float64)
+    reg = v2g.V2GRegularizer(
+        v2g.V2GConfig(reference_width=None, warmup_updates=0), teacher=_DepthMapTeacher(cams, sky)
+    )
+    reg.add_clip(indexed_frames(5, H, W), cams, clip_id="c")
+    near = torch.full((1, 1, H, W), 2.5)
+    out = reg.step(render_depth=lambda c, grad: near.expand(len(c), 1, H, W).clone().requires_grad_(grad))
+    assert "infinity" in out.info["skipped"] and out.info["infinity_coverage"] == 1.0
+    assert float(out.loss) == 0.0
