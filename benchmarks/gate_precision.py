@@ -94,16 +94,16 @@ def gate_precision(run_dir: Path) -> dict[str, float]:
                 valid, conf = v2g.teacher_reliability(fw, bw, **cfg.reliability_kwargs(width))
                 for k in range(len(src)):
                     teach[(int(src[k]), int(dst[k]))] = fw[[k]], (valid.float() * conf**cfg.gamma)[[k]]
-        far = {}
-        for i in range(n):
+        far: dict[int, torch.Tensor | None] = dict.fromkeys(range(n))
+        for i in range(n) if cfg.infinity_parallax_px is not None else ():
             pairs = [(key, val) for key, val in teach.items() if key[0] == i]
             rays, offsets = zip(*(pair_rays(cams32[[i]], cams32[[j]]) for (_, j), _ in pairs))
             far[i] = far_mask(
-                torch.cat([pixel_grid(height, width) + f for _, (f, _) in pairs]),
+                torch.cat([grid + f for _, (f, _) in pairs]),
                 torch.cat(rays),
                 torch.cat(offsets),
                 torch.cat([w for _, (_, w) in pairs]),
-                tolerance=float(cfg.infinity_parallax_px or 0.0),
+                tolerance=cfg.infinity_parallax_px,
                 radius=cfg.infinity_radius,
             )
         for stride in (1, 2):
@@ -127,7 +127,7 @@ def gate_precision(run_dir: Path) -> dict[str, float]:
                         frame_dst=frames[[j]],
                         depth_src=depth[[i]],
                         depth_dst=depth[[j]],
-                        far=far[i] if cfg.infinity_parallax_px is not None else None,
+                        far=far[i],
                         **cfg.gate_kwargs(),
                     )
                     err_t = (fw[[k]] - truth[[k]]).norm(dim=1, keepdim=True)

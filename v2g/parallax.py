@@ -13,8 +13,9 @@ pixels between the landing at ``s_hat`` and the landing at infinity: what the te
 Where ``P`` is below the teacher's resolution, its flow is that of a point at infinity: it says "far" and nothing
 more, and no finite depth of the Gaussians can follow it. Sky is the case in point: the Gaussians that paint it sit
 at a few metres, and supervising them towards infinity moves them without ever arriving (``docs/core.md``). The
-regularizer removes such pixels from the teacher mask ``M^T`` (``V2GConfig.infinity_parallax_px``). The statistic
-reads the teacher alone: agreement with the current geometry plays no part in it.
+regularizer takes such pixels out of the loss at step time and keeps them in the reliability's base mass
+(``V2GConfig.infinity_parallax_px``, :func:`v2g.reliability.trust_gates`). The statistic reads the teacher alone:
+agreement with the current geometry plays no part in it.
 """
 
 from __future__ import annotations
