@@ -135,6 +135,7 @@ class _Clip:
     far: torch.Tensor | None = (
         None  # (T, 1, H, W) bool: the teacher puts the pixel at infinity (infinity rule)
     )
+    teacher_width: int | None = None  # width of the frames the teacher saw (the tolerance is in their pixels)
     far_on_device: dict[str, torch.Tensor] = field(default_factory=dict)
 
     def far_at(self, index: int, device: torch.device) -> torch.Tensor | None:
@@ -325,6 +326,33 @@ class V2GRegularizer:
             self._warned.add(key)
             warnings.warn(message, RuntimeWarning, stacklevel=4)
 
+    def _far_mask(
+        self,
+        records: dict[tuple[int, int], TeacherRecord],
+        keys: list[tuple[int, int]],
+        projection: torch.Tensor,
+        offset: torch.Tensor,
+        cams: Cameras,
+        teacher_width: int,
+    ) -> torch.Tensor | None:
+        """The infinity rule's (T, 1, H, W) mask of a clip, or None when the rule is off."""
+        cfg = self.config
+        if cfg.infinity_parallax_px is None:
+            return None
+        # the tolerance is the teacher's resolution, in pixels of the frames it saw: on the render grid
+        tolerance = cfg.infinity_parallax_px * cams.width / teacher_width
+        return _infinity_mask(
+            records,
+            keys,
+            projection,
+            offset,
+            len(cams),
+            (cams.height, cams.width),
+            tolerance,
+            cfg.gamma,
+            cfg.infinity_radius,
+        )
+
     # -- clips ---------------------------------------------------------------------------------------------------
     def clear(self) -> None:
         """Drops every stored clip (the host replaced its pseudo-views). Counters and the RNG continue."""
@@ -455,21 +483,8 @@ class V2GRegularizer:
                 torch.zeros(0, 3, 3, dtype=torch.float64),
                 torch.zeros(0, 3, dtype=torch.float64),
             )
-        far = None
-        if cfg.infinity_parallax_px is not None:
-            # the tolerance is the teacher's resolution, in pixels of the frames it saw: on the render grid
-            tolerance = cfg.infinity_parallax_px * width / frames.shape[-1]
-            far = _infinity_mask(
-                store.records,
-                keys,
-                projection,
-                offset,
-                len(cams),
-                (height, width),
-                tolerance,
-                cfg.gamma,
-                cfg.infinity_radius,
-            )
+        teacher_width = int(frames.shape[-1])
+        far = self._far_mask(store.records, keys, projection, offset, cams, teacher_width)
         given = cams.to(device=cameras.device, dtype=cameras.dtype)
         kept = None
         if cfg.arbitration_margin is not None:  # the arbitration reads the restored frames at step time
@@ -490,6 +505,7 @@ class V2GRegularizer:
             {},
             kept,
             far,
+            teacher_width,
         )
         self._candidates = [c for c in self._candidates if c[0] != clip_id]
         self._candidates.extend((clip_id, i, j) for (i, j) in keys)
@@ -1221,6 +1237,7 @@ class V2GRegularizer:
                     "rotation_only_pairs": c.rotation_only_pairs,
                     "frames": c.frames,  # uint8, kept for the arbitration (None when it is off)
                     "far": c.far,  # bool, the infinity rule's mask (None when it is off)
+                    "teacher_width": c.teacher_width,
                 }
                 for cid, c in self._clips.items()
             }
@@ -1274,6 +1291,20 @@ class V2GRegularizer:
                     else (torch.zeros(0, 3, 3, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64))
                 )
                 given = cams.to(_resolve_device(c["device"], map_location), getattr(torch, c["dtype"]))
+                far, teacher_width = c.get("far"), c.get("teacher_width")
+                if far is None and self.config.infinity_parallax_px is not None:
+                    # a checkpoint from before the rule (its config reads back with the rule's default on)
+                    if teacher_width is None:
+                        self._warn_once(
+                            f"teacher_width:{cid}",
+                            f"V2GRegularizer.load_state_dict: clip {cid!r} has no infinity mask and no record of "
+                            "its teacher's frame width; the mask is rebuilt from its cached flows assuming the "
+                            "teacher saw frames of the render width (re-add the clip with add_clip for the exact "
+                            "mask).",
+                        )
+                    far = self._far_mask(
+                        store.records, keys, projection, offset, cams, teacher_width or c["width"]
+                    )
                 self._clips[cid] = _Clip(
                     cams,
                     given,
@@ -1286,7 +1317,8 @@ class V2GRegularizer:
                     int(c.get("rotation_only_pairs", 0)),
                     {},
                     c.get("frames"),
-                    c.get("far"),
+                    far,
+                    None if teacher_width is None else int(teacher_width),
                 )
             self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
         elif "clip_pairs" in state:

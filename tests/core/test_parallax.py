@@ -213,6 +213,32 @@ def test_the_rule_survives_a_checkpoint():
     assert torch.equal(back._clips["c"].far, reg._clips["c"].far)
 
 
+def test_a_checkpoint_without_the_mask_rebuilds_it():
+    """A checkpoint written before the rule has no mask, yet its config reads back with the rule on: the mask is
+    rebuilt from the cached flows (in the pixels of the teacher's frames when the checkpoint records their width;
+    else at the render width, with a warning), never left off silently."""
+    cams, depth = _sky_scene()
+    cfg = v2g.V2GConfig(reference_width=None, warmup_updates=0, infinity_radius=0)
+    fine = torch.nn.functional.interpolate(indexed_frames(5, H, W), scale_factor=2, mode="nearest")
+    for frames, teacher_width in ((indexed_frames(5, H, W), W), (fine, 2 * W)):
+        reg = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, depth))
+        reg.add_clip(frames, cams, clip_id="c")
+        assert reg._clips["c"].teacher_width == teacher_width
+        state = reg.state_dict(include_cache=True)
+        del state["clips"]["c"]["far"]
+        back = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, depth))
+        back.load_state_dict(state)
+        assert torch.equal(back._clips["c"].far, reg._clips["c"].far)
+    old_state = reg.state_dict(include_cache=True)  # the 2x clip, as a checkpoint from before the rule
+    del old_state["clips"]["c"]["far"], old_state["clips"]["c"]["teacher_width"]
+    back = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams, depth))
+    with pytest.warns(RuntimeWarning, match="teacher's frame width"):
+        back.load_state_dict(old_state)
+    rebuilt = back._clips["c"].far
+    assert rebuilt is not None and bool(rebuilt[:, :, : H // 2].all())  # the sky, at twice the tolerance
+    assert bool((rebuilt | ~reg._clips["c"].far).all())  # a looser tolerance only adds pixels
+
+
 @pytest.mark.parametrize("radius", [0, 1, 3])
 def test_the_far_mask_spreads_by_the_radius_and_only_from_weighted_pixels(radius: int):
     on = _sky_regularizer(0.5, infinity_radius=radius)
