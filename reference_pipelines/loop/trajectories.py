@@ -53,9 +53,6 @@ __all__ = [
     "pca_circle_trajectory",
 ]
 
-_UNSEEN_TERM = (
-    0.1  # an ellipse radius whose term x^2 / a^2 stays below this at every camera is not determined
-)
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # 0.618...: phases that never repeat and spread evenly over rounds
 
 
@@ -170,20 +167,12 @@ def camera_up(w2c: Any) -> Tensor:
 
 
 def orbit_frame(w2c: Any, up: Any = None) -> dict[str, Tensor]:
-    """The ellipse's frame: centre, unit up, in-plane principal axes e1, e2, radii (a along e1, b along e2), mean
-    height.
+    """The ellipse's frame: centre, unit up, in-plane principal axes e1, e2 and radii (a >= b), mean height.
 
-    Camera centres relative to the centre are split into height ``h = (o - c) . up`` and planar coordinates
-    ``p``; the planar second-moment matrix ``M = mean(p p^T)`` gives the axes: e1 its major eigenvector (the
-    cameras' direction of largest spread), e2 = up x e1. a >= b for cameras spread around the centre; on a short
-    arc b may exceed a (the arc's spread runs along e1 even when its radius there is the smaller). The radii
-    make the ellipse pass through the cameras: the least-squares ``(1/a^2, 1/b^2)`` of ``x^2 / a^2 + y^2 / b^2 =
-    1`` over the cameras' ``(x, y) = (p . e1, p . e2)``, exact for cameras anywhere on an ellipse with these axes.
-    A radius the cameras leave undetermined (they lie on a line, as a forward-facing capture: its coefficient
-    comes out <= 0, or its term below 0.1 at every camera) is the farthest camera's planar distance. (The
-    second moments' own radii ``sqrt(2 l)`` are exact only for cameras spread evenly over the whole ellipse: on a
-    short arc they overestimate by up to ``sqrt(2)``, which put GSFixer clips of a forward-facing capture 8-12 m
-    behind its cameras.)
+    Camera centres relative to the centre are split into height ``h = (o - c) . up`` and planar coordinates;
+    the planar second-moment matrix ``M = mean(p p^T)`` has eigenvectors e1, e2 and eigenvalues l1 >= l2, and
+    the radii are ``sqrt(2 l1)``, ``sqrt(2 l2)`` (exact for cameras spread evenly over a circle or an
+    ellipse).
     """
     w2c_np = torch.as_tensor(w2c).double().cpu().numpy()
     c = optical_axes_center(w2c_np).numpy()
@@ -194,26 +183,14 @@ def orbit_frame(w2c: Any, up: Any = None) -> dict[str, Tensor]:
     h = rel @ u
     p = rel - h[:, None] * u
     M = p.T @ p / len(p)
-    _, evecs = np.linalg.eigh(M)  # ascending; the smallest belongs to u (p is orthogonal to it)
-    e1 = evecs[:, 2]
+    evals, evecs = np.linalg.eigh(M)  # ascending; the smallest belongs to u (p is orthogonal to it)
+    e1, e2 = evecs[:, 2], evecs[:, 1]
     e2 = np.cross(u, e1)  # right-handed (e1, e2, u): angles increase counter-clockwise seen from above
-    radii = _radii_through(p @ e1, p @ e2)
+    radii = np.sqrt(2.0 * np.maximum(evals[[2, 1]], 0.0))
     return {
         k: torch.from_numpy(np.asarray(v, np.float64))
         for k, v in {"center": c, "up": u, "e1": e1, "e2": e2, "radii": radii, "height": h.mean()}.items()
     }
-
-
-def _radii_through(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """(2,) radii (along x, along y) of the axis-aligned ellipse through the points (x, y), least squares. A radius
-    the points do not determine is the farthest point's distance: its coefficient is <= 0, or its term
-    contributes less than ``_UNSEEN_TERM`` of the equation at every point (points on a line tangent to the
-    ellipse, as a forward-facing capture's cameras, fit any large radius along the line)."""
-    sq = np.stack([x * x, y * y], 1)
-    coef = np.linalg.lstsq(sq, np.ones_like(x), rcond=None)[0]
-    seen = (coef > 0) & ((coef * sq).max(0) >= _UNSEEN_TERM)
-    far = float(np.sqrt(x * x + y * y).max())
-    return np.where(seen, 1.0 / np.sqrt(np.where(seen, coef, 1.0)), far)
 
 
 def _angles(w2c: np.ndarray, fr: dict[str, Tensor]) -> np.ndarray:

@@ -183,39 +183,3 @@ def test_trajectory_errors():
     cams = ellipse_trajectory(K, w2c, 5).cameras(48, 64)
     assert cams.K.dtype == torch.float32 and len(cams) == 5
     assert np.isfinite(cams.w2c.numpy()).all()
-
-
-def test_radii_pass_through_cameras_on_a_short_arc():
-    """The second moments' radii are exact only for cameras spread over the whole ellipse; the fit is exact for
-    cameras anywhere on it (here a 60-degree arc of a 4 x 2 ellipse, where sqrt(2 l) would give other radii)."""
-    _K, w2c = ring(
-        n=5, a=4.0, b=2.0, h=1.0, arc=math.radians(60), offset=math.radians(60)
-    )  # about the minor axis
-    fr = orbit_frame(w2c, up=UP)
-    # e1 is the axis of the larger second moment (here y, the arc's distance from the centre), a its radius
-    along_x = fr["radii"][0] if abs(float(fr["e1"][0])) > 0.5 else fr["radii"][1]
-    along_y = fr["radii"][1] if abs(float(fr["e1"][0])) > 0.5 else fr["radii"][0]
-    torch.testing.assert_close(torch.stack([along_x, along_y]), torch.tensor([4.0, 2.0], dtype=torch.float64))
-    x, y = centres(w2c)[:, 0], centres(w2c)[:, 1]
-    moments = torch.linalg.eigvalsh(torch.stack([x, y], 1).T @ torch.stack([x, y], 1) / len(x))
-    assert abs(float((2 * moments[-1]).sqrt()) - 4.0) > 0.3  # what the moments alone would have given
-
-
-def test_gsfixer_clips_of_a_forward_facing_line_stay_near_the_cameras():
-    """Cameras on a 3 m line, all looking at a point 20 m ahead (a forward-facing capture): the radius the line
-    leaves undetermined is the farthest camera's distance, and no clip frame leaves the cameras' neighbourhood
-    (the second moments put the ellipse 8 m behind them)."""
-    ys = torch.tensor([-1.5, 0.0, 1.5], dtype=torch.float64)
-    eye = torch.stack(
-        [torch.zeros(3, dtype=torch.float64), ys, torch.full((3,), 1.5, dtype=torch.float64)], 1
-    )
-    w2c = look_at(eye, torch.tensor([20.0, 0.0, 1.5], dtype=torch.float64), UP)
-    K = torch.tensor([[100.0, 0, 32], [0, 100, 24], [0, 0, 1]], dtype=torch.float64).repeat(3, 1, 1)
-    fr = orbit_frame(w2c, up=UP)
-    far = float((centres(w2c)[:, :2] - fr["center"][:2]).norm(dim=1).max())
-    assert float(fr["radii"].max()) <= far + 1e-9 and float(fr["radii"].max()) > 0.95 * far
-    for clip in gsfixer_clips(K, w2c, 13, up=UP):
-        o = centres(clip.w2c)
-        nearest = torch.cdist(o, centres(w2c)).min(dim=1).values
-        assert float(nearest.max()) < 1.0  # half the 1.5 m camera spacing plus the arc's sag
-        assert float((o[1:] - o[:-1]).norm(dim=1).max()) < 0.5
