@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import pytest
 import torch
 from hypothesis import given, settings
@@ -237,6 +239,31 @@ def test_a_checkpoint_without_the_mask_rebuilds_it():
     rebuilt = back._clips["c"].far
     assert rebuilt is not None and bool(rebuilt[:, :, : H // 2].all())  # the sky, at twice the tolerance
     assert bool((rebuilt | ~reg._clips["c"].far).all())  # a looser tolerance only adds pixels
+    # the recorded width matters: a plane at 1.5 x the tolerance's parallax is far for a render-size teacher only
+    cams3 = look_cameras(3, H, W, step=0.3, yaw=0.0)
+    plane = torch.full((1, 1, H, W), 1.0, dtype=torch.float64)
+    rays, offset = _pairs(cams3, 1, [0, 2])
+    weight = _inside(plane, cams3, 1, [0, 2])
+    grid = v2g.pixel_grid(H, W, dtype=torch.float64)
+    p = teacher_parallax(grid + _flows(plane, cams3, 1, [0, 2]), rays, offset, weight)
+    parallax = float(p[weight.sum(0, keepdim=True) > 0].max())
+    cfg = v2g.V2GConfig(reference_width=None, infinity_parallax_px=1.5 * parallax, infinity_radius=0)
+    fine3 = torch.nn.functional.interpolate(indexed_frames(3, H, W), scale_factor=2, mode="nearest")
+    reg = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams3, plane))
+    reg.add_clip(fine3, cams3, clip_id="c")
+    valid = reg._clips["c"].records[(1, 0)].code > 0
+    marked = {}
+    for recorded in (True, False):
+        state = reg.state_dict(include_cache=True)
+        del state["clips"]["c"]["far"]
+        if not recorded:
+            del state["clips"]["c"]["teacher_width"]
+        back = v2g.V2GRegularizer(cfg, teacher=_DepthMapTeacher(cams3, plane))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            back.load_state_dict(state)
+        marked[recorded] = float(back._clips["c"].far[1][valid].double().mean())
+    assert marked[True] < 1.5 / W and marked[False] == 1.0
 
 
 @pytest.mark.parametrize("radius", [0, 1, 3])
