@@ -4,6 +4,9 @@ A pair (i, j) of one clip is drawable when the temporal stride ``|j - i|`` is al
     - *zero baseline*: centres closer than ``min_baseline`` and rotation below ``min_rotation`` (the same pose twice);
     - *rotation only*: centres closer than ``min_baseline`` but rotated. Such a flow does not depend on depth, so the
       V2G gradient is exactly zero: the pair is not drawn and never counts towards the warm-up.
+    - *axial* (:func:`epipole_extent`, ``V2GConfig.axial_extent``): the camera moves so much along its viewing
+      direction that the focus of expansion lies inside the frame. Around it the flow has no parallax and the motion is
+      a zoom, where the teacher was measured least reliable (``docs/core.md``): the pair is not drawn either.
 
 Under DDP each rank owns a disjoint shard of a clip's pairs (both directions of a pair together, since one teacher call
 gives both), computes only their teacher flows and draws only among them: no collective is ever needed.
@@ -21,6 +24,7 @@ __all__ = [
     "MIN_ROTATION",
     "distributed_rank",
     "drawable_pairs",
+    "epipole_extent",
     "relative_motion",
     "shard_owner",
     "step_seed",
@@ -50,6 +54,40 @@ def relative_motion(
     cos = 0.5 * (rel.diagonal(dim1=1, dim2=2).sum(dim=1) - 1.0)
     distance = (c2w[ia, :3, 3] - c2w[ib, :3, 3]).norm(dim=1)
     return distance, torch.atan2(sin, cos)
+
+
+def epipole_extent(cameras: Cameras, index_a: list[int], index_b: list[int]) -> torch.Tensor:
+    """How far from the image centre each pair's epipole lies, in half-images, in the frame where it lies nearer.
+
+    The epipole of camera ``a`` is the image of camera ``b``'s centre, ``e = K_a (R_a C_b + t_a)``, at pixel
+    ``(e_x / e_z, e_y / e_z)`` (pixel centres j + 0.5, so the image spans ``[0, W] x [0, H]``): the focus of expansion
+    (or, moving backwards, of contraction) of the flow between the two frames. Its extent in a frame is
+    ``max(|u - W / 2| / (W / 2), |v - H / 2| / (H / 2))``: at most 1 inside the image, infinite for motion parallel to
+    the image plane. Of the two frames' extents the smaller is returned: a pair is axial when either frame has its
+    focus of expansion inside.
+
+    Args:
+        cameras: the clip's cameras.
+        index_a, index_b: the pairs' frame indices (equal lengths).
+
+    Returns:
+        (K,) float64 extents (``inf`` where the centres' offset is parallel to both image planes).
+    """
+    cams = cameras.to(dtype=torch.float64)
+    ia, ib = torch.as_tensor(index_a, dtype=torch.long), torch.as_tensor(index_b, dtype=torch.long)
+    K, w2c, c2w = cams.K.cpu(), cams.w2c.cpu(), cams.c2w.cpu()
+    half = torch.tensor([cams.width / 2.0, cams.height / 2.0], dtype=torch.float64)
+    extents = []
+    for a, b in ((ia, ib), (ib, ia)):
+        seen = w2c[a, :3, :3] @ c2w[b, :3, 3:] + w2c[a, :3, 3:]  # centre of b in the camera frame of a
+        e = (K[a] @ seen)[..., 0]
+        scale = e.abs().amax(dim=1).clamp_min(torch.finfo(torch.float64).tiny)
+        depth = e[:, 2] / scale  # a direction parallel to the image plane has no finite epipole
+        finite = (depth.abs() > 1e-12)[:, None]
+        pixel = e[:, :2] / torch.where(finite, e[:, 2:], torch.ones_like(e[:, 2:]))
+        extent = ((pixel - half).abs() / half).amax(dim=1)
+        extents.append(torch.where(finite[:, 0], extent, torch.full_like(extent, float("inf"))))
+    return torch.minimum(*extents)
 
 
 def drawable_pairs(

@@ -43,7 +43,7 @@ from v2g.flow import (
 from v2g.frames import check_restored_frames
 from v2g.hookspecs import hookimpl
 from v2g.masks import teacher_reliability
-from v2g.pairs import distributed_rank, drawable_pairs, shard_owner, step_seed
+from v2g.pairs import distributed_rank, drawable_pairs, epipole_extent, shard_owner, step_seed
 from v2g.parallax import far_mask
 from v2g.reliability import TRUST_INFO_KEYS, geometry_landing, trust_gates
 from v2g.resolution import resample_flow, resize_frames
@@ -136,6 +136,7 @@ class _Clip:
         None  # (T, 1, H, W) bool: the teacher puts the pixel at infinity (infinity rule)
     )
     teacher_width: int | None = None  # width of the frames the teacher saw (the tolerance is in their pixels)
+    axial_pairs: int = 0  # pairs left out by the forward-motion rule
     far_on_device: dict[str, torch.Tensor] = field(default_factory=dict)
 
     def far_at(self, index: int, device: torch.device) -> torch.Tensor | None:
@@ -456,6 +457,18 @@ class V2GRegularizer:
         cams = cameras.to(device="cpu", dtype=torch.float64)
         cfg = self.config
         pairs, zero_baseline, rotation_only = drawable_pairs(cams, cfg.strides, cfg.min_baseline)
+        axial = 0
+        if cfg.axial_extent is not None and pairs:
+            outside = epipole_extent(cams, [i for i, _ in pairs], [j for _, j in pairs]) > cfg.axial_extent
+            axial = int((~outside).sum())
+            pairs = [p for p, keep in zip(pairs, outside.tolist()) if keep]
+            if not pairs:
+                self._warn_once(
+                    "axial",
+                    f"{fn}: every pair of clip {clip_id!r} is axial (the camera moves along its viewing direction, "
+                    "the focus of expansion inside the frame), so V2G draws none of them; such clips teach V2G "
+                    "nothing with the default DIS teacher (docs/core.md). V2GConfig(axial_extent=None) draws them.",
+                )
         if self.shard_pairs:
             pairs = [p for k, p in enumerate(pairs) if shard_owner(clip_id, k, self.world_size) == self.rank]
         directed = len(pairs) * (2 if cfg.bidirectional else 1)
@@ -506,6 +519,7 @@ class V2GRegularizer:
             kept,
             far,
             teacher_width,
+            axial,
         )
         self._candidates = [c for c in self._candidates if c[0] != clip_id]
         self._candidates.extend((clip_id, i, j) for (i, j) in keys)
@@ -564,7 +578,7 @@ class V2GRegularizer:
     def clip_stats(self, clip_id: str) -> dict[str, Any]:
         """Per-clip facts: directed pairs (on this rank), mean teacher coverage, the fraction of the frames' pixels the
         infinity rule puts at infinity (None when it is off), non-finite teacher values, pairs left out for zero
-        baseline or pure rotation, and whether the clip is memory-mapped."""
+        baseline, pure rotation or axial motion (``V2GConfig.axial_extent``), and whether the clip is memory-mapped."""
         clip = self._clips[clip_id]
         coverage = [float((r.code > 0).float().mean()) for r in clip.records.values()]
         return {
@@ -574,6 +588,7 @@ class V2GRegularizer:
             "nonfinite_teacher": clip.nonfinite_teacher,
             "zero_baseline_pairs": clip.zero_baseline_pairs,
             "rotation_only_pairs": clip.rotation_only_pairs,
+            "axial_pairs": clip.axial_pairs,
             "spilled": self._cache.is_spilled(clip_id),
         }
 
@@ -1058,6 +1073,24 @@ class V2GRegularizer:
         records.append(record)
         return gated
 
+    def _no_pairs_reason(self) -> str:
+        """Why no pair can be drawn: no clips, another rank's shard, or every pair left out (counted by cause)."""
+        if not self._clips:
+            return "no clips"
+        if self.shard_pairs:
+            return "no pairs on this rank"
+        clips = self._clips.values()
+        zero = sum(c.zero_baseline_pairs for c in clips)
+        rotation = sum(c.rotation_only_pairs for c in clips)
+        axial = sum(c.axial_pairs for c in clips)
+        reason = f"no drawable pairs ({zero} zero baseline, {rotation} rotation only, {axial} axial left out)"
+        if axial:
+            reason += (
+                "; axial pairs (the focus of expansion inside the frame) are drawn with "
+                "V2GConfig(axial_extent=None)"
+            )
+        return reason
+
     def _no_pixel_reason(self, pair: V2GPair, depth: torch.Tensor) -> str:
         """Why a pair had no pixel of positive weight: no depth, poses that put it behind or outside, or the masks."""
         positive = torch.isfinite(depth) & (depth > 0)
@@ -1110,8 +1143,7 @@ class V2GRegularizer:
         """
         pairs = self.sample_pairs(num_pairs, source=source)
         if not pairs:
-            empty = "no pairs on this rank" if self.shard_pairs else "no drawable pairs (all zero baseline)"
-            return self._skip("no clips" if not self._clips else empty, sync=sync)
+            return self._skip(self._no_pairs_reason(), sync=sync)
         render = render_depth if render_depth is not None else self._hook_render
         if batched_render and len({(p.cameras_src.height, p.cameras_src.width) for p in pairs}) == 1:
             src_cams = Cameras.cat([p.cameras_src for p in pairs])
@@ -1235,6 +1267,7 @@ class V2GRegularizer:
                     "nonfinite_teacher": c.nonfinite_teacher,
                     "zero_baseline_pairs": c.zero_baseline_pairs,
                     "rotation_only_pairs": c.rotation_only_pairs,
+                    "axial_pairs": c.axial_pairs,
                     "frames": c.frames,  # uint8, kept for the arbitration (None when it is off)
                     "far": c.far,  # bool, the infinity rule's mask (None when it is off)
                     "teacher_width": c.teacher_width,
@@ -1279,11 +1312,28 @@ class V2GRegularizer:
         foreign = self.shard_pairs and int(state.get("rank", self.rank)) != self.rank
         if "clips" in state and not foreign:
             self.clear()
+            dropped: set[tuple[str, int, int]] = set()
             for cid, c in state["clips"].items():
                 cams = Cameras(c["K"].cpu(), c["w2c"].cpu(), c["height"], c["width"])
                 keys = [(int(i), int(j)) for i, j in c["pairs"]]
+                flows, codes = list(c["flows"]), list(c["codes"])
+                axial = int(c.get("axial_pairs", 0))
+                if "axial_pairs" not in c and self.config.axial_extent is not None and keys:
+                    # a checkpoint from before the forward-motion rule (its config reads back with the rule on):
+                    # its axial pairs leave, both directions together (the extent is symmetric)
+                    outside = epipole_extent(cams, [i for i, _ in keys], [j for _, j in keys]) > (
+                        self.config.axial_extent
+                    )
+                    axial = len({(min(k), max(k)) for k, ok in zip(keys, outside.tolist()) if not ok})
+                    dropped.update((cid, *k) for k, ok in zip(keys, outside.tolist()) if not ok)
+                    kept = [n for n, ok in enumerate(outside.tolist()) if ok]
+                    keys, flows, codes = (
+                        [keys[n] for n in kept],
+                        [flows[n] for n in kept],
+                        [codes[n] for n in kept],
+                    )
                 store = self._cache.open_clip(cid, len(keys), c["height"], c["width"])
-                for key, flow, code in zip(keys, c["flows"], c["codes"]):
+                for key, flow, code in zip(keys, flows, codes):
                     store.put(key, TeacherRecord(flow.cpu(), code.cpu()))
                 projection, offset = (
                     _pair_projection(cams[[i for i, _ in keys]], cams[[j for _, j in keys]])
@@ -1319,8 +1369,13 @@ class V2GRegularizer:
                     c.get("frames"),
                     far,
                     None if teacher_width is None else int(teacher_width),
+                    axial,
                 )
-            self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
+            self._candidates = [
+                (str(c), int(i), int(j))
+                for c, i, j in state["candidates"]
+                if (str(c), int(i), int(j)) not in dropped
+            ]
         elif "clip_pairs" in state:
             # another rank's checkpoint lists its own shard: this rank re-adds its clips and computes its own
             listed = {

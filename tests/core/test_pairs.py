@@ -9,7 +9,7 @@ import torch
 
 import v2g
 from tests.core.conftest import ExactTeacher, indexed_frames, look_cameras
-from v2g.pairs import drawable_pairs, relative_motion, shard_owner, step_seed
+from v2g.pairs import drawable_pairs, epipole_extent, relative_motion, shard_owner, step_seed
 
 
 def _rotation(angle: float, axis: int = 1) -> torch.Tensor:
@@ -68,6 +68,113 @@ def test_rotation_only_pairs_are_not_drawn_and_never_count():
     assert reg.clip_stats("r")["rotation_only_pairs"] == 1
     drawn = {(p.src, p.dst) for p in reg.sample_pairs(200)}
     assert not drawn & {(0, 1), (1, 0)}
+
+
+@pytest.mark.parametrize(
+    ("centre", "expected"),
+    [
+        ([0.1, 0.0, 1.0], 1.4 / 8),  # forward: epipole at u = 14 * 0.1 + 8 = 9.4 in both frames
+        ([0.1, 0.0, -1.0], 1.4 / 8),  # backward: the focus of contraction, at the same pixel
+        ([1.0, 0.0, 0.5], 28.0 / 8),  # mostly sideways: u = 14 * 2 + 8 = 36, far right of the 16 px image
+        ([0.0, 0.6, 0.5], 16.8 / 6),  # vertically: v = 14 * 1.2 + 6 = 22.8 of a 12 px image
+        ([1.0, 0.0, 0.0], math.inf),  # parallel to the image plane: no finite epipole
+    ],
+)
+def test_epipole_extent_known_answers(centre, expected):
+    eye = torch.eye(3, dtype=torch.float64)
+    cams = _poses([eye, eye], [[0.0, 0.0, 0.0], centre], dtype=torch.float64)
+    assert float(epipole_extent(cams, [0], [1])[0]) == pytest.approx(expected, rel=1e-12)
+    assert float(epipole_extent(cams, [1], [0])[0]) == pytest.approx(expected, rel=1e-12)
+
+
+def test_epipole_extent_is_where_the_flow_has_no_parallax():
+    # camera b moves towards the point seen at pixel (3.5, 9.0) of a and turns away: the flow at that pixel is the
+    # same for every depth, and the extent is that pixel's (a's epipole is nearer the centre than b's)
+    pixel = torch.tensor([3.5, 9.0, 1.0], dtype=torch.float64)
+    K = torch.tensor([[14.0, 0, 8], [0, 14.0, 6], [0, 0, 1]], dtype=torch.float64)
+    ray = torch.linalg.solve(K, pixel)
+    cams = _poses(
+        [torch.eye(3, dtype=torch.float64), _rotation(-0.4)], [[0, 0, 0], (0.3 * ray).tolist()], torch.float64
+    )
+    extent = float(epipole_extent(cams, [0], [1])[0])
+    assert extent == pytest.approx(max(abs(3.5 - 8) / 8, abs(9.0 - 6) / 6), rel=1e-12)
+    flows = [
+        v2g.geometry_induced_flow(torch.full((1, 1, 12, 16), d, dtype=torch.float64), cams[[0]], cams[[1]])[0]
+        for d in (0.5, 2.0, 9.0)
+    ]
+    # pixel centre (3.5, 9.0) is pixel (row 8, column 3) under the j + 0.5 convention
+    at = [f[0, :, 8, 3] for f in flows]
+    assert torch.allclose(at[0], at[1], atol=1e-9) and torch.allclose(at[1], at[2], atol=1e-9)
+    off = [f[0, :, 2, 14] for f in flows]  # elsewhere the flow depends on depth
+    assert (off[0] - off[2]).norm() > 0.1
+
+
+def _dolly_then_sideways() -> v2g.Cameras:
+    eye = torch.eye(3, dtype=torch.float64)
+    centres = [[0, 0, 0], [0.02, 0, 0.3], [0.04, 0, 0.6], [0.44, 0, 0.6], [0.84, 0, 0.6]]
+    return _poses([eye] * 5, centres)
+
+
+def test_axial_pairs_are_not_drawn_unless_the_rule_is_off():
+    # pairs (0,1), (1,2), (0,2) dolly; (2,3), (3,4), (2,4) sideways; (1,3) mixed
+    cams = _dolly_then_sideways()
+    extents = epipole_extent(cams, [0, 1, 0, 2, 3, 2, 1], [1, 2, 2, 3, 4, 4, 3])
+    assert (extents[:3] < 1).all() and torch.isinf(extents[3:6]).all() and extents[6] > 1
+    reg = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=ExactTeacher(cams, 3.0))
+    reg.add_clip(indexed_frames(5), cams, clip_id="d")
+    assert reg.clip_stats("d")["axial_pairs"] == 3 and reg.num_pairs == 2 * 4
+    drawn = {(p.src, p.dst) for p in reg.sample_pairs(300)}
+    assert drawn == {(2, 3), (3, 2), (3, 4), (4, 3), (2, 4), (4, 2), (1, 3), (3, 1)}
+    restored = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=ExactTeacher(cams, 3.0))
+    restored.load_state_dict(reg.state_dict(include_cache=True))
+    assert restored.clip_stats("d")["axial_pairs"] == 3
+    everything = v2g.V2GRegularizer(
+        v2g.V2GConfig(reference_width=None, axial_extent=None), teacher=ExactTeacher(cams, 3.0)
+    )
+    everything.add_clip(indexed_frames(5), cams, clip_id="d")
+    assert everything.clip_stats("d")["axial_pairs"] == 0 and everything.num_pairs == 2 * 7
+    # a wider extent also takes the mixed pair, whose epipole lies just beyond the frame
+    wide = v2g.V2GRegularizer(
+        v2g.V2GConfig(reference_width=None, axial_extent=float(extents[6]) * 1.01),
+        teacher=ExactTeacher(cams, 3.0),
+    )
+    wide.add_clip(indexed_frames(5), cams, clip_id="d")
+    assert wide.clip_stats("d")["axial_pairs"] == 4
+
+
+def test_a_checkpoint_from_before_the_rule_loads_without_its_axial_pairs():
+    cams = _dolly_then_sideways()
+    old = v2g.V2GRegularizer(
+        v2g.V2GConfig(reference_width=None, axial_extent=None), teacher=ExactTeacher(cams, 3.0)
+    )
+    old.add_clip(indexed_frames(5), cams, clip_id="d")
+    state = old.state_dict(include_cache=True)
+    # as written before the rule existed: no field in the config, no count in the clip
+    del state["config"]["axial_extent"]
+    del state["clips"]["d"]["axial_pairs"]
+    config = v2g.V2GConfig.from_dict(state["config"])
+    assert config.axial_extent == 1.0  # reads back with the rule on
+    restored = v2g.V2GRegularizer(config, teacher=ExactTeacher(cams, 3.0))
+    restored.load_state_dict(state)
+    fresh = v2g.V2GRegularizer(config, teacher=ExactTeacher(cams, 3.0))
+    fresh.add_clip(indexed_frames(5), cams, clip_id="d")
+    assert restored.clip_stats("d")["axial_pairs"] == 3 and restored.num_pairs == fresh.num_pairs == 2 * 4
+    drawn = {(p.src, p.dst) for p in restored.sample_pairs(300)}
+    assert drawn == {(p.src, p.dst) for p in fresh.sample_pairs(300)}
+    assert not drawn & {(0, 1), (1, 0), (1, 2), (2, 1), (0, 2), (2, 0)}
+
+
+def test_a_clip_of_axial_pairs_only_says_why_nothing_is_drawn():
+    eye = torch.eye(3, dtype=torch.float64)
+    cams = _poses([eye] * 3, [[0, 0, 0], [0, 0, 0.3], [0, 0, 0.6]])
+    reg = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=ExactTeacher(cams, 3.0))
+    with pytest.warns(RuntimeWarning, match="every pair of clip 'z' is axial"):
+        reg.add_clip(indexed_frames(3), cams, clip_id="z")
+    out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), 3.0, requires_grad=g), base_loss=1.0)
+    assert out.loss.item() == 0.0 and reg.valid_updates == 0
+    assert "3 axial" in out.info["skipped"] and "axial_extent=None" in out.info["skipped"]
+    with pytest.raises(v2g.ConfigError, match="axial_extent > 0"):
+        v2g.V2GConfig(axial_extent=0.0)
 
 
 def test_shards_partition_every_clip_and_agree_across_ranks():
