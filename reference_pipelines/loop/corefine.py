@@ -301,6 +301,18 @@ class CoRefinement:
                 **labels,
             }
         )
+        if (
+            self.reg is not None
+        ):  # what V2G may draw from this round (directed pairs), and the axial pairs left out
+            stats = [self.reg.clip_stats(cid) for cid in pseudo.clip_ids if cid in self.reg.clip_ids]
+            self._log(
+                {
+                    "event": "v2g_pairs",
+                    "round": round_index,
+                    "pairs": sum(int(st["pairs"]) for st in stats),
+                    "axial_pairs": sum(int(st["axial_pairs"]) for st in stats),
+                }
+            )
 
     # -- one step ---------------------------------------------------------------------------------------------------
     def _next_real(self) -> int:
@@ -359,7 +371,7 @@ class CoRefinement:
                 with torch.no_grad():
                     depth_dst = tr.render(pair.cameras_dst.K, pair.cameras_dst.w2c, w, h).depth
             res = reg.loss_from_depths(pair, depth_src, depth_dst, alpha_src=alpha_src, base_loss=base)
-            return res.loss, {**res.info, "reused_render": reused}
+            return res.loss, {**res.info, "reused_render": reused, "pseudo_frame": list(want)}
 
         return term
 
@@ -491,6 +503,7 @@ class CoRefinement:
             "skipped",
             "pair",
             "reused_render",
+            "pseudo_frame",
             "effective_weight",
             *TRUST_INFO_KEYS,
         )
@@ -563,7 +576,10 @@ class CoRefinement:
         if log.is_file():
 
             def kept(rec: dict[str, Any]) -> bool:
-                if rec.get("event") == "restored":  # a restoration in the checkpoint is not redone
+                if rec.get("event") in (
+                    "restored",
+                    "v2g_pairs",
+                ):  # a restoration in the checkpoint is not redone
                     return int(rec["round"]) <= self.restored_round
                 if rec.get("event") == "eval":  # the scores of the checkpoint's own step are not redone
                     return int(rec["step"]) <= self.trainer.step

@@ -21,6 +21,7 @@ from v2g.reference_pipelines.gs.ply import read_ply
 from v2g.reference_pipelines.loop.corefine import CoRefinement
 from v2g.reference_pipelines.render import make_renderer
 
+import v2g
 from v2g.errors import ConfigError
 
 from ..helpers import assert_same_state, legacy_pseudo_layout, tiny_config, tiny_gt_gaussians
@@ -125,8 +126,16 @@ def test_no_v2g_differs_only_in_the_v2g_term(runs: dict[str, Any]) -> None:
     assert steps_v[first]["view_losses"] == steps_b[first]["view_losses"]
     assert all("v2g" in r for r in steps_v[first:]) and not any("v2g" in r for r in steps_b)
     assert any(r["v2g"]["term"] > 0 for r in steps_v[first:])
-    # the pseudo render was reused as V2G's source depth whenever the pair could start there
-    assert all(r["v2g"]["reused_render"] for r in steps_v[first:])
+    # the pseudo render was reused as V2G's source depth whenever the pair could start there: a step that renders
+    # its own source has a pseudo frame no drawn pair ever starts at (an axial frame, V2GConfig.axial_extent)
+    v2g_steps = [r["v2g"] for r in steps_v[first:]]
+    assert all(r["reused_render"] == (r["pair"][:2] == r["pseudo_frame"]) for r in v2g_steps)
+    sources = {tuple(r["pair"][:2]) for r in v2g_steps}
+    assert all(tuple(r["pseudo_frame"]) not in sources for r in v2g_steps if not r["reused_render"])
+    assert sum(r["reused_render"] for r in v2g_steps) > len(v2g_steps) / 2
+    counts = [e for e in v if e.get("event") == "v2g_pairs"]
+    assert [e["round"] for e in counts] == [0, 1] and all(e["pairs"] > 0 for e in counts)
+    assert not any(e.get("event") == "v2g_pairs" for e in b)
     assert [e for e in v if e.get("event") == "restored"] == [e for e in b if e.get("event") == "restored"]
     # before any V2G step both runs score the test views identically
     assert [e for e in v if e.get("event") == "eval"][0] == [e for e in b if e.get("event") == "eval"][0]
@@ -239,3 +248,28 @@ def test_a_restorer_at_a_larger_size_gives_the_teacher_its_frames_and_the_pseudo
         assert fine.pseudo.frames(clip_id).shape[-2:] == (fine.height, fine.width)
     rec = next(r for r in _log(tmp_path / "fine") if r.get("step") == first and "event" not in r)
     assert rec["v2g"]["pair"] is not None and math.isfinite(rec["v2g"]["raw_loss"])
+
+
+def test_v2g_at_zero_weight_is_the_run_without_it(tiny_scene_dir: Path, tmp_path: Path) -> None:
+    # V2G's own renders (a pair that cannot start at the pseudo frame renders its source), draws and gates must leave
+    # no trace in training: with lambda 0 the run is bitwise the one without V2G
+    scene, train, test = _scene(tiny_scene_dir)
+    finals = []
+    for name, use_v2g in (("zero", True), ("off", False)):
+        run = CoRefinement(
+            scene,
+            train,
+            tiny_config(use_v2g=use_v2g),
+            make_renderer("cpu"),
+            RenderedAsRestored(),
+            tmp_path / name,
+            progress=False,
+            v2g_config=v2g.V2GConfig(lambda_v2g=0.0, seed=tiny_config().seed) if use_v2g else None,
+        )
+        run.run()
+        finals.append(run)
+    zero, off = finals
+    steps = [r for r in _log(tmp_path / "zero") if "v2g" in r]
+    assert steps and not all(r["v2g"]["reused_render"] for r in steps)  # the extra renders did happen
+    for k, p in zero.trainer.model.params.items():
+        assert torch.equal(p.detach(), off.trainer.model.params[k].detach()), k
