@@ -429,8 +429,8 @@ def _memory_rows(
         "teacher cache per clip",
         None,
         f"{per_clip / 1e6:.1f} MB CPU ({stats['pairs']} directed pairs, {frames.shape[0]} frames at "
-        f"{frames.shape[-2]}x{frames.shape[-1]}; {stats.get('zero_baseline_pairs', 0)} zero-baseline pairs "
-        "skipped)",
+        f"{frames.shape[-2]}x{frames.shape[-1]}; {stats.get('zero_baseline_pairs', 0)} zero-baseline and "
+        f"{stats.get('axial_pairs', 0)} axial pairs skipped)",
     )
     memory: dict[str, Any] = getattr(reg, "cache_memory", dict)()
     budget = memory.get("budget_bytes")
