@@ -57,11 +57,12 @@ class V2GConfig:
             of the teacher's frames is consistent with infinite depth (sky, far background), which no finite depth
             can follow: it leaves the loss but stays in the reliability's base mass, so the term fades with it and
             no other pixel's gradient grows. The far mask is computed once, when a clip is added.
-        axial_extent: forward-motion rule (ours, default 1.0; ``None`` = off): a pair whose epipole, the focus of
-            expansion of the motion between its frames, lies in either frame within this multiple of the half-image
-            about the image centre (1.0: inside the image; :func:`v2g.pairs.epipole_extent`) is not drawn. Near the
-            epipole the flow has no parallax and around it the motion is a zoom, where the teacher was measured closer
-            to the true flow than the geometry on only 30-41 % of its gated weight (``docs/core.md``).
+        axial_extent: forward-motion rule (ours, opt-in; default ``None`` = off): a pair whose epipole, the focus
+            of expansion of the motion between its frames, lies in either frame within this multiple of the
+            half-image about the image centre (1.0: inside the image; :func:`v2g.pairs.epipole_extent`) is not drawn.
+            Near the epipole the flow has no parallax and around it the motion is a zoom, where the teacher was
+            closer to the true flow than the geometry on only 24-41 % of its gated weight; measured on the bench and
+            not adopted (the forward scene lost geometry with it, ``docs/core.md``).
         infinity_radius: the far mask is dilated by this many pixels of the render grid (default 0: measured worse at
             2 and 4 on the forward scene, ``docs/core.md``).
 
@@ -96,7 +97,7 @@ class V2GConfig:
     reliability_weight: bool = True
     infinity_parallax_px: float | None = 0.5
     infinity_radius: int = 0
-    axial_extent: float | None = 1.0
+    axial_extent: float | None = None
 
     @classmethod
     def trust(cls, **overrides: Any) -> V2GConfig:
@@ -117,7 +118,6 @@ class V2GConfig:
             "edge_rtol": None,
             "reliability_weight": False,
             "infinity_parallax_px": None,
-            "axial_extent": None,
         }
         base.update(overrides)
         return cls(**base)
@@ -135,7 +135,6 @@ class V2GConfig:
             "reliability_weight": False,
             "cycle_sigma_ratio": None,
             "infinity_parallax_px": None,
-            "axial_extent": None,
         }
         base.update(overrides)
         return cls(**base)

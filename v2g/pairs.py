@@ -6,7 +6,8 @@ A pair (i, j) of one clip is drawable when the temporal stride ``|j - i|`` is al
       V2G gradient is exactly zero: the pair is not drawn and never counts towards the warm-up.
     - *axial* (:func:`epipole_extent`, ``V2GConfig.axial_extent``): the camera moves so much along its viewing
       direction that the focus of expansion lies inside the frame. Around it the flow has no parallax and the motion is
-      a zoom, where the teacher was measured least reliable (``docs/core.md``): the pair is not drawn either.
+      a zoom, where the teacher was measured least reliable (``docs/core.md``): with the rule on (opt-in), the pair is
+      not drawn either.
 
 Under DDP each rank owns a disjoint shard of a clip's pairs (both directions of a pair together, since one teacher call
 gives both), computes only their teacher flows and draws only among them: no collective is ever needed.

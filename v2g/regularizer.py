@@ -1312,28 +1312,11 @@ class V2GRegularizer:
         foreign = self.shard_pairs and int(state.get("rank", self.rank)) != self.rank
         if "clips" in state and not foreign:
             self.clear()
-            dropped: set[tuple[str, int, int]] = set()
             for cid, c in state["clips"].items():
                 cams = Cameras(c["K"].cpu(), c["w2c"].cpu(), c["height"], c["width"])
                 keys = [(int(i), int(j)) for i, j in c["pairs"]]
-                flows, codes = list(c["flows"]), list(c["codes"])
-                axial = int(c.get("axial_pairs", 0))
-                if "axial_pairs" not in c and self.config.axial_extent is not None and keys:
-                    # a checkpoint from before the forward-motion rule (its config reads back with the rule on):
-                    # its axial pairs leave, both directions together (the extent is symmetric)
-                    outside = epipole_extent(cams, [i for i, _ in keys], [j for _, j in keys]) > (
-                        self.config.axial_extent
-                    )
-                    axial = len({(min(k), max(k)) for k, ok in zip(keys, outside.tolist()) if not ok})
-                    dropped.update((cid, *k) for k, ok in zip(keys, outside.tolist()) if not ok)
-                    kept = [n for n, ok in enumerate(outside.tolist()) if ok]
-                    keys, flows, codes = (
-                        [keys[n] for n in kept],
-                        [flows[n] for n in kept],
-                        [codes[n] for n in kept],
-                    )
                 store = self._cache.open_clip(cid, len(keys), c["height"], c["width"])
-                for key, flow, code in zip(keys, flows, codes):
+                for key, flow, code in zip(keys, c["flows"], c["codes"]):
                     store.put(key, TeacherRecord(flow.cpu(), code.cpu()))
                 projection, offset = (
                     _pair_projection(cams[[i for i, _ in keys]], cams[[j for _, j in keys]])
@@ -1369,13 +1352,9 @@ class V2GRegularizer:
                     c.get("frames"),
                     far,
                     None if teacher_width is None else int(teacher_width),
-                    axial,
+                    int(c.get("axial_pairs", 0)),
                 )
-            self._candidates = [
-                (str(c), int(i), int(j))
-                for c, i, j in state["candidates"]
-                if (str(c), int(i), int(j)) not in dropped
-            ]
+            self._candidates = [(str(c), int(i), int(j)) for c, i, j in state["candidates"]]
         elif "clip_pairs" in state:
             # another rank's checkpoint lists its own shard: this rank re-adds its clips and computes its own
             listed = {

@@ -115,22 +115,21 @@ def _dolly_then_sideways() -> v2g.Cameras:
     return _poses([eye] * 5, centres)
 
 
-def test_axial_pairs_are_not_drawn_unless_the_rule_is_off():
+def test_axial_pairs_are_not_drawn_with_the_rule_on():
     # pairs (0,1), (1,2), (0,2) dolly; (2,3), (3,4), (2,4) sideways; (1,3) mixed
     cams = _dolly_then_sideways()
     extents = epipole_extent(cams, [0, 1, 0, 2, 3, 2, 1], [1, 2, 2, 3, 4, 4, 3])
     assert (extents[:3] < 1).all() and torch.isinf(extents[3:6]).all() and extents[6] > 1
-    reg = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=ExactTeacher(cams, 3.0))
+    rule = v2g.V2GConfig(reference_width=None, axial_extent=1.0)
+    reg = v2g.V2GRegularizer(rule, teacher=ExactTeacher(cams, 3.0))
     reg.add_clip(indexed_frames(5), cams, clip_id="d")
     assert reg.clip_stats("d")["axial_pairs"] == 3 and reg.num_pairs == 2 * 4
     drawn = {(p.src, p.dst) for p in reg.sample_pairs(300)}
     assert drawn == {(2, 3), (3, 2), (3, 4), (4, 3), (2, 4), (4, 2), (1, 3), (3, 1)}
-    restored = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=ExactTeacher(cams, 3.0))
+    restored = v2g.V2GRegularizer(rule, teacher=ExactTeacher(cams, 3.0))
     restored.load_state_dict(reg.state_dict(include_cache=True))
     assert restored.clip_stats("d")["axial_pairs"] == 3
-    everything = v2g.V2GRegularizer(
-        v2g.V2GConfig(reference_width=None, axial_extent=None), teacher=ExactTeacher(cams, 3.0)
-    )
+    everything = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=ExactTeacher(cams, 3.0))
     everything.add_clip(indexed_frames(5), cams, clip_id="d")
     assert everything.clip_stats("d")["axial_pairs"] == 0 and everything.num_pairs == 2 * 7
     # a wider extent also takes the mixed pair, whose epipole lies just beyond the frame
@@ -142,32 +141,12 @@ def test_axial_pairs_are_not_drawn_unless_the_rule_is_off():
     assert wide.clip_stats("d")["axial_pairs"] == 4
 
 
-def test_a_checkpoint_from_before_the_rule_loads_without_its_axial_pairs():
-    cams = _dolly_then_sideways()
-    old = v2g.V2GRegularizer(
-        v2g.V2GConfig(reference_width=None, axial_extent=None), teacher=ExactTeacher(cams, 3.0)
-    )
-    old.add_clip(indexed_frames(5), cams, clip_id="d")
-    state = old.state_dict(include_cache=True)
-    # as written before the rule existed: no field in the config, no count in the clip
-    del state["config"]["axial_extent"]
-    del state["clips"]["d"]["axial_pairs"]
-    config = v2g.V2GConfig.from_dict(state["config"])
-    assert config.axial_extent == 1.0  # reads back with the rule on
-    restored = v2g.V2GRegularizer(config, teacher=ExactTeacher(cams, 3.0))
-    restored.load_state_dict(state)
-    fresh = v2g.V2GRegularizer(config, teacher=ExactTeacher(cams, 3.0))
-    fresh.add_clip(indexed_frames(5), cams, clip_id="d")
-    assert restored.clip_stats("d")["axial_pairs"] == 3 and restored.num_pairs == fresh.num_pairs == 2 * 4
-    drawn = {(p.src, p.dst) for p in restored.sample_pairs(300)}
-    assert drawn == {(p.src, p.dst) for p in fresh.sample_pairs(300)}
-    assert not drawn & {(0, 1), (1, 0), (1, 2), (2, 1), (0, 2), (2, 0)}
-
-
 def test_a_clip_of_axial_pairs_only_says_why_nothing_is_drawn():
     eye = torch.eye(3, dtype=torch.float64)
     cams = _poses([eye] * 3, [[0, 0, 0], [0, 0, 0.3], [0, 0, 0.6]])
-    reg = v2g.V2GRegularizer(v2g.V2GConfig(reference_width=None), teacher=ExactTeacher(cams, 3.0))
+    reg = v2g.V2GRegularizer(
+        v2g.V2GConfig(reference_width=None, axial_extent=1.0), teacher=ExactTeacher(cams, 3.0)
+    )
     with pytest.warns(RuntimeWarning, match="every pair of clip 'z' is axial"):
         reg.add_clip(indexed_frames(3), cams, clip_id="z")
     out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), 3.0, requires_grad=g), base_loss=1.0)

@@ -218,8 +218,7 @@ class TestV2GRegularizer:
         # poses that put every point behind the target camera: the message blames the poses, not the depth
         behind = v2g.Cameras(cams.K[:2], torch.stack([torch.eye(4), torch.eye(4)]), 12, 16)
         behind.w2c[1, 2, 3] = -10.0
-        # (a pure dolly: drawn only with the forward-motion rule off)
-        reg = v2g.V2GRegularizer(v2g.V2GConfig(axial_extent=None), teacher=_ExactTeacher(behind, 3.0))
+        reg = v2g.V2GRegularizer(teacher=_ExactTeacher(behind, 3.0))
         reg.add_clip(_indexed_frames(2), behind)
         out = reg.step(render_depth=lambda c, g: torch.full((1, 1, 12, 16), 2.0, requires_grad=g))
         assert (

@@ -328,14 +328,13 @@ def test_paper_preset_is_appendix_b():
     assert (u.arbitration_margin, u.edge_rtol, u.reliability_weight, u.seed) == (None, None, False, 2)
     assert u.infinity_parallax_px is None and p.infinity_parallax_px is None
     assert u.axial_extent is None and p.axial_extent is None  # the paper draws every pair that moved
+    assert v2g.V2GConfig().axial_extent is None  # opt-in: measured, not adopted (docs/core.md)
     assert (v2g.V2GConfig().infinity_parallax_px, v2g.V2GConfig().infinity_radius) == (0.5, 0)
-    assert v2g.V2GConfig().axial_extent == 1.0
     assert u == v2g.V2GConfig(
         arbitration_margin=None,
         edge_rtol=None,
         reliability_weight=False,
         infinity_parallax_px=None,
-        axial_extent=None,
         seed=2,
     )
     assert v2g.V2GConfig.from_dict(p.to_dict()) == p

@@ -127,7 +127,7 @@ def test_no_v2g_differs_only_in_the_v2g_term(runs: dict[str, Any]) -> None:
     assert all("v2g" in r for r in steps_v[first:]) and not any("v2g" in r for r in steps_b)
     assert any(r["v2g"]["term"] > 0 for r in steps_v[first:])
     # the pseudo render was reused as V2G's source depth whenever the pair could start there: a step that renders
-    # its own source has a pseudo frame no drawn pair ever starts at (an axial frame, V2GConfig.axial_extent)
+    # its own source has a pseudo frame no drawn pair ever starts at (e.g. an axial frame with V2GConfig.axial_extent)
     v2g_steps = [r["v2g"] for r in steps_v[first:]]
     assert all(r["reused_render"] == (r["pair"][:2] == r["pseudo_frame"]) for r in v2g_steps)
     sources = {tuple(r["pair"][:2]) for r in v2g_steps}
@@ -251,8 +251,9 @@ def test_a_restorer_at_a_larger_size_gives_the_teacher_its_frames_and_the_pseudo
 
 
 def test_v2g_at_zero_weight_is_the_run_without_it(tiny_scene_dir: Path, tmp_path: Path) -> None:
-    # V2G's own renders (a pair that cannot start at the pseudo frame renders its source), draws and gates must leave
-    # no trace in training: with lambda 0 the run is bitwise the one without V2G
+    # V2G's own renders (a pair that cannot start at the pseudo frame renders its source: the forward-motion rule
+    # leaves the tiny scene's axial frames without pairs), draws and gates must leave no trace in training: with
+    # lambda 0 the run is bitwise the one without V2G
     scene, train, test = _scene(tiny_scene_dir)
     finals = []
     for name, use_v2g in (("zero", True), ("off", False)):
@@ -264,7 +265,9 @@ def test_v2g_at_zero_weight_is_the_run_without_it(tiny_scene_dir: Path, tmp_path
             RenderedAsRestored(),
             tmp_path / name,
             progress=False,
-            v2g_config=v2g.V2GConfig(lambda_v2g=0.0, seed=tiny_config().seed) if use_v2g else None,
+            v2g_config=v2g.V2GConfig(lambda_v2g=0.0, axial_extent=1.0, seed=tiny_config().seed)
+            if use_v2g
+            else None,
         )
         run.run()
         finals.append(run)
