@@ -466,8 +466,8 @@ class V2GRegularizer:
                 self._warn_once(
                     "axial",
                     f"{fn}: every pair of clip {clip_id!r} is axial (the camera moves along its viewing direction, "
-                    "the focus of expansion inside the frame), so V2G draws none of them; such clips teach V2G "
-                    "nothing with the default DIS teacher (docs/core.md). V2GConfig(axial_extent=None) draws them.",
+                    f"the focus of expansion inside the frame), so V2G draws none of them (axial_extent="
+                    f"{cfg.axial_extent}, docs/core.md); V2GConfig(axial_extent=None), the default, draws them.",
                 )
         if self.shard_pairs:
             pairs = [p for k, p in enumerate(pairs) if shard_owner(clip_id, k, self.world_size) == self.rank]
