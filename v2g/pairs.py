@@ -19,7 +19,7 @@ import zlib
 
 import torch
 
-from v2g.cameras import Cameras
+from v2g.cameras import Cameras, perspective_divide
 
 __all__ = [
     "MIN_ROTATION",
@@ -60,7 +60,8 @@ def relative_motion(
 def epipole_extent(cameras: Cameras, index_a: list[int], index_b: list[int]) -> torch.Tensor:
     """How far from the image centre each pair's epipole lies, in half-images, in the frame where it lies nearer.
 
-    The epipole of camera ``a`` is the image of camera ``b``'s centre, ``e = K_a (R_a C_b + t_a)``, at pixel
+    The epipole of camera ``a`` is the image of camera ``b``'s centre, ``e = K_a (R_a C_b + t_a)`` (the offset ``b`` of
+    :meth:`Cameras.pair_projection` from b to a), at pixel
     ``(e_x / e_z, e_y / e_z)`` (pixel centres j + 0.5, so the image spans ``[0, W] x [0, H]``): the focus of expansion
     (or, moving backwards, of contraction) of the flow between the two frames. Its extent in a frame is
     ``max(|u - W / 2| / (W / 2), |v - H / 2| / (H / 2))``: at most 1 inside the image, infinite for motion parallel to
@@ -74,18 +75,16 @@ def epipole_extent(cameras: Cameras, index_a: list[int], index_b: list[int]) -> 
     Returns:
         (K,) float64 extents (``inf`` where the centres' offset is parallel to both image planes).
     """
-    cams = cameras.to(dtype=torch.float64)
-    ia, ib = torch.as_tensor(index_a, dtype=torch.long), torch.as_tensor(index_b, dtype=torch.long)
-    K, w2c, c2w = cams.K.cpu(), cams.w2c.cpu(), cams.c2w.cpu()
+    cams = cameras.to(device="cpu", dtype=torch.float64)
     half = torch.tensor([cams.width / 2.0, cams.height / 2.0], dtype=torch.float64)
     extents = []
-    for a, b in ((ia, ib), (ib, ia)):
-        seen = w2c[a, :3, :3] @ c2w[b, :3, 3:] + w2c[a, :3, 3:]  # centre of b in the camera frame of a
-        e = (K[a] @ seen)[..., 0]
-        scale = e.abs().amax(dim=1).clamp_min(torch.finfo(torch.float64).tiny)
-        depth = e[:, 2] / scale  # a direction parallel to the image plane has no finite epipole
-        finite = (depth.abs() > 1e-12)[:, None]
-        pixel = e[:, :2] / torch.where(finite, e[:, 2:], torch.ones_like(e[:, 2:]))
+    for src, dst in ((index_b, index_a), (index_a, index_b)):
+        _, e = cams[src].pair_projection(cams[dst])  # (K, 3): the image of src's centre in dst, homogeneous
+        # e and -e are the same image point (moving backwards: the focus of contraction); unit length, z >= 0
+        e = e / e.norm(dim=1, keepdim=True).clamp_min(torch.finfo(torch.float64).tiny)
+        e = torch.where(e[:, 2:] < 0, -e, e)
+        # an offset parallel to the image plane (z = 0) has no finite epipole
+        pixel, _, finite = perspective_divide(e, min_depth=1e-12)
         extent = ((pixel - half).abs() / half).amax(dim=1)
         extents.append(torch.where(finite[:, 0], extent, torch.full_like(extent, float("inf"))))
     return torch.minimum(*extents)

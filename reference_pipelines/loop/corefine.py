@@ -301,9 +301,8 @@ class CoRefinement:
                 **labels,
             }
         )
-        if (
-            self.reg is not None
-        ):  # what V2G may draw from this round (directed pairs), and the axial pairs left out
+        # what V2G may draw from this round (directed pairs), and the axial pairs left out
+        if self.reg is not None:
             stats = [self.reg.clip_stats(cid) for cid in pseudo.clip_ids if cid in self.reg.clip_ids]
             self._log(
                 {
@@ -576,10 +575,8 @@ class CoRefinement:
         if log.is_file():
 
             def kept(rec: dict[str, Any]) -> bool:
-                if rec.get("event") in (
-                    "restored",
-                    "v2g_pairs",
-                ):  # a restoration in the checkpoint is not redone
+                # a restoration in the checkpoint is not redone (nor are its V2G pair counts)
+                if rec.get("event") in ("restored", "v2g_pairs"):
                     return int(rec["round"]) <= self.restored_round
                 if rec.get("event") == "eval":  # the scores of the checkpoint's own step are not redone
                     return int(rec["step"]) <= self.trainer.step
