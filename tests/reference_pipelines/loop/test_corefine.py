@@ -126,15 +126,12 @@ def test_no_v2g_differs_only_in_the_v2g_term(runs: dict[str, Any]) -> None:
     assert steps_v[first]["view_losses"] == steps_b[first]["view_losses"]
     assert all("v2g" in r for r in steps_v[first:]) and not any("v2g" in r for r in steps_b)
     assert any(r["v2g"]["term"] > 0 for r in steps_v[first:])
-    # the pseudo render was reused as V2G's source depth whenever the pair could start there: a step that renders
-    # its own source has a pseudo frame no drawn pair ever starts at (e.g. an axial frame with V2GConfig.axial_extent)
-    v2g_steps = [r["v2g"] for r in steps_v[first:]]
-    assert all(r["reused_render"] == (r["pair"][:2] == r["pseudo_frame"]) for r in v2g_steps)
-    sources = {tuple(r["pair"][:2]) for r in v2g_steps}
-    assert all(tuple(r["pseudo_frame"]) not in sources for r in v2g_steps if not r["reused_render"])
-    assert sum(r["reused_render"] for r in v2g_steps) > len(v2g_steps) / 2
+    # the pseudo render was reused as V2G's source depth whenever the pair could start there (every frame can)
+    assert all(r["v2g"]["reused_render"] for r in steps_v[first:])
+    assert all(r["v2g"]["pair"][:2] == r["v2g"]["pseudo_frame"] for r in steps_v[first:])
     counts = [e for e in v if e.get("event") == "v2g_pairs"]
     assert [e["round"] for e in counts] == [0, 1] and all(e["pairs"] > 0 for e in counts)
+    assert all(e["axial_pairs"] == 0 for e in counts)  # the forward-motion rule is opt-in
     assert not any(e.get("event") == "v2g_pairs" for e in b)
     assert [e for e in v if e.get("event") == "restored"] == [e for e in b if e.get("event") == "restored"]
     # before any V2G step both runs score the test views identically
@@ -272,7 +269,11 @@ def test_v2g_at_zero_weight_is_the_run_without_it(tiny_scene_dir: Path, tmp_path
         run.run()
         finals.append(run)
     zero, off = finals
-    steps = [r for r in _log(tmp_path / "zero") if "v2g" in r]
-    assert steps and not all(r["v2g"]["reused_render"] for r in steps)  # the extra renders did happen
+    steps = [r["v2g"] for r in _log(tmp_path / "zero") if "v2g" in r]
+    assert steps and not all(r["reused_render"] for r in steps)  # the extra renders did happen
+    # ... exactly where no drawn pair ever starts at the pseudo frame (an axial frame)
+    assert all(r["reused_render"] == (r["pair"][:2] == r["pseudo_frame"]) for r in steps)
+    sources = {tuple(r["pair"][:2]) for r in steps}
+    assert all(tuple(r["pseudo_frame"]) not in sources for r in steps if not r["reused_render"])
     for k, p in zero.trainer.model.params.items():
         assert torch.equal(p.detach(), off.trainer.model.params[k].detach()), k
