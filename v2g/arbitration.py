@@ -71,7 +71,11 @@ def photometric_residual(
 
 
 def arbitration_weight(
-    residual_teacher: torch.Tensor, residual_geometry: torch.Tensor, *, margin: float
+    residual_teacher: torch.Tensor,
+    residual_geometry: torch.Tensor,
+    *,
+    margin: float,
+    relative_margin: float | None = None,
 ) -> torch.Tensor:
     """Trust in the teacher from the two residuals: ``clamp((r_G - r_T - margin) / margin, 0, 1)``.
 
@@ -79,19 +83,37 @@ def arbitration_weight(
     lower by ``2 margin``; linear in between (so the weight does not flip between steps on noise). Equal residuals
     (the flows agree, or neither explains the frame) give zero.
 
+    With ``relative_margin`` k the teacher must also win by the fraction k of the geometry's residual: the weight is
+    multiplied by ``clamp((r_G - r_T - k r_G) / (k r_G), 0, 1)`` (zero at ``r_T = (1 - k) r_G``, full at
+    ``(1 - 2 k) r_G``). A residual's scale follows the local contrast and noise of the frames, so an absolute
+    margin alone is strict on faint texture and lax on strong texture; the relative one reads the same everywhere.
+
     Args:
         residual_teacher: (B, 1, H, W) residual with the teacher's flow (:func:`photometric_residual`).
         residual_geometry: (B, 1, H, W) residual with the current geometry's flow.
         margin: in the residual's units (> 0).
+        relative_margin: fraction of the geometry's residual, in (0, 0.5) (None: absolute margin only).
 
     Returns:
         (B, 1, H, W) weight in [0, 1] (differentiable in both residuals; the regularizer detaches it).
     """
     if not margin > 0:
         raise ConfigError(f"arbitration_weight: expected margin > 0, got {margin}.", actual=margin)
+    if relative_margin is not None and not 0 < relative_margin < 0.5:
+        raise ConfigError(
+            f"arbitration_weight: expected relative_margin in (0, 0.5) or None, got {relative_margin}.",
+            actual=relative_margin,
+        )
     if residual_teacher.shape != residual_geometry.shape:
         raise ShapeError(
             f"arbitration_weight: residuals {tuple(residual_teacher.shape)} and "
             f"{tuple(residual_geometry.shape)} differ."
         )
-    return ((residual_geometry - residual_teacher - margin) / margin).clamp(0.0, 1.0)
+    lead = residual_geometry - residual_teacher
+    weight = ((lead - margin) / margin).clamp(0.0, 1.0)
+    if relative_margin is not None:
+        scale = relative_margin * residual_geometry
+        # r_G = 0 means the geometry explains the frame exactly: no trust (the absolute ramp is 0 there too)
+        relative = torch.where(scale > 0, (lead - scale) / scale.clamp_min(1e-12), torch.zeros_like(lead))
+        weight = weight * relative.clamp(0.0, 1.0)
+    return weight

@@ -46,6 +46,9 @@ class V2GConfig:
             margin of the 3 x 3 mean absolute colour residual (intensity in [0, 1]); full weight at twice the
             margin (:mod:`v2g.arbitration`). Needs the clip's frames, which the regularizer then keeps (uint8).
         arbitration_window: box size of the arbitration residuals in pixels (odd).
+        arbitration_relative_margin: the arbitration also asks the teacher to win by this fraction of the
+            geometry's residual, in (0, 0.5) (ours, opt-in; default ``None`` = absolute margin only;
+            :func:`v2g.arbitration.arbitration_weight`).
         edge_rtol: occlusion-boundary gate (ours, default 0.1; ``None`` = off): no supervision within
             ``edge_radius`` pixels of a relative depth jump above this in the rendered source depth, or in the
             rendered target depth at the teacher's landing point (:mod:`v2g.edges`).
@@ -92,6 +95,7 @@ class V2GConfig:
     seed: int = 0
     arbitration_margin: float | None = 0.01
     arbitration_window: int = 3
+    arbitration_relative_margin: float | None = None
     edge_rtol: float | None = 0.1
     edge_radius: int = 1
     reliability_weight: bool = True
@@ -204,6 +208,21 @@ class V2GConfig:
             raise ConfigError(
                 f"V2GConfig: expected an odd arbitration_window, got {self.arbitration_window}."
             )
+        relative = self.arbitration_relative_margin
+        if relative is not None and not (
+            isinstance(relative, (int, float)) and math.isfinite(relative) and 0 < relative < 0.5
+        ):
+            raise ConfigError(
+                f"V2GConfig: expected arbitration_relative_margin in (0, 0.5) or None, got {relative!r} (at 0.5 "
+                "full trust would need a teacher residual of zero).",
+                expected="(0, 0.5)",
+                actual=relative,
+            )
+        if relative is not None and self.arbitration_margin is None:
+            raise ConfigError(
+                "V2GConfig: arbitration_relative_margin refines the arbitration, which is off "
+                "(arbitration_margin=None); set arbitration_margin too, or leave arbitration_relative_margin None."
+            )
         if self.reference_width is not None and not (self.reference_width > 0):
             raise ConfigError(
                 f"V2GConfig: expected reference_width > 0 or None, got {self.reference_width!r}."
@@ -230,6 +249,7 @@ class V2GConfig:
         return {
             "arbitration_margin": self.arbitration_margin,
             "arbitration_window": self.arbitration_window,
+            "arbitration_relative_margin": self.arbitration_relative_margin,
             "edge_rtol": self.edge_rtol,
             "edge_radius": self.edge_radius,
         }

@@ -74,6 +74,7 @@ def trust_gates(
     depth_dst: torch.Tensor | None = None,
     arbitration_margin: float | None = 0.01,
     arbitration_window: int = 3,
+    arbitration_relative_margin: float | None = None,
     edge_rtol: float | None = 0.1,
     edge_radius: int = 1,
     far: torch.Tensor | None = None,
@@ -91,6 +92,8 @@ def trust_gates(
         depth_dst: (1, 1, H', W') rendered target depth (for the edge band at the landing point; detached).
         arbitration_margin: margin of the arbitration in intensity units (None: no arbitration).
         arbitration_window: box size of the residuals.
+        arbitration_relative_margin: the teacher must also win by this fraction of the geometry's residual
+            (:func:`v2g.arbitration.arbitration_weight`; None: absolute margin only).
         edge_rtol: relative depth jump of an edge (None: no edge band).
         edge_radius: band half-width in pixels.
         far: (1, 1, H, W) bool infinity mask of the source frame (None: no infinity rule). Its pixels count in the
@@ -144,7 +147,9 @@ def trust_gates(
             r_g, _ = photometric_residual(
                 src, dst, geometry_landing_uv.to(weight.dtype), window=arbitration_window
             )
-            trust = arbitration_weight(r_t, r_g, margin=arbitration_margin)
+            trust = arbitration_weight(
+                r_t, r_g, margin=arbitration_margin, relative_margin=arbitration_relative_margin
+            )
             trust = torch.where(in_t & geometry_ok, trust, torch.zeros_like(trust))
             denom = n_conf.clamp_min(1.0)
             defined = n_conf > 0

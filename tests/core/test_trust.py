@@ -3,6 +3,7 @@ and the paper preset."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -214,6 +215,72 @@ def test_regularizer_takes_restorer_resolution_frames():
 
 
 # -- the gates in the regularizer --------------------------------------------------------------------------------
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(0, 1), min_size=1, max_size=20), st.floats(1e-4, 0.5), st.floats(1e-3, 0.499))
+def test_relative_margin_only_ever_removes_trust(values, margin, relative):
+    r_g = torch.tensor(values, dtype=torch.float64).view(1, 1, 1, -1)
+    r_t = r_g * torch.linspace(0, 1, r_g.shape[-1], dtype=torch.float64).view(1, 1, 1, -1)
+    plain = arbitration_weight(r_t, r_g, margin=margin)
+    both = arbitration_weight(r_t, r_g, margin=margin, relative_margin=relative)
+    assert bool((both <= plain + 1e-15).all()) and bool((both >= 0).all())
+    assert float(arbitration_weight(r_g, r_g, margin=margin, relative_margin=relative).abs().max()) == 0.0
+    # a teacher that wins by less than the fraction of the geometry's residual gets nothing
+    assert (
+        float(
+            arbitration_weight(r_g * (1 - 0.999 * relative), r_g, margin=1e-9, relative_margin=relative).max()
+        )
+        == 0
+    )
+
+
+def test_relative_margin_values_and_gradcheck():
+    # geometry residuals 0.2 everywhere; margin 0.01 (absolute ramp full from a lead of 0.02), k = 0.25 (ramp
+    # from a lead of 0.05, full at 0.1): the relative ramp decides where the absolute one is already full
+    r_g = torch.full((1, 1, 1, 5), 0.2, dtype=torch.float64)
+    r_t = torch.tensor([0.2, 0.16, 0.125, 0.1, 0.05], dtype=torch.float64).view(1, 1, 1, 5)
+    w = arbitration_weight(r_t, r_g, margin=0.01, relative_margin=0.25)
+    np.testing.assert_allclose(w.flatten().numpy(), [0.0, 0.0, 0.5, 1.0, 1.0], atol=1e-12)
+    # on a faint texture (r_G = 0.02) the absolute ramp decides: lead 0.015 -> 0.5 x relative (0.015-0.005)/0.005
+    faint = arbitration_weight(
+        torch.tensor([[[[0.005]]]], dtype=torch.float64),
+        torch.tensor([[[[0.02]]]], dtype=torch.float64),
+        margin=0.01,
+        relative_margin=0.25,
+    )
+    assert float(faint) == pytest.approx(0.5)
+    # a geometry that explains the frame exactly (r_G = 0) is never overruled
+    zero = torch.zeros(1, 1, 1, 1, dtype=torch.float64)
+    assert float(arbitration_weight(zero, zero, margin=1e-3, relative_margin=0.25)) == 0.0
+    a = torch.tensor([[[[0.11, 0.13]]]], dtype=torch.float64, requires_grad=True)  # inside both ramps
+    b = torch.tensor([[[[0.2, 0.21]]]], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(
+        lambda x, y: arbitration_weight(x, y, margin=0.01, relative_margin=0.25), (a, b)
+    )
+    for bad in (0.0, 0.5, -0.1):
+        with pytest.raises(v2g.ConfigError, match="relative_margin"):
+            arbitration_weight(r_t, r_g, margin=0.01, relative_margin=bad)
+        with pytest.raises(v2g.ConfigError, match="arbitration_relative_margin"):
+            v2g.V2GConfig(arbitration_relative_margin=bad)
+    with pytest.raises(v2g.ConfigError, match="arbitration_margin=None"):
+        v2g.V2GConfig(arbitration_margin=None, arbitration_relative_margin=0.3)
+
+
+def test_relative_margin_reaches_the_regularizer_and_only_removes_weight():
+    cfg = v2g.V2GConfig.trust(reference_width=None, warmup_updates=0, edge_rtol=None)
+    assert cfg.arbitration_relative_margin is None  # opt-in
+    plain, world, cams = _plane_regularizer(cfg)
+    strict, _, _ = _plane_regularizer(dataclasses.replace(cfg, arbitration_relative_margin=0.45))
+    _, depth = world.render(cams)
+    pair = plain.sample_pair()
+    wrong = (depth[pair.src : pair.src + 1] * 0.8).float()
+    target = depth[pair.dst : pair.dst + 1].float()
+    a = plain.loss_from_depths(pair, wrong.clone().requires_grad_(), target)
+    b = strict.loss_from_depths(pair, wrong.clone().requires_grad_(), target)
+    assert a.info["skipped"] is None
+    assert b.info["arbitration_coverage"] <= a.info["arbitration_coverage"]
+    assert b.info["reliability"] < a.info["reliability"]  # k = 0.45 leaves full trust only below 0.1 r_G
+
+
 def test_gates_trust_the_teacher_only_where_it_beats_the_geometry():
     cfg = v2g.V2GConfig.trust(reference_width=None, warmup_updates=0, edge_rtol=None)
     reg, world, cams = _plane_regularizer(cfg)
