@@ -137,10 +137,17 @@ def test_reliability_kwargs_follow_the_reference_width() -> None:
 
 
 def test_gate_kwargs_name_the_config_fields() -> None:
-    cfg = v2g.V2GConfig(arbitration_margin=0.02, arbitration_window=5, edge_rtol=None, edge_radius=2)
+    cfg = v2g.V2GConfig(
+        arbitration_margin=0.02,
+        arbitration_window=5,
+        arbitration_relative_margin=0.25,
+        edge_rtol=None,
+        edge_radius=2,
+    )
     assert cfg.gate_kwargs() == {
         "arbitration_margin": 0.02,
         "arbitration_window": 5,
+        "arbitration_relative_margin": 0.25,
         "edge_rtol": None,
         "edge_radius": 2,
     }
