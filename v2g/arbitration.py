@@ -12,13 +12,15 @@ Convention:
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from v2g._filters import box_sum
 from v2g.errors import ConfigError, ShapeError
 from v2g.flow import sample_at
 
-__all__ = ["arbitration_weight", "photometric_residual"]
+__all__ = ["arbitration_weight", "check_relative_margin", "photometric_residual"]
 
 
 def photometric_residual(
@@ -70,6 +72,20 @@ def photometric_residual(
     return torch.where(count > 0, total / count.clamp_min(1e-12), torch.zeros_like(total)), inside
 
 
+def check_relative_margin(value: object, name: str = "relative_margin") -> None:
+    """Raise :class:`ConfigError` unless ``value`` is None or a finite number in (0, 0.5) (at 0.5 full trust would
+    need a teacher residual of zero); ``name`` is the argument or field the message names."""
+    if value is not None and not (
+        isinstance(value, (int, float)) and math.isfinite(value) and 0 < value < 0.5
+    ):
+        raise ConfigError(
+            f"{name}: expected a fraction of the geometry's residual in (0, 0.5) or None, got {value!r} (at 0.5 "
+            "full trust would need a teacher residual of zero).",
+            expected="(0, 0.5)",
+            actual=value,
+        )
+
+
 def arbitration_weight(
     residual_teacher: torch.Tensor,
     residual_geometry: torch.Tensor,
@@ -99,11 +115,7 @@ def arbitration_weight(
     """
     if not margin > 0:
         raise ConfigError(f"arbitration_weight: expected margin > 0, got {margin}.", actual=margin)
-    if relative_margin is not None and not 0 < relative_margin < 0.5:
-        raise ConfigError(
-            f"arbitration_weight: expected relative_margin in (0, 0.5) or None, got {relative_margin}.",
-            actual=relative_margin,
-        )
+    check_relative_margin(relative_margin, "arbitration_weight: relative_margin")
     if residual_teacher.shape != residual_geometry.shape:
         raise ShapeError(
             f"arbitration_weight: residuals {tuple(residual_teacher.shape)} and "
@@ -113,7 +125,6 @@ def arbitration_weight(
     weight = ((lead - margin) / margin).clamp(0.0, 1.0)
     if relative_margin is not None:
         scale = relative_margin * residual_geometry
-        # r_G = 0 means the geometry explains the frame exactly: no trust (the absolute ramp is 0 there too)
-        relative = torch.where(scale > 0, (lead - scale) / scale.clamp_min(1e-12), torch.zeros_like(lead))
-        weight = weight * relative.clamp(0.0, 1.0)
+        # at r_G = 0 the lead is <= 0, so the ramp is 0 there (no trust) without a special case
+        weight = weight * ((lead - scale) / scale.clamp_min(1e-12)).clamp(0.0, 1.0)
     return weight

@@ -6,6 +6,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from v2g.arbitration import check_relative_margin
 from v2g.errors import ConfigError
 from v2g.flow import DEFAULT_OCCLUSION_RTOL
 
@@ -210,17 +211,8 @@ class V2GConfig:
             raise ConfigError(
                 f"V2GConfig: expected an odd arbitration_window, got {self.arbitration_window}."
             )
-        relative = self.arbitration_relative_margin
-        if relative is not None and not (
-            isinstance(relative, (int, float)) and math.isfinite(relative) and 0 < relative < 0.5
-        ):
-            raise ConfigError(
-                f"V2GConfig: expected arbitration_relative_margin in (0, 0.5) or None, got {relative!r} (at 0.5 "
-                "full trust would need a teacher residual of zero).",
-                expected="(0, 0.5)",
-                actual=relative,
-            )
-        if relative is not None and self.arbitration_margin is None:
+        check_relative_margin(self.arbitration_relative_margin, "V2GConfig: arbitration_relative_margin")
+        if self.arbitration_relative_margin is not None and self.arbitration_margin is None:
             raise ConfigError(
                 "V2GConfig: arbitration_relative_margin refines the arbitration, which is off "
                 "(arbitration_margin=None); set arbitration_margin too, or leave arbitration_relative_margin None."

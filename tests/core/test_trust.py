@@ -240,7 +240,8 @@ def test_relative_margin_values_and_gradcheck():
     r_t = torch.tensor([0.2, 0.16, 0.125, 0.1, 0.05], dtype=torch.float64).view(1, 1, 1, 5)
     w = arbitration_weight(r_t, r_g, margin=0.01, relative_margin=0.25)
     np.testing.assert_allclose(w.flatten().numpy(), [0.0, 0.0, 0.5, 1.0, 1.0], atol=1e-12)
-    # on a faint texture (r_G = 0.02) the absolute ramp decides: lead 0.015 -> 0.5 x relative (0.015-0.005)/0.005
+    # on a faint texture (r_G = 0.02) the absolute ramp decides: lead 0.015 gives (0.015 - 0.01) / 0.01 = 0.5,
+    # while the relative ramp, (0.015 - 0.005) / 0.005, is already full
     faint = arbitration_weight(
         torch.tensor([[[[0.005]]]], dtype=torch.float64),
         torch.tensor([[[[0.02]]]], dtype=torch.float64),
