@@ -16,9 +16,12 @@ and over the sky (true depth 0: at infinity, where the true flow is the flow of 
 Run on the run *without* V2G to ask whether the gates would have found the teacher's knowledge; on a V2G run to see
 what it supervised at the end. Prints the machine; never asserts.
 
+The gates are ``V2GConfig()``'s unless ``--v2g`` gives the bench's method options (``@paper``, ``@ungated``,
+``@FIELD=VALUE``, e.g. ``--v2g @arbitration_margin=0.0025@arbitration_relative_margin=0.3``).
+
 Usage::
 
-    python benchmarks/gate_precision.py RUN_FOLDER [RUN_FOLDER ...]
+    python benchmarks/gate_precision.py RUN_FOLDER [RUN_FOLDER ...] [--v2g OPTIONS]
 """
 
 from __future__ import annotations
@@ -42,8 +45,9 @@ def _round_of(clip_id: str) -> int:
     return int(clip_id[1:].split("c")[0])  # "r1c0" -> 1
 
 
-def gate_precision(run_dir: Path) -> dict[str, float]:
-    """The figures above for one run folder (see the module docstring)."""
+def gate_precision(run_dir: Path, config: v2g.V2GConfig | None = None) -> dict[str, float]:
+    """The figures above for one run folder (see the module docstring), under ``config``'s gates (default
+    ``V2GConfig()``)."""
     from v2g.reference_pipelines.gs.checkpoint import load_checkpoint
     from v2g.reference_pipelines.restorers.protocol import ClipToRestore
     from v2g.reference_pipelines.runs import RunFolder
@@ -53,7 +57,7 @@ def gate_precision(run_dir: Path) -> dict[str, float]:
     clips = load_checkpoint(run_dir / "checkpoint.pt")["pseudo"]["clips"]
     last = max(_round_of(c["clip_id"]) for c in clips)
     oracle = make_restorer_for("oracle", None, trained.scene)
-    cfg, teacher = v2g.V2GConfig(), v2g.DISTeacher()
+    cfg, teacher = config if config is not None else v2g.V2GConfig(), v2g.DISTeacher()
     sums = dict.fromkeys(
         (
             "conf",
@@ -169,11 +173,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+", type=Path, help="run folders (bench runs with an oracle restorer)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument(
+        "--v2g", default="", metavar="OPTIONS", help="the bench's V2G method options, e.g. @ungated"
+    )
     args = ap.parse_args(argv)
+    from v2g.reference_pipelines.bench.methods import parse_method
+    from v2g.reference_pipelines.bench.runner import v2g_config
+
+    options = args.v2g if args.v2g.startswith("@") or not args.v2g else f"@{args.v2g}"
+    config = v2g_config(parse_method(f"v2g:oracle{options}"), seed=0)
     torch.set_num_threads(args.threads)
     print(describe_machine())
+    print(f"gates: V2GConfig(){options or ' (the defaults)'}")
     for run in args.runs:
-        figures = gate_precision(run)
+        figures = gate_precision(run, config)
         print(run)
         for key, value in figures.items():
             print(f"  {key:<32} {value:.3f}")
