@@ -46,8 +46,8 @@ def _round_of(clip_id: str) -> int:
 
 
 def gate_precision(run_dir: Path, config: v2g.V2GConfig | None = None) -> dict[str, float]:
-    """The figures above for one run folder (see the module docstring), under ``config``'s gates (default
-    ``V2GConfig()``)."""
+    """The figures above for one run folder (see the module docstring), under ``config`` (default ``V2GConfig()``):
+    its teacher-reliability settings set the confident pixels, its gates what they keep."""
     from v2g.reference_pipelines.gs.checkpoint import load_checkpoint
     from v2g.reference_pipelines.restorers.protocol import ClipToRestore
     from v2g.reference_pipelines.runs import RunFolder
