@@ -227,14 +227,17 @@ def read_colmap(
     # lookups).
     tr_point, tr_image, tr_xy = [], [], []
     for i, (_, im) in enumerate(items):
-        for p2 in im.points2D:
-            if p2.has_point3D() and p2.point3D_id in point_index and np.isfinite(p2.xy).all():
+        for p2 in im.get_observation_points2D():
+            if p2.point3D_id in point_index:
                 tr_point.append(point_index[p2.point3D_id])
                 tr_image.append(i)
                 tr_xy.append(p2.xy)
-    order = np.lexsort((np.asarray(tr_image, np.int64), np.asarray(tr_point, np.int64)))
-    tr_point, tr_image = np.asarray(tr_point, np.int64)[order], np.asarray(tr_image, np.int64)[order]
-    tr_xy = np.asarray(tr_xy, np.float64).reshape(-1, 2)[order]
+    # One finiteness test over all keypoints: per keypoint it cost more than reading the whole model.
+    xy_all = np.asarray(tr_xy, np.float64).reshape(-1, 2)
+    finite = np.isfinite(xy_all).all(axis=1)
+    point_all, image_all = np.asarray(tr_point, np.int64)[finite], np.asarray(tr_image, np.int64)[finite]
+    order = np.lexsort((image_all, point_all))
+    tr_point, tr_image, tr_xy = point_all[order], image_all[order], xy_all[finite][order]
     scene = SceneData(
         root=root,
         names=names,

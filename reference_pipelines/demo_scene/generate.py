@@ -207,21 +207,30 @@ def ensure_demo_scene(cache_dir: str | os.PathLike | None = None, *, force: bool
     return ensure_generated(demo_scene_dir(cache_dir), DEMO_VERSION, generate_demo_scene, force=force)
 
 
+def _has_version(marker: Path, version: int) -> bool:
+    try:
+        return marker.is_file() and json.loads(marker.read_text()).get("version") == version
+    except (json.JSONDecodeError, OSError):
+        return False
+
+
 def ensure_generated(
     target: Path, version: int, generate: Callable[[Path], object], *, force: bool = False
 ) -> Path:
-    """``target`` when its ``scene.json`` has ``version``, else ``generate(tmp)`` renamed atomically into place."""
+    """``target`` when its ``scene.json`` has ``version``, else ``generate(tmp)`` renamed atomically into place.
+
+    When another process finished the same scene while this one generated, its copy is kept (processes may be
+    reading it already) and this one's is dropped: the two are identical.
+    """
     marker = target / "scene.json"
-    if marker.is_file() and not force:
-        try:
-            if json.loads(marker.read_text()).get("version") == version:
-                return target
-        except json.JSONDecodeError:
-            pass
+    if not force and _has_version(marker, version):
+        return target
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
     try:
         generate(tmp)
+        if not force and _has_version(marker, version):
+            return target
         if target.exists():
             shutil.rmtree(target, ignore_errors=True)
         try:

@@ -39,7 +39,9 @@ def _run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
 def test_demo_runs_from_another_working_folder(tmp_path: Path, shadow: bool) -> None:
     if shadow:
         (tmp_path / "v2g").mkdir()
-    out = _run(["demo", "--iterations", "8", "--quiet", "--out", "runs"], tmp_path)
+    # A small demo (one round of short clips at a quarter of the size): the working folder is what is tested.
+    small = ["--iterations", "8", "--downscale", "4", "--loop.rounds", "1", "--loop.clip-frames", "5"]
+    out = _run(["demo", *small, "--quiet", "--out", "runs"], tmp_path)
     assert out.returncode == 0, out.stderr[-3000:] + out.stdout[-3000:]
     assert "+V2G" in out.stdout and "baseline" in out.stdout
     runs = sorted(p for p in (tmp_path / "runs").iterdir() if p.is_dir())

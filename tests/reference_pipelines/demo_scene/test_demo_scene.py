@@ -15,6 +15,7 @@ from v2g.reference_pipelines.demo_scene.generate import (
     DEMO_VERSION,
     demo_scene_dir,
     ensure_demo_scene,
+    ensure_generated,
     generate_demo_scene,
 )
 from v2g.reference_pipelines.demo_scene.geometry import demo_geometry, render_rays
@@ -137,6 +138,30 @@ def test_ensure_reuses_cache(demo_root):
     before = marker.stat().st_mtime_ns
     assert ensure_demo_scene(demo_root.parent) == demo_root
     assert marker.stat().st_mtime_ns == before
+
+
+def _fake_scene(folder, version, tag):
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "tag").write_text(tag)
+    (folder / "scene.json").write_text(json.dumps({"version": version}))
+
+
+def test_ensure_keeps_the_copy_another_process_finished_meanwhile(tmp_path):
+    target = tmp_path / "s_v2"
+
+    def generate_while_another_process_wins(tmp):
+        _fake_scene(target, 2, "winner")  # the other process renames its copy into place first
+        _fake_scene(tmp, 2, "late")
+
+    assert ensure_generated(target, 2, generate_while_another_process_wins) == target
+    assert (target / "tag").read_text() == "winner"  # not removed under the winner's readers
+    assert [p.name for p in tmp_path.iterdir()] == ["s_v2"]  # the late copy is dropped
+    # a stale version is replaced, and force regenerates whatever is there
+    _fake_scene(target, 1, "old")
+    ensure_generated(target, 2, lambda tmp: _fake_scene(tmp, 2, "new"))
+    assert (target / "tag").read_text() == "new"
+    ensure_generated(target, 2, lambda tmp: _fake_scene(tmp, 2, "forced"), force=True)
+    assert (target / "tag").read_text() == "forced" and len(list(tmp_path.iterdir())) == 1
 
 
 def test_oracle_shape_errors():
