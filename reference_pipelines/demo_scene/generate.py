@@ -58,14 +58,19 @@ FOCAL_PER_WIDTH = 0.86
 NATIVE_WIDTH = 256
 
 
-def demo_scene_dir(cache_dir: str | os.PathLike | None = None) -> Path:
-    """The demo scene's folder ``<cache>/demo_scene_v<DEMO_VERSION>`` (``<cache>``: module docstring)."""
+def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
+    """The folder of the generated scenes: ``cache_dir``, else ``$V2G_CACHE``, else ``~/.cache/v2g``."""
     root = (
         Path(cache_dir)
         if cache_dir is not None
         else Path(os.environ.get("V2G_CACHE") or Path.home() / ".cache/v2g")
     )
-    return root.expanduser() / f"demo_scene_v{DEMO_VERSION}"
+    return root.expanduser()
+
+
+def demo_scene_dir(cache_dir: str | os.PathLike | None = None) -> Path:
+    """The demo scene's folder ``<cache>/demo_scene_v<DEMO_VERSION>`` (``<cache>``: module docstring)."""
+    return cache_root(cache_dir) / f"demo_scene_v{DEMO_VERSION}"
 
 
 def demo_cameras(num_views: int = 28, width: int = 256, height: int = 192) -> tuple[np.ndarray, np.ndarray]:

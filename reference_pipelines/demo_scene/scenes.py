@@ -36,7 +36,14 @@ import numpy as np
 from v2g.errors import ConfigError
 
 from ..loop.trajectories import look_at
-from .generate import FOCAL_PER_WIDTH, NATIVE_WIDTH, ensure_demo_scene, ensure_generated, write_scene
+from .generate import (
+    FOCAL_PER_WIDTH,
+    NATIVE_WIDTH,
+    cache_root,
+    ensure_demo_scene,
+    ensure_generated,
+    write_scene,
+)
 from .geometry import Box, Rect, Sphere, _cached_texture, _check_cameras, _sample, render_views
 
 __all__ = [
@@ -249,15 +256,6 @@ SCENES: dict[str, SceneSpec | None] = {
 """Scene names ``--data`` accepts besides a folder."""
 
 
-def _cache_root(cache_dir: str | os.PathLike | None) -> Path:
-    root = (
-        Path(cache_dir)
-        if cache_dir is not None
-        else Path(os.environ.get("V2G_CACHE") or Path.home() / ".cache/v2g")
-    )
-    return root.expanduser()
-
-
 def _spec(name: str) -> SceneSpec:
     spec = SCENES.get(name)
     if spec is None:
@@ -267,7 +265,7 @@ def _spec(name: str) -> SceneSpec:
 
 def scene_dir(name: str, cache_dir: str | os.PathLike | None = None) -> Path:
     """The folder of a generated scene ``<cache>/<name>_scene_v<version>``."""
-    return _cache_root(cache_dir) / f"{name}_scene_v{_spec(name).version}"
+    return cache_root(cache_dir) / f"{name}_scene_v{_spec(name).version}"
 
 
 def generate_scene(
