@@ -148,6 +148,25 @@ def test_non_finite_points_removed_with_one_warning(tmp_path):
         assert [i for i, _ in scene.tracks(p)] == [i for i, _ in tr]
 
 
+def test_non_finite_keypoints_drop_only_their_observations(tmp_path):
+    truth = make_tiny_scene(tmp_path / "s", seed=0)
+    tracks = [list(tr) for tr in truth["tracks"]]
+    bad = {(0, 0): [np.nan, 3.0], (2, 1): [4.0, np.inf]}  # (point, observation): keypoint
+    for (p, k), xy in bad.items():
+        tracks[p][k] = (tracks[p][k][0], np.array(xy))
+    write_colmap(
+        tmp_path / "s", truth["names"], truth["K"], truth["w2c"], 30, 40, truth["X"], truth["colors"], tracks
+    )
+    scene = read_colmap(tmp_path / "s", load_images=False)
+    assert bool(torch.isfinite(scene.track_xy).all()) and len(scene.points) == len(truth["X"])
+    for p, tr in enumerate(truth["tracks"]):
+        want = [(i, xy) for k, (i, xy) in enumerate(tr) if (p, k) not in bad]
+        got = scene.tracks(p)
+        assert [i for i, _ in got] == sorted(i for i, _ in want)  # per point, by image
+        for (_, xy), (_, w) in zip(got, sorted(want, key=lambda e: e[0]), strict=True):
+            np.testing.assert_allclose(np.asarray(xy, np.float64), w, atol=1e-4)
+
+
 def test_far_outliers_left_out_of_the_initial_points_with_counts(tmp_path):
     rng = np.random.default_rng(1)
     far = rng.normal(size=(20, 3))
