@@ -51,7 +51,8 @@ class V2GConfig:
             geometry's residual, in (0, 0.5) (ours, opt-in; default ``None`` = absolute margin only;
             :func:`v2g.arbitration.arbitration_weight`). With ``arbitration_margin=0.0025`` and 0.3 the orbit
             scenes gained 2-10 points of Geo. Avg more and the forward-facing ones a little, but the demo at 9
-            views lost 16.4 % on one seed of five (reproducibly), so it is not the default (``docs/core.md``).
+            views lost 16.4 % on one seed of five (reproducibly) and a forward-facing scene 0.36 dB of PSNR at 3
+            views (3 seeds), so it is not the default (``docs/core.md``).
         edge_rtol: occlusion-boundary gate (ours, default 0.1; ``None`` = off): no supervision within
             ``edge_radius`` pixels of a relative depth jump above this in the rendered source depth, or in the
             rendered target depth at the teacher's landing point (:mod:`v2g.edges`).
