@@ -8,7 +8,10 @@ Spec grammar (``--methods``)::
                                           pseudo-views + V2G (lambda L; @raw: V2GConfig(reference_width=None);
                                           @paper / @trust / @ungated: V2GConfig.paper() / .trust() /
                                           .ungated(); @FIELD=VALUE: any other V2GConfig field, VALUE a
-                                          number, true/false or none, e.g. @bidirectional=false)
+                                          number, true/false or none, e.g. @bidirectional=false;
+                                          @dis_preset=NAME / @dis_min_width=N|none: the DIS teacher's
+                                          preset and min_finest_width, e.g. @dis_min_width=512: at 2x
+                                          (oracle-2x) the patches the default uses at 1x)
 
 ``RESTORER`` is any name :func:`~..restorers.registry.make_restorer` knows (``none``, ``classical``,
 ``oracle``, ``g2v``, ...). ``FAMILIES`` is a comma-separated list of :data:`~..restorers.degrade.FAMILIES` (or
@@ -24,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 from v2g.errors import ConfigError
 
@@ -33,15 +37,21 @@ from ..restorers.registry import DegradingRestorer  # the one restore-then-degra
 
 __all__ = [
     "DEFAULT_METHODS",
+    "TEACHER_OPTIONS",
     "V2G_PRESETS",
     "DegradingRestorer",
     "MethodSpec",
     "expand_methods",
     "parse_method",
+    "teacher_kwargs",
 ]
 
 V2G_PRESETS = ("paper", "trust", "ungated")
 """``@NAME`` options that start from the :class:`v2g.V2GConfig` classmethod of that name instead of the defaults."""
+
+TEACHER_OPTIONS = {"dis_preset": "preset", "dis_min_width": "min_finest_width"}
+"""``@NAME=VALUE`` options of a ``v2g:`` method that set a :class:`v2g.DISTeacher` argument (the value) instead of
+a :class:`v2g.V2GConfig` field: the teacher of that run's V2G term and of its teacher diagnostics."""
 
 DEFAULT_METHODS = ("3dgs", "pseudo:classical", "v2g:classical", "pseudo:oracle", "v2g:oracle")
 """The paper's comparison: training views alone, pseudo-views without and with V2G, classical and oracle."""
@@ -59,6 +69,7 @@ class MethodSpec:
         raw_pixels: ``V2GConfig(reference_width=None)`` (no resolution normalisation of the flows).
         v2g_overrides: ``(field, value text)`` pairs for :class:`v2g.V2GConfig` (``("paper", "")`` = the paper
             preset), applied in order (:func:`~.runner.v2g_config`).
+        teacher_overrides: ``(option, value text)`` pairs of :data:`TEACHER_OPTIONS` (:func:`teacher_kwargs`).
     """
 
     kind: str
@@ -67,6 +78,7 @@ class MethodSpec:
     lambda_v2g: float | None = None
     raw_pixels: bool = False
     v2g_overrides: tuple[tuple[str, str], ...] = ()
+    teacher_overrides: tuple[tuple[str, str], ...] = ()
 
     @property
     def name(self) -> str:
@@ -77,7 +89,8 @@ class MethodSpec:
         if self.lambda_v2g is not None:
             s += f"@lam={self.lambda_v2g:g}"
         s += "@raw" if self.raw_pixels else ""
-        return s + "".join(f"@{k}" + (f"={v}" if v else "") for k, v in self.v2g_overrides)
+        s += "".join(f"@{k}" + (f"={v}" if v else "") for k, v in self.v2g_overrides)
+        return s + "".join(f"@{k}={v}" for k, v in self.teacher_overrides)
 
     @property
     def oracle(self) -> bool:
@@ -119,7 +132,7 @@ def parse_method(spec: str) -> MethodSpec:
         )
     restorer, _, fams = rest.partition("+")
     families = parse_families(fams) if fams else ()
-    lam, raw, overrides = None, False, []
+    lam, raw, overrides, teacher = None, False, [], []
     for o in opts:
         if kind != "v2g":
             raise ConfigError(f"--methods: {spec!r}: @-options only apply to v2g: methods.", actual=spec)
@@ -136,16 +149,45 @@ def parse_method(spec: str) -> MethodSpec:
                 raise ConfigError(f"--methods: {spec!r}: expected lambda >= 0, got {lam}.", actual=spec)
         elif o in V2G_PRESETS:
             overrides.append((o, ""))
+        elif "=" in o and o.split("=", 1)[0] in TEACHER_OPTIONS:
+            key, value = o.split("=", 1)
+            teacher = [(k, v) for k, v in teacher if k != key] + [(key, value)]
         elif "=" in o and o.split("=", 1)[0] in _v2g_fields():
             key, value = o.split("=", 1)
             overrides.append((key, value))
         else:
             raise ConfigError(
                 f"--methods: {spec!r}: unknown option @{o} (known: @lam=L, @raw, @paper, @trust, @ungated, "
-                f"@FIELD=VALUE with FIELD one of {sorted(_v2g_fields())}).",
+                f"@{'=, @'.join(TEACHER_OPTIONS)}=, @FIELD=VALUE with FIELD one of {sorted(_v2g_fields())}).",
                 actual=spec,
             )
-    return MethodSpec(kind, restorer, families, lam, raw, tuple(overrides))
+    out = MethodSpec(kind, restorer, families, lam, raw, tuple(overrides), tuple(teacher))
+    teacher_kwargs(out)  # a bad teacher value fails here, before any run starts
+    return out
+
+
+def teacher_kwargs(spec: MethodSpec) -> dict[str, Any]:
+    """The :class:`v2g.DISTeacher` arguments of ``spec``'s ``@dis_...`` options (empty: the default teacher).
+
+    Raises:
+        ConfigError: a value the teacher does not accept (an unknown preset, a width that is not a positive
+            int or ``none``), naming the option.
+    """
+    import v2g
+
+    kw: dict[str, Any] = {}
+    for key, text in spec.teacher_overrides:
+        arg = TEACHER_OPTIONS[key]
+        if arg == "min_finest_width":
+            low = text.strip().lower()
+            kw[arg] = None if low == "none" else int(low) if low.isdigit() else text
+        else:
+            kw[arg] = text
+    try:
+        v2g.DISTeacher(**kw, num_threads=1)
+    except ConfigError as e:
+        raise ConfigError(f"--methods: {spec.name!r}: {e}", actual=spec.name) from None
+    return kw
 
 
 def _v2g_fields() -> set[str]:

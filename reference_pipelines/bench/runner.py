@@ -44,7 +44,7 @@ from ..evaluate.fscore import FScoreReference, model_fscores
 from ..evaluate.methods import sparse_abs_rel
 from ..evaluate.views import EvalScene, ViewRenders, render_views
 from ..runs import METRICS_NAME, RunFolder
-from .methods import V2G_PRESETS, DegradingRestorer, MethodSpec
+from .methods import V2G_PRESETS, DegradingRestorer, MethodSpec, teacher_kwargs
 
 __all__ = [
     "Progress",
@@ -138,6 +138,11 @@ def method_config(base: PipelineConfig, spec: MethodSpec, seed: int) -> Pipeline
         cfg.loop.rounds, cfg.loop.iterations_initial = 0, total
     cfg.validate()
     return cfg
+
+
+def flow_teacher(spec: MethodSpec) -> v2g.DISTeacher:
+    """The flow teacher of ``spec``'s V2G term: :class:`v2g.DISTeacher` with the ``@dis_...`` options."""
+    return v2g.DISTeacher(**teacher_kwargs(spec))
 
 
 def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
@@ -348,8 +353,8 @@ def run_key(
         "eval_every": eval_every,
         "fscore": fscore_reference.key() if fscore_reference is not None else None,
     }
-    if spec.use_v2g:  # V2G's flows come from the default teacher: a change of its rule is a different run
-        key["teacher"] = v2g.DISTeacher().describe()
+    if spec.use_v2g:  # V2G's flows come from the teacher: a change of its settings or rule is a different run
+        key["teacher"] = flow_teacher(spec).describe()
     return json.loads(json.dumps(key))  # the form it is stored and compared in (tuples become lists)
 
 
@@ -486,6 +491,7 @@ def run_method(
     # 3dgs has no restoration rounds: "none", the one no-op restorer, stands in for it and is never called.
     restorer = DegradingRestorer(make_restorer(spec.restorer or "none"), spec.families, degrade_level, seed)
     restore_time = [0.0]
+    teacher = flow_teacher(spec)
 
     def timed_restore(round_index: int, seconds: float) -> None:
         restore_time[0] += seconds
@@ -500,6 +506,7 @@ def run_method(
         device=device,
         degrade=0.0,
         v2g_config=vcfg,
+        teacher=teacher,
         progress=False,
         on_restored=timed_restore,
     )
@@ -544,7 +551,11 @@ def run_method(
         restore_seconds=restore_time[0],
         steps=total,
         v2g=v2g_statistics(log),
-        teacher=teacher_diagnostics(restorer, run.trainer, config=vcfg) if spec.restorer is not None else {},
+        teacher=(
+            teacher_diagnostics(restorer, run.trainer, teacher=teacher, config=vcfg)
+            if spec.restorer is not None
+            else {}
+        ),
         fingerprint=_fingerprint(run, ev, log),
         gaussians=len(run.trainer.model),
         fscore=model_fscores(run.trainer, scene, fscore_reference) if fscore_reference is not None else {},

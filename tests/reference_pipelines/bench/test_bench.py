@@ -140,8 +140,56 @@ def test_run_key_names_the_teacher_of_v2g_runs(bench_scene: Path, monkeypatch: p
     assert key("v2g:classical")["teacher"] == v2g.DISTeacher().describe()
     assert "teacher" not in key("pseudo:classical")  # trains without the teacher: its cache stays valid
     before = key("v2g:classical")
+    # a teacher option is another run, and the key names that teacher
+    assert key("v2g:classical@dis_min_width=512")["teacher"]["min_finest_width"] == 512
+    same = key("v2g:classical@dis_min_width=256")  # the default's value: the same teacher and settings
+    assert same.pop("method") == "v2g:classical@dis_min_width=256"
+    assert same == {k: v for k, v in before.items() if k != "method"}
     monkeypatch.setattr(v2g.DISTeacher, "describe", lambda self: {"teacher": "dis", "rule": -1})
     assert key("v2g:classical") != before
+
+
+def test_teacher_options_reach_the_run(
+    bench_scene: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``@dis_...`` builds the teacher the co-refinement (and so the V2G term) is given; V2GConfig is untouched."""
+    from v2g.reference_pipelines.bench import runner
+    from v2g.reference_pipelines.loop import corefine
+    from v2g.reference_pipelines.restorers.registry import make_restorer
+    from v2g.reference_pipelines.session import load_scene
+
+    spec = parse_method("v2g:oracle@dis_preset=fast@dis_min_width=none@dis_min_width=512")
+    assert spec.teacher_overrides == (("dis_preset", "fast"), ("dis_min_width", "512"))  # the last value wins
+    assert spec.name == "v2g:oracle@dis_preset=fast@dis_min_width=512" and parse_method(spec.name) == spec
+    assert v2g_config(spec, 3) == v2g_config(parse_method("v2g:oracle"), 3)
+    assert spec.counterpart() == MethodSpec("pseudo", "oracle")
+    given: list[Any] = []
+
+    class Stop(Exception):
+        pass
+
+    def record(self: Any, *args: Any, teacher: Any = None, **kwargs: Any) -> None:
+        given.append(teacher)
+        raise Stop
+
+    monkeypatch.setattr(corefine.CoRefinement, "__init__", record)
+    scene, split = load_scene(bench_scene, 3, 1.0)
+    with pytest.raises(Stop):
+        runner.run_method(
+            spec,
+            scene,
+            split.train,
+            None,  # type: ignore[arg-type]  # never evaluated: the run stops where it is built
+            split.test,
+            tiny_config(),
+            0,
+            tmp_path / "run",
+            make_restorer=lambda name: make_restorer("none"),
+            degrade_level=0.5,
+            renderer=None,
+        )
+    (teacher,) = given
+    assert (teacher.preset, teacher.min_finest_width) == ("fast", 512)
 
 
 # -- specs ---------------------------------------------------------------------------------------------------
@@ -169,6 +217,10 @@ def test_parse_method_known_answers() -> None:
         ("v2g:oracle@lam=abc", "expected @lam=<number>"),
         ("v2g:oracle@fast", "unknown option @fast"),
         ("v2g:oracle+nonsense", "unknown artefact families"),
+        ("pseudo:oracle@dis_min_width=512", "only apply to v2g"),
+        ("v2g:oracle@dis_preset=slow", "unknown preset 'slow'"),
+        ("v2g:oracle@dis_min_width=-3", "min_finest_width must be a positive int"),
+        ("v2g:oracle@dis_min_width=wide", "min_finest_width must be a positive int"),
     ],
 )
 def test_parse_method_errors(spec: str, match: str) -> None:
