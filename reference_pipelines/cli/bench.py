@@ -34,7 +34,9 @@ def add_bench_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "bench",
         help="compare methods x views x seeds under identical settings; writes a report folder",
-        description="Methods: 3dgs | pseudo:RESTORER[+FAMILIES] | v2g:RESTORER[+FAMILIES][@lam=L][@raw]. "
+        description="Methods: 3dgs | pseudo:RESTORER[+FAMILIES] | v2g:RESTORER[+FAMILIES][@lam=L][@raw]"
+        "[@paper|@trust|@ungated][@FIELD=VALUE][@dis_preset=P][@dis_min_width=N] (FIELD: a V2GConfig field; "
+        "dis_*: the DIS flow teacher's settings). "
         "Results from the oracle restorer are ground truth (an upper bound) and labelled as such.",
     )
     p.add_argument(
