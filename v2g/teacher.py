@@ -99,7 +99,9 @@ class DISTeacher:
             lowered until it is at least this many pixels wide (default 256: the presets' own levels at 720 px,
             full resolution below 512 px; at 128 x 96 this halves the median error of MEDIUM on the demo
             scene's clips), and below that width the patches shrink with it (:func:`dis_patch`). ``None`` keeps
-            OpenCV's preset at every size.
+            OpenCV's preset at every size. 512 gives 256 px clips (a restorer at 2x of a 128 px trainer) the 4 px
+            patches of 128 px: a more accurate teacher on all of the bench's scenes, a larger gain on its orbits
+            and room, not on its forward-facing scene (docs/bench.md), so not the default.
         num_threads: pairs estimated concurrently (OpenCV releases the GIL); default: all cores.
 
     Example:
