@@ -171,7 +171,7 @@ def teacher_kwargs(spec: MethodSpec) -> dict[str, Any]:
 
     Raises:
         ConfigError: a value the teacher does not accept (an unknown preset, a width that is not a positive
-            int or ``none``), naming the option.
+            int or ``none``), naming the spec.
     """
     import v2g
 
