@@ -15,7 +15,16 @@ import torch
 
 from v2g.errors import ConfigError, DeviceError
 
-__all__ = ["RESTORER_HELP", "families", "load_scene", "make_device", "make_renderer_for", "make_restorer_for"]
+__all__ = [
+    "RESTORER_HELP",
+    "families",
+    "load_scene",
+    "make_device",
+    "make_renderer_for",
+    "make_restorer_for",
+    "make_teacher",
+    "parse_min_width",
+]
 
 RESTORER_HELP = (
     "none | classical | oracle | oracle-Nx (the oracle at N x the training size) | g2v | MODULE:CALLABLE (a "
@@ -115,6 +124,36 @@ def make_restorer_for(
                 expected="--oracle MODULE:CALLABLE",
             )
     return make_restorer(name, oracle=oracle, normalization=scene.normalization)
+
+
+def parse_min_width(text: str) -> int | None:
+    """A :class:`v2g.DISTeacher` ``min_finest_width`` written as text: ``none`` (any case) or a positive int.
+
+    Raises:
+        ConfigError: anything else (the caller names the option it came from).
+    """
+    low = text.strip().lower()
+    if low == "none":
+        return None
+    if low.isdigit() and int(low) >= 1:
+        return int(low)
+    raise ConfigError(
+        f"expected a width in pixels (an int >= 1) or none, got {text!r}.",
+        expected="int >= 1 or none",
+        actual=text,
+    )
+
+
+def make_teacher(preset: str = "medium", min_finest_width: int | None = 256) -> Any:
+    """The flow teacher of V2G's term: :class:`v2g.DISTeacher` (``train --dis-preset/--dis-min-width``, the
+    bench's ``@dis_preset=``/``@dis_min_width=``); the defaults are the regularizer's own teacher.
+
+    Raises:
+        ConfigError: an unknown preset or a width that is not a positive int or None (from ``DISTeacher``).
+    """
+    import v2g
+
+    return v2g.DISTeacher(preset, min_finest_width=min_finest_width)
 
 
 def families(names: list[str] | None) -> str | tuple[str, ...]:

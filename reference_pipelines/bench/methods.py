@@ -171,22 +171,18 @@ def teacher_kwargs(spec: MethodSpec) -> dict[str, Any]:
 
     Raises:
         ConfigError: a value the teacher does not accept (an unknown preset, a width that is not a positive
-            int or ``none``), naming the spec.
+            int or ``none``), naming the spec and the option.
     """
-    import v2g
+    from ..session import make_teacher, parse_min_width
 
     kw: dict[str, Any] = {}
     for key, text in spec.teacher_overrides:
         arg = TEACHER_OPTIONS[key]
-        if arg == "min_finest_width":
-            low = text.strip().lower()
-            kw[arg] = None if low == "none" else int(low) if low.isdigit() else text
-        else:
-            kw[arg] = text
-    try:
-        v2g.DISTeacher(**kw, num_threads=1)
-    except ConfigError as e:
-        raise ConfigError(f"--methods: {spec.name!r}: {e}", actual=spec.name) from None
+        try:
+            kw[arg] = parse_min_width(text) if arg == "min_finest_width" else text
+            make_teacher(**{arg: kw[arg]})  # the teacher's own check, one option at a time to name it
+        except ConfigError as e:
+            raise ConfigError(f"--methods: {spec.name!r}: @{key}: {e}", actual=spec.name) from None
     return kw
 
 

@@ -44,6 +44,7 @@ from ..evaluate.fscore import FScoreReference, model_fscores
 from ..evaluate.methods import sparse_abs_rel
 from ..evaluate.views import EvalScene, ViewRenders, render_views
 from ..runs import METRICS_NAME, RunFolder
+from ..session import make_teacher
 from .methods import V2G_PRESETS, DegradingRestorer, MethodSpec, teacher_kwargs
 
 __all__ = [
@@ -142,7 +143,7 @@ def method_config(base: PipelineConfig, spec: MethodSpec, seed: int) -> Pipeline
 
 def flow_teacher(spec: MethodSpec) -> v2g.DISTeacher:
     """The flow teacher of ``spec``'s V2G term: :class:`v2g.DISTeacher` with the ``@dis_...`` options."""
-    return v2g.DISTeacher(**teacher_kwargs(spec))
+    return make_teacher(**teacher_kwargs(spec))
 
 
 def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
@@ -590,6 +591,7 @@ def _run_config(
     downscale: float,
 ) -> dict[str, Any]:
     """The run's ``config.json`` in the format of :mod:`..runs` (what ``train`` writes, plus the method)."""
+    teacher = flow_teacher(spec)
     settings = {
         "data": str(scene.root),
         "views": len(train),
@@ -598,6 +600,8 @@ def _run_config(
         "degrade": degrade_level if spec.families else 0.0,
         "families": list(spec.families),
         "downscale": float(downscale),
+        "dis_preset": teacher.preset,
+        "dis_min_width": teacher.min_finest_width,
         "seed": int(seed),
         "no_v2g": not spec.use_v2g,
         "iterations": cfg.total_iterations,

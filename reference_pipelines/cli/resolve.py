@@ -39,11 +39,13 @@ from v2g.errors import ConfigError
 from ..config import PRESETS, PipelineConfig
 from ..runs import RunFolder
 from ..session import families as parse_families
+from ..session import make_teacher
 from .config_options import PIPELINE_SECTIONS, coerce_value, given_options, option_for, parse_text
 
 __all__ = [
     "MAX_DOWNSCALE",
     "MAX_SEED",
+    "NO_WIDTH",
     "RUN_OPTIONS",
     "TrainPlan",
     "check_options",
@@ -66,7 +68,11 @@ RUN_OPTIONS: dict[str, tuple[str, Any]] = {
     "downscale": ("--downscale", None),
     "device": ("--device", "cpu"),
     "depth_scale": ("--depth-scale", None),
+    "dis_preset": ("--dis-preset", "medium"),
+    "dis_min_width": ("--dis-min-width", 256),
 }
+#: ``--dis-min-width none`` as parsed (None would read as "not given"); resolved to None with the other layers.
+NO_WIDTH = "none"
 #: What else a ``run`` section holds (labels written by ``train`` and the bench; derived, never read back).
 RUN_LABELS = ("seed", "no_v2g", "iterations", "train_names", "test_names", "method")
 _RUN_TYPES: dict[str, tuple[type, ...]] = {
@@ -79,6 +85,8 @@ _RUN_TYPES: dict[str, tuple[type, ...]] = {
     "downscale": (int, float),
     "device": (str,),
     "depth_scale": (int, float, type(None)),
+    "dis_preset": (str,),
+    "dis_min_width": (int, type(None)),
 }
 #: The CPU-budget limits :func:`cpu_budget_warning` names under ``--device cuda``: ``dotted path``.
 CPU_LIMITS = ("densify.max_gaussians", "init.max_points", "loop.clip_frames")
@@ -116,6 +124,18 @@ def check_options(args: argparse.Namespace) -> None:
         raise bad("--threads", "at least 1 thread", args.threads)
     if getattr(args, "iterations", None) is not None and args.iterations < 1:
         raise bad("--iterations", "at least 1 step", args.iterations)
+    # the teacher's own checks (its preset names; a width >= 1 or None, which also means "not given" here)
+    preset, width = getattr(args, "dis_preset", None), getattr(args, "dis_min_width", None)
+    for option, kwargs, value in (
+        ("--dis-preset", {"preset": preset}, preset),
+        ("--dis-min-width", {"min_finest_width": width}, width),
+    ):
+        if value is None or value == NO_WIDTH:
+            continue
+        try:
+            make_teacher(**kwargs)
+        except ConfigError as e:
+            raise ConfigError(f"{option}: {e}", expected=e.expected, actual=value) from None
 
 
 @dataclass
@@ -476,6 +496,8 @@ def resolve_train(args: argparse.Namespace) -> TrainPlan:
     for label, layer in run_layers:
         for k, v in layer.items():
             run[k], run_src[k] = v, label or RUN_OPTIONS[k][0]
+    if run["dis_min_width"] == NO_WIDTH:  # given as --dis-min-width none
+        run["dis_min_width"] = None
 
     # the pipeline and the regularizer
     layers: list[tuple[str, dict[str, Any]]] = []

@@ -17,12 +17,21 @@ from typing import Any
 
 import torch
 
+from v2g.errors import ConfigError
+
 from ..config import PRESETS
 from ..data.arguments import add_data_arguments, read_options
 from ..restorers.oracle import oracle_scale
-from ..session import RESTORER_HELP, load_scene, make_device, make_renderer_for, make_restorer_for
+from ..session import (
+    RESTORER_HELP,
+    load_scene,
+    make_device,
+    make_renderer_for,
+    make_restorer_for,
+    make_teacher,
+)
 from .config_options import add_config_options
-from .resolve import MAX_DOWNSCALE, MAX_SEED, check_options, resolve_train
+from .resolve import MAX_DOWNSCALE, MAX_SEED, NO_WIDTH, check_options, resolve_train
 
 __all__ = [
     "MAX_DOWNSCALE",
@@ -82,6 +91,7 @@ def train_run(args: argparse.Namespace) -> dict[str, Any]:
         degrade=opts.degrade,
         families=plan.families,
         v2g_config=v2g_cfg,
+        teacher=make_teacher(opts.dis_preset, opts.dis_min_width),
         progress=not args.quiet,
         eval_views=split.test,
         score_views=evaluate_views,
@@ -192,6 +202,23 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
         "render); = --loop.v2g-target-depth; default: the config's",
     )
     p.add_argument(
+        "--dis-preset",
+        type=str.lower,
+        default=None,
+        metavar="P",
+        help="V2G's flow teacher, v2g.DISTeacher(preset=P): ultrafast, fast or medium (default: medium)",
+    )
+    p.add_argument(
+        "--dis-min-width",
+        type=_min_width,
+        default=None,
+        metavar="N",
+        help="the teacher's min_finest_width: DIS refines to a pyramid level at least N px wide and shrinks its "
+        "patches below that width; an int >= 1 or none (OpenCV's presets). Default 256; 512 gives clips of "
+        "256-511 px (a restorer at 2x of a 128 px trainer) 4 px patches: more accurate on orbit and room-like "
+        "scenes, not better on a forward-facing one (docs/core.md)",
+    )
+    p.add_argument(
         "--preset",
         choices=tuple(PRESETS),
         default=None,
@@ -226,6 +253,17 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
 
     add_g2v_args(p)
     add_config_options(p)
+
+
+def _min_width(text: str) -> int | str:
+    """``--dis-min-width``: an int >= 1, or :data:`.resolve.NO_WIDTH` for none (None would read as not given)."""
+    from ..session import parse_min_width
+
+    try:
+        width = parse_min_width(text)
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return NO_WIDTH if width is None else width
 
 
 def add_train_parser(sub: Any) -> None:

@@ -194,3 +194,25 @@ def assert_same_state(a: object, b: object, where: str = "state") -> None:
             assert_same_state(x, y, f"{where}[{i}]")
     else:
         assert a == b, (where, a, b)
+
+
+class StopAtCoRefinement(Exception):
+    """Raised by :func:`record_teachers`' patched ``CoRefinement.__init__``: the run stops where it is built."""
+
+
+def record_teachers(monkeypatch: Any) -> list[Any]:
+    """Patch ``CoRefinement.__init__`` to record the ``teacher=`` it is given and raise :class:`StopAtCoRefinement`.
+
+    Returns:
+        The list the teachers are appended to, one per co-refinement built.
+    """
+    from v2g.reference_pipelines.loop import corefine
+
+    given: list[Any] = []
+
+    def record(self: Any, *args: Any, teacher: Any = None, **kwargs: Any) -> None:
+        given.append(teacher)
+        raise StopAtCoRefinement
+
+    monkeypatch.setattr(corefine.CoRefinement, "__init__", record)
+    return given

@@ -21,7 +21,7 @@ from v2g.reference_pipelines.restorers.degrade import degrade
 
 from v2g.errors import ConfigError
 
-from ..helpers import tiny_config
+from ..helpers import StopAtCoRefinement, record_teachers, tiny_config
 
 
 # -- the tiny bench (2 seeds, pseudo-views without V2G, with V2G, and with V2G at another lambda / raw pixels)
@@ -154,7 +154,6 @@ def test_teacher_options_reach_the_run(
 ) -> None:
     """``@dis_...`` builds the teacher the co-refinement (and so the V2G term) is given; V2GConfig is untouched."""
     from v2g.reference_pipelines.bench import runner
-    from v2g.reference_pipelines.loop import corefine
     from v2g.reference_pipelines.restorers.registry import make_restorer
     from v2g.reference_pipelines.session import load_scene
 
@@ -163,18 +162,9 @@ def test_teacher_options_reach_the_run(
     assert spec.name == "v2g:oracle@dis_preset=fast@dis_min_width=512" and parse_method(spec.name) == spec
     assert v2g_config(spec, 3) == v2g_config(parse_method("v2g:oracle"), 3)
     assert spec.counterpart() == MethodSpec("pseudo", "oracle")
-    given: list[Any] = []
-
-    class Stop(Exception):
-        pass
-
-    def record(self: Any, *args: Any, teacher: Any = None, **kwargs: Any) -> None:
-        given.append(teacher)
-        raise Stop
-
-    monkeypatch.setattr(corefine.CoRefinement, "__init__", record)
+    given = record_teachers(monkeypatch)
     scene, split = load_scene(bench_scene, 3, 1.0)
-    with pytest.raises(Stop):
+    with pytest.raises(StopAtCoRefinement):
         runner.run_method(
             spec,
             scene,
@@ -218,9 +208,11 @@ def test_parse_method_known_answers() -> None:
         ("v2g:oracle@fast", "unknown option @fast"),
         ("v2g:oracle+nonsense", "unknown artefact families"),
         ("pseudo:oracle@dis_min_width=512", "only apply to v2g"),
-        ("v2g:oracle@dis_preset=slow", "unknown preset 'slow'"),
-        ("v2g:oracle@dis_min_width=-3", "min_finest_width must be a positive int"),
-        ("v2g:oracle@dis_min_width=wide", "min_finest_width must be a positive int"),
+        ("v2g:oracle@dis_preset=slow", "@dis_preset: DISTeacher: unknown preset 'slow'"),
+        ("v2g:oracle@dis_min_width=-3", "@dis_min_width: expected a width in pixels .* got '-3'"),
+        ("v2g:oracle@dis_min_width=wide", "@dis_min_width: expected a width in pixels .* got 'wide'"),
+        ("v2g:oracle@dis_min_width=0", "@dis_min_width: expected a width in pixels .* got '0'"),
+        ("v2g:oracle@dis_preset=slow@dis_min_width=512", "@dis_preset: DISTeacher: unknown preset 'slow'"),
     ],
 )
 def test_parse_method_errors(spec: str, match: str) -> None:

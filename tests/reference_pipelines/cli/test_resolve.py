@@ -235,3 +235,36 @@ def test_demo_passes_the_options_to_both_runs(tmp_path: Path) -> None:
         build_parser().parse_args(
             ["demo", "--loop.use-v2g", "false"]
         )  # the one setting the two runs differ in
+
+
+def test_the_flow_teacher_options_resolve_and_check(tmp_path: Path) -> None:
+    """``--dis-preset`` / ``--dis-min-width`` (run options): defaults, ``none``, a config file, and bad values."""
+    o = _plan(tmp_path).options
+    assert (o.dis_preset, o.dis_min_width) == ("medium", 256)  # v2g.DISTeacher()'s own defaults
+    o = _plan(tmp_path, "--dis-preset", "FAST", "--dis-min-width", "none").options
+    assert (o.dis_preset, o.dis_min_width) == ("fast", None)
+    assert _plan(tmp_path, "--dis-min-width", "512").options.dis_min_width == 512
+    file = _write(tmp_path / "c.json", {"run": {"dis_preset": "ultrafast", "dis_min_width": None}})
+    o = _plan(tmp_path, "--config", str(file)).options
+    assert (o.dis_preset, o.dis_min_width) == ("ultrafast", None)
+    assert _plan(tmp_path, "--config", str(file), "--dis-min-width", "300").options.dis_min_width == 300
+    with pytest.raises(ConfigError, match=r"^--dis-preset: DISTeacher: unknown preset 'slow'"):
+        _plan(tmp_path, "--dis-preset", "slow")
+    bad = _write(tmp_path / "b.json", {"run": {"dis_preset": "slow"}})
+    with pytest.raises(ConfigError, match=r"--config .*b.json: --dis-preset: DISTeacher: unknown preset"):
+        _plan(tmp_path, "--config", str(bad))
+    bad = _write(tmp_path / "w.json", {"run": {"dis_min_width": 0}})
+    with pytest.raises(
+        ConfigError, match=r"--config .*w.json: --dis-min-width: DISTeacher: min_finest_width"
+    ):
+        _plan(tmp_path, "--config", str(bad))
+    bad = _write(tmp_path / "t.json", {"run": {"dis_min_width": "512"}})
+    with pytest.raises(
+        ConfigError, match=r"expected run.dis_min_width to be int or NoneType.*--dis-min-width"
+    ):
+        _plan(tmp_path, "--config", str(bad))
+    for text in ("0", "-3", "wide", "2.5"):
+        with pytest.raises(
+            SystemExit
+        ):  # argparse: "argument --dis-min-width: expected a width in pixels ..."
+            parse_train_argv(["train", "--data", "s", "--out", "o", "--dis-min-width", text])

@@ -17,7 +17,7 @@ from v2g.reference_pipelines.config import PipelineConfig
 
 from v2g import V2GConfig
 
-from ..helpers import tiny_config, train_argv
+from ..helpers import StopAtCoRefinement, record_teachers, tiny_config, train_argv
 
 #: Options of the configured run: a field of every section and of V2G, a tuple, a None and the old flags.
 OPTIONS = (
@@ -195,7 +195,8 @@ def test_cuda_warning_comes_before_anything_is_written(tiny_scene_dir: Path, tmp
 
 
 def test_bench_run_folders_are_read_by_config_render_and_eval(bench_scene: Path, tmp_path: Path) -> None:
-    """A bench run (written by the runner's own code path) gives --config its settings, and render/eval its scene."""
+    """A bench run (written by the runner's own code path) gives --config its settings (its flow teacher too), and
+    render/eval its scene."""
     from v2g.reference_pipelines.bench.jobs import restorer_factory
     from v2g.reference_pipelines.bench.methods import expand_methods
     from v2g.reference_pipelines.bench.runner import run_method
@@ -204,7 +205,7 @@ def test_bench_run_folders_are_read_by_config_render_and_eval(bench_scene: Path,
     from v2g.reference_pipelines.session import load_scene
 
     scene, split = load_scene(bench_scene, 3, 1.0)
-    spec = expand_methods(["v2g:classical"])[0]
+    spec = expand_methods(["v2g:classical@dis_min_width=512"])[0]
     out = tmp_path / "bench_run"
     run_method(
         spec,
@@ -232,6 +233,42 @@ def test_bench_run_folders_are_read_by_config_render_and_eval(bench_scene: Path,
         1,
         1,
     )
+    assert (plan.options.dis_preset, plan.options.dis_min_width) == ("medium", 512)  # the run's teacher
     assert main(["render", "--run", str(out), "--out", str(tmp_path / "r"), "--frames", "0"]) == 0
     assert len(list((tmp_path / "r" / "rgb").glob("*.png"))) == len(split.test)
     assert main(["eval", "--run", str(out), "--out", str(tmp_path / "e")]) == 0
+
+
+def test_the_flow_teacher_options_reach_the_co_refinement_and_config_json(
+    tiny_scene_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--dis-preset`` / ``--dis-min-width`` build the teacher the co-refinement (its V2G term) is given, and
+    ``config.json`` records them for ``--config`` and ``--resume``."""
+    from v2g.reference_pipelines.cli.train import train_run
+
+    given = record_teachers(monkeypatch)
+    for extra, expected in (
+        ((), ("medium", 256)),
+        (("--dis-preset", "fast", "--dis-min-width", "512"), ("fast", 512)),
+        (("--dis-min-width", "none"), ("medium", None)),
+    ):
+        out = tmp_path / f"run{len(given)}"
+        with pytest.raises(StopAtCoRefinement):
+            train_run(parse_train_argv(train_argv(tiny_scene_dir, out, *extra)))
+        teacher = given[-1]
+        assert (teacher.preset, teacher.min_finest_width) == expected
+        run = json.loads((out / "config.json").read_text())["run"]
+        assert (run["dis_preset"], run["dis_min_width"]) == expected
+        plan = resolve_train(parse_train_argv(["train", "--config", str(out / "config.json"), "--out", "x"]))
+        assert (plan.options.dis_preset, plan.options.dis_min_width) == expected
+
+
+def test_resume_refuses_another_flow_teacher(
+    configured_run: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    before = _files(configured_run)
+    assert main(["train", "--out", str(configured_run), "--resume", "--dis-min-width", "512"]) == 2
+    assert "dis_min_width: saved 256, now 512 (from --dis-min-width)" in capsys.readouterr().err
+    assert main(["train", "--out", str(configured_run), "--resume", "--dis-preset", "fast"]) == 2
+    assert "dis_preset: saved 'medium', now 'fast' (from --dis-preset)" in capsys.readouterr().err
+    assert _files(configured_run) == before
