@@ -135,7 +135,7 @@ def parse_min_width(text: str) -> int | None:
     low = text.strip().lower()
     if low == "none":
         return None
-    if low.isdigit() and int(low) >= 1:
+    if low.isascii() and low.isdigit() and int(low) >= 1:  # isdigit alone takes '²', which int() refuses
         return int(low)
     raise ConfigError(
         f"expected a width in pixels (an int >= 1) or none, got {text!r}.",

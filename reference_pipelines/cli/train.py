@@ -29,6 +29,7 @@ from ..session import (
     make_renderer_for,
     make_restorer_for,
     make_teacher,
+    parse_min_width,
 )
 from .config_options import add_config_options
 from .resolve import MAX_DOWNSCALE, MAX_SEED, NO_WIDTH, check_options, resolve_train
@@ -257,8 +258,6 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
 
 def _min_width(text: str) -> int | str:
     """``--dis-min-width``: an int >= 1, or :data:`.resolve.NO_WIDTH` for none (None would read as not given)."""
-    from ..session import parse_min_width
-
     try:
         width = parse_min_width(text)
     except ConfigError as e:
