@@ -124,16 +124,16 @@ def check_options(args: argparse.Namespace) -> None:
         raise bad("--threads", "at least 1 thread", args.threads)
     if getattr(args, "iterations", None) is not None and args.iterations < 1:
         raise bad("--iterations", "at least 1 step", args.iterations)
-    # the teacher's own checks (its preset names; a width >= 1 or None, which also means "not given" here)
-    preset, width = getattr(args, "dis_preset", None), getattr(args, "dis_min_width", None)
-    for option, kwargs, value in (
-        ("--dis-preset", {"preset": preset}, preset),
-        ("--dis-min-width", {"min_finest_width": width}, width),
+    # the teacher's own checks (its preset names; a width >= 1, or None: not given, or given as none)
+    for option, key, arg in (
+        ("--dis-preset", "dis_preset", "preset"),
+        ("--dis-min-width", "dis_min_width", "min_finest_width"),
     ):
-        if value is None or value == NO_WIDTH:
+        value = getattr(args, key, None)
+        if value is None:
             continue
         try:
-            make_teacher(**kwargs)
+            make_teacher(**{arg: value})
         except ConfigError as e:
             raise ConfigError(f"{option}: {e}", expected=e.expected, actual=value) from None
 

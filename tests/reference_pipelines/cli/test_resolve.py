@@ -263,8 +263,7 @@ def test_the_flow_teacher_options_resolve_and_check(tmp_path: Path) -> None:
         ConfigError, match=r"expected run.dis_min_width to be int or NoneType.*--dis-min-width"
     ):
         _plan(tmp_path, "--config", str(bad))
+    # argparse refuses these: "argument --dis-min-width: expected a width in pixels ..."
     for text in ("0", "-3", "wide", "2.5", "\u00b2", ""):
-        with pytest.raises(
-            SystemExit
-        ):  # argparse: "argument --dis-min-width: expected a width in pixels ..."
+        with pytest.raises(SystemExit):
             parse_train_argv(["train", "--data", "s", "--out", "o", "--dis-min-width", text])
