@@ -178,7 +178,13 @@ class LoopConfig:
             draws without it).
         checkpoint_every: also write a checkpoint every this many steps (0: only at phase and round ends).
         log_every: write a line to the run's ``log.jsonl`` every this many steps.
-        background: the background colour of renders (3 floats in [0, 1]).
+        background: the background colour of renders (3 floats in [0, 1]); with ``sky`` the sky replaces it.
+        sky: composite a learnable sky at infinity behind the Gaussians (:mod:`.gs.sky`; opt-in, for captures with
+            open sky: without it the sky is painted by Gaussians at a finite depth, docs/pipeline.md).
+        sky_size: the sky map's rows (elevation, zenith to horizon) and columns (azimuth), equirectangular over
+            the upper hemisphere; coarse on purpose, so a test view's unseen sky is interpolated from what the
+            training views saw. Below the horizon the sky is ``background``.
+        sky_lr: Adam learning rate of the sky map's colours.
     """
 
     iterations_initial: int = 600
@@ -195,6 +201,9 @@ class LoopConfig:
     checkpoint_every: int = 200
     log_every: int = 10
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sky: bool = False
+    sky_size: tuple[int, int] = (8, 64)
+    sky_lr: float = 0.01
 
 
 @dataclass
@@ -385,6 +394,18 @@ class PipelineConfig:
                 len(self.loop.background) == 3 and all(0.0 <= float(c) <= 1.0 for c in self.loop.background),
                 "three floats in [0, 1]",
             ),
+            (
+                "loop.sky_size",
+                self.loop.sky_size,
+                len(self.loop.sky_size) == 2 and all(int(n) >= 2 for n in self.loop.sky_size),
+                "two integers >= 2 (rows, columns)",
+            ),
+            (
+                "loop.sky_lr",
+                self.loop.sky_lr,
+                math.isfinite(self.loop.sky_lr) and self.loop.sky_lr > 0.0,
+                "> 0",
+            ),
         ]
         for name, value, ok, expected in checks:
             if not ok:
@@ -429,8 +450,7 @@ class PipelineConfig:
                         expected=sorted(known),
                         actual=unknown,
                     )
-                if "background" in value:
-                    value = {**value, "background": tuple(value["background"])}
+                value = {k: tuple(v) if k in ("background", "sky_size") else v for k, v in value.items()}
                 kwargs[key] = sub(**value)
             elif key == "seed":
                 kwargs[key] = int(value)

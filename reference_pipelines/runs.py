@@ -214,6 +214,10 @@ class RunFolder:
         cfg = PipelineConfig.from_dict(config["pipeline"])
         ck = load_checkpoint(self.checkpoint_path)["trainer"]
         model = GaussianModel(ck["params"], sh_degree=ck["sh_degree"])
-        trainer = SceneTrainer(model, cfg, make_renderer_for(dev), ck["scene_extent"], dev)
+        sky = ck.get("sky")
+        sky_up = None if sky is None else sky["map"]["basis"][2]
+        trainer = SceneTrainer(model, cfg, make_renderer_for(dev), ck["scene_extent"], dev, sky_up=sky_up)
+        if sky is not None:
+            trainer.load_sky(sky)
         trainer.step = int(ck["step"])  # the SH degree in use at the end of training
         return TrainedRun(trainer, scene, split, config)

@@ -8,11 +8,15 @@ screen-space statistics, takes the Adam step and then runs density control (afte
 a replaced parameter without gradient). The position lr follows its exponential decay; the active SH degree grows by
 one every ``optim.sh_degree_every`` steps (3DGS).
 
+With ``loop.sky`` the trainer also owns a :class:`~.sky.SkyMap` (and its Adam): every render is composited over it
+(the background colour below the horizon), and a step updates it with the Gaussians.
+
 Everything random goes through the trainer's own seeded CPU generator, so a CPU run is bitwise reproducible.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -20,7 +24,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from v2g.errors import ShapeError
+from v2g.errors import ConfigError, ShapeError
 
 from ..config import PipelineConfig
 from ..render.protocol import Renderer, RenderOutput
@@ -28,6 +32,7 @@ from .densify import DensifyState, accumulate, density_control, remove
 from .gaussians import GaussianModel
 from .optim import make_optimizer, means_lr, set_means_lr
 from .photometric import photometric_loss, psnr
+from .sky import SkyMap
 
 __all__ = ["ExtraLoss", "SceneTrainer", "StepResult"]
 
@@ -74,6 +79,11 @@ class SceneTrainer:
         device: where the model and the renders live.
         camera_centres: (C, 3) the training cameras' centres (the distance-aware pruning rule,
             ``densify.prune_scale_by_distance``; None: 3DGS's rule).
+        sky_up: (3,) the world's up direction, the frame of the sky map; needed with ``loop.sky`` (the training
+            cameras' mean up, :func:`~..loop.trajectories.camera_up`).
+
+    Raises:
+        ConfigError: ``loop.sky`` is on and ``sky_up`` is None.
     """
 
     def __init__(
@@ -84,6 +94,7 @@ class SceneTrainer:
         scene_extent: float,
         device: torch.device | str = "cpu",
         camera_centres: Tensor | None = None,
+        sky_up: Tensor | None = None,
     ) -> None:
         self.device = torch.device(device)
         self.camera_centres = (
@@ -98,6 +109,20 @@ class SceneTrainer:
         self.generator = torch.Generator().manual_seed(cfg.seed * 1000 + 3)
         self.step = 0
         self.background = torch.tensor(cfg.loop.background, dtype=torch.float32, device=self.device)
+        self.sky: SkyMap | None = None
+        self.sky_optimizer: torch.optim.Adam | None = None
+        if cfg.loop.sky:
+            if sky_up is None:
+                raise ConfigError(
+                    "SceneTrainer: loop.sky needs sky_up, the world's up direction (e.g. camera_up(train_w2c)).",
+                    expected="a (3,) tensor",
+                    actual=None,
+                )
+            rows, cols = cfg.loop.sky_size
+            self.sky = SkyMap(sky_up, int(rows), int(cols), below=self.background).to(self.device)
+            self.sky_optimizer = torch.optim.Adam(
+                self.sky.parameters(), lr=cfg.loop.sky_lr, eps=cfg.optim.eps
+            )
 
     @property
     def sh_degree(self) -> int:
@@ -118,7 +143,7 @@ class SceneTrainer:
         """
         m = self.model
         c = int(K.shape[0])
-        return self.renderer(
+        out = self.renderer(
             m.means,
             m.quats,
             m.scales,
@@ -129,8 +154,12 @@ class SceneTrainer:
             int(width),
             int(height),
             sh_degree=self.sh_degree if sh_degree is None else sh_degree,
-            backgrounds=self.background.expand(c, 3),
+            backgrounds=None if self.sky is not None else self.background.expand(c, 3),
         )
+        if self.sky is None:
+            return out
+        sky = self.sky(K.to(self.device, torch.float32), w2c.to(self.device, torch.float32), width, height)
+        return dataclasses.replace(out, rgb=out.rgb + (1.0 - out.alpha) * sky)
 
     @torch.no_grad()
     def render_chunked(self, K: Tensor, w2c: Tensor, width: int, height: int, chunk: int = 4) -> RenderOutput:
@@ -188,11 +217,18 @@ class SceneTrainer:
             loss = loss + term
         loss.backward()
         bad_grad = self._zero_nonfinite_gradients()
+        if (
+            self.sky is not None and self.sky.texture.grad is not None
+        ):  # a NaN texel must not reach its Adam moments
+            self.sky.texture.grad.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)
         if out.means2d.grad is not None:
             g = out.means2d.grad
             accumulate(self.densify_state, torch.where(torch.isfinite(g), g, 0.0), out.radii, width, height)
         self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
+        if self.sky_optimizer is not None:
+            self.sky_optimizer.step()
+            self.sky_optimizer.zero_grad(set_to_none=True)
         bad_params = self._remove_nonfinite_gaussians()
         counts = density_control(
             self.model,
@@ -261,7 +297,39 @@ class SceneTrainer:
             "generator": self.generator.get_state(),
             "step": self.step,
             "scene_extent": self.scene_extent,
+            **({} if self.sky is None else {"sky": self.sky_state_dict()}),
         }
+
+    def sky_state_dict(self) -> dict[str, Any]:
+        """The sky map (frame and texture) and its Adam, on the CPU (:meth:`load_sky`)."""
+        if self.sky is None or self.sky_optimizer is None:
+            raise ConfigError("SceneTrainer.sky_state_dict: this trainer has no sky (loop.sky is off).")
+        return {
+            "map": {k: v.detach().cpu() for k, v in self.sky.state_dict().items()},
+            "optimizer": self.sky_optimizer.state_dict(),
+        }
+
+    def load_sky(self, sd: dict[str, Any]) -> None:
+        """Restore :meth:`sky_state_dict` (its frame included: a run resumes with the sky it was trained with).
+
+        Raises:
+            ConfigError: this trainer has no sky, or the map's size differs from ``loop.sky_size``.
+        """
+        if self.sky is None or self.sky_optimizer is None:
+            raise ConfigError(
+                "SceneTrainer.load_sky: the checkpoint has a sky but loop.sky is off; resume with the run's own "
+                "config (loop.sky true)."
+            )
+        texture = sd["map"]["texture"]
+        if tuple(texture.shape) != tuple(self.sky.texture.shape):
+            raise ConfigError(
+                f"SceneTrainer.load_sky: the checkpoint's sky map is {tuple(texture.shape[1:])}, loop.sky_size is "
+                f"{tuple(self.sky.texture.shape[1:])}; resume with the run's own config.",
+                expected=tuple(self.sky.texture.shape[1:]),
+                actual=tuple(texture.shape[1:]),
+            )
+        self.sky.load_state_dict({k: v.to(self.device) for k, v in sd["map"].items()})
+        self.sky_optimizer.load_state_dict(sd["optimizer"])
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         """Restore :meth:`state_dict` (the parameter count may differ from the current model's)."""
@@ -274,3 +342,10 @@ class SceneTrainer:
         )
         self.generator.set_state(sd["generator"])
         self.step = int(sd["step"])
+        if "sky" in sd:
+            self.load_sky(sd["sky"])
+        elif self.sky is not None:
+            raise ConfigError(
+                "SceneTrainer.load_state_dict: loop.sky is on but the checkpoint has no sky; resume with the run's "
+                "own config (loop.sky false)."
+            )

@@ -67,7 +67,7 @@ from ..restorers.protocol import ClipToRestore, Restorer
 from ..viz.video import write_video
 from .pseudo_views import PseudoViews, legacy_state_dict
 from .tensorboard import ScalarLog
-from .trajectories import Trajectory, ellipse_trajectory, gsfixer_clips, pca_circle_trajectory
+from .trajectories import Trajectory, camera_up, ellipse_trajectory, gsfixer_clips, pca_circle_trajectory
 
 __all__ = ["CoRefinement", "dataset_frame_model"]
 
@@ -182,7 +182,13 @@ class CoRefinement:
         self.train_K, self.train_w2c = scene.K[self.train].float(), scene.w2c[self.train].float()
         model, self.init_method = self._initial_model(centres.mean(0).float())
         self.trainer = SceneTrainer(
-            model, cfg, renderer, self.scene_extent, device, camera_centres=centres.float()
+            model,
+            cfg,
+            renderer,
+            self.scene_extent,
+            device,
+            camera_centres=centres.float(),
+            sky_up=camera_up(self.train_w2c) if cfg.loop.sky else None,
         )
         #: the round's pseudo views: frames, cameras and cached target depths (:mod:`.pseudo_views`)
         self.pseudo = PseudoViews()

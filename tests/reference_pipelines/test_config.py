@@ -22,10 +22,11 @@ from v2g.errors import ConfigError
 def test_json_round_trip_keeps_every_value() -> None:
     cfg = PipelineConfig(seed=7)
     cfg.loop.background = (1.0, 0.5, 0.0)
+    cfg.loop.sky, cfg.loop.sky_size = True, (8, 32)
     cfg.densify.grad_threshold = 3e-4
     back = PipelineConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
     assert back == cfg
-    assert isinstance(back.loop.background, tuple)
+    assert isinstance(back.loop.background, tuple) and isinstance(back.loop.sky_size, tuple)
 
 
 def test_from_dict_rejects_unknown_keys() -> None:
@@ -43,6 +44,10 @@ def test_from_dict_rejects_unknown_keys() -> None:
         ("optim", "sh_degree", 4, "optim.sh_degree 0, 1, 2 or 3"),
         ("loop", "clip_frames", 2, "loop.clip_frames >= 3"),
         ("loop", "background", (0.0, 2.0, 0.0), "loop.background three floats"),
+        ("loop", "sky_size", (1, 64), r"loop.sky_size two integers >= 2 \(rows, columns\), got \(1, 64\)"),
+        ("loop", "sky_size", (16,), "loop.sky_size two integers >= 2"),
+        ("loop", "sky_lr", 0.0, "loop.sky_lr > 0"),
+        ("loop", "sky_lr", float("nan"), "loop.sky_lr > 0"),
         ("densify", "split_factor", 1.0, "densify.split_factor > 1"),
     ],
 )

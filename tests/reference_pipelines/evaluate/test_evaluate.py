@@ -174,3 +174,23 @@ def test_evaluate_methods_errors() -> None:
         evaluate_methods({"a": r}, ev, baseline="x")
     with pytest.raises(ConfigError, match="at least one method"):
         evaluate_methods({}, ev)
+
+
+def test_a_run_with_the_sky_is_evaluated_with_its_sky(bench_scene: Path, tmp_path: Path) -> None:
+    from v2g.reference_pipelines.cli import main
+    from v2g.reference_pipelines.evaluate.views import evaluate_views
+
+    from ..helpers import train_argv
+
+    out = tmp_path / "run"
+    assert main(train_argv(bench_scene, out, "--loop.sky", "true", "--loop.sky-size", "4", "8")) == 0
+    run = RunFolder(out).load(bench_scene)
+    assert run.trainer.sky is not None and not bool((run.trainer.sky.texture == 0.5).all())
+    trained = json.loads((out / "metrics.json").read_text())
+    assert evaluate_views(run.trainer, run.scene, run.split.test)["psnr"] == pytest.approx(
+        trained["psnr"], rel=1e-6
+    )
+    run.trainer.sky = None  # the same Gaussians over the black background score differently: the sky was used
+    assert evaluate_views(run.trainer, run.scene, run.split.test)["psnr"] != pytest.approx(
+        trained["psnr"], rel=1e-6
+    )

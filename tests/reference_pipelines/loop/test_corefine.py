@@ -277,3 +277,25 @@ def test_v2g_at_zero_weight_is_the_run_without_it(tiny_scene_dir: Path, tmp_path
     assert all(tuple(r["pseudo_frame"]) not in sources for r in steps if not r["reused_render"])
     for k, p in zero.trainer.model.params.items():
         assert torch.equal(p.detach(), off.trainer.model.params[k].detach()), k
+
+
+def test_a_run_with_the_sky_learns_it_checkpoints_it_and_resumes_to_the_same_result(
+    tiny_scene_dir: Path, tmp_path: Path
+) -> None:
+    full = _make(tiny_scene_dir, tmp_path / "full", sky=True, sky_size=(4, 8))
+    full.run()
+    sky = full.trainer.sky
+    assert sky is not None and not bool(
+        (sky.texture == 0.5).all()
+    )  # the map was fitted where the views see it
+    assert "sky" in load_checkpoint(tmp_path / "full" / "checkpoint.pt")["trainer"]
+    cut = tiny_config().loop.iterations_initial + 2
+    _make(tiny_scene_dir, tmp_path / "cut", sky=True, sky_size=(4, 8)).run(stop_at=cut)
+    resumed = _make(tiny_scene_dir, tmp_path / "cut", sky=True, sky_size=(4, 8))
+    resumed.resume()
+    resumed.run()
+    assert resumed.trainer.sky is not None and torch.equal(resumed.trainer.sky.texture, sky.texture)
+    for k, p in resumed.trainer.model.params.items():
+        assert torch.equal(p.detach(), full.trainer.model.params[k].detach()), k
+    with pytest.raises(ConfigError, match="written with another configuration"):
+        _make(tiny_scene_dir, tmp_path / "full").resume()  # the same folder without the sky
