@@ -217,9 +217,8 @@ class SceneTrainer:
             loss = loss + term
         loss.backward()
         bad_grad = self._zero_nonfinite_gradients()
-        if (
-            self.sky is not None and self.sky.texture.grad is not None
-        ):  # a NaN texel must not reach its Adam moments
+        # a non-finite texel gradient must not reach the sky's Adam moments
+        if self.sky is not None and self.sky.texture.grad is not None:
             self.sky.texture.grad.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)
         if out.means2d.grad is not None:
             g = out.means2d.grad
