@@ -168,6 +168,8 @@ def v2g_config(spec: MethodSpec, seed: int) -> v2g.V2GConfig:
 
 
 TRUST_STAT_KEYS = ("effective_weight", *TRUST_INFO_KEYS)
+#: the ``loop`` fields of the opt-in sky at infinity (left out of a run's key while ``loop.sky`` is off)
+SKY_FIELDS = ("sky", "sky_size", "sky_lr")
 """Per-step records of the trust gates (``v2g.trust_gates``) averaged over the active steps (as ``mean_<key>``)."""
 
 
@@ -341,10 +343,15 @@ def run_key(
     """
     cfg = method_config(base_config, spec, seed)
     vcfg = v2g_config(spec, seed) if spec.use_v2g else None
+    config = cfg.to_dict()
+    if (
+        not cfg.loop.sky
+    ):  # off, the sky's settings determine nothing: runs cached before they existed keep their key
+        config["loop"] = {k: v for k, v in config["loop"].items() if k not in SKY_FIELDS}
     key = {
         "method": spec.name,
         "seed": seed,
-        "config": cfg.to_dict(),
+        "config": config,
         "v2g": vcfg.to_dict() if vcfg else None,
         "degrade": degrade_level if spec.families else 0.0,
         "train": list(train),

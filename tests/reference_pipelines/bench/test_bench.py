@@ -149,6 +149,26 @@ def test_run_key_names_the_teacher_of_v2g_runs(bench_scene: Path, monkeypatch: p
     assert key("v2g:classical") != before
 
 
+def test_run_key_names_the_sky_only_when_it_is_on(bench_scene: Path) -> None:
+    """Off, the sky's settings determine nothing: a run cached before they existed keeps its key."""
+    from v2g.reference_pipelines.bench.runner import SKY_FIELDS, method_config, run_key
+    from v2g.reference_pipelines.session import load_scene
+
+    scene, split = load_scene(bench_scene, 3, 1.0)
+
+    def key(cfg: Any) -> dict[str, Any]:
+        return run_key(parse_method("pseudo:classical"), scene, split.train, split.test, cfg, 0, 0.5, 8, None)
+
+    off = key(tiny_config())
+    assert not set(SKY_FIELDS) & set(off["config"]["loop"])
+    full = json.loads(json.dumps(method_config(tiny_config(), parse_method("pseudo:classical"), 0).to_dict()))
+    assert off["config"]["loop"] == {k: v for k, v in full["loop"].items() if k not in SKY_FIELDS}
+    assert key(tiny_config(sky_lr=0.5)) == off  # no sky: its learning rate changes nothing
+    on = key(tiny_config(sky=True))
+    assert on["config"]["loop"]["sky"] is True and on["config"]["loop"]["sky_size"] == [8, 64]
+    assert key(tiny_config(sky=True, sky_size=(4, 32))) != on
+
+
 def test_teacher_options_reach_the_run(
     bench_scene: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
