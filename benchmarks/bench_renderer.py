@@ -1,7 +1,7 @@
 """Forward + backward time and peak memory of the CPU renderer, per (pixel, Gaussian) pair.
 
 Usage: ``python benchmarks/bench_renderer.py [--sizes 10000 50000] [--width 256 --height 192] [--repeats 3]
-[--threads 2] [--tile-size 8] [--backend cpu]``
+[--threads 2] [--tile-size 8] [--backend cpu] [--sky]``
 
 A *pair* is a (pixel, Gaussian) pair whose pixel lies in the Gaussian's screen box (gsplat's per-axis radii, the
 opacity-aware 3.33-sigma box), so the figure does not depend on how a backend enumerates its work. The scene is N
@@ -12,6 +12,10 @@ resident set over its value before the call, sampled every 2 ms by a thread duri
 wall seconds for the forward and the backward, and the process CPU seconds of both together (``cpu s``, summed over
 threads: on a shared machine it is the steadier figure; ``cpu s / threads`` is the wall time an idle machine gives
 with perfect scaling).
+
+``--sky`` adds what the opt-in sky at infinity (``loop.sky``, ``gs/sky.py``) costs on top of every render: the
+map's lookup along the pixel rays and the compositing ``rgb + (1 - alpha) sky`` at the same size, forward and
+backward (into the map and the render), best of ``--repeats`` after one warm-up, for the default 8 x 64 map.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import time
 
 import torch
 from typing_extensions import Self
+from v2g.reference_pipelines.gs.sky import SkyMap
 from v2g.reference_pipelines.render import make_renderer
 from v2g.reference_pipelines.render.projection import project_gaussians, quat_scale_to_covar
 
@@ -104,6 +109,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--tile-size", type=int, default=None)
     ap.add_argument("--backend", default="cpu")
+    ap.add_argument(
+        "--sky", action="store_true", help="also time the sky at infinity's lookup and compositing"
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     render = make_renderer(args.backend)
@@ -155,6 +163,31 @@ def main() -> None:
         cp = min(cpu[1:])
         print(f"{n:>7} {pairs:>10} {f:>7.3f} {b:>7.3f} {1e6 * (f + b) / pairs:>8.3f} {cp:>7.3f} "
               f"{1e6 * cp / pairs:>9.3f} {peak / 2**20:>8.0f} {peak / pairs:>7.0f}")  # fmt: skip
+    if args.sky:
+        _time_sky(args.width, args.height, args.repeats, device)
+
+
+def _time_sky(width: int, height: int, repeats: int, device: str) -> None:
+    """Print the sky's forward and backward wall time at ``width`` x ``height`` (module docstring)."""
+    _, _, _, _, _, viewmats, Ks = make_bench_scene(1, width, height, device=device)
+    sky = SkyMap(torch.tensor([0.0, -1.0, 0.0]), 8, 64).to(device)
+    rgb = torch.rand(1, 3, height, width, device=device, requires_grad=True)
+    alpha = torch.rand(1, 1, height, width, device=device, requires_grad=True)
+    fwd, bwd = [], []
+    for _ in range(repeats + 1):
+        t0 = time.perf_counter()
+        out = rgb + (1.0 - alpha) * sky(Ks, viewmats, width, height)
+        if device == "cuda":
+            torch.cuda.synchronize()
+        t1 = time.perf_counter()
+        out.mean().backward()
+        if device == "cuda":
+            torch.cuda.synchronize()
+        fwd.append(t1 - t0)
+        bwd.append(time.perf_counter() - t1)
+        sky.texture.grad = rgb.grad = alpha.grad = None
+    print(f"sky at infinity (8 x 64 map) at {width} x {height}: fwd {1e3 * min(fwd[1:]):.2f} ms, "
+          f"bwd {1e3 * min(bwd[1:]):.2f} ms")  # fmt: skip
 
 
 if __name__ == "__main__":

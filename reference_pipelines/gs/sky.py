@@ -21,7 +21,12 @@ Why the upper hemisphere only (measured, docs/pipeline.md): a map of the whole s
 at the bottom of the training views where no Gaussian covered it yet, and showed it, at the wrong place, in the test
 views. The default 8 x 64 map (texels of 11.25 x 5.6 degrees) is coarse on purpose: a sparse-view test camera looks
 at directions no training view saw, and bilinear interpolation of a coarse map extends the sky there, where a fine
-map would show its initial grey. Detail finer than that (clouds' edges) is left to the Gaussians.
+map would show its initial colour. Detail finer than that (clouds' edges) is left to the Gaussians.
+
+Why every texel starts at the ``below`` colour (the render background; measured, docs/pipeline.md): a texel that no
+training ray reaches keeps its initial colour, and a test view that looks there then shows exactly what the pipeline
+without the sky shows in an empty pixel. A grey start put grey where the object-centric orbit's true background is
+black (1.8 dB of test PSNR in 2 % of the pixels).
 """
 
 from __future__ import annotations
@@ -120,7 +125,8 @@ class SkyMap(nn.Module):
         up: (3,) the world's up direction (the training cameras' mean up).
         height: the map's rows (elevation, zenith to horizon).
         width: the map's columns (azimuth).
-        init: the initial colour of every texel (grey 0.5: the middle of the colour range, as a 3DGS DC of 0).
+        init: the initial colour of every texel; None: ``below`` (module docstring: where no training ray reaches,
+            the sky shows the render background, as the pipeline without a sky does).
         below: (3,) the fixed colour below the horizon (the render background; None: black).
 
     Raises:
@@ -128,7 +134,12 @@ class SkyMap(nn.Module):
     """
 
     def __init__(
-        self, up: Tensor, height: int = 8, width: int = 64, init: float = 0.5, below: Tensor | None = None
+        self,
+        up: Tensor,
+        height: int = 8,
+        width: int = 64,
+        init: float | None = None,
+        below: Tensor | None = None,
     ) -> None:
         super().__init__()
         if int(height) < 2 or int(width) < 2:
@@ -141,7 +152,8 @@ class SkyMap(nn.Module):
         self.register_buffer(
             "below", torch.zeros(3) if below is None else torch.as_tensor(below).float().reshape(3)
         )
-        self.texture = nn.Parameter(torch.full((3, int(height), int(width)), float(init)))
+        start = self.below if init is None else torch.full((3,), float(init))
+        self.texture = nn.Parameter(start.view(3, 1, 1).repeat(1, int(height), int(width)))
 
     def forward(self, K: Tensor, w2c: Tensor, width: int, height: int) -> Tensor:
         """(C, 3, H, W) the sky behind C cameras (``K`` (C, 3, 3), ``w2c`` (C, 4, 4), pixel-centre rays)."""

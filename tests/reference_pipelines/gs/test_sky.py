@@ -182,7 +182,27 @@ def test_a_step_fits_the_sky_where_no_gaussian_covers_it() -> None:
     assert tr.sky.texture.grad is None  # cleared after the step, like the Gaussians'
     seen = tr.render(K1, torch.eye(4)[None], W, H).rgb
     seen = seen.detach()
-    assert float((seen - 0.8).abs().mean()) < float((torch.full_like(seen, 0.5) - 0.8).abs().mean())
+    start = torch.tensor(tr.cfg.loop.background).view(1, 3, 1, 1).expand_as(seen)  # the map's initial colour
+    assert float((seen - 0.8).abs().mean()) < float((start - 0.8).abs().mean())
+
+
+def test_the_map_starts_at_the_background_and_keeps_it_where_no_training_ray_reached() -> None:
+    assert torch.equal(SkyMap(torch.tensor([0.0, 0.0, 1.0]), 2, 4).texture, torch.zeros(3, 2, 4))
+    tr = _trainer(opacity=-20.0, up=(0.0, 0.0, 1.0))  # no Gaussian visible
+    background = torch.tensor(tr.cfg.loop.background).view(1, 3, 1, 1)
+    assert torch.equal(tr.sky.texture, background[0].expand(3, 4, 8))
+    # the training camera looks at the zenith: rows 0-1 of the 4 (elevations above 56 degrees)
+    for _ in range(60):
+        tr.train_step(K1, torch.eye(4)[None], torch.full((1, 3, H, W), 0.8), [1.0])
+    basis = tr.sky.basis.double()
+    forward = math.cos(math.radians(10.0)) * basis[0] + math.sin(math.radians(10.0)) * basis[2]
+    down = -torch.nn.functional.normalize(basis[2] - (basis[2] @ forward) * forward, dim=0)
+    R = torch.stack([torch.linalg.cross(down, forward), down, forward])
+    side = _w2c(R, torch.zeros(3, dtype=torch.float64)).float()[None]  # 10 degrees up, elevations below 33
+    with torch.no_grad():
+        zenith, other = tr.render(K1, torch.eye(4)[None], W, H).rgb, tr.render(K1, side, W, H).rgb
+    assert bool(((zenith - 0.8).abs() < 0.5 * (background - 0.8).abs()).all())  # learnt
+    assert torch.allclose(other, background.expand_as(other), atol=1e-6)  # never reached: the background
 
 
 def test_a_nonfinite_sky_gradient_leaves_the_map_finite() -> None:
