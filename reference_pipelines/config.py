@@ -183,8 +183,9 @@ class LoopConfig:
             open sky: without it the sky is painted by Gaussians at a finite depth, docs/pipeline.md).
         sky_size: the sky map's rows (elevation, zenith to horizon) and columns (azimuth), equirectangular over
             the upper hemisphere; coarse on purpose, so a test view's unseen sky is interpolated from what the
-            training views saw. Below the horizon the sky is ``background``, and every texel starts at it (what no
-            training ray reaches shows what an empty pixel shows without the sky).
+            training views saw. Below the horizon the sky is ``background``; the texels the training views see
+            start at grey 0.5, the others at ``background`` (what no training ray reaches shows what an empty
+            pixel shows without the sky).
         sky_lr: Adam learning rate of the sky map's colours.
     """
 

@@ -23,10 +23,12 @@ views. The default 8 x 64 map (texels of 11.25 x 5.6 degrees) is coarse on purpo
 at directions no training view saw, and bilinear interpolation of a coarse map extends the sky there, where a fine
 map would show its initial colour. Detail finer than that (clouds' edges) is left to the Gaussians.
 
-Why every texel starts at the ``below`` colour (the render background; measured, docs/pipeline.md): a texel that no
-training ray reaches keeps its initial colour, and a test view that looks there then shows exactly what the pipeline
-without the sky shows in an empty pixel. A grey start put grey where the object-centric orbit's true background is
-black (1.8 dB of test PSNR in 2 % of the pixels).
+How the map starts (measured, docs/pipeline.md): the texels that the training views' rays reach start at grey 0.5
+(the middle of the colour range, :meth:`SkyMap.start_where_seen`), every other texel at the ``below`` colour (the
+render background). A texel that no training ray reaches keeps its start, so a test view that looks there shows what
+the pipeline without the sky shows in an empty pixel: a grey start everywhere put grey over the object-centric
+orbit's black background (1.7 dB of test PSNR), a background start everywhere cost the forward-facing scene's
+bright sky 0.3 dB (its slower start).
 """
 
 from __future__ import annotations
@@ -125,8 +127,8 @@ class SkyMap(nn.Module):
         up: (3,) the world's up direction (the training cameras' mean up).
         height: the map's rows (elevation, zenith to horizon).
         width: the map's columns (azimuth).
-        init: the initial colour of every texel; None: ``below`` (module docstring: where no training ray reaches,
-            the sky shows the render background, as the pipeline without a sky does).
+        init: the initial colour of every texel; None: ``below`` (:meth:`start_where_seen` then starts the texels
+            the training views see at grey; module docstring).
         below: (3,) the fixed colour below the horizon (the render background; None: black).
 
     Raises:
@@ -159,3 +161,27 @@ class SkyMap(nn.Module):
         """(C, 3, H, W) the sky behind C cameras (``K`` (C, 3, 3), ``w2c`` (C, 4, 4), pixel-centre rays)."""
         dirs = ray_directions(K.to(self.texture), w2c.to(self.texture), int(width), int(height))
         return sample_sky(self.texture, self.basis, dirs, self.below)
+
+    def seen_texels(self, K: Tensor, w2c: Tensor, width: int, height: int) -> Tensor:
+        """(h, w) bool: the texels whose colour reaches some pixel of these cameras (a non-zero bilinear weight).
+
+        Args:
+            K: (C, 3, 3) intrinsics in pixels; w2c: (C, 4, 4) world-to-camera, OpenCV axes; width, height: pixels.
+        """
+        probe = torch.zeros_like(self.texture[:1], requires_grad=True)
+        with torch.enable_grad():
+            dirs = ray_directions(K.to(probe), w2c.to(probe), int(width), int(height))
+            weight = sample_sky(probe.expand(3, -1, -1), self.basis, dirs, self.below)
+            (grad,) = torch.autograd.grad(weight.sum(), probe)
+        return grad[0] != 0
+
+    @torch.no_grad()
+    def start_where_seen(self, K: Tensor, w2c: Tensor, width: int, height: int, colour: float = 0.5) -> None:
+        """Set the texels the training cameras see to ``colour`` (grey), leaving the others at their start.
+
+        Args:
+            K: (C, 3, 3) the training views' intrinsics; w2c: (C, 4, 4) world-to-camera; width, height: pixels.
+            colour: the start of the seen texels.
+        """
+        seen = self.seen_texels(K, w2c, width, height)
+        self.texture[:, seen] = float(colour)

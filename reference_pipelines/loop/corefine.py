@@ -190,6 +190,8 @@ class CoRefinement:
             camera_centres=centres.float(),
             sky_up=camera_up(self.train_w2c) if cfg.loop.sky else None,
         )
+        if self.trainer.sky is not None:  # grey where the training views look, the background elsewhere
+            self.trainer.sky.start_where_seen(self.train_K, self.train_w2c, self.width, self.height)
         #: the round's pseudo views: frames, cameras and cached target depths (:mod:`.pseudo_views`)
         self.pseudo = PseudoViews()
         self.restored_round = -1

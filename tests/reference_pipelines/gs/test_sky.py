@@ -205,6 +205,44 @@ def test_the_map_starts_at_the_background_and_keeps_it_where_no_training_ray_rea
     assert torch.allclose(other, background.expand_as(other), atol=1e-6)  # never reached: the background
 
 
+def _seen_reference(basis: torch.Tensor, dirs: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """Texels with a positive bilinear weight, pixel by pixel, from the layout in the module docstring."""
+    seen = torch.zeros(h, w, dtype=torch.bool)
+    for d in dirs.reshape(-1, 3).double():
+        x, y, z = (basis.double() @ d).tolist()
+        elevation = math.asin(max(-1.0, min(1.0, z)))
+        if elevation < 0:
+            continue
+        row = (1 - elevation / (math.pi / 2)) * h - 0.5  # in texel-centre units
+        col = (math.atan2(y, x) + math.pi) / (2 * math.pi) * w - 0.5
+        r0, c0 = math.floor(row), math.floor(col)
+        for r, wr in ((r0, 1 - (row - r0)), (r0 + 1, row - r0)):
+            for c, wc in ((c0, 1 - (col - c0)), (c0 + 1, col - c0)):
+                if wr > 0 and wc > 0:
+                    seen[min(max(r, 0), h - 1), c % w] = True
+    return seen
+
+
+def test_seen_texels_are_those_with_a_bilinear_weight_and_start_where_seen_sets_only_them() -> None:
+    up = torch.tensor([0.0, 0.0, 1.0])
+    sky = SkyMap(up, 4, 8, below=torch.tensor([0.2, 0.4, 0.6]))
+    zenith = sky.seen_texels(
+        K1, torch.eye(4)[None], W, H
+    )  # elevations above 63 degrees: rows 0-1 (centres 79, 56)
+    assert torch.equal(zenith, torch.arange(4)[:, None].expand(4, 8) < 2)
+    g = torch.Generator().manual_seed(5)
+    for _ in range(3):
+        R = _rotation(torch.randn(3, generator=g, dtype=torch.float64), float(torch.rand(1, generator=g)) * 3)
+        w2c = _w2c(R, torch.randn(3, generator=g, dtype=torch.float64)).float()[None]
+        for h, w in ((4, 8), (8, 64)):
+            map_ = SkyMap(up, h, w)
+            reference = _seen_reference(map_.basis, ray_directions(K1, w2c, W, H), h, w)
+            assert torch.equal(map_.seen_texels(K1, w2c, W, H), reference)
+    sky.start_where_seen(K1, torch.eye(4)[None], W, H)
+    assert bool((sky.texture[:, zenith] == 0.5).all())
+    assert torch.equal(sky.texture[:, ~zenith], torch.tensor([0.2, 0.4, 0.6])[:, None].expand(3, 16))
+
+
 def test_a_nonfinite_sky_gradient_leaves_the_map_finite() -> None:
     tr = _trainer()
     tr.train_step(K1, torch.eye(4)[None], torch.full((1, 3, H, W), float("nan")), [1.0])

@@ -279,6 +279,20 @@ def test_v2g_at_zero_weight_is_the_run_without_it(tiny_scene_dir: Path, tmp_path
         assert torch.equal(p.detach(), off.trainer.model.params[k].detach()), k
 
 
+def test_the_sky_starts_grey_where_the_training_views_look_and_at_the_background_elsewhere(
+    tiny_scene_dir: Path, tmp_path: Path
+) -> None:
+    run = _make(tiny_scene_dir, tmp_path / "fresh", sky=True, sky_size=(8, 16), background=(0.1, 0.2, 0.3))
+    sky = run.trainer.sky
+    assert sky is not None
+    seen = sky.seen_texels(run.train_K, run.train_w2c, run.width, run.height)
+    assert 0 < int(seen.sum()) < seen.numel()  # the views see part of the upper hemisphere
+    assert bool((sky.texture[:, seen] == 0.5).all())
+    assert torch.equal(
+        sky.texture[:, ~seen], torch.tensor([0.1, 0.2, 0.3])[:, None].expand(3, int((~seen).sum()))
+    )
+
+
 def test_a_run_with_the_sky_learns_it_checkpoints_it_and_resumes_to_the_same_result(
     tiny_scene_dir: Path, tmp_path: Path
 ) -> None:
