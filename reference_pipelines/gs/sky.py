@@ -27,8 +27,8 @@ How the map starts (measured, docs/pipeline.md): the texels that the training vi
 (the middle of the colour range, :meth:`SkyMap.start_where_seen`), every other texel at the ``below`` colour (the
 render background). A texel that no training ray reaches keeps its start, so a test view that looks there shows what
 the pipeline without the sky shows in an empty pixel: a grey start everywhere put grey over the object-centric
-orbit's black background (1.7 dB of test PSNR), a background start everywhere cost the forward-facing scene's
-bright sky 0.3 dB (its slower start).
+orbit's black background (1.8 dB of test PSNR), a background start everywhere cost the forward-facing scene 0.3 dB
+(outside its sky; not traced).
 """
 
 from __future__ import annotations

@@ -226,9 +226,8 @@ def _seen_reference(basis: torch.Tensor, dirs: torch.Tensor, h: int, w: int) -> 
 def test_seen_texels_are_those_with_a_bilinear_weight_and_start_where_seen_sets_only_them() -> None:
     up = torch.tensor([0.0, 0.0, 1.0])
     sky = SkyMap(up, 4, 8, below=torch.tensor([0.2, 0.4, 0.6]))
-    zenith = sky.seen_texels(
-        K1, torch.eye(4)[None], W, H
-    )  # elevations above 63 degrees: rows 0-1 (centres 79, 56)
+    # the zenith camera's elevations are above 63 degrees: rows 0-1 (centres 79, 56)
+    zenith = sky.seen_texels(K1, torch.eye(4)[None], W, H)
     assert torch.equal(zenith, torch.arange(4)[:, None].expand(4, 8) < 2)
     g = torch.Generator().manual_seed(5)
     for _ in range(3):
